@@ -6,3 +6,8 @@
 
 pub mod error;
 pub use error::{Error, Result};
+pub mod grasp;
+pub mod io;
+pub mod models;
+pub mod ops;
+pub mod weights;

@@ -1,0 +1,2 @@
+//! Grasp poses from network outputs, post-processing (threshold, top-k, NMS, mask filtering, collision check with the
+//! Franka Panda hand) and output formats.

@@ -1,0 +1,74 @@
+//! Grasp construction from the head outputs (cgn-pytorch `forward` + `build_6d_grasps`):
+//! b = z1/‖z1‖; a = normalize(z2 − (b·z2)·b); w_c = clamp(w, −W, W/2) with W = gripper width (0.08 on the
+//! `inference()` path); y = normalize(a × b); R = [b | y | a] (columns); t = c − d·a + (w_c/2)·b with d the gripper
+//! depth (0.1034); width = ReLU(w_c); confidence = sigmoid(logit).
+//!
+//! Output per point (`GRASP_STRIDE` = 32 floats): 0 logit, 1 confidence, 2 w_c (signed), 3 width, 4..7 b, 7..10 a,
+//! 10..13 contact point c, 13 unused, 14..16 unused, 16..32 the 4×4 pose row-major.
+
+pub const GRASP_STRIDE: usize = 32;
+
+/// Gripper constants of the inference path.
+#[derive(Clone, Copy, Debug)]
+pub struct GripperParams {
+    pub depth: f32,
+    pub width: f32,
+}
+
+impl Default for GripperParams {
+    fn default() -> Self {
+        GripperParams {
+            depth: 0.1034,
+            width: 0.08,
+        }
+    }
+}
+
+#[inline]
+fn norm3(v: [f32; 3]) -> [f32; 3] {
+    let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    [v[0] / l, v[1] / l, v[2] / l]
+}
+
+/// CPU reference. `heads` is n×8, `pts` n×3; returns n×GRASP_STRIDE.
+pub fn build_grasps_cpu(heads: &[f32], pts: &[f32], g: GripperParams) -> Vec<f32> {
+    let n = pts.len() / 3;
+    let mut out = vec![0f32; n * GRASP_STRIDE];
+    for i in 0..n {
+        let h = &heads[i * 8..i * 8 + 8];
+        let o = &mut out[i * GRASP_STRIDE..(i + 1) * GRASP_STRIDE];
+        let logit = h[0];
+        let b = norm3([h[1], h[2], h[3]]);
+        let z2 = [h[4], h[5], h[6]];
+        let bd = b[0] * z2[0] + b[1] * z2[1] + b[2] * z2[2];
+        let a = norm3([z2[0] - bd * b[0], z2[1] - bd * b[1], z2[2] - bd * b[2]]);
+        let wc = h[7].max(-g.width).min(g.width / 2.0);
+        let y = norm3([
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]);
+        let c = [pts[3 * i], pts[3 * i + 1], pts[3 * i + 2]];
+        let t = [
+            c[0] - g.depth * a[0] + (wc / 2.0) * b[0],
+            c[1] - g.depth * a[1] + (wc / 2.0) * b[1],
+            c[2] - g.depth * a[2] + (wc / 2.0) * b[2],
+        ];
+        o[0] = logit;
+        o[1] = 1.0 / (1.0 + (-logit).exp());
+        o[2] = wc;
+        o[3] = wc.max(0.0);
+        o[4..7].copy_from_slice(&b);
+        o[7..10].copy_from_slice(&a);
+        o[10..13].copy_from_slice(&c);
+        let pose = &mut o[16..32];
+        for r in 0..3 {
+            pose[r * 4] = b[r];
+            pose[r * 4 + 1] = y[r];
+            pose[r * 4 + 2] = a[r];
+            pose[r * 4 + 3] = t[r];
+        }
+        pose[12..16].copy_from_slice(&[0.0, 0.0, 0.0, 1.0]);
+    }
+    out
+}

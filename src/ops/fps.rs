@@ -1,0 +1,52 @@
+//! Farthest point sampling (torch_cluster `fps` semantics with a fixed start index).
+//!
+//! dist_j = ‖p_j − p_s‖² for the start s, then repeatedly pick argmax(dist) (ties → lowest index) and lower dist_j to
+//! min(dist_j, ‖p_j − p_new‖²). Squared distances are Σ(a−b)² in f32, summed x, y, z left to right — the same
+//! formula on CPU and GPU so that picks agree exactly. Output indices are in selection order.
+
+/// Squared distance exactly as every kernel computes it: ((dx·dx + dy·dy) + dz·dz), no fused multiply-add.
+#[inline]
+pub fn d2(a: &[f32], b: &[f32]) -> f32 {
+    let dx = a[0] - b[0];
+    let dy = a[1] - b[1];
+    let dz = a[2] - b[2];
+    dx * dx + dy * dy + dz * dz
+}
+
+/// Number of FPS samples torch_cluster takes for `ratio`: ceil(f32(n) · f32(ratio)).
+pub fn fps_count(n: usize, ratio: f32) -> usize {
+    ((n as f32) * ratio).ceil() as usize
+}
+
+/// CPU reference. `points` is n×3 row-major; returns `m` indices in selection order.
+pub fn fps_cpu(points: &[f32], m: usize, start: usize) -> Vec<u32> {
+    let n = points.len() / 3;
+    assert!(
+        m <= n && start < n,
+        "fps_cpu: m {m} / start {start} out of range for {n} points"
+    );
+    let mut dist: Vec<f32> = (0..n)
+        .map(|j| d2(&points[3 * j..3 * j + 3], &points[3 * start..3 * start + 3]))
+        .collect();
+    let mut out = Vec::with_capacity(m);
+    out.push(start as u32);
+    for _ in 1..m {
+        let mut best = 0usize;
+        let mut bv = dist[0];
+        for (j, &v) in dist.iter().enumerate().skip(1) {
+            if v > bv {
+                bv = v;
+                best = j;
+            }
+        }
+        out.push(best as u32);
+        let c = [points[3 * best], points[3 * best + 1], points[3 * best + 2]];
+        for (j, dj) in dist.iter_mut().enumerate() {
+            let d = d2(&points[3 * j..3 * j + 3], &c);
+            if d < *dj {
+                *dj = d;
+            }
+        }
+    }
+    out
+}

@@ -1,0 +1,185 @@
+//! Set-abstraction branch: grouping with relative offsets, the shared MLP (Linear → ReLU, BN folded) per edge, and a
+//! channel-wise max over the centre's edges (capped ball set ∪ the self-loop source, see `ball_query`), followed by
+//! the last BatchNorm as a per-channel affine chosen so that it is exact in front of the max: channels with a
+//! negative BN scale take the affine of the **minimum** (max(s·h + t) = s·min(h) + t for s < 0).
+//!
+//! Message of edge j → i: [x_j (C_in source features), p_j − c_i (3)]. The first Linear is factorised for levels
+//! with features: u_j = W_x·x_j + W_p·p_j once per source (`source_linear_cpu`), so an edge needs u_j − W_p·c_i + b.
+
+/// A Linear layer with its weight stored transposed, `wt[k * out + o]` = W[o, k] (coalesced over output channels).
+#[derive(Clone, Debug)]
+pub struct Dense {
+    pub inp: usize,
+    pub out: usize,
+    pub wt: Vec<f32>,
+    pub b: Vec<f32>,
+}
+
+impl Dense {
+    /// Build from PyTorch's [out, in] layout (f64 on the load path, rounded once to f32 here).
+    pub fn from_out_in(w: &[f64], b: &[f64], out: usize, inp: usize) -> Dense {
+        let mut wt = vec![0f32; out * inp];
+        for o in 0..out {
+            for k in 0..inp {
+                wt[k * out + o] = w[o * inp + k] as f32;
+            }
+        }
+        Dense {
+            inp,
+            out,
+            wt,
+            b: b.iter().map(|&v| v as f32).collect(),
+        }
+    }
+
+    /// y = b + Σ_k W[:, k]·x[k], summed in k order (the GPU kernels use the same order).
+    #[inline]
+    pub fn apply(&self, x: &[f32], y: &mut [f32]) {
+        y.copy_from_slice(&self.b);
+        self.accumulate(x, y);
+    }
+
+    /// y += Σ_k W[:, k]·x[k] (no bias).
+    #[inline]
+    pub fn accumulate(&self, x: &[f32], y: &mut [f32]) {
+        for (k, &xk) in x.iter().enumerate() {
+            if xk == 0.0 {
+                continue; // post-ReLU sparsity; adding 0·w changes nothing for finite weights
+            }
+            let w = &self.wt[k * self.out..(k + 1) * self.out];
+            for (yo, &wo) in y.iter_mut().zip(w) {
+                *yo += wo * xk;
+            }
+        }
+    }
+}
+
+/// One SA branch after BN folding.
+#[derive(Clone, Debug)]
+pub struct SaBranch {
+    pub radius: f32,
+    /// Feature channels of the sources (0 at level 0).
+    pub c_in: usize,
+    /// First Linear, inputs [features (c_in), relative xyz (3)].
+    pub first: Dense,
+    /// Later Linears with the preceding BN folded in (W·diag(s), b + W·t).
+    pub rest: Vec<Dense>,
+    /// Last BN as an affine, applied after the max/min.
+    pub scale: Vec<f32>,
+    pub shift: Vec<f32>,
+}
+
+impl SaBranch {
+    pub fn out(&self) -> usize {
+        self.scale.len()
+    }
+}
+
+/// u_j = W_x·x_j + W_p·p_j (no bias) for every source — the per-source half of the factorised first Linear.
+pub fn source_linear_cpu(br: &SaBranch, src_pos: &[f32], src_feat: &[f32]) -> Vec<f32> {
+    let n = src_pos.len() / 3;
+    let o = br.first.out;
+    let mut u = vec![0f32; n * o];
+    let mut x = vec![0f32; br.c_in + 3];
+    for j in 0..n {
+        x[..br.c_in].copy_from_slice(&src_feat[j * br.c_in..(j + 1) * br.c_in]);
+        x[br.c_in..].copy_from_slice(&src_pos[3 * j..3 * j + 3]);
+        br.first.accumulate(&x, &mut u[j * o..(j + 1) * o]);
+    }
+    u
+}
+
+/// W_p·c_i (no bias) for every centre.
+pub fn centre_linear_cpu(br: &SaBranch, centres: &[f32]) -> Vec<f32> {
+    let m = centres.len() / 3;
+    let o = br.first.out;
+    let mut v = vec![0f32; m * o];
+    for i in 0..m {
+        let y = &mut v[i * o..(i + 1) * o];
+        for d in 0..3 {
+            let xk = centres[3 * i + d];
+            let w = &br.first.wt[(br.c_in + d) * o..(br.c_in + d + 1) * o];
+            for (yo, &wo) in y.iter_mut().zip(w) {
+                *yo += wo * xk;
+            }
+        }
+    }
+    v
+}
+
+/// CPU reference for one branch. `idx`/`cnt` come from `ball_query` (cap per row); the self-loop is added here.
+/// Returns m × out features.
+#[allow(clippy::too_many_arguments)]
+pub fn sa_branch_cpu(
+    br: &SaBranch,
+    src_pos: &[f32],
+    src_feat: &[f32],
+    centres: &[f32],
+    idx: &[u32],
+    cnt: &[u32],
+    cap: usize,
+) -> Vec<f32> {
+    let m = centres.len() / 3;
+    let out = br.out();
+    let (u, v) = if br.c_in > 0 {
+        (
+            source_linear_cpu(br, src_pos, src_feat),
+            centre_linear_cpu(br, centres),
+        )
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    let widest = br
+        .rest
+        .iter()
+        .map(|d| d.out)
+        .chain([br.first.out])
+        .max()
+        .unwrap_or(0);
+    let mut a = vec![0f32; widest];
+    let mut bbuf = vec![0f32; widest];
+    let mut edges = Vec::with_capacity(cap + 1);
+    let mut res = vec![0f32; m * out];
+    let o0 = br.first.out;
+    for i in 0..m {
+        crate::ops::ball_query::edges_with_self_loop(idx, cnt, cap, i, &mut edges);
+        let mut mx = vec![f32::NEG_INFINITY; out];
+        let mut mn = vec![f32::INFINITY; out];
+        let c = &centres[3 * i..3 * i + 3];
+        for &j in &edges {
+            let j = j as usize;
+            let h = &mut a[..o0];
+            if br.c_in > 0 {
+                for o in 0..o0 {
+                    h[o] = (u[j * o0 + o] - v[i * o0 + o]) + br.first.b[o];
+                }
+            } else {
+                let rel = [
+                    src_pos[3 * j] - c[0],
+                    src_pos[3 * j + 1] - c[1],
+                    src_pos[3 * j + 2] - c[2],
+                ];
+                br.first.apply(&rel, h);
+            }
+            h.iter_mut().for_each(|x| *x = x.max(0.0));
+            let mut cur_w = o0;
+            let (mut x, mut y) = (&mut a, &mut bbuf);
+            for d in &br.rest {
+                d.apply(&x[..cur_w], &mut y[..d.out]);
+                y[..d.out].iter_mut().for_each(|v| *v = v.max(0.0));
+                cur_w = d.out;
+                std::mem::swap(&mut x, &mut y);
+            }
+            for o in 0..out {
+                mx[o] = mx[o].max(x[o]);
+                mn[o] = mn[o].min(x[o]);
+            }
+        }
+        for o in 0..out {
+            let s = br.scale[o];
+            let h = if s < 0.0 { mn[o] } else { mx[o] };
+            res[i * out + o] = s * h + br.shift[o];
+        }
+    }
+    res
+}

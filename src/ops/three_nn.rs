@@ -1,0 +1,57 @@
+//! 3-NN inverse-squared-distance interpolation (torch_geometric `knn_interpolate`, k = 3): for each target y, the
+//! three nearest sources by f32 squared distance (`fps::d2`; ties → lower index), w_k = 1 / max(d²_k, 1e-16), and
+//! f(y) = Σ_k w_k·f(x_k) / Σ_k w_k, terms summed nearest first.
+
+use crate::ops::fps::d2;
+
+/// CPU reference for the search: (indices m×3, weights m×3), nearest first.
+pub fn three_nn_cpu(src: &[f32], tgt: &[f32]) -> (Vec<u32>, Vec<f32>) {
+    let n = src.len() / 3;
+    let m = tgt.len() / 3;
+    assert!(n >= 3, "three_nn needs at least 3 sources");
+    let mut idx = vec![0u32; m * 3];
+    let mut w = vec![0f32; m * 3];
+    for i in 0..m {
+        let t = &tgt[3 * i..3 * i + 3];
+        let mut best = [(f32::INFINITY, u32::MAX); 3];
+        for j in 0..n {
+            let d = d2(&src[3 * j..3 * j + 3], t);
+            // strict < keeps the lower index on ties
+            if d < best[2].0 {
+                if d < best[1].0 {
+                    best[2] = best[1];
+                    if d < best[0].0 {
+                        best[1] = best[0];
+                        best[0] = (d, j as u32);
+                    } else {
+                        best[1] = (d, j as u32);
+                    }
+                } else {
+                    best[2] = (d, j as u32);
+                }
+            }
+        }
+        for k in 0..3 {
+            idx[i * 3 + k] = best[k].1;
+            w[i * 3 + k] = 1.0 / best[k].0.max(1e-16);
+        }
+    }
+    (idx, w)
+}
+
+/// CPU reference for the interpolation of `c`-channel source features.
+pub fn interpolate_cpu(src_feat: &[f32], c: usize, idx: &[u32], w: &[f32]) -> Vec<f32> {
+    let m = idx.len() / 3;
+    let mut out = vec![0f32; m * c];
+    for i in 0..m {
+        let ws = w[i * 3] + w[i * 3 + 1] + w[i * 3 + 2];
+        for ch in 0..c {
+            let mut acc = 0f32;
+            for k in 0..3 {
+                acc += src_feat[idx[i * 3 + k] as usize * c + ch] * w[i * 3 + k];
+            }
+            out[i * c + ch] = acc / ws;
+        }
+    }
+    out
+}

@@ -1,0 +1,3 @@
+//! Weight files. `pth`: PyTorch zip checkpoints (restricted unpickler) and their conversion to safetensors.
+
+pub mod pth;
