@@ -1,1 +1,90 @@
-fn main(){}
+//! The `tg-gpu` command line. Every failure prints one clear error and exits non-zero; nothing panics.
+
+use clap::{Parser, Subcommand};
+use tg_gpu::gpu::{AdapterChoice, Context};
+
+#[derive(Parser)]
+#[command(name = "tg-gpu", version, about = "Single-image 6-DoF grasping on wgpu compute")]
+struct Cli {
+    /// Adapter to use: auto (hardware if present), hardware, software. Also TG_GPU_ADAPTER.
+    #[arg(long, global = true)]
+    adapter: Option<String>,
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// List adapters and show the chosen one's limits and features.
+    Info,
+    /// Benchmarks (median of N runs, CPU reference in the same run, adapter named).
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Core kernels: matmul, elementwise, ...
+    Kernels {
+        /// Smaller sizes and fewer repetitions.
+        #[arg(long)]
+        quick: bool,
+    },
+}
+
+fn context(cli: &Cli) -> tg_gpu::Result<Context> {
+    match &cli.adapter {
+        Some(a) => Context::new(a.parse::<AdapterChoice>()?),
+        None => Context::from_env(),
+    }
+}
+
+fn run(cli: Cli) -> tg_gpu::Result<()> {
+    match &cli.cmd {
+        Cmd::Info => {
+            println!("adapters:");
+            for a in tg_gpu::gpu::list_adapters() {
+                println!("  {} ({:?}, {:?}, driver {} {})", a.name, a.backend, a.device_type, a.driver, a.driver_info);
+            }
+            let ctx = context(&cli)?;
+            println!("chosen: {}", ctx.describe());
+            println!("features used: {:?}", ctx.features);
+            let l = &ctx.limits;
+            println!("max_storage_buffer_binding_size: {}", l.max_storage_buffer_binding_size);
+            println!("max_buffer_size: {}", l.max_buffer_size);
+            println!("max_compute_workgroup_storage_size: {}", l.max_compute_workgroup_storage_size);
+            println!("max_compute_invocations_per_workgroup: {}", l.max_compute_invocations_per_workgroup);
+            println!("max_compute_workgroups_per_dimension: {}", l.max_compute_workgroups_per_dimension);
+            println!("max_storage_buffers_per_shader_stage: {}", l.max_storage_buffers_per_shader_stage);
+            Ok(())
+        }
+        Cmd::Bench { what } => {
+            let ctx = context(&cli)?;
+            match what {
+                BenchWhat::Kernels { quick } => {
+                    let rows = tg_gpu::bench::bench_kernels(&ctx, *quick)?;
+                    tg_gpu::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
+                    Ok(())
+                }
+            }
+        }
+    }
+}
+
+fn main() {
+    // Mesa's software drivers print an error per device when XDG_RUNTIME_DIR is unset (headless CI, containers).
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join("tg-gpu-runtime");
+        if std::fs::create_dir_all(&dir).is_ok() {
+            std::env::set_var("XDG_RUNTIME_DIR", dir);
+        }
+    }
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e}");
+        std::process::exit(1);
+    }
+}

@@ -1,0 +1,105 @@
+// Tiled matmul with bias and fused activation: y[m, n] = act(sum_k x[m, k] * w[n, k] + b[n]).
+// w is in PyTorch's Linear layout [out, in]. Each workgroup computes a BM x BN tile of y, staging BK-deep slices
+// of x and w through workgroup memory; each invocation owns a TM x TN block of accumulators.
+// Host constants: BM, BN, BK, TM, TN (workgroup = (BN/TN) x (BM/TM) invocations).
+
+struct Params {
+    m: u32,
+    n: u32,
+    k: u32,
+    act: u32,      // 0 none, 1 GELU (exact erf), 2 SiLU, 3 ReLU
+    has_bias: u32,
+    ldx: u32,      // row stride of x (elements)
+    ldy: u32,      // row stride of y (elements)
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> w: array<f32>;
+@group(0) @binding(3) var<storage, read> b: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+const WX: u32 = BN / TN;
+const WY: u32 = BM / TM;
+const NT: u32 = WX * WY;
+
+var<workgroup> xs: array<f32, BK * BM>; // [k][m]
+var<workgroup> ws: array<f32, BK * BN>; // [k][n]
+
+// erf with |error| < 1.2e-7 (Numerical Recipes erfc Chebyshev fit), enough for exact-erf GELU in f32.
+fn erf_f(v: f32) -> f32 {
+    let z = abs(v);
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let r = t * exp(-z * z - 1.26551223 + t * (1.00002368 + t * (0.37409196 + t * (0.09678418 + t * (-0.18628806
+        + t * (0.27886807 + t * (-1.13520398 + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277)))))))));
+    return select(r - 1.0, 1.0 - r, v >= 0.0);
+}
+
+fn activate(v: f32, act: u32) -> f32 {
+    switch act {
+        case 1u: { return 0.5 * v * (1.0 + erf_f(v * 0.70710678118654752)); }
+        case 2u: { return v / (1.0 + exp(-v)); }
+        case 3u: { return max(v, 0.0); }
+        default: { return v; }
+    }
+}
+
+@compute @workgroup_size(WX, WY, 1)
+fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>,
+        @builtin(num_workgroups) nwg: vec3<u32>) {
+    let row0 = (wid.y + wid.z * nwg.y) * BM;
+    let col0 = wid.x * BN;
+    let tid = lid.y * WX + lid.x;
+    var acc: array<f32, TM * TN>;
+    for (var i = 0u; i < TM * TN; i++) { acc[i] = 0.0; }
+
+    let ntiles = (p.k + BK - 1u) / BK;
+    for (var t = 0u; t < ntiles; t++) {
+        let k0 = t * BK;
+        // Cooperative loads; consecutive invocations read consecutive k for coalescing.
+        for (var e = tid; e < BK * BM; e += NT) {
+            let kk = e % BK;
+            let mm = e / BK;
+            let gr = row0 + mm;
+            let gk = k0 + kk;
+            var v = 0.0;
+            if (gr < p.m && gk < p.k) { v = x[gr * p.ldx + gk]; }
+            xs[kk * BM + mm] = v;
+        }
+        for (var e = tid; e < BK * BN; e += NT) {
+            let kk = e % BK;
+            let nn = e / BK;
+            let gc = col0 + nn;
+            let gk = k0 + kk;
+            var v = 0.0;
+            if (gc < p.n && gk < p.k) { v = w[gc * p.k + gk]; }
+            ws[kk * BN + nn] = v;
+        }
+        workgroupBarrier();
+        for (var kk = 0u; kk < BK; kk++) {
+            var a: array<f32, TM>;
+            var c: array<f32, TN>;
+            for (var i = 0u; i < TM; i++) { a[i] = xs[kk * BM + lid.y * TM + i]; }
+            for (var j = 0u; j < TN; j++) { c[j] = ws[kk * BN + lid.x + j * WX]; }
+            for (var i = 0u; i < TM; i++) {
+                for (var j = 0u; j < TN; j++) {
+                    acc[i * TN + j] = fma(a[i], c[j], acc[i * TN + j]);
+                }
+            }
+        }
+        workgroupBarrier();
+    }
+    for (var i = 0u; i < TM; i++) {
+        let r = row0 + lid.y * TM + i;
+        if (r >= p.m) { continue; }
+        for (var j = 0u; j < TN; j++) {
+            // Columns strided by WX so neighbouring invocations write neighbouring addresses.
+            let cidx = col0 + lid.x + j * WX;
+            if (cidx >= p.n) { continue; }
+            var v = acc[i * TN + j];
+            if (p.has_bias != 0u) { v += b[cidx]; }
+            y[r * p.ldy + cidx] = activate(v, p.act);
+        }
+    }
+}

@@ -1,0 +1,367 @@
+//! The wgpu device: adapter choice (hardware first, Mesa's software Vulkan otherwise), the features tg-gpu uses
+//! gated on what the adapter offers, error scopes that turn wgpu validation errors into `Error::Kernel`, and the
+//! upload/download helpers. One `Context` owns the kernel registry and the buffer pool.
+
+use std::sync::{Arc, Mutex};
+
+use crate::gpu::pool::BufferPool;
+use crate::gpu::registry::Registry;
+use crate::gpu::tensor::{DType, Tensor};
+use crate::{Error, Result};
+
+/// Which kind of adapter to use. `Auto` takes a hardware GPU when one exists, the software (CPU) adapter otherwise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AdapterChoice {
+    Auto,
+    Hardware,
+    Software,
+}
+
+impl std::str::FromStr for AdapterChoice {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "auto" | "" => Ok(AdapterChoice::Auto),
+            "hardware" | "hw" | "gpu" => Ok(AdapterChoice::Hardware),
+            "software" | "sw" | "cpu" => Ok(AdapterChoice::Software),
+            other => Err(Error::input(format!(
+                "unknown adapter choice `{other}`: expected auto, hardware or software"
+            ))),
+        }
+    }
+}
+
+/// Environment variable that forces the adapter choice (same values as `--adapter`).
+pub const ADAPTER_ENV: &str = "TG_GPU_ADAPTER";
+
+pub struct Context {
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+    pub features: wgpu::Features,
+    pub limits: wgpu::Limits,
+    pub(crate) registry: Registry,
+    pub(crate) pool: BufferPool,
+    /// Errors wgpu reported outside any error scope (normally none); surfaced at the next `submit`.
+    uncaptured: Arc<Mutex<Vec<String>>>,
+}
+
+fn is_software(info: &wgpu::AdapterInfo) -> bool {
+    info.device_type == wgpu::DeviceType::Cpu
+        || info.name.to_ascii_lowercase().contains("llvmpipe")
+        || info.name.to_ascii_lowercase().contains("lavapipe")
+        || info.name.to_ascii_lowercase().contains("swiftshader")
+}
+
+fn backends() -> wgpu::Backends {
+    // GL is left out unless asked for through WGPU_BACKEND: llvmpipe's GL deadlocks under parallel tests.
+    wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+    if std::env::var_os("WGPU_BACKEND").is_none() {
+        desc.backends = backends();
+    }
+    wgpu::Instance::new(desc)
+}
+
+/// Every adapter this machine offers on the backends tg-gpu uses.
+pub fn list_adapters() -> Vec<wgpu::AdapterInfo> {
+    let inst = instance();
+    pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()))
+        .iter()
+        .map(|a| a.get_info())
+        .collect()
+}
+
+fn rank(info: &wgpu::AdapterInfo) -> u32 {
+    match info.device_type {
+        wgpu::DeviceType::DiscreteGpu => 0,
+        wgpu::DeviceType::IntegratedGpu => 1,
+        wgpu::DeviceType::VirtualGpu => 2,
+        wgpu::DeviceType::Other => 3,
+        wgpu::DeviceType::Cpu => 4,
+    }
+}
+
+impl Context {
+    /// Adapter choice from `TG_GPU_ADAPTER` (default auto).
+    pub fn from_env() -> Result<Context> {
+        let choice = match std::env::var(ADAPTER_ENV) {
+            Ok(v) => v.parse()?,
+            Err(_) => AdapterChoice::Auto,
+        };
+        Context::new(choice)
+    }
+
+    pub fn new(choice: AdapterChoice) -> Result<Context> {
+        let inst = instance();
+        let mut adapters: Vec<wgpu::Adapter> = pollster::block_on(inst.enumerate_adapters(backends()));
+        if std::env::var_os("WGPU_BACKEND").is_some() {
+            adapters = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
+        }
+        let found: Vec<String> = adapters
+            .iter()
+            .map(|a| {
+                let i = a.get_info();
+                format!("{} ({:?}, {:?})", i.name, i.backend, i.device_type)
+            })
+            .collect();
+        adapters.retain(|a| {
+            let sw = is_software(&a.get_info());
+            match choice {
+                AdapterChoice::Auto => true,
+                AdapterChoice::Hardware => !sw,
+                AdapterChoice::Software => sw,
+            }
+        });
+        adapters.sort_by_key(|a| {
+            let i = a.get_info();
+            (if is_software(&i) { 10 } else { 0 }) + rank(&i)
+        });
+        let adapter = adapters.into_iter().next().ok_or_else(|| {
+            let what = match choice {
+                AdapterChoice::Auto => "any adapter",
+                AdapterChoice::Hardware => "a hardware adapter",
+                AdapterChoice::Software => "a software adapter (install mesa-vulkan-drivers for lavapipe)",
+            };
+            Error::NoAdapter(format!(
+                "wanted {what}; found: [{}]. Install a Vulkan driver (on Debian: `apt-get install \
+                 mesa-vulkan-drivers libvulkan1`) or choose another with --adapter / {ADAPTER_ENV}",
+                found.join(", ")
+            ))
+        })?;
+        Self::from_adapter(adapter)
+    }
+
+    fn from_adapter(adapter: wgpu::Adapter) -> Result<Context> {
+        let info = adapter.get_info();
+        let offered = adapter.features();
+        // Only what the kernels use, and only when offered: every user of these has a fallback.
+        let wanted = wgpu::Features::SHADER_F16
+            | wgpu::Features::SUBGROUP
+            | wgpu::Features::TIMESTAMP_QUERY
+            | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
+        let features = offered & wanted;
+        let alimits = adapter.limits();
+        let mut limits = wgpu::Limits::default();
+        // Take the adapter's ceilings for the sizes big models need.
+        limits.max_storage_buffer_binding_size = alimits.max_storage_buffer_binding_size;
+        limits.max_buffer_size = alimits.max_buffer_size;
+        limits.max_storage_buffers_per_shader_stage = alimits.max_storage_buffers_per_shader_stage.min(16);
+        limits.max_compute_workgroup_storage_size = alimits.max_compute_workgroup_storage_size;
+        limits.max_compute_invocations_per_workgroup = alimits.max_compute_invocations_per_workgroup;
+        limits.max_compute_workgroup_size_x = alimits.max_compute_workgroup_size_x;
+        limits.max_compute_workgroup_size_y = alimits.max_compute_workgroup_size_y;
+        limits.max_compute_workgroup_size_z = alimits.max_compute_workgroup_size_z;
+        limits.max_compute_workgroups_per_dimension = alimits.max_compute_workgroups_per_dimension;
+        limits.max_bind_groups = alimits.max_bind_groups.min(4);
+        let desc = wgpu::DeviceDescriptor {
+            label: Some("tg-gpu"),
+            required_features: features,
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        };
+        let (device, queue) = pollster::block_on(adapter.request_device(&desc))
+            .map_err(|e| Error::Device(format!("request_device on {}: {e}", info.name)))?;
+        let uncaptured = Arc::new(Mutex::new(Vec::new()));
+        let sink = uncaptured.clone();
+        // wgpu's default handler panics; keep the message and report it as an error instead.
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            if let Ok(mut v) = sink.lock() {
+                v.push(e.to_string());
+            }
+        }));
+        Ok(Context {
+            device,
+            queue,
+            info,
+            features,
+            limits,
+            registry: Registry::default(),
+            pool: BufferPool::default(),
+            uncaptured,
+        })
+    }
+
+    pub fn has_subgroups(&self) -> bool {
+        self.features.contains(wgpu::Features::SUBGROUP)
+    }
+    pub fn has_f16(&self) -> bool {
+        self.features.contains(wgpu::Features::SHADER_F16)
+    }
+    pub fn has_timestamps(&self) -> bool {
+        self.features.contains(wgpu::Features::TIMESTAMP_QUERY)
+    }
+    pub fn is_software(&self) -> bool {
+        is_software(&self.info)
+    }
+
+    /// One line naming the adapter, for logs and bench headers.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({:?}, {:?}{}{})",
+            self.info.name,
+            self.info.backend,
+            self.info.device_type,
+            if self.info.driver.is_empty() { String::new() } else { format!(", {}", self.info.driver) },
+            if self.info.driver_info.is_empty() { String::new() } else { format!(" {}", self.info.driver_info) },
+        )
+    }
+
+    /// Fill every pooled allocation with 0xFFFFFFFF (NaN as f32) so a kernel that skips an element is caught.
+    pub fn set_poison(&self, on: bool) {
+        self.pool.set_poison(on);
+    }
+
+    /// Number of GPU buffers the pool has created so far (steady-state loops must leave it unchanged).
+    pub fn pool_allocations(&self) -> usize {
+        self.pool.allocations()
+    }
+
+    /// Run `f` inside validation and out-of-memory error scopes; an error caught there names `what`.
+    pub fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let val = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let out = f();
+        let e1 = pollster::block_on(val.pop());
+        let e2 = pollster::block_on(oom.pop());
+        if let Some(e) = e1.or(e2) {
+            return Err(Error::kernel(what, e.to_string()));
+        }
+        self.take_uncaptured(what)?;
+        Ok(out)
+    }
+
+    pub(crate) fn take_uncaptured(&self, what: &str) -> Result<()> {
+        let mut v = self.uncaptured.lock().map_err(|_| Error::Device("error sink poisoned".into()))?;
+        if v.is_empty() {
+            return Ok(());
+        }
+        let msg = v.join("; ");
+        v.clear();
+        Err(Error::kernel(what, msg))
+    }
+
+    fn check_binding_size(&self, what: &str, bytes: u64) -> Result<()> {
+        let max = self.limits.max_storage_buffer_binding_size as u64;
+        if bytes > max || bytes > self.limits.max_buffer_size {
+            return Err(Error::shape(
+                what,
+                format!(
+                    "{bytes} bytes exceeds this adapter's storage binding limit of {max} bytes ({})",
+                    self.info.name
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// A persistent (not pooled) storage buffer holding `data`: weights and inputs that live for the engine.
+    pub fn upload<T: bytemuck::Pod>(&self, data: &[T], shape: &[usize], dtype: DType) -> Result<Tensor> {
+        let numel: usize = shape.iter().product();
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        if bytes.len() != numel * dtype.size() {
+            return Err(Error::shape(
+                "upload",
+                format!("{} bytes given for shape {shape:?} of {dtype:?}", bytes.len()),
+            ));
+        }
+        let size = (bytes.len().max(4) as u64).div_ceil(4) * 4;
+        self.check_binding_size("upload", size)?;
+        let buf = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("tensor"),
+            size,
+            usage: Tensor::USAGE,
+            mapped_at_creation: false,
+        });
+        self.queue.write_buffer(&buf, 0, &pad4(bytes));
+        Ok(Tensor { buf: Arc::new(buf), shape: shape.to_vec(), dtype, offset: 0 })
+    }
+
+    pub fn upload_f32(&self, data: &[f32], shape: &[usize]) -> Result<Tensor> {
+        self.upload(data, shape, DType::F32)
+    }
+    pub fn upload_u32(&self, data: &[u32], shape: &[usize]) -> Result<Tensor> {
+        self.upload(data, shape, DType::U32)
+    }
+
+    /// Overwrite an existing tensor's contents (the per-frame input path: no allocation).
+    pub fn write<T: bytemuck::Pod>(&self, t: &Tensor, data: &[T]) -> Result<()> {
+        let bytes: &[u8] = bytemuck::cast_slice(data);
+        if bytes.len() != t.bytes() as usize {
+            return Err(Error::shape(
+                "write",
+                format!("{} bytes given for a tensor of {} bytes {:?}", bytes.len(), t.bytes(), t.shape),
+            ));
+        }
+        self.queue.write_buffer(&t.buf, t.offset, &pad4(bytes));
+        Ok(())
+    }
+
+    /// Copy a tensor back to the host (waits for the GPU).
+    pub fn download_bytes(&self, t: &Tensor) -> Result<Vec<u8>> {
+        let size = t.bytes().div_ceil(4) * 4;
+        if size == 0 {
+            return Ok(Vec::new());
+        }
+        let staging = self.pool.staging(&self.device, size);
+        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("download") });
+        enc.copy_buffer_to_buffer(&t.buf, t.offset, &staging, 0, size);
+        self.scoped("download", || self.queue.submit(Some(enc.finish())))?;
+        let slice = staging.slice(0..size);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Device(format!("poll: {e}")))?;
+        rx.recv()
+            .map_err(|_| Error::Device("map callback dropped".into()))?
+            .map_err(|e| Error::Device(format!("map_async: {e}")))?;
+        let out = slice
+            .get_mapped_range()
+            .map_err(|e| Error::Device(format!("map range: {e:?}")))?
+            .to_vec();
+        staging.unmap();
+        self.pool.return_staging(staging);
+        let mut out = out;
+        out.truncate(t.bytes() as usize);
+        Ok(out)
+    }
+
+    pub fn download_f32(&self, t: &Tensor) -> Result<Vec<f32>> {
+        let b = self.download_bytes(t)?;
+        Ok(bytemuck::pod_collect_to_vec(&b))
+    }
+    pub fn download_u32(&self, t: &Tensor) -> Result<Vec<u32>> {
+        let b = self.download_bytes(t)?;
+        Ok(bytemuck::pod_collect_to_vec(&b))
+    }
+    pub fn download_i32(&self, t: &Tensor) -> Result<Vec<i32>> {
+        let b = self.download_bytes(t)?;
+        Ok(bytemuck::pod_collect_to_vec(&b))
+    }
+
+    /// Wait for all submitted work.
+    pub fn wait(&self) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Device(format!("poll: {e}")))?;
+        Ok(())
+    }
+}
+
+fn pad4(bytes: &[u8]) -> std::borrow::Cow<'_, [u8]> {
+    if bytes.len() % 4 == 0 && !bytes.is_empty() {
+        std::borrow::Cow::Borrowed(bytes)
+    } else {
+        let mut v = bytes.to_vec();
+        v.resize(bytes.len().max(4).div_ceil(4) * 4, 0);
+        std::borrow::Cow::Owned(v)
+    }
+}

@@ -1,0 +1,13 @@
+//! The GPU layer: device and adapter choice (`context`), the kernel registry (`registry`), tensors and the buffer
+//! pool, and the per-stage command recording (`stage`).
+
+pub mod context;
+pub(crate) mod pool;
+pub mod registry;
+pub mod stage;
+pub mod tensor;
+
+pub use context::{list_adapters, AdapterChoice, Context, ADAPTER_ENV};
+pub use registry::{Kernel, ShaderSpec, Slot};
+pub use stage::{split_groups, Stage, MAX_GROUPS_PER_DIM};
+pub use tensor::{DType, Tensor};

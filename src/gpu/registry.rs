@@ -1,0 +1,191 @@
+//! Kernel registry: every WGSL file is declared once as a `ShaderSpec`; the registry composes its source
+//! (constants generated from Rust, so WGSL and Rust share one definition), builds the bind-group layout by
+//! reflecting the module with naga, and caches shader modules, pipelines and bind groups.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+use crate::gpu::Context;
+use crate::{Error, Result};
+
+/// One WGSL source file and the `u32` constants it expects the host to define (with their defaults).
+pub struct ShaderSpec {
+    pub name: &'static str,
+    pub source: &'static str,
+    pub consts: &'static [(&'static str, u32)],
+}
+
+impl ShaderSpec {
+    /// The constant values after applying `overrides`; an unknown name is an error, so a typo cannot slip by.
+    pub fn resolve(&self, overrides: &[(&str, u32)]) -> Result<Vec<(&'static str, u32)>> {
+        for (k, _) in overrides {
+            if !self.consts.iter().any(|(n, _)| n == k) {
+                return Err(Error::kernel(
+                    self.name,
+                    format!("unknown constant `{k}` (declared: {:?})", self.consts),
+                ));
+            }
+        }
+        Ok(self
+            .consts
+            .iter()
+            .map(|(n, d)| (*n, overrides.iter().find(|(k, _)| k == n).map(|(_, v)| *v).unwrap_or(*d)))
+            .collect())
+    }
+
+    /// The WGSL actually compiled: `enable` directives first, then one `const` per host constant, then the file.
+    pub fn compose(&self, consts: &[(&str, u32)]) -> String {
+        let mut head = String::new();
+        let mut body = String::with_capacity(self.source.len() + 256);
+        for line in self.source.lines() {
+            if line.trim_start().starts_with("enable ") {
+                head.push_str(line);
+                head.push('\n');
+            } else {
+                body.push_str(line);
+                body.push('\n');
+            }
+        }
+        for (n, v) in consts {
+            head.push_str(&format!("const {n}: u32 = {v}u;\n"));
+        }
+        head + &body
+    }
+
+    /// Parse and validate with naga (no device needed).
+    pub fn validate(&self, consts: &[(&str, u32)]) -> Result<naga::Module> {
+        let src = self.compose(consts);
+        let module = naga::front::wgsl::parse_str(&src)
+            .map_err(|e| Error::kernel(self.name, format!("WGSL parse: {}", e.emit_to_string(&src))))?;
+        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
+            .validate(&module)
+            .map_err(|e| Error::kernel(self.name, format!("WGSL validation: {}", e.emit_to_string(&src))))?;
+        Ok(module)
+    }
+}
+
+/// What a binding slot holds, from reflection.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Slot {
+    Uniform,
+    Storage { read_only: bool },
+}
+
+pub struct Kernel {
+    pub name: String,
+    pub(crate) id: u64,
+    pub pipeline: wgpu::ComputePipeline,
+    pub layout: wgpu::BindGroupLayout,
+    /// Slots in binding order 0..n (bindings must be dense).
+    pub slots: Vec<Slot>,
+    pub workgroup_size: [u32; 3],
+}
+
+type KernelKey = (&'static str, String, Vec<(&'static str, u32)>);
+type BindKey = (u64, Vec<(wgpu::Buffer, u64, u64)>);
+
+#[derive(Default)]
+pub(crate) struct Registry {
+    kernels: Mutex<HashMap<KernelKey, Arc<Kernel>>>,
+    pub(crate) bind_groups: Mutex<HashMap<BindKey, wgpu::BindGroup>>,
+    next_id: AtomicU64,
+}
+
+/// Binding slots of group 0, in binding order, from a naga module.
+pub fn reflect_slots(name: &str, module: &naga::Module) -> Result<Vec<Slot>> {
+    let mut found: Vec<(u32, Slot)> = Vec::new();
+    for (_, var) in module.global_variables.iter() {
+        let Some(b) = &var.binding else { continue };
+        if b.group != 0 {
+            return Err(Error::kernel(name, format!("binding group {} used; only group 0 is supported", b.group)));
+        }
+        let slot = match var.space {
+            naga::AddressSpace::Uniform => Slot::Uniform,
+            naga::AddressSpace::Storage { access } => {
+                Slot::Storage { read_only: !access.contains(naga::StorageAccess::STORE) }
+            }
+            other => return Err(Error::kernel(name, format!("unsupported binding space {other:?}"))),
+        };
+        found.push((b.binding, slot));
+    }
+    found.sort_by_key(|(b, _)| *b);
+    for (i, (b, _)) in found.iter().enumerate() {
+        if *b as usize != i {
+            return Err(Error::kernel(name, format!("bindings must be dense from 0; found binding {b} at slot {i}")));
+        }
+    }
+    Ok(found.into_iter().map(|(_, s)| s).collect())
+}
+
+impl Context {
+    /// The pipeline for `entry` of `spec` with constants `overrides` (defaults otherwise), built once and cached.
+    pub fn kernel(&self, spec: &'static ShaderSpec, entry: &str, overrides: &[(&str, u32)]) -> Result<Arc<Kernel>> {
+        let consts = spec.resolve(overrides)?;
+        let key: KernelKey = (spec.name, entry.to_string(), consts.clone());
+        if let Some(k) = self.registry.kernels.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+            return Ok(k.clone());
+        }
+        let kname = format!("{}::{}", spec.name, entry);
+        let module = spec.validate(&consts)?;
+        let ep = module
+            .entry_points
+            .iter()
+            .find(|e| e.name == entry && e.stage == naga::ShaderStage::Compute)
+            .ok_or_else(|| Error::kernel(&kname, "no compute entry point of that name"))?;
+        let workgroup_size = ep.workgroup_size;
+        let slots = reflect_slots(&kname, &module)?;
+        let src = spec.compose(&consts);
+        let k = self.scoped(&kname, || {
+            let sm = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(&kname),
+                source: wgpu::ShaderSource::Wgsl(src.into()),
+            });
+            let entries: Vec<wgpu::BindGroupLayoutEntry> = slots
+                .iter()
+                .enumerate()
+                .map(|(i, s)| wgpu::BindGroupLayoutEntry {
+                    binding: i as u32,
+                    visibility: wgpu::ShaderStages::COMPUTE,
+                    ty: wgpu::BindingType::Buffer {
+                        ty: match s {
+                            Slot::Uniform => wgpu::BufferBindingType::Uniform,
+                            Slot::Storage { read_only } => wgpu::BufferBindingType::Storage { read_only: *read_only },
+                        },
+                        has_dynamic_offset: false,
+                        min_binding_size: None,
+                    },
+                    count: None,
+                })
+                .collect();
+            let layout = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(&kname),
+                entries: &entries,
+            });
+            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                label: Some(&kname),
+                bind_group_layouts: &[Some(&layout)],
+                immediate_size: 0,
+            });
+            let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                label: Some(&kname),
+                layout: Some(&pl),
+                module: &sm,
+                entry_point: Some(entry),
+                compilation_options: Default::default(),
+                cache: None,
+            });
+            Kernel {
+                name: kname.clone(),
+                id: self.registry.next_id.fetch_add(1, Ordering::Relaxed),
+                pipeline,
+                layout,
+                slots: slots.clone(),
+                workgroup_size,
+            }
+        })?;
+        let k = Arc::new(k);
+        self.registry.kernels.lock().unwrap_or_else(|e| e.into_inner()).insert(key, k.clone());
+        Ok(k)
+    }
+}

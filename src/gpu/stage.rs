@@ -1,0 +1,286 @@
+//! `Stage`: one command encoder for a whole stage of the pipeline. Ops record dispatches into it; `submit` sends
+//! them as one submission and checks the stage's error scope. Nothing is read back inside a stage.
+//! A profiled stage also writes a timestamp pair around every dispatch (where the adapter has timestamp queries).
+
+use std::sync::Arc;
+
+use crate::gpu::registry::{Kernel, Slot};
+use crate::gpu::tensor::{DType, Tensor};
+use crate::gpu::Context;
+use crate::{Error, Result};
+
+/// Most workgroups one dispatch dimension may have (WebGPU's guaranteed limit).
+pub const MAX_GROUPS_PER_DIM: u32 = 65535;
+
+/// Split `n` workgroups into a 2-D grid within the per-dimension limit. Kernels recover the linear index as
+/// `wid.x + wid.y * nwg.x` and must ignore indices ≥ n (the grid can hold up to `x - 1` extra groups).
+pub fn split_groups(n: u32) -> [u32; 3] {
+    if n <= MAX_GROUPS_PER_DIM {
+        [n.max(1), 1, 1]
+    } else {
+        let y = n.div_ceil(MAX_GROUPS_PER_DIM);
+        let x = n.div_ceil(y);
+        [x, y, 1]
+    }
+}
+
+struct Profile {
+    set: wgpu::QuerySet,
+    labels: Vec<String>,
+    capacity: u32,
+}
+
+pub struct Stage<'a> {
+    ctx: &'a Context,
+    label: String,
+    enc: wgpu::CommandEncoder,
+    /// Uniform buffers written this stage: held so the pool cannot hand them out twice before the submit
+    /// (queue writes land before the whole submission, not in command order).
+    keep: Vec<Arc<wgpu::Buffer>>,
+    profile: Option<Profile>,
+    /// (validation, out-of-memory): the tuple drops in field order, which must be the reverse of the pushes.
+    scope: Option<(wgpu::ErrorScopeGuard, wgpu::ErrorScopeGuard)>,
+}
+
+impl Context {
+    pub fn stage(&self, label: &str) -> Stage<'_> {
+        self.stage_inner(label, 0)
+    }
+
+    /// A stage that records a GPU timestamp pair around each of up to `max_dispatches` dispatches.
+    pub fn stage_profiled(&self, label: &str, max_dispatches: u32) -> Stage<'_> {
+        self.stage_inner(label, if self.has_timestamps() { max_dispatches } else { 0 })
+    }
+
+    fn stage_inner(&self, label: &str, profile: u32) -> Stage<'_> {
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let val = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+        let profile = (profile > 0).then(|| Profile {
+            set: self.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("stage timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: profile * 2,
+            }),
+            labels: Vec::new(),
+            capacity: profile,
+        });
+        Stage { ctx: self, label: label.to_string(), enc, keep: Vec::new(), profile, scope: Some((val, oom)) }
+    }
+
+    /// Record with `f` into a fresh stage and submit it.
+    pub fn run<T>(&self, label: &str, f: impl FnOnce(&mut Stage) -> Result<T>) -> Result<T> {
+        let mut st = self.stage(label);
+        let out = f(&mut st)?;
+        st.submit()?;
+        Ok(out)
+    }
+}
+
+impl<'a> Stage<'a> {
+    pub fn ctx(&self) -> &'a Context {
+        self.ctx
+    }
+
+    /// A pooled tensor (poisoned with 0xFF bytes when the context's poison flag is on).
+    pub fn alloc(&mut self, shape: &[usize], dtype: DType) -> Result<Tensor> {
+        let numel: usize = shape.iter().product();
+        let bytes = (numel * dtype.size()).max(4).div_ceil(4) as u64 * 4;
+        let max = self.ctx.limits.max_storage_buffer_binding_size as u64;
+        if bytes > max {
+            return Err(Error::shape(
+                &self.label,
+                format!("tensor {shape:?} needs {bytes} bytes, over the adapter's binding limit of {max}"),
+            ));
+        }
+        let buf = self.ctx.pool.acquire(&self.ctx.device, bytes, Tensor::USAGE);
+        if self.ctx.pool.poison() {
+            let src = self.ctx.pool.poison_source(&self.ctx.device, &self.ctx.queue, buf.size());
+            self.enc.copy_buffer_to_buffer(&src, 0, &buf, 0, buf.size());
+        }
+        Ok(Tensor { buf, shape: shape.to_vec(), dtype, offset: 0 })
+    }
+
+    pub fn alloc_f32(&mut self, shape: &[usize]) -> Result<Tensor> {
+        self.alloc(shape, DType::F32)
+    }
+
+    /// Copy `src` into `dst` (same byte size), in command order.
+    pub fn copy(&mut self, src: &Tensor, dst: &Tensor) -> Result<()> {
+        if src.bytes() != dst.bytes() {
+            return Err(Error::shape(
+                "copy",
+                format!("{:?} ({} B) into {:?} ({} B)", src.shape, src.bytes(), dst.shape, dst.bytes()),
+            ));
+        }
+        self.enc.copy_buffer_to_buffer(&src.buf, src.offset, &dst.buf, dst.offset, src.binding_size());
+        Ok(())
+    }
+
+    /// Fill `t` with zeros, in command order.
+    pub fn zero(&mut self, t: &Tensor) {
+        self.enc.clear_buffer(&t.buf, t.offset, Some(t.binding_size()));
+    }
+
+    fn bind_group(&mut self, k: &Kernel, params: &[u8], tensors: &[&Tensor]) -> Result<wgpu::BindGroup> {
+        let has_uniform = k.slots.first() == Some(&Slot::Uniform);
+        let n_storage = k.slots.len() - has_uniform as usize;
+        if tensors.len() != n_storage {
+            return Err(Error::kernel(
+                &k.name,
+                format!("{} storage buffers given, the shader declares {n_storage}", tensors.len()),
+            ));
+        }
+        let mut key: Vec<(wgpu::Buffer, u64, u64)> = Vec::with_capacity(k.slots.len());
+        if has_uniform {
+            if params.is_empty() {
+                return Err(Error::kernel(&k.name, "the shader has a uniform at binding 0 but no params were given"));
+            }
+            let size = params.len().div_ceil(16) as u64 * 16;
+            let ub = self.ctx.pool.acquire(
+                &self.ctx.device,
+                size,
+                wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            );
+            let mut padded = params.to_vec();
+            padded.resize(size as usize, 0);
+            self.ctx.queue.write_buffer(&ub, 0, &padded);
+            key.push(((*ub).clone(), 0, size));
+            self.keep.push(ub);
+        }
+        let max = self.ctx.limits.max_storage_buffer_binding_size as u64;
+        for t in tensors {
+            if t.binding_size() > max {
+                return Err(Error::kernel(
+                    &k.name,
+                    format!("binding {:?} of {} B is over the adapter's limit of {max} B", t.shape, t.binding_size()),
+                ));
+            }
+            key.push(((*t.buf).clone(), t.offset, t.binding_size()));
+        }
+        let mut cache = self.ctx.registry.bind_groups.lock().unwrap_or_else(|e| e.into_inner());
+        let full_key = (k.id, key);
+        if let Some(bg) = cache.get(&full_key) {
+            return Ok(bg.clone());
+        }
+        if cache.len() > 16384 {
+            cache.clear();
+        }
+        let entries: Vec<wgpu::BindGroupEntry> = full_key
+            .1
+            .iter()
+            .enumerate()
+            .map(|(i, (b, off, size))| wgpu::BindGroupEntry {
+                binding: i as u32,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: b,
+                    offset: *off,
+                    size: wgpu::BufferSize::new(*size),
+                }),
+            })
+            .collect();
+        let bg = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(&k.name),
+            layout: &k.layout,
+            entries: &entries,
+        });
+        cache.insert(full_key, bg.clone());
+        Ok(bg)
+    }
+
+    /// Record one dispatch of `k` over `groups` workgroups. `params` fills the uniform at binding 0 (if the shader
+    /// has one); `tensors` bind to the following slots in order.
+    pub fn dispatch<P: bytemuck::Pod>(
+        &mut self,
+        k: &Kernel,
+        params: &P,
+        tensors: &[&Tensor],
+        groups: [u32; 3],
+    ) -> Result<()> {
+        let lim = self.ctx.limits.max_compute_workgroups_per_dimension;
+        if groups.iter().any(|&g| g > lim) {
+            return Err(Error::kernel(&k.name, format!("dispatch {groups:?} exceeds {lim} workgroups per dimension")));
+        }
+        if groups.contains(&0) {
+            return Ok(());
+        }
+        let bg = self.bind_group(k, bytemuck::bytes_of(params), tensors)?;
+        let ts = match &mut self.profile {
+            Some(p) if (p.labels.len() as u32) < p.capacity => {
+                let i = p.labels.len() as u32;
+                p.labels.push(k.name.clone());
+                Some(wgpu::ComputePassTimestampWrites {
+                    query_set: &p.set,
+                    beginning_of_pass_write_index: Some(2 * i),
+                    end_of_pass_write_index: Some(2 * i + 1),
+                })
+            }
+            _ => None,
+        };
+        let mut pass = self.enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some(&k.name),
+            timestamp_writes: ts,
+        });
+        pass.set_pipeline(&k.pipeline);
+        pass.set_bind_group(0, &bg, &[]);
+        pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+        Ok(())
+    }
+
+    /// Dispatch `n` workgroups laid out linearly (split into 2-D past 65535; see `split_groups`).
+    pub fn dispatch_linear<P: bytemuck::Pod>(
+        &mut self,
+        k: &Kernel,
+        params: &P,
+        tensors: &[&Tensor],
+        n: u32,
+    ) -> Result<()> {
+        self.dispatch(k, params, tensors, split_groups(n))
+    }
+
+    /// Submit everything recorded, then surface any validation error as `Error::Kernel` naming this stage.
+    pub fn submit(self) -> Result<()> {
+        self.submit_profiled().map(|_| ())
+    }
+
+    /// Submit and, for a profiled stage, wait and return (kernel name, GPU milliseconds) per dispatch.
+    pub fn submit_profiled(mut self) -> Result<Vec<(String, f64)>> {
+        let mut resolve = None;
+        if let Some(p) = &self.profile {
+            let n = p.labels.len() as u32;
+            if n > 0 {
+                let bytes = n as u64 * 16;
+                let qbuf = self.ctx.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("timestamps"),
+                    size: bytes,
+                    usage: wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                });
+                self.enc.resolve_query_set(&p.set, 0..2 * n, &qbuf, 0);
+                let t = Tensor { buf: Arc::new(qbuf), shape: vec![2 * n as usize * 2], dtype: DType::U32, offset: 0 };
+                resolve = Some(t);
+            }
+        }
+        let cmd = self.enc.finish();
+        self.ctx.queue.submit(Some(cmd));
+        if let Some((val, oom)) = self.scope.take() {
+            let e1 = pollster::block_on(val.pop());
+            let e2 = pollster::block_on(oom.pop());
+            if let Some(e) = e1.or(e2) {
+                return Err(Error::kernel(&self.label, e.to_string()));
+            }
+        }
+        self.ctx.take_uncaptured(&self.label)?;
+        self.keep.clear();
+        let Some(t) = resolve else { return Ok(Vec::new()) };
+        let raw = self.ctx.download_bytes(&t)?;
+        let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(&raw);
+        let period = self.ctx.queue.get_timestamp_period() as f64;
+        let labels = self.profile.take().map(|p| p.labels).unwrap_or_default();
+        Ok(labels
+            .into_iter()
+            .enumerate()
+            .map(|(i, l)| (l, ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period * 1e-6))
+            .collect())
+    }
+}

@@ -1,0 +1,197 @@
+//! Matmul with bias and fused activation (`shaders/matmul.wgsl`): y = act(x · Wᵀ + b), W in PyTorch's
+//! `[out, in]` layout, x of shape `[..., k]` flattened to rows. Tile sizes are host constants (a parameter per
+//! call) so real GPUs and lavapipe can each get theirs; the CPU reference sits beside the host op.
+
+use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static MATMUL: ShaderSpec = ShaderSpec {
+    name: "matmul",
+    source: include_str!("../../shaders/matmul.wgsl"),
+    consts: &[("BM", 64), ("BN", 64), ("BK", 16), ("TM", 4), ("TN", 4)],
+};
+
+/// Activation fused into the matmul epilogue (and used by the elementwise kernels).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Act {
+    None = 0,
+    /// Exact (erf) GELU, as PyTorch's default `nn.GELU()`.
+    Gelu = 1,
+    Silu = 2,
+    Relu = 3,
+}
+
+impl Act {
+    pub fn apply(self, v: f32) -> f32 {
+        match self {
+            Act::None => v,
+            Act::Gelu => 0.5 * v * (1.0 + erf(v as f64 * std::f64::consts::FRAC_1_SQRT_2) as f32),
+            Act::Silu => v / (1.0 + (-v).exp()),
+            Act::Relu => v.max(0.0),
+        }
+    }
+}
+
+/// erf in f64 (Abramowitz–Stegun 7.1.26 refined by one Newton step is overkill; use the series/continued fraction
+/// split, accurate to ~1e-15) for the CPU references.
+pub fn erf(x: f64) -> f64 {
+    let a = x.abs();
+    let r = if a < 2.5 {
+        // Maclaurin series: erf(x) = 2/√π Σ (-1)^n x^(2n+1) / (n! (2n+1)).
+        let mut term = a;
+        let mut sum = a;
+        let x2 = a * a;
+        let mut n = 0.0;
+        loop {
+            n += 1.0;
+            term *= -x2 / n;
+            let add = term / (2.0 * n + 1.0);
+            sum += add;
+            if add.abs() < 1e-17 * sum.abs() {
+                break;
+            }
+        }
+        sum * std::f64::consts::FRAC_2_SQRT_PI
+    } else {
+        // Continued fraction for erfc (Lentz), converges fast for large x.
+        let x2 = a * a;
+        let mut f = a;
+        let mut c = a;
+        let mut d = 0.0;
+        let tiny = 1e-300;
+        for k in 1..200 {
+            let an = k as f64 * 0.5;
+            d = a + an * d;
+            d = if d.abs() < tiny { tiny } else { d };
+            c = a + an / c;
+            c = if c.abs() < tiny { tiny } else { c };
+            d = 1.0 / d;
+            let delta = c * d;
+            f *= delta;
+            if (delta - 1.0).abs() < 1e-16 {
+                break;
+            }
+        }
+        1.0 - (-x2).exp() / (f * std::f64::consts::PI.sqrt())
+    };
+    if x < 0.0 {
+        -r
+    } else {
+        r
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    m: u32,
+    n: u32,
+    k: u32,
+    act: u32,
+    has_bias: u32,
+    ldx: u32,
+    ldy: u32,
+    _pad: u32,
+}
+
+/// Tile shape for one call. `Default` is sized for discrete GPUs; lavapipe is fine with it too.
+#[derive(Clone, Copy, Debug)]
+pub struct MatmulTiles {
+    pub bm: u32,
+    pub bn: u32,
+    pub bk: u32,
+    pub tm: u32,
+    pub tn: u32,
+}
+
+impl Default for MatmulTiles {
+    fn default() -> Self {
+        MatmulTiles { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 }
+    }
+}
+
+/// y = act(x · Wᵀ + b) into a new pooled tensor of shape `[..x.shape[..-1], n]`.
+pub fn matmul(st: &mut Stage, x: &Tensor, w: &Tensor, b: Option<&Tensor>, act: Act) -> Result<Tensor> {
+    let mut shape = x.shape.clone();
+    let n = *w.shape.first().unwrap_or(&0);
+    if let Some(last) = shape.last_mut() {
+        *last = n;
+    }
+    let y = st.alloc_f32(&shape)?;
+    matmul_into(st, x, w, b, act, &y, MatmulTiles::default())?;
+    Ok(y)
+}
+
+/// As `matmul`, writing into `y` with an explicit tile shape.
+pub fn matmul_into(
+    st: &mut Stage,
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    act: Act,
+    y: &Tensor,
+    tiles: MatmulTiles,
+) -> Result<()> {
+    if w.shape.len() != 2 || x.shape.is_empty() {
+        return Err(Error::shape("matmul", format!("x {:?} · W {:?}: W must be [out, in]", x.shape, w.shape)));
+    }
+    let (n, k) = (w.shape[0], w.shape[1]);
+    if x.dim_back(0) != k {
+        return Err(Error::shape("matmul", format!("x {:?} has last dim {}, W {:?} expects {k}", x.shape, x.dim_back(0), w.shape)));
+    }
+    let m = x.numel() / k.max(1);
+    if y.numel() != m * n {
+        return Err(Error::shape("matmul", format!("output {:?} cannot hold {m}×{n}", y.shape)));
+    }
+    if let Some(b) = b {
+        if b.numel() != n {
+            return Err(Error::shape("matmul", format!("bias {:?} for {n} outputs", b.shape)));
+        }
+    }
+    if tiles.bm % tiles.tm != 0 || tiles.bn % tiles.tn != 0 {
+        return Err(Error::shape("matmul", format!("tiles {tiles:?}: BM must divide by TM and BN by TN")));
+    }
+    let ctx = st.ctx();
+    let k_ = ctx.kernel(
+        &MATMUL,
+        "main",
+        &[("BM", tiles.bm), ("BN", tiles.bn), ("BK", tiles.bk), ("TM", tiles.tm), ("TN", tiles.tn)],
+    )?;
+    let p = Params {
+        m: m as u32,
+        n: n as u32,
+        k: k as u32,
+        act: act as u32,
+        has_bias: b.is_some() as u32,
+        ldx: k as u32,
+        ldy: n as u32,
+        _pad: 0,
+    };
+    let gx = (n as u32).div_ceil(tiles.bn);
+    let rows = (m as u32).div_ceil(tiles.bm);
+    let gy = rows.min(crate::gpu::MAX_GROUPS_PER_DIM);
+    let gz = rows.div_ceil(gy.max(1));
+    // The shader maps (y, z) to row tile y + z·gy; tiles past the last row are skipped by its bounds checks.
+    let bias = b.unwrap_or(w);
+    st.dispatch(&k_, &p, &[x, w, bias, y], [gx, gy, gz])
+}
+
+/// CPU reference: y[m, n] = act(Σ_k x[m, k]·w[n, k] + b[n]), accumulated in f64.
+pub fn matmul_cpu(x: &[f32], w: &[f32], b: Option<&[f32]>, m: usize, n: usize, k: usize, act: Act) -> Vec<f32> {
+    let mut y = vec![0f32; m * n];
+    for i in 0..m {
+        let xr = &x[i * k..(i + 1) * k];
+        for j in 0..n {
+            let wr = &w[j * k..(j + 1) * k];
+            let mut s = 0f64;
+            for t in 0..k {
+                s += xr[t] as f64 * wr[t] as f64;
+            }
+            if let Some(b) = b {
+                s += b[j] as f64;
+            }
+            y[i * n + j] = act.apply(s as f32);
+        }
+    }
+    y
+}

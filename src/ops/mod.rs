@@ -1,0 +1,10 @@
+//! Compute ops: one WGSL kernel per file in `shaders/`, its host side (bind groups, dispatch math) and its CPU
+//! reference in the module of the same name.
+
+use crate::gpu::ShaderSpec;
+
+pub mod elementwise;
+pub mod matmul;
+
+/// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
+pub static ALL_SHADERS: &[&ShaderSpec] = &[&matmul::MATMUL, &elementwise::ELEMENTWISE];

@@ -1,0 +1,309 @@
+//! Weights: memory-mapped safetensors files, a candle-style `VarBuilder` (prefixes, checkpoint names kept
+//! verbatim, every shape checked at load), and an atomic safetensors writer used by `tg-gpu convert`.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::gpu::{Context, DType, Tensor};
+use crate::{Error, Result};
+
+/// Element types found in checkpoints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WDType {
+    F32,
+    F16,
+    BF16,
+    F64,
+    I64,
+    I32,
+    U8,
+    Bool,
+}
+
+impl WDType {
+    pub fn size(self) -> usize {
+        match self {
+            WDType::F64 | WDType::I64 => 8,
+            WDType::F32 | WDType::I32 => 4,
+            WDType::F16 | WDType::BF16 => 2,
+            WDType::U8 | WDType::Bool => 1,
+        }
+    }
+    pub fn safetensors_name(self) -> &'static str {
+        match self {
+            WDType::F32 => "F32",
+            WDType::F16 => "F16",
+            WDType::BF16 => "BF16",
+            WDType::F64 => "F64",
+            WDType::I64 => "I64",
+            WDType::I32 => "I32",
+            WDType::U8 => "U8",
+            WDType::Bool => "BOOL",
+        }
+    }
+    fn from_st(d: safetensors::Dtype) -> Option<WDType> {
+        use safetensors::Dtype as D;
+        Some(match d {
+            D::F32 => WDType::F32,
+            D::F16 => WDType::F16,
+            D::BF16 => WDType::BF16,
+            D::F64 => WDType::F64,
+            D::I64 => WDType::I64,
+            D::I32 => WDType::I32,
+            D::U8 => WDType::U8,
+            D::BOOL => WDType::Bool,
+            _ => return None,
+        })
+    }
+}
+
+/// One tensor's metadata and bytes (borrowed from the mapping).
+pub struct RawTensor<'a> {
+    pub dtype: WDType,
+    pub shape: Vec<usize>,
+    pub data: &'a [u8],
+}
+
+impl RawTensor<'_> {
+    /// Widen to f32 (f16/bf16/f64/ints converted exactly or rounded to nearest).
+    pub fn to_f32(&self) -> Vec<f32> {
+        let d = self.data;
+        match self.dtype {
+            WDType::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+            WDType::F16 => d.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect(),
+            WDType::BF16 => {
+                d.chunks_exact(2).map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect()
+            }
+            WDType::F64 => d
+                .chunks_exact(8)
+                .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32)
+                .collect(),
+            WDType::I64 => d
+                .chunks_exact(8)
+                .map(|c| i64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32)
+                .collect(),
+            WDType::I32 => d.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32).collect(),
+            WDType::U8 | WDType::Bool => d.iter().map(|&b| b as f32).collect(),
+        }
+    }
+}
+
+/// IEEE half → single, exact (subnormals, infinities and NaN included).
+pub fn f16_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let man = (h & 0x3ff) as u32;
+    let bits = if exp == 0 {
+        if man == 0 {
+            sign
+        } else {
+            // Subnormal: value = man · 2^-24.
+            let v = man as f32 * (1.0 / 16_777_216.0);
+            return if sign != 0 { -v } else { v };
+        }
+    } else if exp == 31 {
+        sign | 0x7f80_0000 | (man << 13)
+    } else {
+        sign | ((exp + 112) << 23) | (man << 13)
+    };
+    f32::from_bits(bits)
+}
+
+/// A memory-mapped safetensors file.
+pub struct SafeTensors {
+    path: PathBuf,
+    mmap: memmap2::Mmap,
+    /// name → (dtype, shape, byte range in the mapping)
+    index: BTreeMap<String, (WDType, Vec<usize>, std::ops::Range<usize>)>,
+    pub metadata: BTreeMap<String, String>,
+}
+
+impl SafeTensors {
+    pub fn open(path: impl AsRef<Path>) -> Result<SafeTensors> {
+        let path = path.as_ref().to_path_buf();
+        let f = std::fs::File::open(&path).map_err(|e| Error::file(&path, format!("cannot open weights: {e}")))?;
+        // SAFETY: the file is opened read-only and not modified while mapped (weights are immutable inputs).
+        let mmap = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::file(&path, format!("mmap: {e}")))?;
+        let (hlen, meta) = safetensors::SafeTensors::read_metadata(&mmap)
+            .map_err(|e| Error::file(&path, format!("not a valid safetensors file: {e}")))?;
+        let base = 8 + hlen;
+        let mut index = BTreeMap::new();
+        for (name, info) in meta.tensors() {
+            let dt = WDType::from_st(info.dtype).ok_or_else(|| Error::Weight {
+                file: path.display().to_string(),
+                name: name.clone(),
+                msg: format!("unsupported dtype {:?}", info.dtype),
+            })?;
+            let (a, b) = info.data_offsets;
+            index.insert(name.clone(), (dt, info.shape.clone(), base + a..base + b));
+        }
+        let metadata = meta.metadata().clone().map(|m| m.into_iter().collect()).unwrap_or_default();
+        Ok(SafeTensors { path, mmap, index, metadata })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.index.keys().map(|s| s.as_str())
+    }
+    pub fn contains(&self, name: &str) -> bool {
+        self.index.contains_key(name)
+    }
+    pub fn len(&self) -> usize {
+        self.index.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.index.is_empty()
+    }
+
+    fn err(&self, name: &str, msg: impl Into<String>) -> Error {
+        Error::Weight { file: self.path.display().to_string(), name: name.to_string(), msg: msg.into() }
+    }
+
+    pub fn raw(&self, name: &str) -> Result<RawTensor<'_>> {
+        let (dt, shape, range) = self.index.get(name).ok_or_else(|| self.err(name, "missing"))?;
+        Ok(RawTensor { dtype: *dt, shape: shape.clone(), data: &self.mmap[range.clone()] })
+    }
+
+    pub fn shape(&self, name: &str) -> Result<Vec<usize>> {
+        Ok(self.raw(name)?.shape)
+    }
+
+    /// The tensor as f32, checking its shape against `expected`.
+    pub fn get_f32(&self, name: &str, expected: &[usize]) -> Result<Vec<f32>> {
+        let raw = self.raw(name)?;
+        if raw.shape != expected {
+            return Err(self.err(name, format!("expected shape {expected:?}, found {:?}", raw.shape)));
+        }
+        Ok(raw.to_f32())
+    }
+
+    pub fn var_builder(&self) -> VarBuilder<'_> {
+        VarBuilder::new(self)
+    }
+}
+
+/// Prefix-scoped access to a weights file, like candle's VarBuilder: `vb.pp("encoder").pp("layer.0").get_f32("weight", ..)`
+/// reads `encoder.layer.0.weight`.
+#[derive(Clone)]
+pub struct VarBuilder<'a> {
+    st: &'a SafeTensors,
+    prefix: String,
+}
+
+impl<'a> VarBuilder<'a> {
+    pub fn new(st: &'a SafeTensors) -> VarBuilder<'a> {
+        VarBuilder { st, prefix: String::new() }
+    }
+    pub fn file(&self) -> &'a SafeTensors {
+        self.st
+    }
+    pub fn pp(&self, p: impl std::fmt::Display) -> VarBuilder<'a> {
+        let prefix = if self.prefix.is_empty() { p.to_string() } else { format!("{}.{}", self.prefix, p) };
+        VarBuilder { st: self.st, prefix }
+    }
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+    pub fn name(&self, n: &str) -> String {
+        if self.prefix.is_empty() {
+            n.to_string()
+        } else {
+            format!("{}.{}", self.prefix, n)
+        }
+    }
+    pub fn contains(&self, n: &str) -> bool {
+        self.st.contains(&self.name(n))
+    }
+    pub fn shape(&self, n: &str) -> Result<Vec<usize>> {
+        self.st.shape(&self.name(n))
+    }
+    pub fn get_f32(&self, n: &str, expected: &[usize]) -> Result<Vec<f32>> {
+        self.st.get_f32(&self.name(n), expected)
+    }
+    /// Load and upload as a persistent GPU tensor.
+    pub fn get_tensor(&self, ctx: &Context, n: &str, expected: &[usize]) -> Result<Tensor> {
+        let v = self.get_f32(n, expected)?;
+        ctx.upload(&v, expected, DType::F32)
+    }
+}
+
+/// One tensor to write: name, dtype, shape, little-endian bytes.
+pub struct WriteTensor<'a> {
+    pub name: String,
+    pub dtype: WDType,
+    pub shape: Vec<usize>,
+    pub data: std::borrow::Cow<'a, [u8]>,
+}
+
+/// Write a safetensors file: u64 header length, JSON header (tensors in the given order, data offsets packed in
+/// that order, padded with spaces to a multiple of 8), then the data. Written to a temporary file and renamed,
+/// so a failure never leaves a partial file under `path`.
+pub fn write_safetensors(path: &Path, tensors: &[WriteTensor], metadata: &BTreeMap<String, String>) -> Result<()> {
+    let mut header = String::from("{");
+    let mut first = true;
+    if !metadata.is_empty() {
+        header.push_str("\"__metadata__\":{");
+        for (i, (k, v)) in metadata.iter().enumerate() {
+            if i > 0 {
+                header.push(',');
+            }
+            header.push_str(&format!("{}:{}", json_str(k), json_str(v)));
+        }
+        header.push('}');
+        first = false;
+    }
+    let mut off = 0usize;
+    for t in tensors {
+        let n: usize = t.shape.iter().product::<usize>() * t.dtype.size();
+        if n != t.data.len() {
+            return Err(Error::Weight {
+                file: path.display().to_string(),
+                name: t.name.clone(),
+                msg: format!("{} bytes for shape {:?} of {:?}", t.data.len(), t.shape, t.dtype),
+            });
+        }
+        if !first {
+            header.push(',');
+        }
+        first = false;
+        let shape: Vec<String> = t.shape.iter().map(|d| d.to_string()).collect();
+        header.push_str(&format!(
+            "{}:{{\"dtype\":\"{}\",\"shape\":[{}],\"data_offsets\":[{},{}]}}",
+            json_str(&t.name),
+            t.dtype.safetensors_name(),
+            shape.join(","),
+            off,
+            off + n
+        ));
+        off += n;
+    }
+    header.push('}');
+    while header.len() % 8 != 0 {
+        header.push(' ');
+    }
+    let mut out = Vec::with_capacity(8 + header.len() + off);
+    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for t in tensors {
+        out.extend_from_slice(&t.data);
+    }
+    write_atomic(path, &out)
+}
+
+fn json_str(s: &str) -> String {
+    serde_json::to_string(s).unwrap_or_else(|_| format!("\"{s}\""))
+}
+
+/// Write `bytes` to `path` through a temporary sibling file and a rename: readers see the old file or the new one.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "out".into());
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(|e| Error::file(&tmp, format!("cannot write: {e}")))?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        Error::file(path, format!("cannot rename into place: {e}"))
+    })
+}

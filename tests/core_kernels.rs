@@ -1,0 +1,184 @@
+//! GPU vs CPU reference for the core kernels (matmul with every activation, elementwise, GEGLU), plus the engine
+//! properties: poisoned outputs, 2-D dispatch past 65535 workgroups, zero allocations in a repeated run, and
+//! validation errors returned (not panics).
+//!
+//! Tolerance: relative L2 ≤ 1e-5 for sums of ≤ a few hundred f32 products (f32 accumulation error grows like
+//! √k·ε ≈ 1e-6 at k = 300; the CPU side accumulates in f64), 2e-6 for elementwise ops (erf fit error 1.2e-7).
+
+use tg_gpu::gpu::{DType, Tensor};
+use tg_gpu::ops::elementwise;
+use tg_gpu::ops::matmul::{matmul, matmul_cpu, matmul_into, Act, MatmulTiles};
+use tg_gpu::testutil::{rel_l2, test_context, Rng};
+
+#[test]
+fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("matmul");
+    for (i, &(m, n, k)) in [(1, 1, 1), (37, 53, 29), (65, 130, 67), (128, 96, 300)].iter().enumerate() {
+        let act = [Act::None, Act::Gelu, Act::Silu, Act::Relu][i % 4];
+        for bias in [true, false] {
+            let x = rng.vec_normal(m * k, 1.0);
+            let w = rng.vec_normal(n * k, 0.3);
+            let b = rng.vec_normal(n, 0.5);
+            let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
+            let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
+            let bt = ctx.upload_f32(&b, &[n]).unwrap();
+            let y = ctx.run("matmul", |st| matmul(st, &xt, &wt, bias.then_some(&bt), act)).unwrap();
+            let got = ctx.download_f32(&y).unwrap();
+            let want = matmul_cpu(&x, &w, bias.then_some(&b[..]), m, n, k, act);
+            let e = rel_l2(&got, &want);
+            assert!(e < 1e-5, "{m}x{n}x{k} {act:?} bias={bias}: rel L2 {e}");
+        }
+    }
+}
+
+#[test]
+fn matmul_other_tile_shapes_agree() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("matmul tiles");
+    let (m, n, k) = (45, 70, 33);
+    let x = rng.vec_normal(m * k, 1.0);
+    let w = rng.vec_normal(n * k, 1.0);
+    let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
+    let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
+    let want = matmul_cpu(&x, &w, None, m, n, k, Act::None);
+    for tiles in [
+        MatmulTiles { bm: 32, bn: 32, bk: 8, tm: 2, tn: 2 },
+        MatmulTiles { bm: 16, bn: 64, bk: 32, tm: 1, tn: 4 },
+        MatmulTiles { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
+    ] {
+        let y = ctx
+            .run("matmul tiles", |st| {
+                let y = st.alloc_f32(&[m, n])?;
+                matmul_into(st, &xt, &wt, None, Act::None, &y, tiles)?;
+                Ok(y)
+            })
+            .unwrap();
+        let e = rel_l2(&ctx.download_f32(&y).unwrap(), &want);
+        assert!(e < 1e-5, "{tiles:?}: {e}");
+    }
+}
+
+#[test]
+fn matmul_row_tiles_past_65535_use_the_z_dimension() {
+    // BM = 1 makes one workgroup row per matrix row, so 70 000 rows need 65535 × 2 row groups.
+    let ctx = test_context();
+    let mut rng = Rng::fresh("matmul 2d");
+    let (m, n, k) = (70_000, 4, 3);
+    let x = rng.vec_normal(m * k, 1.0);
+    let w = rng.vec_normal(n * k, 1.0);
+    let b = rng.vec_normal(n, 1.0);
+    let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
+    let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
+    let bt = ctx.upload_f32(&b, &[n]).unwrap();
+    let y = ctx
+        .run("matmul z", |st| {
+            let y = st.alloc_f32(&[m, n])?;
+            matmul_into(st, &xt, &wt, Some(&bt), Act::Relu, &y, MatmulTiles { bm: 1, bn: 4, bk: 4, tm: 1, tn: 1 })?;
+            Ok(y)
+        })
+        .unwrap();
+    let got = ctx.download_f32(&y).unwrap();
+    let want = matmul_cpu(&x, &w, Some(&b), m, n, k, Act::Relu);
+    assert!(rel_l2(&got, &want) < 1e-5);
+}
+
+#[test]
+fn elementwise_ops_match_cpu() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("elementwise");
+    let (r, c) = (33, 70);
+    let a = rng.vec_normal(r * c, 2.0);
+    let b = rng.vec_normal(r * c, 2.0);
+    let row = rng.vec_normal(c, 2.0);
+    let at = ctx.upload_f32(&a, &[r, c]).unwrap();
+    let bt = ctx.upload_f32(&b, &[r, c]).unwrap();
+    let rowt = ctx.upload_f32(&row, &[c]).unwrap();
+    for act in [Act::None, Act::Gelu, Act::Silu, Act::Relu] {
+        let (y1, y2, y3) = ctx
+            .run("ew", |st| {
+                Ok((
+                    elementwise::activation(st, &at, act)?,
+                    elementwise::add_act(st, &at, &bt, act)?,
+                    elementwise::add_act(st, &at, &rowt, act)?,
+                ))
+            })
+            .unwrap();
+        let want1: Vec<f32> = a.iter().map(|&v| act.apply(v)).collect();
+        assert!(rel_l2(&ctx.download_f32(&y1).unwrap(), &want1) < 2e-6, "{act:?}");
+        let want2 = elementwise::add_act_cpu(&a, &b, act);
+        assert!(rel_l2(&ctx.download_f32(&y2).unwrap(), &want2) < 2e-6, "{act:?} add");
+        let want3 = elementwise::add_act_cpu(&a, &row, act);
+        assert!(rel_l2(&ctx.download_f32(&y3).unwrap(), &want3) < 2e-6, "{act:?} add row");
+    }
+    let g = ctx.run("geglu", |st| elementwise::geglu(st, &at)).unwrap();
+    assert_eq!(g.shape, vec![r, c / 2]);
+    let want = elementwise::geglu_cpu(&a, c / 2);
+    assert!(rel_l2(&ctx.download_f32(&g).unwrap(), &want) < 2e-6);
+}
+
+#[test]
+fn elementwise_dispatch_past_65535_workgroups() {
+    // 65535 × 256 + 1000 elements need a second row of workgroups.
+    let ctx = test_context();
+    let mut rng = Rng::fresh("ew 2d");
+    let n = 65_535 * 256 + 1000;
+    let a: Vec<f32> = (0..n).map(|_| rng.range(-3.0, 3.0)).collect();
+    let at = ctx.upload_f32(&a, &[n]).unwrap();
+    let y = ctx.run("relu big", |st| elementwise::activation(st, &at, Act::Relu)).unwrap();
+    let got = ctx.download_f32(&y).unwrap();
+    for i in (0..n).step_by(997).chain(n - 1000..n) {
+        assert_eq!(got[i], a[i].max(0.0), "element {i}");
+    }
+}
+
+#[test]
+fn repeated_stage_allocates_nothing() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("pool");
+    let x = ctx.upload_f32(&rng.vec_normal(64 * 32, 1.0), &[64, 32]).unwrap();
+    let w = ctx.upload_f32(&rng.vec_normal(48 * 32, 1.0), &[48, 32]).unwrap();
+    let run = || -> Vec<f32> {
+        let y = ctx
+            .run("pool", |st| {
+                let h = matmul(st, &x, &w, None, Act::Gelu)?;
+                let h2 = elementwise::add(st, &h, &h)?;
+                elementwise::activation(st, &h2, Act::Silu)
+            })
+            .unwrap();
+        ctx.download_f32(&y).unwrap()
+    };
+    let first = run();
+    let after_first = ctx.pool_allocations();
+    for _ in 0..3 {
+        assert_eq!(run(), first, "same input, same bytes");
+    }
+    assert_eq!(ctx.pool_allocations(), after_first, "a repeated run created new buffers");
+}
+
+#[test]
+fn shape_and_binding_errors_are_errors_not_panics() {
+    let ctx = test_context();
+    let x = ctx.upload_f32(&[1.0; 6], &[2, 3]).unwrap();
+    let w = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
+    let e = ctx.run("bad matmul", |st| matmul(st, &x, &w, None, Act::None)).unwrap_err();
+    assert!(e.to_string().contains("matmul"), "{e}");
+    // Wrong number of buffers for a kernel.
+    let k = ctx.kernel(&elementwise::ELEMENTWISE, "unary", &[("WG", 256)]).unwrap();
+    let e = ctx.run("bad bind", |st| st.dispatch(&k, &[0u32; 4], &[&x], [1, 1, 1])).unwrap_err();
+    assert!(e.to_string().contains("elementwise::unary"), "{e}");
+    // A tensor over the binding limit is refused before it reaches wgpu.
+    let huge = ctx.limits.max_storage_buffer_binding_size as usize / 4 + 1;
+    let e = ctx.run("huge", |st| st.alloc(&[huge], DType::F32).map(|_: Tensor| ())).unwrap_err();
+    assert!(e.to_string().contains("binding limit"), "{e}");
+    // Unknown entry point.
+    assert!(ctx.kernel(&elementwise::ELEMENTWISE, "nope", &[]).is_err());
+}
+
+#[test]
+fn poison_is_visible_when_a_kernel_skips_work() {
+    // A dispatch of zero workgroups writes nothing: the poisoned output must read back as NaN.
+    let ctx = test_context();
+    let y = ctx.run("poison", |st| st.alloc_f32(&[16])).unwrap();
+    assert!(ctx.download_f32(&y).unwrap().iter().all(|v| v.is_nan()));
+}
