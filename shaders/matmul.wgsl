@@ -103,3 +103,76 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
         }
     }
 }
+
+// Variant for TM = TN = 4 with the accumulators held in four vec4 registers (no dynamically indexed private
+// array, which software rasterizers such as lavapipe spill to memory). Invocation (lx, ly) owns rows
+// ly*4 .. ly*4+3 and columns lx*4 .. lx*4+3 of the tile.
+var<workgroup> xs4: array<vec4<f32>, BK * BM / 4>; // [k][m/4]
+var<workgroup> ws4: array<vec4<f32>, BK * BN / 4>; // [k][n/4]
+
+fn load_x(r: u32, kk: u32) -> f32 {
+    if (r < p.m && kk < p.k) { return x[r * p.ldx + kk]; }
+    return 0.0;
+}
+
+fn load_w(c: u32, kk: u32) -> f32 {
+    if (c < p.n && kk < p.k) { return w[c * p.k + kk]; }
+    return 0.0;
+}
+
+@compute @workgroup_size(WX, WY, 1)
+fn main_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>,
+           @builtin(num_workgroups) nwg: vec3<u32>) {
+    let row0 = (wid.y + wid.z * nwg.y) * BM;
+    let col0 = wid.x * BN;
+    let tid = lid.y * WX + lid.x;
+    var c0 = vec4<f32>(0.0);
+    var c1 = vec4<f32>(0.0);
+    var c2 = vec4<f32>(0.0);
+    var c3 = vec4<f32>(0.0);
+    let ntiles = (p.k + BK - 1u) / BK;
+    for (var t = 0u; t < ntiles; t++) {
+        let k0 = t * BK;
+        for (var e = tid; e < BK * BM / 4u; e += NT) {
+            let kk = e % BK;
+            let m4 = e / BK;
+            let r = row0 + m4 * 4u;
+            xs4[kk * (BM / 4u) + m4] = vec4<f32>(load_x(r, k0 + kk), load_x(r + 1u, k0 + kk),
+                                                 load_x(r + 2u, k0 + kk), load_x(r + 3u, k0 + kk));
+        }
+        for (var e = tid; e < BK * BN / 4u; e += NT) {
+            let kk = e % BK;
+            let n4 = e / BK;
+            let c = col0 + n4 * 4u;
+            ws4[kk * (BN / 4u) + n4] = vec4<f32>(load_w(c, k0 + kk), load_w(c + 1u, k0 + kk),
+                                                 load_w(c + 2u, k0 + kk), load_w(c + 3u, k0 + kk));
+        }
+        workgroupBarrier();
+        for (var kk = 0u; kk < BK; kk++) {
+            let a = xs4[kk * (BM / 4u) + lid.y];
+            let bv = ws4[kk * (BN / 4u) + lid.x];
+            c0 = fma(vec4<f32>(a.x), bv, c0);
+            c1 = fma(vec4<f32>(a.y), bv, c1);
+            c2 = fma(vec4<f32>(a.z), bv, c2);
+            c3 = fma(vec4<f32>(a.w), bv, c3);
+        }
+        workgroupBarrier();
+    }
+    let cbase = col0 + lid.x * 4u;
+    var bias = vec4<f32>(0.0);
+    if (p.has_bias != 0u) {
+        for (var j = 0u; j < 4u; j++) {
+            if (cbase + j < p.n) { bias[j] = b[cbase + j]; }
+        }
+    }
+    let rows = array<vec4<f32>, 4>(c0 + bias, c1 + bias, c2 + bias, c3 + bias);
+    for (var i = 0u; i < 4u; i++) {
+        let r = row0 + lid.y * 4u + i;
+        if (r >= p.m) { continue; }
+        let v = rows[i];
+        for (var j = 0u; j < 4u; j++) {
+            if (cbase + j < p.n) { y[r * p.ldy + cbase + j] = activate(v[j], p.act); }
+        }
+    }
+}
+

@@ -32,6 +32,23 @@ enum BenchWhat {
         #[arg(long)]
         quick: bool,
     },
+    /// One matmul shape and tile configuration (for tuning tile sizes on an adapter).
+    Matmul {
+        #[arg(long, default_value_t = 1024)]
+        m: usize,
+        #[arg(long, default_value_t = 1024)]
+        n: usize,
+        #[arg(long, default_value_t = 1024)]
+        k: usize,
+        /// Tile as BM,BN,BK,TM,TN
+        #[arg(long, default_value = "64,64,16,4,4")]
+        tiles: String,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        /// Also time the CPU reference.
+        #[arg(long)]
+        cpu: bool,
+    },
 }
 
 fn context(cli: &Cli) -> tg_gpu::Result<Context> {
@@ -66,6 +83,20 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
                 BenchWhat::Kernels { quick } => {
                     let rows = tg_gpu::bench::bench_kernels(&ctx, *quick)?;
                     tg_gpu::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
+                    Ok(())
+                }
+                BenchWhat::Matmul { m, n, k, tiles, reps, cpu } => {
+                    let t: Vec<u32> = tiles
+                        .split(',')
+                        .map(|v| v.trim().parse::<u32>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|_| tg_gpu::Error::input(format!("--tiles `{tiles}`: expected BM,BN,BK,TM,TN")))?;
+                    if t.len() != 5 {
+                        return Err(tg_gpu::Error::input(format!("--tiles `{tiles}`: expected 5 numbers")));
+                    }
+                    let tiles = tg_gpu::ops::matmul::MatmulTiles { bm: t[0], bn: t[1], bk: t[2], tm: t[3], tn: t[4] };
+                    let row = tg_gpu::bench::bench_matmul(&ctx, *m, *n, *k, tiles, *reps, *cpu)?;
+                    tg_gpu::bench::print_table(&ctx, "tg-gpu bench matmul", &[row]);
                     Ok(())
                 }
             }

@@ -152,9 +152,12 @@ pub fn matmul_into(
         return Err(Error::shape("matmul", format!("tiles {tiles:?}: BM must divide by TM and BN by TN")));
     }
     let ctx = st.ctx();
+    // TM = TN = 4 runs the vec4-register variant; other micro-tiles the generic one.
+    // (An array-of-vec4 accumulator variant for TM = 8 measured 1.8x slower on lavapipe than four named vec4s.)
+    let entry = if tiles.tm == 4 && tiles.tn == 4 { "main_v4" } else { "main" };
     let k_ = ctx.kernel(
         &MATMUL,
-        "main",
+        entry,
         &[("BM", tiles.bm), ("BN", tiles.bn), ("BK", tiles.bk), ("TM", tiles.tm), ("TN", tiles.tn)],
     )?;
     let p = Params {
