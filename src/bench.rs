@@ -71,7 +71,15 @@ pub fn print_table(ctx: &Context, title: &str, rows: &[Row]) {
 }
 
 /// Bench the matmul at `m×n×k` with tiles `tiles`; the CPU reference is timed once when `cpu` is set.
-pub fn bench_matmul(ctx: &Context, m: usize, n: usize, k: usize, tiles: MatmulTiles, reps: usize, cpu: bool) -> Result<Row> {
+pub fn bench_matmul(
+    ctx: &Context,
+    m: usize,
+    n: usize,
+    k: usize,
+    tiles: MatmulTiles,
+    reps: usize,
+    cpu: bool,
+) -> Result<Row> {
     let mut rng = Rng::new(7);
     let x = rng.vec_normal(m * k, 1.0);
     let w = rng.vec_normal(n * k, 1.0);
@@ -79,7 +87,9 @@ pub fn bench_matmul(ctx: &Context, m: usize, n: usize, k: usize, tiles: MatmulTi
     let wt = ctx.upload_f32(&w, &[n, k])?;
     let yt = ctx.run("alloc", |st| st.alloc_f32(&[m, n]))?;
     let gpu_ms = time_ms(reps, || {
-        ctx.run("bench matmul", |st| matmul_into(st, &xt, &wt, None, Act::None, &yt, tiles))?;
+        ctx.run("bench matmul", |st| {
+            matmul_into(st, &xt, &wt, None, Act::None, &yt, tiles)
+        })?;
         ctx.wait()
     })?;
     let cpu_ms = if cpu {
@@ -113,7 +123,14 @@ fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
     let s = Instant::now();
     std::hint::black_box(elementwise::add_act_cpu(&a, &b, Act::None));
     let cpu = s.elapsed().as_secs_f64() * 1e3;
-    rows.push(Row { kernel: "add".into(), size: format!("{n}"), gpu_ms, work: 12.0 * n as f64, unit: "GB/s", cpu_ms: Some(cpu) });
+    rows.push(Row {
+        kernel: "add".into(),
+        size: format!("{n}"),
+        gpu_ms,
+        work: 12.0 * n as f64,
+        unit: "GB/s",
+        cpu_ms: Some(cpu),
+    });
     let gpu_ms = time_ms(reps, || {
         ctx.run("bench gelu", |st| elementwise::gelu(st, &at).map(drop))?;
         ctx.wait()
@@ -121,7 +138,14 @@ fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
     let s = Instant::now();
     std::hint::black_box(a.iter().map(|&v| Act::Gelu.apply(v)).collect::<Vec<_>>());
     let cpu = s.elapsed().as_secs_f64() * 1e3;
-    rows.push(Row { kernel: "gelu".into(), size: format!("{n}"), gpu_ms, work: 8.0 * n as f64, unit: "GB/s", cpu_ms: Some(cpu) });
+    rows.push(Row {
+        kernel: "gelu".into(),
+        size: format!("{n}"),
+        gpu_ms,
+        work: 8.0 * n as f64,
+        unit: "GB/s",
+        cpu_ms: Some(cpu),
+    });
     Ok(rows)
 }
 
@@ -129,12 +153,36 @@ fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
 pub fn bench_kernels(ctx: &Context, quick: bool) -> Result<Vec<Row>> {
     let reps = if quick { 3 } else { 10 };
     let mut rows = Vec::new();
-    let sizes: &[usize] = if quick { &[256, 512] } else { &[256, 1024, 2048] };
+    let sizes: &[usize] = if quick {
+        &[256, 512]
+    } else {
+        &[256, 1024, 2048]
+    };
     for &s in sizes {
         // The CPU reference is f64-accumulated and single-threaded: time it only where it takes seconds at most.
-        rows.push(bench_matmul(ctx, s, s, s, MatmulTiles::default(), reps, s <= 1024)?);
+        rows.push(bench_matmul(
+            ctx,
+            s,
+            s,
+            s,
+            MatmulTiles::default(),
+            reps,
+            s <= 1024,
+        )?);
     }
-    rows.push(bench_matmul(ctx, 325, 2304, 768, MatmulTiles::default(), reps, true)?);
-    rows.extend(bench_elementwise(ctx, if quick { 1 << 20 } else { 1 << 24 }, reps)?);
+    rows.push(bench_matmul(
+        ctx,
+        325,
+        2304,
+        768,
+        MatmulTiles::default(),
+        reps,
+        true,
+    )?);
+    rows.extend(bench_elementwise(
+        ctx,
+        if quick { 1 << 20 } else { 1 << 24 },
+        reps,
+    )?);
     Ok(rows)
 }

@@ -19,7 +19,11 @@ pub enum Error {
     Shape { op: String, msg: String },
     /// A weight file is missing a tensor, or a tensor has the wrong shape or dtype.
     #[error("weights {file}: tensor `{name}`: {msg}")]
-    Weight { file: String, name: String, msg: String },
+    Weight {
+        file: String,
+        name: String,
+        msg: String,
+    },
     /// A file that could not be read or parsed.
     #[error("{}: {msg}", path.display())]
     File { path: PathBuf, msg: String },
@@ -34,13 +38,22 @@ pub type Result<T> = std::result::Result<T, Error>;
 
 impl Error {
     pub fn file(path: impl Into<PathBuf>, msg: impl Into<String>) -> Self {
-        Error::File { path: path.into(), msg: msg.into() }
+        Error::File {
+            path: path.into(),
+            msg: msg.into(),
+        }
     }
     pub fn shape(op: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::Shape { op: op.into(), msg: msg.into() }
+        Error::Shape {
+            op: op.into(),
+            msg: msg.into(),
+        }
     }
     pub fn kernel(kernel: impl Into<String>, msg: impl Into<String>) -> Self {
-        Error::Kernel { kernel: kernel.into(), msg: msg.into() }
+        Error::Kernel {
+            kernel: kernel.into(),
+            msg: msg.into(),
+        }
     }
     pub fn input(msg: impl Into<String>) -> Self {
         Error::Input(msg.into())

@@ -6,8 +6,8 @@
 
 pub mod error;
 pub use error::{Error, Result};
+pub mod bench;
 pub mod gpu;
 pub mod ops;
-pub mod weights;
 pub mod testutil;
-pub mod bench;
+pub mod weights;

@@ -14,14 +14,19 @@ impl Rng {
     }
     /// A fresh seed per call (time ⊕ counter), printed so a failure can be replayed with `TG_GPU_SEED`.
     pub fn fresh(what: &str) -> Rng {
-        let seed = match std::env::var("TG_GPU_SEED").ok().and_then(|s| s.parse().ok()) {
+        let seed = match std::env::var("TG_GPU_SEED")
+            .ok()
+            .and_then(|s| s.parse().ok())
+        {
             Some(s) => s,
             None => {
                 let t = std::time::SystemTime::now()
                     .duration_since(std::time::UNIX_EPOCH)
                     .map(|d| d.as_nanos() as u64)
                     .unwrap_or(1);
-                t ^ COUNTER.fetch_add(1, Ordering::Relaxed).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                t ^ COUNTER
+                    .fetch_add(1, Ordering::Relaxed)
+                    .wrapping_mul(0x9E37_79B9_7F4A_7C15)
             }
         };
         eprintln!("[{what}] seed {seed} (replay with TG_GPU_SEED={seed})");
@@ -79,13 +84,20 @@ pub fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
 pub fn max_abs(a: &[f32], b: &[f32]) -> f64 {
     a.iter()
         .zip(b)
-        .map(|(x, y)| if x.is_finite() { (*x as f64 - *y as f64).abs() } else { f64::INFINITY })
+        .map(|(x, y)| {
+            if x.is_finite() {
+                (*x as f64 - *y as f64).abs()
+            } else {
+                f64::INFINITY
+            }
+        })
         .fold(0.0, f64::max)
 }
 
 /// A context for tests: `TG_GPU_ADAPTER` (default auto) with poisoning on.
 pub fn test_context() -> crate::gpu::Context {
-    let ctx = crate::gpu::Context::from_env().unwrap_or_else(|e| panic!("test needs a wgpu adapter: {e}"));
+    let ctx = crate::gpu::Context::from_env()
+        .unwrap_or_else(|e| panic!("test needs a wgpu adapter: {e}"));
     ctx.set_poison(true);
     ctx
 }

@@ -14,7 +14,10 @@ use tg_gpu::testutil::{rel_l2, test_context, Rng};
 fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
     let ctx = test_context();
     let mut rng = Rng::fresh("matmul");
-    for (i, &(m, n, k)) in [(1, 1, 1), (37, 53, 29), (65, 130, 67), (128, 96, 300)].iter().enumerate() {
+    for (i, &(m, n, k)) in [(1, 1, 1), (37, 53, 29), (65, 130, 67), (128, 96, 300)]
+        .iter()
+        .enumerate()
+    {
         let act = [Act::None, Act::Gelu, Act::Silu, Act::Relu][i % 4];
         for bias in [true, false] {
             let x = rng.vec_normal(m * k, 1.0);
@@ -23,7 +26,11 @@ fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
             let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
             let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
             let bt = ctx.upload_f32(&b, &[n]).unwrap();
-            let y = ctx.run("matmul", |st| matmul(st, &xt, &wt, bias.then_some(&bt), act)).unwrap();
+            let y = ctx
+                .run("matmul", |st| {
+                    matmul(st, &xt, &wt, bias.then_some(&bt), act)
+                })
+                .unwrap();
             let got = ctx.download_f32(&y).unwrap();
             let want = matmul_cpu(&x, &w, bias.then_some(&b[..]), m, n, k, act);
             let e = rel_l2(&got, &want);
@@ -43,9 +50,27 @@ fn matmul_other_tile_shapes_agree() {
     let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
     let want = matmul_cpu(&x, &w, None, m, n, k, Act::None);
     for tiles in [
-        MatmulTiles { bm: 32, bn: 32, bk: 8, tm: 2, tn: 2 },
-        MatmulTiles { bm: 16, bn: 64, bk: 32, tm: 1, tn: 4 },
-        MatmulTiles { bm: 128, bn: 64, bk: 8, tm: 8, tn: 4 },
+        MatmulTiles {
+            bm: 32,
+            bn: 32,
+            bk: 8,
+            tm: 2,
+            tn: 2,
+        },
+        MatmulTiles {
+            bm: 16,
+            bn: 64,
+            bk: 32,
+            tm: 1,
+            tn: 4,
+        },
+        MatmulTiles {
+            bm: 128,
+            bn: 64,
+            bk: 8,
+            tm: 8,
+            tn: 4,
+        },
     ] {
         let y = ctx
             .run("matmul tiles", |st| {
@@ -74,7 +99,21 @@ fn matmul_row_tiles_past_65535_use_the_z_dimension() {
     let y = ctx
         .run("matmul z", |st| {
             let y = st.alloc_f32(&[m, n])?;
-            matmul_into(st, &xt, &wt, Some(&bt), Act::Relu, &y, MatmulTiles { bm: 1, bn: 4, bk: 4, tm: 1, tn: 1 })?;
+            matmul_into(
+                st,
+                &xt,
+                &wt,
+                Some(&bt),
+                Act::Relu,
+                &y,
+                MatmulTiles {
+                    bm: 1,
+                    bn: 4,
+                    bk: 4,
+                    tm: 1,
+                    tn: 1,
+                },
+            )?;
             Ok(y)
         })
         .unwrap();
@@ -105,11 +144,20 @@ fn elementwise_ops_match_cpu() {
             })
             .unwrap();
         let want1: Vec<f32> = a.iter().map(|&v| act.apply(v)).collect();
-        assert!(rel_l2(&ctx.download_f32(&y1).unwrap(), &want1) < 2e-6, "{act:?}");
+        assert!(
+            rel_l2(&ctx.download_f32(&y1).unwrap(), &want1) < 2e-6,
+            "{act:?}"
+        );
         let want2 = elementwise::add_act_cpu(&a, &b, act);
-        assert!(rel_l2(&ctx.download_f32(&y2).unwrap(), &want2) < 2e-6, "{act:?} add");
+        assert!(
+            rel_l2(&ctx.download_f32(&y2).unwrap(), &want2) < 2e-6,
+            "{act:?} add"
+        );
         let want3 = elementwise::add_act_cpu(&a, &row, act);
-        assert!(rel_l2(&ctx.download_f32(&y3).unwrap(), &want3) < 2e-6, "{act:?} add row");
+        assert!(
+            rel_l2(&ctx.download_f32(&y3).unwrap(), &want3) < 2e-6,
+            "{act:?} add row"
+        );
     }
     let g = ctx.run("geglu", |st| elementwise::geglu(st, &at)).unwrap();
     assert_eq!(g.shape, vec![r, c / 2]);
@@ -125,7 +173,9 @@ fn elementwise_dispatch_past_65535_workgroups() {
     let n = 65_535 * 256 + 1000;
     let a: Vec<f32> = (0..n).map(|_| rng.range(-3.0, 3.0)).collect();
     let at = ctx.upload_f32(&a, &[n]).unwrap();
-    let y = ctx.run("relu big", |st| elementwise::activation(st, &at, Act::Relu)).unwrap();
+    let y = ctx
+        .run("relu big", |st| elementwise::activation(st, &at, Act::Relu))
+        .unwrap();
     let got = ctx.download_f32(&y).unwrap();
     for i in (0..n).step_by(997).chain(n - 1000..n) {
         assert_eq!(got[i], a[i].max(0.0), "element {i}");
@@ -136,8 +186,12 @@ fn elementwise_dispatch_past_65535_workgroups() {
 fn repeated_stage_allocates_nothing() {
     let ctx = test_context();
     let mut rng = Rng::fresh("pool");
-    let x = ctx.upload_f32(&rng.vec_normal(64 * 32, 1.0), &[64, 32]).unwrap();
-    let w = ctx.upload_f32(&rng.vec_normal(48 * 32, 1.0), &[48, 32]).unwrap();
+    let x = ctx
+        .upload_f32(&rng.vec_normal(64 * 32, 1.0), &[64, 32])
+        .unwrap();
+    let w = ctx
+        .upload_f32(&rng.vec_normal(48 * 32, 1.0), &[48, 32])
+        .unwrap();
     let run = || -> Vec<f32> {
         let y = ctx
             .run("pool", |st| {
@@ -153,7 +207,11 @@ fn repeated_stage_allocates_nothing() {
     for _ in 0..3 {
         assert_eq!(run(), first, "same input, same bytes");
     }
-    assert_eq!(ctx.pool_allocations(), after_first, "a repeated run created new buffers");
+    assert_eq!(
+        ctx.pool_allocations(),
+        after_first,
+        "a repeated run created new buffers"
+    );
 }
 
 #[test]
@@ -161,15 +219,27 @@ fn shape_and_binding_errors_are_errors_not_panics() {
     let ctx = test_context();
     let x = ctx.upload_f32(&[1.0; 6], &[2, 3]).unwrap();
     let w = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
-    let e = ctx.run("bad matmul", |st| matmul(st, &x, &w, None, Act::None)).unwrap_err();
+    let e = ctx
+        .run("bad matmul", |st| matmul(st, &x, &w, None, Act::None))
+        .unwrap_err();
     assert!(e.to_string().contains("matmul"), "{e}");
     // Wrong number of buffers for a kernel.
-    let k = ctx.kernel(&elementwise::ELEMENTWISE, "unary", &[("WG", 256)]).unwrap();
-    let e = ctx.run("bad bind", |st| st.dispatch(&k, &[0u32; 4], &[&x], [1, 1, 1])).unwrap_err();
+    let k = ctx
+        .kernel(&elementwise::ELEMENTWISE, "unary", &[("WG", 256)])
+        .unwrap();
+    let e = ctx
+        .run("bad bind", |st| {
+            st.dispatch(&k, &[0u32; 4], &[&x], [1, 1, 1])
+        })
+        .unwrap_err();
     assert!(e.to_string().contains("elementwise::unary"), "{e}");
     // A tensor over the binding limit is refused before it reaches wgpu.
     let huge = ctx.limits.max_storage_buffer_binding_size as usize / 4 + 1;
-    let e = ctx.run("huge", |st| st.alloc(&[huge], DType::F32).map(|_: Tensor| ())).unwrap_err();
+    let e = ctx
+        .run("huge", |st| {
+            st.alloc(&[huge], DType::F32).map(|_: Tensor| ())
+        })
+        .unwrap_err();
     assert!(e.to_string().contains("binding limit"), "{e}");
     // Unknown entry point.
     assert!(ctx.kernel(&elementwise::ELEMENTWISE, "nope", &[]).is_err());
@@ -181,4 +251,41 @@ fn poison_is_visible_when_a_kernel_skips_work() {
     let ctx = test_context();
     let y = ctx.run("poison", |st| st.alloc_f32(&[16])).unwrap();
     assert!(ctx.download_f32(&y).unwrap().iter().all(|v| v.is_nan()));
+}
+
+#[test]
+fn profiled_stage_reports_every_dispatch() {
+    let ctx = test_context();
+    let x = ctx.upload_f32(&[1.5; 300], &[300]).unwrap();
+    let mut st = ctx.stage_profiled("profiled", 8);
+    let a = elementwise::gelu(&mut st, &x).unwrap();
+    let _b = elementwise::add(&mut st, &a, &x).unwrap();
+    let times = st.submit_profiled().unwrap();
+    if ctx.has_timestamps() {
+        assert_eq!(times.len(), 2);
+        assert_eq!(times[0].0, "elementwise::unary");
+        assert!(
+            times.iter().all(|(_, ms)| ms.is_finite() && *ms >= 0.0),
+            "{times:?}"
+        );
+    } else {
+        assert!(times.is_empty());
+    }
+}
+
+#[test]
+fn adapter_choice_errors_are_clear() {
+    use tg_gpu::gpu::{AdapterChoice, Context};
+    assert!("bogus"
+        .parse::<AdapterChoice>()
+        .unwrap_err()
+        .to_string()
+        .contains("auto, hardware or software"));
+    // Whatever this machine has, asking for a kind it lacks is an error naming what was found, never a panic.
+    for choice in [AdapterChoice::Hardware, AdapterChoice::Software] {
+        match Context::new(choice) {
+            Ok(ctx) => assert_eq!(ctx.is_software(), choice == AdapterChoice::Software),
+            Err(e) => assert!(e.to_string().contains("found"), "{e}"),
+        }
+    }
 }

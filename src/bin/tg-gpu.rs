@@ -4,7 +4,11 @@ use clap::{Parser, Subcommand};
 use tg_gpu::gpu::{AdapterChoice, Context};
 
 #[derive(Parser)]
-#[command(name = "tg-gpu", version, about = "Single-image 6-DoF grasping on wgpu compute")]
+#[command(
+    name = "tg-gpu",
+    version,
+    about = "Single-image 6-DoF grasping on wgpu compute"
+)]
 struct Cli {
     /// Adapter to use: auto (hardware if present), hardware, software. Also TG_GPU_ADAPTER.
     #[arg(long, global = true)]
@@ -63,18 +67,36 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
         Cmd::Info => {
             println!("adapters:");
             for a in tg_gpu::gpu::list_adapters() {
-                println!("  {} ({:?}, {:?}, driver {} {})", a.name, a.backend, a.device_type, a.driver, a.driver_info);
+                println!(
+                    "  {} ({:?}, {:?}, driver {} {})",
+                    a.name, a.backend, a.device_type, a.driver, a.driver_info
+                );
             }
             let ctx = context(&cli)?;
             println!("chosen: {}", ctx.describe());
             println!("features used: {:?}", ctx.features);
             let l = &ctx.limits;
-            println!("max_storage_buffer_binding_size: {}", l.max_storage_buffer_binding_size);
+            println!(
+                "max_storage_buffer_binding_size: {}",
+                l.max_storage_buffer_binding_size
+            );
             println!("max_buffer_size: {}", l.max_buffer_size);
-            println!("max_compute_workgroup_storage_size: {}", l.max_compute_workgroup_storage_size);
-            println!("max_compute_invocations_per_workgroup: {}", l.max_compute_invocations_per_workgroup);
-            println!("max_compute_workgroups_per_dimension: {}", l.max_compute_workgroups_per_dimension);
-            println!("max_storage_buffers_per_shader_stage: {}", l.max_storage_buffers_per_shader_stage);
+            println!(
+                "max_compute_workgroup_storage_size: {}",
+                l.max_compute_workgroup_storage_size
+            );
+            println!(
+                "max_compute_invocations_per_workgroup: {}",
+                l.max_compute_invocations_per_workgroup
+            );
+            println!(
+                "max_compute_workgroups_per_dimension: {}",
+                l.max_compute_workgroups_per_dimension
+            );
+            println!(
+                "max_storage_buffers_per_shader_stage: {}",
+                l.max_storage_buffers_per_shader_stage
+            );
             Ok(())
         }
         Cmd::Bench { what } => {
@@ -85,16 +107,35 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
                     tg_gpu::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
                     Ok(())
                 }
-                BenchWhat::Matmul { m, n, k, tiles, reps, cpu } => {
+                BenchWhat::Matmul {
+                    m,
+                    n,
+                    k,
+                    tiles,
+                    reps,
+                    cpu,
+                } => {
                     let t: Vec<u32> = tiles
                         .split(',')
                         .map(|v| v.trim().parse::<u32>())
                         .collect::<Result<_, _>>()
-                        .map_err(|_| tg_gpu::Error::input(format!("--tiles `{tiles}`: expected BM,BN,BK,TM,TN")))?;
+                        .map_err(|_| {
+                            tg_gpu::Error::input(format!(
+                                "--tiles `{tiles}`: expected BM,BN,BK,TM,TN"
+                            ))
+                        })?;
                     if t.len() != 5 {
-                        return Err(tg_gpu::Error::input(format!("--tiles `{tiles}`: expected 5 numbers")));
+                        return Err(tg_gpu::Error::input(format!(
+                            "--tiles `{tiles}`: expected 5 numbers"
+                        )));
                     }
-                    let tiles = tg_gpu::ops::matmul::MatmulTiles { bm: t[0], bn: t[1], bk: t[2], tm: t[3], tn: t[4] };
+                    let tiles = tg_gpu::ops::matmul::MatmulTiles {
+                        bm: t[0],
+                        bn: t[1],
+                        bk: t[2],
+                        tm: t[3],
+                        tn: t[4],
+                    };
                     let row = tg_gpu::bench::bench_matmul(&ctx, *m, *n, *k, tiles, *reps, *cpu)?;
                     tg_gpu::bench::print_table(&ctx, "tg-gpu bench matmul", &[row]);
                     Ok(())

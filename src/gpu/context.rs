@@ -97,7 +97,8 @@ impl Context {
 
     pub fn new(choice: AdapterChoice) -> Result<Context> {
         let inst = instance();
-        let mut adapters: Vec<wgpu::Adapter> = pollster::block_on(inst.enumerate_adapters(backends()));
+        let mut adapters: Vec<wgpu::Adapter> =
+            pollster::block_on(inst.enumerate_adapters(backends()));
         if std::env::var_os("WGPU_BACKEND").is_some() {
             adapters = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
         }
@@ -124,7 +125,9 @@ impl Context {
             let what = match choice {
                 AdapterChoice::Auto => "any adapter",
                 AdapterChoice::Hardware => "a hardware adapter",
-                AdapterChoice::Software => "a software adapter (install mesa-vulkan-drivers for lavapipe)",
+                AdapterChoice::Software => {
+                    "a software adapter (install mesa-vulkan-drivers for lavapipe)"
+                }
             };
             Error::NoAdapter(format!(
                 "wanted {what}; found: [{}]. Install a Vulkan driver (on Debian: `apt-get install \
@@ -145,18 +148,22 @@ impl Context {
             | wgpu::Features::TIMESTAMP_QUERY_INSIDE_ENCODERS;
         let features = offered & wanted;
         let alimits = adapter.limits();
-        let mut limits = wgpu::Limits::default();
-        // Take the adapter's ceilings for the sizes big models need.
-        limits.max_storage_buffer_binding_size = alimits.max_storage_buffer_binding_size;
-        limits.max_buffer_size = alimits.max_buffer_size;
-        limits.max_storage_buffers_per_shader_stage = alimits.max_storage_buffers_per_shader_stage.min(16);
-        limits.max_compute_workgroup_storage_size = alimits.max_compute_workgroup_storage_size;
-        limits.max_compute_invocations_per_workgroup = alimits.max_compute_invocations_per_workgroup;
-        limits.max_compute_workgroup_size_x = alimits.max_compute_workgroup_size_x;
-        limits.max_compute_workgroup_size_y = alimits.max_compute_workgroup_size_y;
-        limits.max_compute_workgroup_size_z = alimits.max_compute_workgroup_size_z;
-        limits.max_compute_workgroups_per_dimension = alimits.max_compute_workgroups_per_dimension;
-        limits.max_bind_groups = alimits.max_bind_groups.min(4);
+        // Take the adapter's ceilings for the sizes big models need; keep WebGPU defaults elsewhere.
+        let limits = wgpu::Limits {
+            max_storage_buffer_binding_size: alimits.max_storage_buffer_binding_size,
+            max_buffer_size: alimits.max_buffer_size,
+            max_storage_buffers_per_shader_stage: alimits
+                .max_storage_buffers_per_shader_stage
+                .min(16),
+            max_compute_workgroup_storage_size: alimits.max_compute_workgroup_storage_size,
+            max_compute_invocations_per_workgroup: alimits.max_compute_invocations_per_workgroup,
+            max_compute_workgroup_size_x: alimits.max_compute_workgroup_size_x,
+            max_compute_workgroup_size_y: alimits.max_compute_workgroup_size_y,
+            max_compute_workgroup_size_z: alimits.max_compute_workgroup_size_z,
+            max_compute_workgroups_per_dimension: alimits.max_compute_workgroups_per_dimension,
+            max_bind_groups: alimits.max_bind_groups.min(4),
+            ..wgpu::Limits::default()
+        };
         let desc = wgpu::DeviceDescriptor {
             label: Some("tg-gpu"),
             required_features: features,
@@ -207,8 +214,16 @@ impl Context {
             self.info.name,
             self.info.backend,
             self.info.device_type,
-            if self.info.driver.is_empty() { String::new() } else { format!(", {}", self.info.driver) },
-            if self.info.driver_info.is_empty() { String::new() } else { format!(" {}", self.info.driver_info) },
+            if self.info.driver.is_empty() {
+                String::new()
+            } else {
+                format!(", {}", self.info.driver)
+            },
+            if self.info.driver_info.is_empty() {
+                String::new()
+            } else {
+                format!(" {}", self.info.driver_info)
+            },
         )
     }
 
@@ -237,7 +252,10 @@ impl Context {
     }
 
     pub(crate) fn take_uncaptured(&self, what: &str) -> Result<()> {
-        let mut v = self.uncaptured.lock().map_err(|_| Error::Device("error sink poisoned".into()))?;
+        let mut v = self
+            .uncaptured
+            .lock()
+            .map_err(|_| Error::Device("error sink poisoned".into()))?;
         if v.is_empty() {
             return Ok(());
         }
@@ -247,7 +265,7 @@ impl Context {
     }
 
     fn check_binding_size(&self, what: &str, bytes: u64) -> Result<()> {
-        let max = self.limits.max_storage_buffer_binding_size as u64;
+        let max = self.limits.max_storage_buffer_binding_size;
         if bytes > max || bytes > self.limits.max_buffer_size {
             return Err(Error::shape(
                 what,
@@ -261,13 +279,21 @@ impl Context {
     }
 
     /// A persistent (not pooled) storage buffer holding `data`: weights and inputs that live for the engine.
-    pub fn upload<T: bytemuck::Pod>(&self, data: &[T], shape: &[usize], dtype: DType) -> Result<Tensor> {
+    pub fn upload<T: bytemuck::Pod>(
+        &self,
+        data: &[T],
+        shape: &[usize],
+        dtype: DType,
+    ) -> Result<Tensor> {
         let numel: usize = shape.iter().product();
         let bytes: &[u8] = bytemuck::cast_slice(data);
         if bytes.len() != numel * dtype.size() {
             return Err(Error::shape(
                 "upload",
-                format!("{} bytes given for shape {shape:?} of {dtype:?}", bytes.len()),
+                format!(
+                    "{} bytes given for shape {shape:?} of {dtype:?}",
+                    bytes.len()
+                ),
             ));
         }
         let size = (bytes.len().max(4) as u64).div_ceil(4) * 4;
@@ -279,7 +305,12 @@ impl Context {
             mapped_at_creation: false,
         });
         self.queue.write_buffer(&buf, 0, &pad4(bytes));
-        Ok(Tensor { buf: Arc::new(buf), shape: shape.to_vec(), dtype, offset: 0 })
+        Ok(Tensor {
+            buf: Arc::new(buf),
+            shape: shape.to_vec(),
+            dtype,
+            offset: 0,
+        })
     }
 
     pub fn upload_f32(&self, data: &[f32], shape: &[usize]) -> Result<Tensor> {
@@ -295,7 +326,12 @@ impl Context {
         if bytes.len() != t.bytes() as usize {
             return Err(Error::shape(
                 "write",
-                format!("{} bytes given for a tensor of {} bytes {:?}", bytes.len(), t.bytes(), t.shape),
+                format!(
+                    "{} bytes given for a tensor of {} bytes {:?}",
+                    bytes.len(),
+                    t.bytes(),
+                    t.shape
+                ),
             ));
         }
         self.queue.write_buffer(&t.buf, t.offset, &pad4(bytes));
@@ -309,7 +345,11 @@ impl Context {
             return Ok(Vec::new());
         }
         let staging = self.pool.staging(&self.device, size);
-        let mut enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("download") });
+        let mut enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("download"),
+            });
         enc.copy_buffer_to_buffer(&t.buf, t.offset, &staging, 0, size);
         self.scoped("download", || self.queue.submit(Some(enc.finish())))?;
         let slice = staging.slice(0..size);
@@ -357,7 +397,7 @@ impl Context {
 }
 
 fn pad4(bytes: &[u8]) -> std::borrow::Cow<'_, [u8]> {
-    if bytes.len() % 4 == 0 && !bytes.is_empty() {
+    if bytes.len().is_multiple_of(4) && !bytes.is_empty() {
         std::borrow::Cow::Borrowed(bytes)
     } else {
         let mut v = bytes.to_vec();

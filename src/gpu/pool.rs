@@ -6,9 +6,12 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
+/// Free lists keyed by (rounded size, usage bits).
+type Buckets = HashMap<(u64, u32), Vec<Arc<wgpu::Buffer>>>;
+
 #[derive(Default)]
 pub(crate) struct BufferPool {
-    storage: Mutex<HashMap<(u64, u32), Vec<Arc<wgpu::Buffer>>>>,
+    storage: Mutex<Buckets>,
     staging: Mutex<Vec<wgpu::Buffer>>,
     poison_src: Mutex<Option<wgpu::Buffer>>,
     allocations: AtomicUsize,
@@ -35,7 +38,12 @@ impl BufferPool {
         self.allocations.load(Ordering::Relaxed)
     }
 
-    pub fn acquire(&self, device: &wgpu::Device, size: u64, usage: wgpu::BufferUsages) -> Arc<wgpu::Buffer> {
+    pub fn acquire(
+        &self,
+        device: &wgpu::Device,
+        size: u64,
+        usage: wgpu::BufferUsages,
+    ) -> Arc<wgpu::Buffer> {
         let size = bucket(size);
         let mut map = self.storage.lock().unwrap_or_else(|e| e.into_inner());
         let list = map.entry((size, usage.bits())).or_default();
@@ -54,7 +62,12 @@ impl BufferPool {
     }
 
     /// A buffer of at least `size` bytes of 0xFF, copied over fresh allocations when poisoning is on.
-    pub fn poison_source(&self, device: &wgpu::Device, queue: &wgpu::Queue, size: u64) -> wgpu::Buffer {
+    pub fn poison_source(
+        &self,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        size: u64,
+    ) -> wgpu::Buffer {
         let mut src = self.poison_src.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(b) = src.as_ref() {
             if b.size() >= size {
@@ -88,6 +101,9 @@ impl BufferPool {
     }
 
     pub fn return_staging(&self, b: wgpu::Buffer) {
-        self.staging.lock().unwrap_or_else(|e| e.into_inner()).push(b);
+        self.staging
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push(b);
     }
 }

@@ -30,7 +30,16 @@ impl ShaderSpec {
         Ok(self
             .consts
             .iter()
-            .map(|(n, d)| (*n, overrides.iter().find(|(k, _)| k == n).map(|(_, v)| *v).unwrap_or(*d)))
+            .map(|(n, d)| {
+                (
+                    *n,
+                    overrides
+                        .iter()
+                        .find(|(k, _)| k == n)
+                        .map(|(_, v)| *v)
+                        .unwrap_or(*d),
+                )
+            })
             .collect())
     }
 
@@ -56,11 +65,20 @@ impl ShaderSpec {
     /// Parse and validate with naga (no device needed).
     pub fn validate(&self, consts: &[(&str, u32)]) -> Result<naga::Module> {
         let src = self.compose(consts);
-        let module = naga::front::wgsl::parse_str(&src)
-            .map_err(|e| Error::kernel(self.name, format!("WGSL parse: {}", e.emit_to_string(&src))))?;
-        naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::all())
-            .validate(&module)
-            .map_err(|e| Error::kernel(self.name, format!("WGSL validation: {}", e.emit_to_string(&src))))?;
+        let module = naga::front::wgsl::parse_str(&src).map_err(|e| {
+            Error::kernel(self.name, format!("WGSL parse: {}", e.emit_to_string(&src)))
+        })?;
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::all(),
+        )
+        .validate(&module)
+        .map_err(|e| {
+            Error::kernel(
+                self.name,
+                format!("WGSL validation: {}", e.emit_to_string(&src)),
+            )
+        })?;
         Ok(module)
     }
 }
@@ -98,21 +116,32 @@ pub fn reflect_slots(name: &str, module: &naga::Module) -> Result<Vec<Slot>> {
     for (_, var) in module.global_variables.iter() {
         let Some(b) = &var.binding else { continue };
         if b.group != 0 {
-            return Err(Error::kernel(name, format!("binding group {} used; only group 0 is supported", b.group)));
+            return Err(Error::kernel(
+                name,
+                format!("binding group {} used; only group 0 is supported", b.group),
+            ));
         }
         let slot = match var.space {
             naga::AddressSpace::Uniform => Slot::Uniform,
-            naga::AddressSpace::Storage { access } => {
-                Slot::Storage { read_only: !access.contains(naga::StorageAccess::STORE) }
+            naga::AddressSpace::Storage { access } => Slot::Storage {
+                read_only: !access.contains(naga::StorageAccess::STORE),
+            },
+            other => {
+                return Err(Error::kernel(
+                    name,
+                    format!("unsupported binding space {other:?}"),
+                ))
             }
-            other => return Err(Error::kernel(name, format!("unsupported binding space {other:?}"))),
         };
         found.push((b.binding, slot));
     }
     found.sort_by_key(|(b, _)| *b);
     for (i, (b, _)) in found.iter().enumerate() {
         if *b as usize != i {
-            return Err(Error::kernel(name, format!("bindings must be dense from 0; found binding {b} at slot {i}")));
+            return Err(Error::kernel(
+                name,
+                format!("bindings must be dense from 0; found binding {b} at slot {i}"),
+            ));
         }
     }
     Ok(found.into_iter().map(|(_, s)| s).collect())
@@ -120,10 +149,21 @@ pub fn reflect_slots(name: &str, module: &naga::Module) -> Result<Vec<Slot>> {
 
 impl Context {
     /// The pipeline for `entry` of `spec` with constants `overrides` (defaults otherwise), built once and cached.
-    pub fn kernel(&self, spec: &'static ShaderSpec, entry: &str, overrides: &[(&str, u32)]) -> Result<Arc<Kernel>> {
+    pub fn kernel(
+        &self,
+        spec: &'static ShaderSpec,
+        entry: &str,
+        overrides: &[(&str, u32)],
+    ) -> Result<Arc<Kernel>> {
         let consts = spec.resolve(overrides)?;
         let key: KernelKey = (spec.name, entry.to_string(), consts.clone());
-        if let Some(k) = self.registry.kernels.lock().unwrap_or_else(|e| e.into_inner()).get(&key) {
+        if let Some(k) = self
+            .registry
+            .kernels
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&key)
+        {
             return Ok(k.clone());
         }
         let kname = format!("{}::{}", spec.name, entry);
@@ -137,10 +177,12 @@ impl Context {
         let slots = reflect_slots(&kname, &module)?;
         let src = spec.compose(&consts);
         let k = self.scoped(&kname, || {
-            let sm = self.device.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(&kname),
-                source: wgpu::ShaderSource::Wgsl(src.into()),
-            });
+            let sm = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(&kname),
+                    source: wgpu::ShaderSource::Wgsl(src.into()),
+                });
             let entries: Vec<wgpu::BindGroupLayoutEntry> = slots
                 .iter()
                 .enumerate()
@@ -150,7 +192,9 @@ impl Context {
                     ty: wgpu::BindingType::Buffer {
                         ty: match s {
                             Slot::Uniform => wgpu::BufferBindingType::Uniform,
-                            Slot::Storage { read_only } => wgpu::BufferBindingType::Storage { read_only: *read_only },
+                            Slot::Storage { read_only } => wgpu::BufferBindingType::Storage {
+                                read_only: *read_only,
+                            },
                         },
                         has_dynamic_offset: false,
                         min_binding_size: None,
@@ -158,23 +202,29 @@ impl Context {
                     count: None,
                 })
                 .collect();
-            let layout = self.device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-                label: Some(&kname),
-                entries: &entries,
-            });
-            let pl = self.device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                label: Some(&kname),
-                bind_group_layouts: &[Some(&layout)],
-                immediate_size: 0,
-            });
-            let pipeline = self.device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                label: Some(&kname),
-                layout: Some(&pl),
-                module: &sm,
-                entry_point: Some(entry),
-                compilation_options: Default::default(),
-                cache: None,
-            });
+            let layout = self
+                .device
+                .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                    label: Some(&kname),
+                    entries: &entries,
+                });
+            let pl = self
+                .device
+                .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                    label: Some(&kname),
+                    bind_group_layouts: &[Some(&layout)],
+                    immediate_size: 0,
+                });
+            let pipeline = self
+                .device
+                .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                    label: Some(&kname),
+                    layout: Some(&pl),
+                    module: &sm,
+                    entry_point: Some(entry),
+                    compilation_options: Default::default(),
+                    cache: None,
+                });
             Kernel {
                 name: kname.clone(),
                 id: self.registry.next_id.fetch_add(1, Ordering::Relaxed),
@@ -185,7 +235,11 @@ impl Context {
             }
         })?;
         let k = Arc::new(k);
-        self.registry.kernels.lock().unwrap_or_else(|e| e.into_inner()).insert(key, k.clone());
+        self.registry
+            .kernels
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(key, k.clone());
         Ok(k)
     }
 }

@@ -49,13 +49,22 @@ impl Context {
 
     /// A stage that records a GPU timestamp pair around each of up to `max_dispatches` dispatches.
     pub fn stage_profiled(&self, label: &str, max_dispatches: u32) -> Stage<'_> {
-        self.stage_inner(label, if self.has_timestamps() { max_dispatches } else { 0 })
+        self.stage_inner(
+            label,
+            if self.has_timestamps() {
+                max_dispatches
+            } else {
+                0
+            },
+        )
     }
 
     fn stage_inner(&self, label: &str, profile: u32) -> Stage<'_> {
         let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
         let val = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
-        let enc = self.device.create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+        let enc = self
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
         let profile = (profile > 0).then(|| Profile {
             set: self.device.create_query_set(&wgpu::QuerySetDescriptor {
                 label: Some("stage timestamps"),
@@ -65,7 +74,14 @@ impl Context {
             labels: Vec::new(),
             capacity: profile,
         });
-        Stage { ctx: self, label: label.to_string(), enc, keep: Vec::new(), profile, scope: Some((val, oom)) }
+        Stage {
+            ctx: self,
+            label: label.to_string(),
+            enc,
+            keep: Vec::new(),
+            profile,
+            scope: Some((val, oom)),
+        }
     }
 
     /// Record with `f` into a fresh stage and submit it.
@@ -86,19 +102,30 @@ impl<'a> Stage<'a> {
     pub fn alloc(&mut self, shape: &[usize], dtype: DType) -> Result<Tensor> {
         let numel: usize = shape.iter().product();
         let bytes = (numel * dtype.size()).max(4).div_ceil(4) as u64 * 4;
-        let max = self.ctx.limits.max_storage_buffer_binding_size as u64;
+        let max = self.ctx.limits.max_storage_buffer_binding_size;
         if bytes > max {
             return Err(Error::shape(
                 &self.label,
                 format!("tensor {shape:?} needs {bytes} bytes, over the adapter's binding limit of {max}"),
             ));
         }
-        let buf = self.ctx.pool.acquire(&self.ctx.device, bytes, Tensor::USAGE);
+        let buf = self
+            .ctx
+            .pool
+            .acquire(&self.ctx.device, bytes, Tensor::USAGE);
         if self.ctx.pool.poison() {
-            let src = self.ctx.pool.poison_source(&self.ctx.device, &self.ctx.queue, buf.size());
+            let src = self
+                .ctx
+                .pool
+                .poison_source(&self.ctx.device, &self.ctx.queue, buf.size());
             self.enc.copy_buffer_to_buffer(&src, 0, &buf, 0, buf.size());
         }
-        Ok(Tensor { buf, shape: shape.to_vec(), dtype, offset: 0 })
+        Ok(Tensor {
+            buf,
+            shape: shape.to_vec(),
+            dtype,
+            offset: 0,
+        })
     }
 
     pub fn alloc_f32(&mut self, shape: &[usize]) -> Result<Tensor> {
@@ -110,31 +137,55 @@ impl<'a> Stage<'a> {
         if src.bytes() != dst.bytes() {
             return Err(Error::shape(
                 "copy",
-                format!("{:?} ({} B) into {:?} ({} B)", src.shape, src.bytes(), dst.shape, dst.bytes()),
+                format!(
+                    "{:?} ({} B) into {:?} ({} B)",
+                    src.shape,
+                    src.bytes(),
+                    dst.shape,
+                    dst.bytes()
+                ),
             ));
         }
-        self.enc.copy_buffer_to_buffer(&src.buf, src.offset, &dst.buf, dst.offset, src.binding_size());
+        self.enc.copy_buffer_to_buffer(
+            &src.buf,
+            src.offset,
+            &dst.buf,
+            dst.offset,
+            src.binding_size(),
+        );
         Ok(())
     }
 
     /// Fill `t` with zeros, in command order.
     pub fn zero(&mut self, t: &Tensor) {
-        self.enc.clear_buffer(&t.buf, t.offset, Some(t.binding_size()));
+        self.enc
+            .clear_buffer(&t.buf, t.offset, Some(t.binding_size()));
     }
 
-    fn bind_group(&mut self, k: &Kernel, params: &[u8], tensors: &[&Tensor]) -> Result<wgpu::BindGroup> {
+    fn bind_group(
+        &mut self,
+        k: &Kernel,
+        params: &[u8],
+        tensors: &[&Tensor],
+    ) -> Result<wgpu::BindGroup> {
         let has_uniform = k.slots.first() == Some(&Slot::Uniform);
         let n_storage = k.slots.len() - has_uniform as usize;
         if tensors.len() != n_storage {
             return Err(Error::kernel(
                 &k.name,
-                format!("{} storage buffers given, the shader declares {n_storage}", tensors.len()),
+                format!(
+                    "{} storage buffers given, the shader declares {n_storage}",
+                    tensors.len()
+                ),
             ));
         }
         let mut key: Vec<(wgpu::Buffer, u64, u64)> = Vec::with_capacity(k.slots.len());
         if has_uniform {
             if params.is_empty() {
-                return Err(Error::kernel(&k.name, "the shader has a uniform at binding 0 but no params were given"));
+                return Err(Error::kernel(
+                    &k.name,
+                    "the shader has a uniform at binding 0 but no params were given",
+                ));
             }
             let size = params.len().div_ceil(16) as u64 * 16;
             let ub = self.ctx.pool.acquire(
@@ -148,17 +199,26 @@ impl<'a> Stage<'a> {
             key.push(((*ub).clone(), 0, size));
             self.keep.push(ub);
         }
-        let max = self.ctx.limits.max_storage_buffer_binding_size as u64;
+        let max = self.ctx.limits.max_storage_buffer_binding_size;
         for t in tensors {
             if t.binding_size() > max {
                 return Err(Error::kernel(
                     &k.name,
-                    format!("binding {:?} of {} B is over the adapter's limit of {max} B", t.shape, t.binding_size()),
+                    format!(
+                        "binding {:?} of {} B is over the adapter's limit of {max} B",
+                        t.shape,
+                        t.binding_size()
+                    ),
                 ));
             }
             key.push(((*t.buf).clone(), t.offset, t.binding_size()));
         }
-        let mut cache = self.ctx.registry.bind_groups.lock().unwrap_or_else(|e| e.into_inner());
+        let mut cache = self
+            .ctx
+            .registry
+            .bind_groups
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
         let full_key = (k.id, key);
         if let Some(bg) = cache.get(&full_key) {
             return Ok(bg.clone());
@@ -179,11 +239,14 @@ impl<'a> Stage<'a> {
                 }),
             })
             .collect();
-        let bg = self.ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(&k.name),
-            layout: &k.layout,
-            entries: &entries,
-        });
+        let bg = self
+            .ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(&k.name),
+                layout: &k.layout,
+                entries: &entries,
+            });
         cache.insert(full_key, bg.clone());
         Ok(bg)
     }
@@ -199,7 +262,10 @@ impl<'a> Stage<'a> {
     ) -> Result<()> {
         let lim = self.ctx.limits.max_compute_workgroups_per_dimension;
         if groups.iter().any(|&g| g > lim) {
-            return Err(Error::kernel(&k.name, format!("dispatch {groups:?} exceeds {lim} workgroups per dimension")));
+            return Err(Error::kernel(
+                &k.name,
+                format!("dispatch {groups:?} exceeds {lim} workgroups per dimension"),
+            ));
         }
         if groups.contains(&0) {
             return Ok(());
@@ -257,7 +323,12 @@ impl<'a> Stage<'a> {
                     mapped_at_creation: false,
                 });
                 self.enc.resolve_query_set(&p.set, 0..2 * n, &qbuf, 0);
-                let t = Tensor { buf: Arc::new(qbuf), shape: vec![2 * n as usize * 2], dtype: DType::U32, offset: 0 };
+                let t = Tensor {
+                    buf: Arc::new(qbuf),
+                    shape: vec![2 * n as usize * 2],
+                    dtype: DType::U32,
+                    offset: 0,
+                };
                 resolve = Some(t);
             }
         }
@@ -272,7 +343,9 @@ impl<'a> Stage<'a> {
         }
         self.ctx.take_uncaptured(&self.label)?;
         self.keep.clear();
-        let Some(t) = resolve else { return Ok(Vec::new()) };
+        let Some(t) = resolve else {
+            return Ok(Vec::new());
+        };
         let raw = self.ctx.download_bytes(&t)?;
         let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(&raw);
         let period = self.ctx.queue.get_timestamp_period() as f64;
@@ -280,7 +353,12 @@ impl<'a> Stage<'a> {
         Ok(labels
             .into_iter()
             .enumerate()
-            .map(|(i, l)| (l, ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period * 1e-6))
+            .map(|(i, l)| {
+                (
+                    l,
+                    ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period * 1e-6,
+                )
+            })
             .collect())
     }
 }

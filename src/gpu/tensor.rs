@@ -51,10 +51,17 @@ impl Tensor {
         if n != self.numel() {
             return Err(crate::Error::shape(
                 "reshape",
-                format!("{:?} ({} elements) to {shape:?} ({n} elements)", self.shape, self.numel()),
+                format!(
+                    "{:?} ({} elements) to {shape:?} ({n} elements)",
+                    self.shape,
+                    self.numel()
+                ),
             ));
         }
-        Ok(Tensor { shape: shape.to_vec(), ..self.clone() })
+        Ok(Tensor {
+            shape: shape.to_vec(),
+            ..self.clone()
+        })
     }
     /// Size of dimension `i` counted from the end (`dim_back(0)` is the last).
     pub fn dim_back(&self, i: usize) -> usize {

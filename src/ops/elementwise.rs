@@ -22,7 +22,14 @@ struct Params {
     h: u32,
 }
 
-fn launch(st: &mut Stage, entry: &str, p: Params, a: &Tensor, b: &Tensor, y: &Tensor) -> Result<()> {
+fn launch(
+    st: &mut Stage,
+    entry: &str,
+    p: Params,
+    a: &Tensor,
+    b: &Tensor,
+    y: &Tensor,
+) -> Result<()> {
     let k = st.ctx().kernel(&ELEMENTWISE, entry, &[("WG", WG)])?;
     st.dispatch_linear(&k, &p, &[a, b, y], p.n.div_ceil(WG))
 }
@@ -30,7 +37,12 @@ fn launch(st: &mut Stage, entry: &str, p: Params, a: &Tensor, b: &Tensor, y: &Te
 /// y = act(x).
 pub fn activation(st: &mut Stage, x: &Tensor, act: Act) -> Result<Tensor> {
     let y = st.alloc_f32(&x.shape)?;
-    let p = Params { n: x.numel() as u32, act: act as u32, bmod: 1, h: 1 };
+    let p = Params {
+        n: x.numel() as u32,
+        act: act as u32,
+        bmod: 1,
+        h: 1,
+    };
     launch(st, "unary", p, x, x, &y)?;
     Ok(y)
 }
@@ -47,11 +59,19 @@ pub fn add(st: &mut Stage, a: &Tensor, b: &Tensor) -> Result<Tensor> {
 /// y = act(a + b) (b same shape, or broadcast as in `add`).
 pub fn add_act(st: &mut Stage, a: &Tensor, b: &Tensor, act: Act) -> Result<Tensor> {
     let n = a.numel();
-    if b.numel() == 0 || n % b.numel() != 0 {
-        return Err(Error::shape("add", format!("cannot broadcast {:?} onto {:?}", b.shape, a.shape)));
+    if b.numel() == 0 || !n.is_multiple_of(b.numel()) {
+        return Err(Error::shape(
+            "add",
+            format!("cannot broadcast {:?} onto {:?}", b.shape, a.shape),
+        ));
     }
     let y = st.alloc_f32(&a.shape)?;
-    let p = Params { n: n as u32, act: act as u32, bmod: b.numel() as u32, h: 1 };
+    let p = Params {
+        n: n as u32,
+        act: act as u32,
+        bmod: b.numel() as u32,
+        h: 1,
+    };
     launch(st, "add", p, a, b, &y)?;
     Ok(y)
 }
@@ -59,21 +79,32 @@ pub fn add_act(st: &mut Stage, a: &Tensor, b: &Tensor, act: Act) -> Result<Tenso
 /// GEGLU: x [..., 2h] → [..., h] = x[..., :h] · GELU(x[..., h:]).
 pub fn geglu(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
     let w = x.dim_back(0);
-    if w % 2 != 0 || w == 0 {
-        return Err(Error::shape("geglu", format!("last dim of {:?} must be even", x.shape)));
+    if !w.is_multiple_of(2) || w == 0 {
+        return Err(Error::shape(
+            "geglu",
+            format!("last dim of {:?} must be even", x.shape),
+        ));
     }
     let h = w / 2;
     let mut shape = x.shape.clone();
     *shape.last_mut().expect("non-empty shape") = h;
     let y = st.alloc_f32(&shape)?;
-    let p = Params { n: (x.numel() / 2) as u32, act: 1, bmod: 1, h: h as u32 };
+    let p = Params {
+        n: (x.numel() / 2) as u32,
+        act: 1,
+        bmod: 1,
+        h: h as u32,
+    };
     launch(st, "geglu", p, x, x, &y)?;
     Ok(y)
 }
 
 /// CPU reference of `add_act`.
 pub fn add_act_cpu(a: &[f32], b: &[f32], act: Act) -> Vec<f32> {
-    a.iter().enumerate().map(|(i, v)| act.apply(v + b[i % b.len()])).collect()
+    a.iter()
+        .enumerate()
+        .map(|(i, v)| act.apply(v + b[i % b.len()]))
+        .collect()
 }
 
 /// CPU reference of `geglu`.

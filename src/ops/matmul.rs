@@ -106,12 +106,24 @@ pub struct MatmulTiles {
 
 impl Default for MatmulTiles {
     fn default() -> Self {
-        MatmulTiles { bm: 64, bn: 64, bk: 16, tm: 4, tn: 4 }
+        MatmulTiles {
+            bm: 64,
+            bn: 64,
+            bk: 16,
+            tm: 4,
+            tn: 4,
+        }
     }
 }
 
 /// y = act(x · Wᵀ + b) into a new pooled tensor of shape `[..x.shape[..-1], n]`.
-pub fn matmul(st: &mut Stage, x: &Tensor, w: &Tensor, b: Option<&Tensor>, act: Act) -> Result<Tensor> {
+pub fn matmul(
+    st: &mut Stage,
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    act: Act,
+) -> Result<Tensor> {
     let mut shape = x.shape.clone();
     let n = *w.shape.first().unwrap_or(&0);
     if let Some(last) = shape.last_mut() {
@@ -133,32 +145,62 @@ pub fn matmul_into(
     tiles: MatmulTiles,
 ) -> Result<()> {
     if w.shape.len() != 2 || x.shape.is_empty() {
-        return Err(Error::shape("matmul", format!("x {:?} · W {:?}: W must be [out, in]", x.shape, w.shape)));
+        return Err(Error::shape(
+            "matmul",
+            format!("x {:?} · W {:?}: W must be [out, in]", x.shape, w.shape),
+        ));
     }
     let (n, k) = (w.shape[0], w.shape[1]);
     if x.dim_back(0) != k {
-        return Err(Error::shape("matmul", format!("x {:?} has last dim {}, W {:?} expects {k}", x.shape, x.dim_back(0), w.shape)));
+        return Err(Error::shape(
+            "matmul",
+            format!(
+                "x {:?} has last dim {}, W {:?} expects {k}",
+                x.shape,
+                x.dim_back(0),
+                w.shape
+            ),
+        ));
     }
     let m = x.numel() / k.max(1);
     if y.numel() != m * n {
-        return Err(Error::shape("matmul", format!("output {:?} cannot hold {m}×{n}", y.shape)));
+        return Err(Error::shape(
+            "matmul",
+            format!("output {:?} cannot hold {m}×{n}", y.shape),
+        ));
     }
     if let Some(b) = b {
         if b.numel() != n {
-            return Err(Error::shape("matmul", format!("bias {:?} for {n} outputs", b.shape)));
+            return Err(Error::shape(
+                "matmul",
+                format!("bias {:?} for {n} outputs", b.shape),
+            ));
         }
     }
-    if tiles.bm % tiles.tm != 0 || tiles.bn % tiles.tn != 0 {
-        return Err(Error::shape("matmul", format!("tiles {tiles:?}: BM must divide by TM and BN by TN")));
+    if !tiles.bm.is_multiple_of(tiles.tm) || !tiles.bn.is_multiple_of(tiles.tn) {
+        return Err(Error::shape(
+            "matmul",
+            format!("tiles {tiles:?}: BM must divide by TM and BN by TN"),
+        ));
     }
     let ctx = st.ctx();
     // TM = TN = 4 runs the vec4-register variant; other micro-tiles the generic one.
     // (An array-of-vec4 accumulator variant for TM = 8 measured 1.8x slower on lavapipe than four named vec4s.)
-    let entry = if tiles.tm == 4 && tiles.tn == 4 { "main_v4" } else { "main" };
+    let entry = if tiles.tm == 4 && tiles.tn == 4 {
+        "main_v4"
+    } else {
+        "main"
+    };
     let k_ = ctx.kernel(
         &MATMUL,
         entry,
-        &[("BM", tiles.bm), ("BN", tiles.bn), ("BK", tiles.bk), ("TM", tiles.tm), ("TN", tiles.tn)],
+        &[
+            ("BM", tiles.bm),
+            ("BN", tiles.bn),
+            ("BK", tiles.bk),
+            ("TM", tiles.tm),
+            ("TN", tiles.tn),
+        ],
     )?;
     let p = Params {
         m: m as u32,
@@ -180,7 +222,15 @@ pub fn matmul_into(
 }
 
 /// CPU reference: y[m, n] = act(Σ_k x[m, k]·w[n, k] + b[n]), accumulated in f64.
-pub fn matmul_cpu(x: &[f32], w: &[f32], b: Option<&[f32]>, m: usize, n: usize, k: usize, act: Act) -> Vec<f32> {
+pub fn matmul_cpu(
+    x: &[f32],
+    w: &[f32],
+    b: Option<&[f32]>,
+    m: usize,
+    n: usize,
+    k: usize,
+    act: Act,
+) -> Vec<f32> {
     let mut y = vec![0f32; m * n];
     for i in 0..m {
         let xr = &x[i * k..(i + 1) * k];

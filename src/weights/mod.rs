@@ -69,11 +69,18 @@ impl RawTensor<'_> {
     pub fn to_f32(&self) -> Vec<f32> {
         let d = self.data;
         match self.dtype {
-            WDType::F32 => d.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
-            WDType::F16 => d.chunks_exact(2).map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]]))).collect(),
-            WDType::BF16 => {
-                d.chunks_exact(2).map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16)).collect()
-            }
+            WDType::F32 => d
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                .collect(),
+            WDType::F16 => d
+                .chunks_exact(2)
+                .map(|c| f16_to_f32(u16::from_le_bytes([c[0], c[1]])))
+                .collect(),
+            WDType::BF16 => d
+                .chunks_exact(2)
+                .map(|c| f32::from_bits((u16::from_le_bytes([c[0], c[1]]) as u32) << 16))
+                .collect(),
             WDType::F64 => d
                 .chunks_exact(8)
                 .map(|c| f64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32)
@@ -82,7 +89,10 @@ impl RawTensor<'_> {
                 .chunks_exact(8)
                 .map(|c| i64::from_le_bytes(c.try_into().expect("8-byte chunk")) as f32)
                 .collect(),
-            WDType::I32 => d.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32).collect(),
+            WDType::I32 => d
+                .chunks_exact(4)
+                .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32)
+                .collect(),
             WDType::U8 | WDType::Bool => d.iter().map(|&b| b as f32).collect(),
         }
     }
@@ -121,9 +131,11 @@ pub struct SafeTensors {
 impl SafeTensors {
     pub fn open(path: impl AsRef<Path>) -> Result<SafeTensors> {
         let path = path.as_ref().to_path_buf();
-        let f = std::fs::File::open(&path).map_err(|e| Error::file(&path, format!("cannot open weights: {e}")))?;
+        let f = std::fs::File::open(&path)
+            .map_err(|e| Error::file(&path, format!("cannot open weights: {e}")))?;
         // SAFETY: the file is opened read-only and not modified while mapped (weights are immutable inputs).
-        let mmap = unsafe { memmap2::Mmap::map(&f) }.map_err(|e| Error::file(&path, format!("mmap: {e}")))?;
+        let mmap = unsafe { memmap2::Mmap::map(&f) }
+            .map_err(|e| Error::file(&path, format!("mmap: {e}")))?;
         let (hlen, meta) = safetensors::SafeTensors::read_metadata(&mmap)
             .map_err(|e| Error::file(&path, format!("not a valid safetensors file: {e}")))?;
         let base = 8 + hlen;
@@ -137,8 +149,17 @@ impl SafeTensors {
             let (a, b) = info.data_offsets;
             index.insert(name.clone(), (dt, info.shape.clone(), base + a..base + b));
         }
-        let metadata = meta.metadata().clone().map(|m| m.into_iter().collect()).unwrap_or_default();
-        Ok(SafeTensors { path, mmap, index, metadata })
+        let metadata = meta
+            .metadata()
+            .clone()
+            .map(|m| m.into_iter().collect())
+            .unwrap_or_default();
+        Ok(SafeTensors {
+            path,
+            mmap,
+            index,
+            metadata,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -158,12 +179,23 @@ impl SafeTensors {
     }
 
     fn err(&self, name: &str, msg: impl Into<String>) -> Error {
-        Error::Weight { file: self.path.display().to_string(), name: name.to_string(), msg: msg.into() }
+        Error::Weight {
+            file: self.path.display().to_string(),
+            name: name.to_string(),
+            msg: msg.into(),
+        }
     }
 
     pub fn raw(&self, name: &str) -> Result<RawTensor<'_>> {
-        let (dt, shape, range) = self.index.get(name).ok_or_else(|| self.err(name, "missing"))?;
-        Ok(RawTensor { dtype: *dt, shape: shape.clone(), data: &self.mmap[range.clone()] })
+        let (dt, shape, range) = self
+            .index
+            .get(name)
+            .ok_or_else(|| self.err(name, "missing"))?;
+        Ok(RawTensor {
+            dtype: *dt,
+            shape: shape.clone(),
+            data: &self.mmap[range.clone()],
+        })
     }
 
     pub fn shape(&self, name: &str) -> Result<Vec<usize>> {
@@ -174,7 +206,10 @@ impl SafeTensors {
     pub fn get_f32(&self, name: &str, expected: &[usize]) -> Result<Vec<f32>> {
         let raw = self.raw(name)?;
         if raw.shape != expected {
-            return Err(self.err(name, format!("expected shape {expected:?}, found {:?}", raw.shape)));
+            return Err(self.err(
+                name,
+                format!("expected shape {expected:?}, found {:?}", raw.shape),
+            ));
         }
         Ok(raw.to_f32())
     }
@@ -194,14 +229,24 @@ pub struct VarBuilder<'a> {
 
 impl<'a> VarBuilder<'a> {
     pub fn new(st: &'a SafeTensors) -> VarBuilder<'a> {
-        VarBuilder { st, prefix: String::new() }
+        VarBuilder {
+            st,
+            prefix: String::new(),
+        }
     }
     pub fn file(&self) -> &'a SafeTensors {
         self.st
     }
     pub fn pp(&self, p: impl std::fmt::Display) -> VarBuilder<'a> {
-        let prefix = if self.prefix.is_empty() { p.to_string() } else { format!("{}.{}", self.prefix, p) };
-        VarBuilder { st: self.st, prefix }
+        let prefix = if self.prefix.is_empty() {
+            p.to_string()
+        } else {
+            format!("{}.{}", self.prefix, p)
+        };
+        VarBuilder {
+            st: self.st,
+            prefix,
+        }
     }
     pub fn prefix(&self) -> &str {
         &self.prefix
@@ -240,7 +285,11 @@ pub struct WriteTensor<'a> {
 /// Write a safetensors file: u64 header length, JSON header (tensors in the given order, data offsets packed in
 /// that order, padded with spaces to a multiple of 8), then the data. Written to a temporary file and renamed,
 /// so a failure never leaves a partial file under `path`.
-pub fn write_safetensors(path: &Path, tensors: &[WriteTensor], metadata: &BTreeMap<String, String>) -> Result<()> {
+pub fn write_safetensors(
+    path: &Path,
+    tensors: &[WriteTensor],
+    metadata: &BTreeMap<String, String>,
+) -> Result<()> {
     let mut header = String::from("{");
     let mut first = true;
     if !metadata.is_empty() {
@@ -261,7 +310,12 @@ pub fn write_safetensors(path: &Path, tensors: &[WriteTensor], metadata: &BTreeM
             return Err(Error::Weight {
                 file: path.display().to_string(),
                 name: t.name.clone(),
-                msg: format!("{} bytes for shape {:?} of {:?}", t.data.len(), t.shape, t.dtype),
+                msg: format!(
+                    "{} bytes for shape {:?} of {:?}",
+                    t.data.len(),
+                    t.shape,
+                    t.dtype
+                ),
             });
         }
         if !first {
@@ -298,8 +352,14 @@ fn json_str(s: &str) -> String {
 
 /// Write `bytes` to `path` through a temporary sibling file and a rename: readers see the old file or the new one.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().map(|n| n.to_string_lossy().to_string()).unwrap_or_else(|| "out".into());
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_else(|| "out".into());
     let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
     std::fs::write(&tmp, bytes).map_err(|e| Error::file(&tmp, format!("cannot write: {e}")))?;
     std::fs::rename(&tmp, path).map_err(|e| {
