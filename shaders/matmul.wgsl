@@ -176,3 +176,4 @@ fn main_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) 
     }
 }
 
+

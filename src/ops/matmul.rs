@@ -185,7 +185,6 @@ pub fn matmul_into(
     }
     let ctx = st.ctx();
     // TM = TN = 4 runs the vec4-register variant; other micro-tiles the generic one.
-    // (An array-of-vec4 accumulator variant for TM = 8 measured 1.8x slower on lavapipe than four named vec4s.)
     let entry = if tiles.tm == 4 && tiles.tn == 4 {
         "main_v4"
     } else {
