@@ -184,7 +184,9 @@ pub fn matmul_into(
         ));
     }
     let ctx = st.ctx();
-    // TM = TN = 4 runs the vec4-register variant; other micro-tiles the generic one.
+    // TM = TN = 4 runs the vec4-register variant; other micro-tiles the generic one. On lavapipe (AVX2, 8 lanes)
+    // 8x4 named-register and array-of-vec4 variants measured 1.8-4x slower than 4x4: a vec4 per lane is four ymm
+    // registers, so more accumulators spill.
     let entry = if tiles.tm == 4 && tiles.tn == 4 {
         "main_v4"
     } else {
