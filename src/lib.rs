@@ -6,8 +6,11 @@
 
 pub mod error;
 pub use error::{Error, Result};
+pub mod bench;
+pub mod gpu;
 pub mod grasp;
 pub mod io;
 pub mod models;
 pub mod ops;
+pub mod testutil;
 pub mod weights;

@@ -1,35 +1,120 @@
-//! The tg-gpu command line.
-
-use std::path::PathBuf;
-use std::process::ExitCode;
+//! The `tg-gpu` command line. Every failure prints one clear error and exits non-zero; nothing panics.
 
 use clap::{Parser, Subcommand};
+use tg_gpu::gpu::{AdapterChoice, Context};
 
 #[derive(Parser)]
-#[command(name = "tg-gpu", about = "Single-image 6-DoF grasping on wgpu compute")]
+#[command(
+    name = "tg-gpu",
+    version,
+    about = "Single-image 6-DoF grasping on wgpu compute"
+)]
 struct Cli {
+    /// Adapter to use: auto (hardware if present), hardware, software. Also TG_GPU_ADAPTER.
+    #[arg(long, global = true)]
+    adapter: Option<String>,
     #[command(subcommand)]
     cmd: Cmd,
 }
 
 #[derive(Subcommand)]
 enum Cmd {
-    /// Convert a PyTorch zip checkpoint (.pth/.ckpt) to safetensors (restricted unpickler, no code execution).
+    /// List adapters and show the chosen one's limits and features.
+    Info,
+    /// Convert a PyTorch zip checkpoint (.pth/.ckpt) to safetensors (restricted unpickler: never runs code).
     Convert {
-        input: PathBuf,
-        output: PathBuf,
+        input: std::path::PathBuf,
+        output: std::path::PathBuf,
         /// Top-level checkpoint key holding the weights (default: `state_dict` when present, else the whole file).
         #[arg(long)]
         key: Option<String>,
     },
+    /// Contact-GraspNet on a point cloud / depth image / cgn-pytorch scene → ranked 6-DoF grasps.
+    GraspCloud(tg_gpu::grasp::cli::GraspCloudArgs),
+    /// Benchmarks (median of N runs, CPU reference in the same run, adapter named).
+    Bench {
+        #[command(subcommand)]
+        what: BenchWhat,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchWhat {
+    /// Contact-GraspNet forward + post-processing on a 20000-point cloud: median ms per stage, CPU reference time.
+    Grasp(tg_gpu::grasp::bench::BenchGraspArgs),
+    /// Core kernels: matmul, elementwise, ...
+    Kernels {
+        /// Smaller sizes and fewer repetitions.
+        #[arg(long)]
+        quick: bool,
+    },
+    /// One matmul shape and tile configuration (for tuning tile sizes on an adapter).
+    Matmul {
+        #[arg(long, default_value_t = 1024)]
+        m: usize,
+        #[arg(long, default_value_t = 1024)]
+        n: usize,
+        #[arg(long, default_value_t = 1024)]
+        k: usize,
+        /// Tile as BM,BN,BK,TM,TN
+        #[arg(long, default_value = "64,64,16,4,4")]
+        tiles: String,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        /// Also time the CPU reference.
+        #[arg(long)]
+        cpu: bool,
+    },
+}
+
+fn context(cli: &Cli) -> tg_gpu::Result<Context> {
+    match &cli.adapter {
+        Some(a) => Context::new(a.parse::<AdapterChoice>()?),
+        None => Context::from_env(),
+    }
 }
 
 fn run(cli: Cli) -> tg_gpu::Result<()> {
-    match cli.cmd {
-        Cmd::Convert { input, output, key } => {
-            let r = tg_gpu::weights::pth::convert_pth(&input, &output, key.as_deref())?;
+    match &cli.cmd {
+        Cmd::Info => {
+            println!("adapters:");
+            for a in tg_gpu::gpu::list_adapters() {
+                println!(
+                    "  {} ({:?}, {:?}, driver {} {})",
+                    a.name, a.backend, a.device_type, a.driver, a.driver_info
+                );
+            }
+            let ctx = context(&cli)?;
+            println!("chosen: {}", ctx.describe());
+            println!("features used: {:?}", ctx.features);
+            let l = &ctx.limits;
             println!(
-                "{} → {}: {} tensors, {} bytes (key `{}`)",
+                "max_storage_buffer_binding_size: {}",
+                l.max_storage_buffer_binding_size
+            );
+            println!("max_buffer_size: {}", l.max_buffer_size);
+            println!(
+                "max_compute_workgroup_storage_size: {}",
+                l.max_compute_workgroup_storage_size
+            );
+            println!(
+                "max_compute_invocations_per_workgroup: {}",
+                l.max_compute_invocations_per_workgroup
+            );
+            println!(
+                "max_compute_workgroups_per_dimension: {}",
+                l.max_compute_workgroups_per_dimension
+            );
+            println!(
+                "max_storage_buffers_per_shader_stage: {}",
+                l.max_storage_buffers_per_shader_stage
+            );
+            Ok(())
+        }
+        Cmd::Convert { input, output, key } => {
+            let r = tg_gpu::weights::pth::convert_pth(input, output, key.as_deref())?;
+            println!(
+                "{} -> {}: {} tensors, {} bytes (key `{}`)",
                 input.display(),
                 output.display(),
                 r.tensors,
@@ -38,16 +123,66 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             );
             Ok(())
         }
+        Cmd::GraspCloud(a) => tg_gpu::grasp::cli::run_grasp_cloud(cli.adapter.as_deref(), a),
+        Cmd::Bench { what } => {
+            let ctx = context(&cli)?;
+            match what {
+                BenchWhat::Grasp(a) => tg_gpu::grasp::bench::run_bench_grasp(&ctx, a),
+                BenchWhat::Kernels { quick } => {
+                    let rows = tg_gpu::bench::bench_kernels(&ctx, *quick)?;
+                    tg_gpu::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
+                    Ok(())
+                }
+                BenchWhat::Matmul {
+                    m,
+                    n,
+                    k,
+                    tiles,
+                    reps,
+                    cpu,
+                } => {
+                    let t: Vec<u32> = tiles
+                        .split(',')
+                        .map(|v| v.trim().parse::<u32>())
+                        .collect::<Result<_, _>>()
+                        .map_err(|_| {
+                            tg_gpu::Error::input(format!(
+                                "--tiles `{tiles}`: expected BM,BN,BK,TM,TN"
+                            ))
+                        })?;
+                    if t.len() != 5 {
+                        return Err(tg_gpu::Error::input(format!(
+                            "--tiles `{tiles}`: expected 5 numbers"
+                        )));
+                    }
+                    let tiles = tg_gpu::ops::matmul::MatmulTiles {
+                        bm: t[0],
+                        bn: t[1],
+                        bk: t[2],
+                        tm: t[3],
+                        tn: t[4],
+                    };
+                    let row = tg_gpu::bench::bench_matmul(&ctx, *m, *n, *k, tiles, *reps, *cpu)?;
+                    tg_gpu::bench::print_table(&ctx, "tg-gpu bench matmul", &[row]);
+                    Ok(())
+                }
+            }
+        }
     }
 }
 
-fn main() -> ExitCode {
-    env_logger::init();
-    match run(Cli::parse()) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("error: {e}");
-            ExitCode::FAILURE
+fn main() {
+    // Mesa's software drivers print an error per device when XDG_RUNTIME_DIR is unset (headless CI, containers).
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        let dir = std::env::temp_dir().join("tg-gpu-runtime");
+        if std::fs::create_dir_all(&dir).is_ok() {
+            std::env::set_var("XDG_RUNTIME_DIR", dir);
         }
+    }
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
+    let cli = Cli::parse();
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e}");
+        std::process::exit(1);
     }
 }

@@ -19,6 +19,8 @@
 //!
 //! The dead `set_abstract_final` stack is not loaded (its output is never read by the network).
 
+pub mod gpu;
+
 use std::path::{Path, PathBuf};
 
 use crate::ops::ball_query::ball_query_cpu;

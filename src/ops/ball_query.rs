@@ -38,3 +38,52 @@ pub fn edges_with_self_loop(idx: &[u32], cnt: &[u32], cap: usize, i: usize, out:
     out.extend(row.iter().copied().filter(|&j| j as usize != i));
     out.push(i as u32);
 }
+
+use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static BALL_QUERY: ShaderSpec = ShaderSpec {
+    name: "ball_query",
+    source: include_str!("../../shaders/ball_query.wgsl"),
+    consts: &[("WG", 64)],
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct BqParams {
+    n: u32,
+    m: u32,
+    cap: u32,
+    _pad: u32,
+    r2: [f32; 4],
+}
+
+/// GPU ball query for three squared radii at once: (neighbours [3, m, cap] u32 padded with `PAD`, counts [3, m]).
+pub fn ball_query3(
+    st: &mut Stage,
+    src: &Tensor,
+    n: usize,
+    centres: &Tensor,
+    m: usize,
+    r2: [f32; 3],
+    cap: usize,
+) -> Result<(Tensor, Tensor)> {
+    if src.numel() < 3 * n || centres.numel() < 3 * m || cap == 0 {
+        return Err(Error::shape(
+            "ball_query",
+            format!("{n} sources, {m} centres, cap {cap}"),
+        ));
+    }
+    let k = st.ctx().kernel(&BALL_QUERY, "ball_query", &[])?;
+    let nbr = st.alloc(&[3, m, cap], DType::U32)?;
+    let cnt = st.alloc(&[3, m], DType::U32)?;
+    let p = BqParams {
+        n: n as u32,
+        m: m as u32,
+        cap: cap as u32,
+        _pad: 0,
+        r2: [r2[0], r2[1], r2[2], 0.0],
+    };
+    st.dispatch_linear(&k, &p, &[src, centres, &nbr, &cnt], (m as u32).div_ceil(64))?;
+    Ok((nbr, cnt))
+}

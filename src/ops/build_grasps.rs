@@ -72,3 +72,47 @@ pub fn build_grasps_cpu(heads: &[f32], pts: &[f32], g: GripperParams) -> Vec<f32
     }
     out
 }
+
+use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static BUILD_GRASPS: ShaderSpec = ShaderSpec {
+    name: "build_grasps",
+    source: include_str!("../../shaders/build_grasps.wgsl"),
+    consts: &[("WG", 64)],
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct BgParams {
+    n: u32,
+    _a: u32,
+    depth: f32,
+    width: f32,
+}
+
+/// GPU grasp construction: heads [n, 8] + points [n, 3] → [n, GRASP_STRIDE].
+pub fn build_grasps(
+    st: &mut Stage,
+    heads: &Tensor,
+    pts: &Tensor,
+    g: GripperParams,
+) -> Result<Tensor> {
+    let n = pts.numel() / 3;
+    if heads.numel() != n * 8 {
+        return Err(Error::shape(
+            "build_grasps",
+            format!("heads {:?} for {n} points", heads.shape),
+        ));
+    }
+    let k = st.ctx().kernel(&BUILD_GRASPS, "build_grasps", &[])?;
+    let out = st.alloc(&[n, GRASP_STRIDE], DType::F32)?;
+    let p = BgParams {
+        n: n as u32,
+        _a: 0,
+        depth: g.depth,
+        width: g.width,
+    };
+    st.dispatch_linear(&k, &p, &[heads, pts, &out], (n as u32).div_ceil(64))?;
+    Ok(out)
+}

@@ -50,3 +50,66 @@ pub fn fps_cpu(points: &[f32], m: usize, start: usize) -> Vec<u32> {
     }
     out
 }
+
+use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static FPS: ShaderSpec = ShaderSpec {
+    name: "fps",
+    source: include_str!("../../shaders/fps.wgsl"),
+    consts: &[("WG", 256)],
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct FpsParams {
+    n: u32,
+    m: u32,
+    start: u32,
+    k0: u32,
+    k1: u32,
+    _a: u32,
+    _b: u32,
+    _c: u32,
+}
+
+/// Picks per dispatch (see shaders/fps.wgsl).
+pub const FPS_CHUNK: usize = 64;
+
+/// GPU FPS over the first `n` rows of `pts` (n×3 f32): returns (indices [m] u32, picked points [m, 3] f32).
+pub fn fps(
+    st: &mut Stage,
+    pts: &Tensor,
+    n: usize,
+    m: usize,
+    start: usize,
+) -> Result<(Tensor, Tensor)> {
+    if m == 0 || m > n || start >= n || pts.numel() < 3 * n {
+        return Err(Error::shape(
+            "fps",
+            format!(
+                "m {m}, start {start} for {n} points (tensor {:?})",
+                pts.shape
+            ),
+        ));
+    }
+    let k = st.ctx().kernel(&FPS, "fps", &[])?;
+    let dist = st.alloc(&[n], DType::F32)?;
+    let idx = st.alloc(&[m], DType::U32)?;
+    let pos = st.alloc(&[m, 3], DType::F32)?;
+    for k0 in (0..m).step_by(FPS_CHUNK) {
+        let k1 = (k0 + FPS_CHUNK).min(m);
+        let p = FpsParams {
+            n: n as u32,
+            m: m as u32,
+            start: start as u32,
+            k0: k0 as u32,
+            k1: k1 as u32,
+            _a: 0,
+            _b: 0,
+            _c: 0,
+        };
+        st.dispatch(&k, &p, &[pts, &dist, &idx, &pos], [1, 1, 1])?;
+    }
+    Ok((idx, pos))
+}

@@ -1,8 +1,25 @@
-//! One WGSL kernel per file with its host side and CPU reference.
+//! Compute ops: one WGSL kernel per file in `shaders/`, its host side (bind groups, dispatch math) and its CPU
+//! reference in the module of the same name.
+
+use crate::gpu::ShaderSpec;
 
 pub mod ball_query;
 pub mod build_grasps;
+pub mod elementwise;
 pub mod fps;
 pub mod grasp_heads;
+pub mod matmul;
 pub mod sa_mlp;
 pub mod three_nn;
+
+/// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
+pub static ALL_SHADERS: &[&ShaderSpec] = &[
+    &matmul::MATMUL,
+    &elementwise::ELEMENTWISE,
+    &fps::FPS,
+    &ball_query::BALL_QUERY,
+    &sa_mlp::SA_MLP,
+    &three_nn::THREE_NN,
+    &grasp_heads::GRASP_HEADS,
+    &build_grasps::BUILD_GRASPS,
+];

@@ -183,3 +183,171 @@ pub fn sa_branch_cpu(
     }
     res
 }
+
+use crate::gpu::{Context, DType, ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+/// Threads per workgroup; each thread owns up to two final-layer channels, so branches may be ≤ 2·WG wide.
+const WG: u32 = 128;
+/// Edges per chunk held in workgroup memory.
+const EC: u32 = 8;
+/// Widest hidden layer the workgroup buffers hold.
+pub const HMAX: usize = 128;
+/// Largest neighbour cap + 1 (self-loop) the edge list holds.
+const ECAP: u32 = 72;
+
+pub static SA_MLP: ShaderSpec = ShaderSpec {
+    name: "sa_mlp",
+    source: include_str!("../../shaders/sa_mlp.wgsl"),
+    consts: &[
+        ("WG", WG),
+        ("EC", EC),
+        ("HMAX", HMAX as u32),
+        ("ECAP", ECAP),
+    ],
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct SaParams {
+    m: u32,
+    cap: u32,
+    level0: u32,
+    branch: u32,
+    o0: u32,
+    o1: u32,
+    o2: u32,
+    ystride: u32,
+    w0: u32,
+    b0: u32,
+    w1: u32,
+    b1: u32,
+    w2: u32,
+    b2: u32,
+    sc: u32,
+    sh: u32,
+    col: u32,
+    _a: u32,
+    _b: u32,
+    _c: u32,
+}
+
+/// One branch's folded weights packed in one GPU buffer: [W0ᵀ, b0, W1ᵀ, b1, W2ᵀ, b2, scale, shift].
+pub struct SaBranchGpu {
+    pub wts: Tensor,
+    pub c_in: usize,
+    pub o: [usize; 3],
+    /// offsets of W0ᵀ, b0, W1ᵀ, b1, W2ᵀ, b2, scale, shift
+    pub off: [usize; 8],
+}
+
+impl SaBranchGpu {
+    pub fn upload(ctx: &Context, br: &SaBranch) -> Result<SaBranchGpu> {
+        if br.rest.len() != 2 {
+            return Err(Error::shape(
+                "sa_mlp",
+                format!(
+                    "branch has {} layers, the kernel takes 3",
+                    br.rest.len() + 1
+                ),
+            ));
+        }
+        let o = [br.first.out, br.rest[0].out, br.rest[1].out];
+        if o[0] > HMAX || o[1] > HMAX || o[2] > 2 * WG as usize {
+            return Err(Error::shape(
+                "sa_mlp",
+                format!(
+                    "layer widths {o:?} exceed the kernel's {HMAX}/{HMAX}/{}",
+                    2 * WG
+                ),
+            ));
+        }
+        let mut blob = Vec::new();
+        let mut off = [0usize; 8];
+        let parts: [&[f32]; 8] = [
+            &br.first.wt,
+            &br.first.b,
+            &br.rest[0].wt,
+            &br.rest[0].b,
+            &br.rest[1].wt,
+            &br.rest[1].b,
+            &br.scale,
+            &br.shift,
+        ];
+        for (i, p) in parts.iter().enumerate() {
+            off[i] = blob.len();
+            blob.extend_from_slice(p);
+        }
+        let wts = ctx.upload(&blob, &[blob.len()], DType::F32)?;
+        Ok(SaBranchGpu {
+            wts,
+            c_in: br.c_in,
+            o,
+            off,
+        })
+    }
+}
+
+/// GPU branch: writes m × o2 features into `y` (m × ystride) at column `col`. `nbr`/`cnt` come from `ball_query3`
+/// (`branch` selects the radius); `uv` = (u, v) from the factorised first Linear for levels with features.
+#[allow(clippy::too_many_arguments)]
+pub fn sa_branch(
+    st: &mut Stage,
+    br: &SaBranchGpu,
+    branch: usize,
+    src: &Tensor,
+    centres: &Tensor,
+    nbr: &Tensor,
+    cnt: &Tensor,
+    uv: Option<(&Tensor, &Tensor)>,
+    y: &Tensor,
+    col: usize,
+) -> Result<()> {
+    let m = centres.numel() / 3;
+    let cap = nbr.numel() / (3 * m);
+    if cap + 1 > ECAP as usize {
+        return Err(Error::shape(
+            "sa_mlp",
+            format!("cap {cap} over the kernel's {}", ECAP - 1),
+        ));
+    }
+    let ystride = y.numel() / m;
+    if col + br.o[2] > ystride || (uv.is_none() != (br.c_in == 0)) {
+        return Err(Error::shape(
+            "sa_mlp",
+            format!(
+                "output {:?} col {col} / u,v given for c_in {}",
+                y.shape, br.c_in
+            ),
+        ));
+    }
+    let k = st.ctx().kernel(&SA_MLP, "sa_mlp", &[])?;
+    let u32s = |v: usize| v as u32;
+    let p = SaParams {
+        m: u32s(m),
+        cap: u32s(cap),
+        level0: (br.c_in == 0) as u32,
+        branch: u32s(branch),
+        o0: u32s(br.o[0]),
+        o1: u32s(br.o[1]),
+        o2: u32s(br.o[2]),
+        ystride: u32s(ystride),
+        w0: u32s(br.off[0]),
+        b0: u32s(br.off[1]),
+        w1: u32s(br.off[2]),
+        b1: u32s(br.off[3]),
+        w2: u32s(br.off[4]),
+        b2: u32s(br.off[5]),
+        sc: u32s(br.off[6]),
+        sh: u32s(br.off[7]),
+        col: u32s(col),
+        ..Default::default()
+    };
+    let (u, v) = uv.unwrap_or((src, src));
+    st.dispatch_linear(
+        &k,
+        &p,
+        &[src, centres, nbr, cnt, u, v, &br.wts, y],
+        m as u32,
+    )
+}

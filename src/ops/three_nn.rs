@@ -55,3 +55,84 @@ pub fn interpolate_cpu(src_feat: &[f32], c: usize, idx: &[u32], w: &[f32]) -> Ve
     }
     out
 }
+
+use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static THREE_NN: ShaderSpec = ShaderSpec {
+    name: "three_nn",
+    source: include_str!("../../shaders/three_nn.wgsl"),
+    consts: &[("WG", 64)],
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct NnParams {
+    n: u32,
+    m: u32,
+    c: u32,
+    _pad: u32,
+}
+
+/// GPU 3-NN search: (indices [m, 3] u32, weights [m, 3] f32).
+pub fn three_nn(st: &mut Stage, src: &Tensor, tgt: &Tensor) -> Result<(Tensor, Tensor)> {
+    let n = src.numel() / 3;
+    let m = tgt.numel() / 3;
+    if n < 3 {
+        return Err(Error::shape(
+            "three_nn",
+            format!("{n} sources, need at least 3"),
+        ));
+    }
+    let k = st.ctx().kernel(&THREE_NN, "three_nn", &[])?;
+    let idx = st.alloc(&[m, 3], DType::U32)?;
+    let w = st.alloc(&[m, 3], DType::F32)?;
+    // The module's feat/out slots are unused by this entry point; bind a small scratch for `out`.
+    let scratch = st.alloc(&[1], DType::F32)?;
+    let p = NnParams {
+        n: n as u32,
+        m: m as u32,
+        c: 0,
+        _pad: 0,
+    };
+    st.dispatch_linear(
+        &k,
+        &p,
+        &[src, tgt, &idx, &w, src, &scratch],
+        (m as u32).div_ceil(64),
+    )?;
+    Ok((idx, w))
+}
+
+/// GPU interpolation of `feat` (n × c) onto the targets of `three_nn`.
+pub fn interpolate(
+    st: &mut Stage,
+    idx: &Tensor,
+    w: &Tensor,
+    feat: &Tensor,
+    c: usize,
+) -> Result<Tensor> {
+    let m = idx.numel() / 3;
+    let n = feat.numel() / c.max(1);
+    if feat.numel() != n * c {
+        return Err(Error::shape(
+            "interpolate",
+            format!("features {:?} are not rows of {c}", feat.shape),
+        ));
+    }
+    let k = st.ctx().kernel(&THREE_NN, "interp", &[])?;
+    let out = st.alloc(&[m, c], DType::F32)?;
+    let p = NnParams {
+        n: n as u32,
+        m: m as u32,
+        c: c as u32,
+        _pad: 0,
+    };
+    st.dispatch_linear(
+        &k,
+        &p,
+        &[feat, feat, idx, w, feat, &out],
+        ((m * c) as u32).div_ceil(64),
+    )?;
+    Ok(out)
+}

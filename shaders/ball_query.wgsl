@@ -1,0 +1,50 @@
+// Ball query for the three radii of a set-abstraction level in one scan (torch_cluster `radius`, CUDA semantics):
+// one thread per centre walks the sources in ascending index order and keeps, per radius, the first CAP with
+// ((dx*dx + dy*dy) + dz*dz) < r^2 (strict, f32). Unused slots are 0xffffffff; counts are written separately.
+// Host constants: WG.
+
+struct Params {
+    n: u32,    // sources
+    m: u32,    // centres
+    cap: u32,  // neighbours kept per centre and radius
+    _pad: u32,
+    r2: vec4<f32>,  // squared radii of branches 0, 1, 2 (computed on the host as f32(r) * f32(r))
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> src: array<f32>;          // n x 3
+@group(0) @binding(2) var<storage, read> centres: array<f32>;      // m x 3
+@group(0) @binding(3) var<storage, read_write> nbr: array<u32>;    // 3 x m x cap
+@group(0) @binding(4) var<storage, read_write> cnt: array<u32>;    // 3 x m
+
+fn d2(a: vec3<f32>, b: vec3<f32>) -> f32 {
+    let dx = a.x - b.x;
+    let dy = a.y - b.y;
+    let dz = a.z - b.z;
+    return dx * dx + dy * dy + dz * dz;
+}
+
+@compute @workgroup_size(WG)
+fn ball_query(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+              @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = (wid.x + wid.y * nwg.x) * WG + lid.x;
+    if (i >= p.m) { return; }
+    let c = vec3<f32>(centres[3u * i], centres[3u * i + 1u], centres[3u * i + 2u]);
+    var k = vec3<u32>(0u, 0u, 0u);
+    let b0 = (0u * p.m + i) * p.cap;
+    let b1 = (1u * p.m + i) * p.cap;
+    let b2 = (2u * p.m + i) * p.cap;
+    for (var j = 0u; j < p.n; j = j + 1u) {
+        if (k.x == p.cap && k.y == p.cap && k.z == p.cap) { break; }
+        let d = d2(vec3<f32>(src[3u * j], src[3u * j + 1u], src[3u * j + 2u]), c);
+        if (d < p.r2.x && k.x < p.cap) { nbr[b0 + k.x] = j; k.x = k.x + 1u; }
+        if (d < p.r2.y && k.y < p.cap) { nbr[b1 + k.y] = j; k.y = k.y + 1u; }
+        if (d < p.r2.z && k.z < p.cap) { nbr[b2 + k.z] = j; k.z = k.z + 1u; }
+    }
+    for (var q = k.x; q < p.cap; q = q + 1u) { nbr[b0 + q] = 0xffffffffu; }
+    for (var q = k.y; q < p.cap; q = q + 1u) { nbr[b1 + q] = 0xffffffffu; }
+    for (var q = k.z; q < p.cap; q = q + 1u) { nbr[b2 + q] = 0xffffffffu; }
+    cnt[i] = k.x;
+    cnt[p.m + i] = k.y;
+    cnt[2u * p.m + i] = k.z;
+}
