@@ -1,5 +1,235 @@
-#[derive(clap::Args)]
-pub struct GraspCloudArgs {}
-pub fn run_grasp_cloud(_a: Option<&str>, _b: &GraspCloudArgs) -> crate::Result<()> {
-    Err(crate::Error::input("WIP"))
+//! `tg-gpu grasp-cloud`: Contact-GraspNet on a cloud, depth image or cgn-pytorch scene; prints the best grasps and
+//! the per-stage timings, writes JSON (+ optional graspnetAPI `.npy`, raw `--dump`, PNG). Outputs are produced in
+//! memory first and written atomically only when everything succeeded.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::gpu::{AdapterChoice, Context};
+use crate::grasp::draw::{render_png, View};
+use crate::grasp::output::{dump_bytes, graspnet_npy_bytes, json_bytes, write_all};
+use crate::grasp::pipeline::{load_input, run, Backend, InputOptions};
+use crate::grasp::postprocess::PostOptions;
+use crate::io::depth::Intrinsics;
+use crate::models::contact_graspnet::gpu::CgnEngine;
+use crate::models::contact_graspnet::CgnWeights;
+use crate::ops::build_grasps::GripperParams;
+use crate::{Error, Result};
+
+/// Default weights file (converted from cgn-pytorch 0.4.3; see weights/README.md).
+pub const DEFAULT_WEIGHTS: &str = "weights/cgn_pytorch_0.4.3.safetensors";
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct GraspCloudArgs {
+    /// Input: `.npy` N×3 cloud, cgn-pytorch scene `.npz`, or a depth image (`.png` 16-bit mm / `.npy` metres) with
+    /// --intrinsics.
+    pub input: PathBuf,
+    /// Per-point target mask `.npy` (bool or integer, length N).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Depth images: pinhole intrinsics `fx,fy,cx,cy` (pixels).
+    #[arg(long)]
+    pub intrinsics: Option<Intrinsics>,
+    /// Depth images: target mask image (non-zero = target), same size.
+    #[arg(long)]
+    pub mask_image: Option<PathBuf>,
+    /// Depth images: camera-to-world 4×4 `.npy` (OpenCV camera axes); the checkpoint expects a z-up world frame.
+    #[arg(long)]
+    pub camera_pose: Option<PathBuf>,
+    /// Keep the best N grasps (0 = all).
+    #[arg(long, default_value_t = 10)]
+    pub top_k: usize,
+    /// Confidence threshold (strict >).
+    #[arg(long, default_value_t = 0.5)]
+    pub threshold: f32,
+    #[arg(long)]
+    pub no_threshold: bool,
+    /// Keep grasps whose contact lies off the target mask.
+    #[arg(long)]
+    pub no_mask_filter: bool,
+    /// Skip the collision check with the Panda hand.
+    #[arg(long)]
+    pub no_collision: bool,
+    /// Skip grasp NMS.
+    #[arg(long)]
+    pub no_nms: bool,
+    /// NMS translation radius (m) and rotation angle (degrees).
+    #[arg(long, default_value_t = 0.02)]
+    pub nms_dist: f32,
+    #[arg(long, default_value_t = 30.0)]
+    pub nms_angle: f32,
+    /// Fix the subsampling seed (0) for clouds larger than 20000 points.
+    #[arg(long)]
+    pub deterministic: bool,
+    /// Explicit subsampling seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// JSON output.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// graspnetAPI 17-column `.npy` output.
+    #[arg(long)]
+    pub npy: Option<PathBuf>,
+    /// Raw per-point outputs as safetensors.
+    #[arg(long)]
+    pub dump: Option<PathBuf>,
+    /// PNG of the cloud with the grasps drawn.
+    #[arg(long)]
+    pub png: Option<PathBuf>,
+    /// Weights (safetensors converted from the cgn-pytorch checkpoint).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Run the CPU reference instead of the GPU.
+    #[arg(long)]
+    pub cpu: bool,
+}
+
+/// The weights file: the given path, else `weights/...` under the working directory, else under the source tree.
+pub fn weights_path(p: Option<&Path>) -> PathBuf {
+    if let Some(p) = p {
+        return p.to_path_buf();
+    }
+    let local = PathBuf::from(DEFAULT_WEIGHTS);
+    if local.exists() {
+        return local;
+    }
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(DEFAULT_WEIGHTS)
+}
+
+impl GraspCloudArgs {
+    pub fn post_options(&self) -> Result<PostOptions> {
+        if !self.threshold.is_finite()
+            || self.nms_dist < 0.0
+            || !(0.0..=180.0).contains(&self.nms_angle)
+        {
+            return Err(Error::input("bad --threshold / --nms-dist / --nms-angle"));
+        }
+        Ok(PostOptions {
+            threshold: (!self.no_threshold).then_some(self.threshold),
+            mask_filter: !self.no_mask_filter,
+            collision: !self.no_collision,
+            nms: !self.no_nms,
+            nms_dist: self.nms_dist,
+            nms_angle_deg: self.nms_angle,
+            top_k: self.top_k,
+        })
+    }
+}
+
+pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudArgs) -> Result<()> {
+    let post = a.post_options()?;
+    let t0 = Instant::now();
+    let scene = load_input(
+        &a.input,
+        &InputOptions {
+            mask: a.mask.clone(),
+            intrinsics: a.intrinsics,
+            mask_image: a.mask_image.clone(),
+            camera_pose: a.camera_pose.clone(),
+        },
+    )?;
+    let t_load = t0.elapsed().as_secs_f64() * 1e3;
+    let t = Instant::now();
+    let weights = CgnWeights::load(&weights_path(a.weights.as_deref()))?;
+    let t_weights = t.elapsed().as_secs_f64() * 1e3;
+    let seed = if a.deterministic { Some(0) } else { a.seed };
+    let gripper = GripperParams::default();
+    let ctx;
+    let engine;
+    let mut setup = vec![
+        ("load input".to_string(), t_load),
+        ("load + fold weights".to_string(), t_weights),
+    ];
+    let backend = if a.cpu {
+        println!("backend: CPU reference");
+        Backend::Cpu {
+            weights: &weights,
+            gripper,
+        }
+    } else {
+        let t = Instant::now();
+        ctx = match adapter {
+            Some(s) => Context::new(s.parse::<AdapterChoice>()?)?,
+            None => Context::from_env()?,
+        };
+        engine = CgnEngine::new(&ctx, &weights, gripper)?;
+        setup.push((
+            "GPU init + weight upload".to_string(),
+            t.elapsed().as_secs_f64() * 1e3,
+        ));
+        println!("backend: GPU, {}", ctx.describe());
+        Backend::Gpu {
+            ctx: &ctx,
+            engine: &engine,
+        }
+    };
+    let mut r = run(&scene, &backend, seed, &post)?;
+    let mut timings = setup;
+    timings.append(&mut r.timings_ms);
+    let t = Instant::now();
+    let mut files: Vec<(&Path, Vec<u8>)> = Vec::new();
+    if let Some(p) = &a.npy {
+        files.push((p, graspnet_npy_bytes(&r)?));
+    }
+    if let Some(p) = &a.dump {
+        files.push((p, dump_bytes(&r)?));
+    }
+    if let Some(p) = &a.png {
+        files.push((
+            p,
+            render_png(
+                &scene.points,
+                scene.mask.as_deref(),
+                &r.grasps,
+                &View::default(),
+            )?,
+        ));
+    }
+    timings.push((
+        "render outputs".to_string(),
+        t.elapsed().as_secs_f64() * 1e3,
+    ));
+    r.timings_ms = timings;
+    files.insert(0, (&a.out, json_bytes(&r)?));
+    write_all(&files)?;
+
+    println!(
+        "{}: {} points → {} network points, {} sampled; threshold {} → mask {} → collision-free {} → NMS {} → kept {}",
+        r.scene_source,
+        r.n_input,
+        r.prepared.points.len() / 3,
+        r.stats.candidates,
+        r.stats.after_threshold,
+        r.stats.after_mask,
+        r.stats.after_collision,
+        r.stats.after_nms,
+        r.stats.kept
+    );
+    println!("timings:");
+    for (k, v) in &r.timings_ms {
+        println!("  {k:<42} {v:>10.1} ms");
+    }
+    println!("best grasps (input frame, metres):");
+    println!("  rank  score   opening  contact                        approach");
+    for (i, g) in r.grasps.iter().enumerate().take(10) {
+        println!(
+            "  {:>4}  {:.3}  {:.4}   [{:+.4}, {:+.4}, {:+.4}]   [{:+.3}, {:+.3}, {:+.3}]",
+            i,
+            g.score,
+            g.signed_width.abs(),
+            g.contact[0],
+            g.contact[1],
+            g.contact[2],
+            g.approach[0],
+            g.approach[1],
+            g.approach[2]
+        );
+    }
+    if r.grasps.is_empty() {
+        println!("  (none passed the filters; try --threshold 0.3 or --no-collision)");
+    }
+    for (p, _) in &files {
+        println!("wrote {}", p.display());
+    }
+    Ok(())
 }

@@ -8,7 +8,7 @@ use crate::models::contact_graspnet::{
 };
 use crate::ops::ball_query::ball_query3;
 use crate::ops::build_grasps::{build_grasps, GripperParams};
-use crate::ops::fps::fps;
+use crate::ops::fps::{fps, FPS_CHUNK};
 use crate::ops::grasp_heads::{point_layer, LayerSpec, PackedMlp};
 use crate::ops::sa_mlp::{sa_branch, SaBranchGpu};
 use crate::ops::three_nn::{interpolate, three_nn};
@@ -120,9 +120,11 @@ impl CgnEngine {
         n: usize,
         feat: Option<&Tensor>,
         centres: &Tensor,
+        tags: &mut Vec<&'static str>,
     ) -> Result<Tensor> {
         let m = centres.numel() / 3;
         let (nbr, cnt) = ball_query3(st, src, n, centres, m, self.radii2[l], NSAMPLE)?;
+        tags.push("ball_query");
         let y = st.alloc(&[m, self.level_ch[l]], DType::F32)?;
         let mut col = 0;
         for (b, br) in self.sa[l].iter().enumerate() {
@@ -147,9 +149,11 @@ impl CgnEngine {
                         relu: false,
                     };
                     let v = point_layer(st, &br.wts, &lv, centres, 3, None)?;
-                    sa_branch(st, br, b, src, centres, &nbr, &cnt, Some((&u, &v)), &y, col)?
+                    sa_branch(st, br, b, src, centres, &nbr, &cnt, Some((&u, &v)), &y, col)?;
+                    tags.extend(["sa_linear", "sa_linear"]);
                 }
             }
+            tags.push("sa_mlp");
             col += br.o[2];
         }
         Ok(y)
@@ -157,29 +161,52 @@ impl CgnEngine {
 
     /// Record the whole forward on the n points already in the input buffer.
     pub fn record(&self, st: &mut Stage, n: usize) -> Result<GpuForward> {
+        self.record_tagged(st, n, &mut Vec::new())
+    }
+
+    /// `record`, also pushing one stage tag per dispatch (fps, ball_query, sa_linear, sa_mlp, fp, heads) so a
+    /// profiled stage's timestamps can be grouped by stage.
+    pub fn record_tagged(
+        &self,
+        st: &mut Stage,
+        n: usize,
+        tags: &mut Vec<&'static str>,
+    ) -> Result<GpuForward> {
         let pts = self.input_view(n);
         let [m0, m1, m2] = level_sizes(n);
+        let fps_tags = |tags: &mut Vec<&'static str>, m: usize| {
+            tags.extend(std::iter::repeat_n("fps", m.div_ceil(FPS_CHUNK)))
+        };
         let (idx0, pos1) = fps(st, &pts, n, m0, 0)?;
-        let l1 = self.sa_level(st, 0, &pts, n, None, &pos1)?;
+        fps_tags(tags, m0);
+        let l1 = self.sa_level(st, 0, &pts, n, None, &pos1, tags)?;
         let (idx1, pos2) = fps(st, &pos1, m0, m1, 0)?;
-        let l2 = self.sa_level(st, 1, &pos1, m0, Some(&l1), &pos2)?;
+        fps_tags(tags, m1);
+        let l2 = self.sa_level(st, 1, &pos1, m0, Some(&l1), &pos2, tags)?;
         let (idx2, pos3) = fps(st, &pos2, m1, m2, 0)?;
-        let l3 = self.sa_level(st, 2, &pos2, m1, Some(&l2), &pos3)?;
+        fps_tags(tags, m2);
+        let l3 = self.sa_level(st, 2, &pos2, m1, Some(&l2), &pos3, tags)?;
         let [c1, c2, c3] = self.level_ch;
+        let fp_tags =
+            |tags: &mut Vec<&'static str>, k: usize| tags.extend(std::iter::repeat_n("fp", 2 + k));
         let (i0, w0) = three_nn(st, &pos3, &pos3)?;
         let x0 = interpolate(st, &i0, &w0, &l3, c3)?;
         let f0 = self.fp[0].run(st, &x0, c3, Some((&l3, c3)))?;
+        fp_tags(tags, self.fp[0].layers.len());
         let cf0 = self.fp[0].layers.last().map(|l| l.out).unwrap_or(0);
         let (i1, w1) = three_nn(st, &pos3, &pos2)?;
         let x1 = interpolate(st, &i1, &w1, &f0, cf0)?;
         let f1 = self.fp[1].run(st, &x1, cf0, Some((&l2, c2)))?;
+        fp_tags(tags, self.fp[1].layers.len());
         let cf1 = self.fp[1].layers.last().map(|l| l.out).unwrap_or(0);
         let (i2, w2) = three_nn(st, &pos2, &pos1)?;
         let x2 = interpolate(st, &i2, &w2, &f1, cf1)?;
         let fp2 = self.fp[2].run(st, &x2, cf1, Some((&l1, c1)))?;
+        fp_tags(tags, self.fp[2].layers.len());
         let cf2 = self.fp[2].layers.last().map(|l| l.out).unwrap_or(0);
         let heads = self.heads.run(st, &pos1, 3, Some((&fp2, cf2)))?;
         let grasps = build_grasps(st, &heads, &pos1, self.gripper)?;
+        tags.extend(["heads", "heads"]);
         Ok(GpuForward {
             idx0,
             idx1,

@@ -1,0 +1,361 @@
+//! Point cloud → ranked grasps: input loading, the reference's subsampling, centring, the network (GPU engine or the
+//! CPU reference), post-processing, and the results in the **input frame**.
+//!
+//! Frames:
+//! * **Input frame**: whatever frame the cloud file is in, metres. The checkpoint was trained on clouds in a
+//!   gravity-aligned world frame (z up, table horizontal); camera-frame clouds are outside its training
+//!   distribution (spec §1.1), so give depth images a camera-to-world pose where possible.
+//! * **Network frame**: the input frame minus the mean of the kept points (the network expects a mean-centred,
+//!   unscaled cloud and does not centre by itself). A cloud whose mean is already below 1 µm (the wheel's scenes,
+//!   the bundled example) is used as is, bit for bit.
+//! * **Outputs** (poses, contacts): input frame, metres — the mean is added back to translations and contacts.
+//!   Pose convention: 4×4 [R t], R = [baseline | approach × baseline | approach] (columns), origin at the gripper
+//!   base, contact at depth 0.1034 along the approach.
+//!
+//! Subsampling: a cloud with more than 20000 points keeps 20000 drawn without replacement from rows 0…N−2 (the
+//! reference's `random.sample(range(N-1), 20000)`, last row never picked, kept in draw order), with a seeded RNG;
+//! `deterministic` fixes the seed to 0.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::gpu::Context;
+use crate::grasp::postprocess::{postprocess, PostOptions, PostStats};
+use crate::io::depth::{depth_to_cloud, read_depth, read_mask_image, Intrinsics};
+use crate::io::npy::{read_npy, read_npz_array, Array};
+use crate::models::contact_graspnet::gpu::CgnEngine;
+use crate::models::contact_graspnet::{
+    forward_cpu, validate_cloud, CgnOutput, CgnWeights, MAX_POINTS,
+};
+use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
+use crate::{Error, Result};
+
+/// A loaded input: points in the input frame and an optional per-point target mask.
+#[derive(Clone, Debug)]
+pub struct Scene {
+    pub points: Vec<f32>,
+    pub mask: Option<Vec<bool>>,
+    pub source: String,
+    /// For the wheel's scenes: the world offset their clouds were centred by (`arr_3`), reported in the JSON.
+    pub world_offset: Option<[f64; 3]>,
+}
+
+/// How to read an input.
+#[derive(Clone, Debug, Default)]
+pub struct InputOptions {
+    /// Per-point mask `.npy` (bool / integer, length N).
+    pub mask: Option<PathBuf>,
+    /// Depth images: intrinsics, optional mask image, optional camera-to-world 4×4 `.npy` (OpenCV camera axes).
+    pub intrinsics: Option<Intrinsics>,
+    pub mask_image: Option<PathBuf>,
+    pub camera_pose: Option<PathBuf>,
+}
+
+fn mask_from_array(a: &Array, n: usize, path: &Path) -> Result<Vec<bool>> {
+    let len = a.numel();
+    let shape_ok = a.shape.len() == 1 || (a.shape.len() == 2 && a.shape[1] == 1);
+    if !shape_ok || len != n {
+        return Err(Error::file(
+            path,
+            format!(
+                "mask has shape {:?}; expected {n} values (one per point)",
+                a.shape
+            ),
+        ));
+    }
+    Ok(a.to_f64().iter().map(|&v| v != 0.0).collect())
+}
+
+fn cloud_from_array(a: &Array, path: &Path) -> Result<Vec<f32>> {
+    if a.shape.len() != 2 || a.shape[1] != 3 {
+        return Err(Error::file(
+            path,
+            format!("point cloud must be an N×3 array (xyz only; the network takes exactly 3 columns), found shape {:?}", a.shape),
+        ));
+    }
+    Ok(a.to_f32())
+}
+
+/// Load `.npy` (N×3), a cgn-pytorch scene `.npz` (cloud `arr_0[0]`, target mask `arr_2`), or a depth image
+/// (`.png` 16-bit mm / `.npy` H×W metres, with `intrinsics`).
+pub fn load_input(path: &Path, o: &InputOptions) -> Result<Scene> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let source = path.display().to_string();
+    let mut scene = if let Some(k) = &o.intrinsics {
+        let d = read_depth(path)?;
+        let mimg = match &o.mask_image {
+            Some(m) => Some(read_mask_image(m, d.width, d.height)?),
+            None => None,
+        };
+        let pose = match &o.camera_pose {
+            Some(p) => {
+                let a = read_npy(p)?;
+                if a.shape != [4, 4] {
+                    return Err(Error::file(
+                        p,
+                        format!("camera pose must be 4×4, found {:?}", a.shape),
+                    ));
+                }
+                let v = a.to_f64();
+                let mut m = [0f64; 16];
+                m.copy_from_slice(&v);
+                Some(m)
+            }
+            None => None,
+        };
+        let (points, mask) = depth_to_cloud(&d, k, mimg.as_deref(), pose.as_ref())?;
+        Scene {
+            points,
+            mask,
+            source,
+            world_offset: None,
+        }
+    } else {
+        match ext.as_str() {
+            "npy" => {
+                let a = read_npy(path)?;
+                Scene { points: cloud_from_array(&a, path)?, mask: None, source, world_offset: None }
+            }
+            "npz" => {
+                let a0 = read_npz_array(path, "arr_0")?;
+                let n = match a0.shape.as_slice() {
+                    [_, n, 3] | [n, 3] => *n,
+                    s => return Err(Error::file(path, format!("arr_0 has shape {s:?}; expected (2, N, 3) or (N, 3)"))),
+                };
+                let points = a0.to_f32()[..3 * n].to_vec();
+                let mask = match read_npz_array(path, "arr_2") {
+                    Ok(m) => Some(mask_from_array(&m, n, path)?),
+                    Err(_) => None,
+                };
+                let world_offset = read_npz_array(path, "arr_3").ok().and_then(|m| {
+                    let v = m.to_f64();
+                    (v.len() == 3).then(|| [v[0], v[1], v[2]])
+                });
+                Scene { points, mask, source, world_offset }
+            }
+            "png" => return Err(Error::file(path, "a depth PNG needs --intrinsics fx,fy,cx,cy")),
+            "ply" => {
+                return Err(Error::file(path, "PLY input is not available in this build (io::ply is not merged yet)"))
+            }
+            other => return Err(Error::file(path, format!("unknown input type `.{other}`: expected .npy, .npz, or a depth image with --intrinsics"))),
+        }
+    };
+    if let Some(m) = &o.mask {
+        if o.intrinsics.is_some() {
+            return Err(Error::input(
+                "--mask is per point; for depth images use --mask-image",
+            ));
+        }
+        let a = read_npy(m)?;
+        scene.mask = Some(mask_from_array(&a, scene.points.len() / 3, m)?);
+    }
+    validate_cloud(&scene.points).map_err(|e| match e {
+        Error::Input(msg) => Error::file(path, msg),
+        e => e,
+    })?;
+    Ok(scene)
+}
+
+/// The network's input: at most 20000 rows, centred.
+#[derive(Clone, Debug)]
+pub struct Prepared {
+    pub points: Vec<f32>,
+    /// Input row of each network row.
+    pub rows: Vec<usize>,
+    pub mean: [f64; 3],
+    pub mask: Option<Vec<bool>>,
+    pub seed: Option<u64>,
+}
+
+/// splitmix64: the subsampling RNG (reproducible from the seed).
+struct SplitMix(u64);
+impl SplitMix {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn below(&mut self, n: usize) -> usize {
+        (((self.next() >> 11) as f64 / (1u64 << 53) as f64) * n as f64) as usize % n.max(1)
+    }
+}
+
+/// Subsample (if needed) and centre. `seed`: None = time-based.
+pub fn prepare(scene: &Scene, seed: Option<u64>) -> Result<Prepared> {
+    let n = validate_cloud(&scene.points)?;
+    let (rows, used_seed) = if n > MAX_POINTS {
+        let s = seed.unwrap_or_else(|| {
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_nanos() as u64)
+                .unwrap_or(1)
+        });
+        let mut rng = SplitMix(s);
+        // Partial Fisher–Yates over 0..n−1 (the reference never draws the last row).
+        let mut pool: Vec<usize> = (0..n - 1).collect();
+        for i in 0..MAX_POINTS {
+            let j = i + rng.below(pool.len() - i);
+            pool.swap(i, j);
+        }
+        pool.truncate(MAX_POINTS);
+        (pool, Some(s))
+    } else {
+        ((0..n).collect(), None)
+    };
+    let mut mean = [0f64; 3];
+    for &r in &rows {
+        for k in 0..3 {
+            mean[k] += scene.points[3 * r + k] as f64;
+        }
+    }
+    mean.iter_mut().for_each(|m| *m /= rows.len() as f64);
+    if mean.iter().all(|m| m.abs() < 1e-6) {
+        mean = [0.0; 3]; // already centred: keep the points bit for bit
+    }
+    let points = rows
+        .iter()
+        .flat_map(|&r| (0..3).map(move |k| r * 3 + k))
+        .map(|i| (scene.points[i] as f64 - mean[i % 3]) as f32)
+        .collect();
+    let mask = scene
+        .mask
+        .as_ref()
+        .map(|m| rows.iter().map(|&r| m[r]).collect());
+    Ok(Prepared {
+        points,
+        rows,
+        mean,
+        mask,
+        seed: used_seed,
+    })
+}
+
+/// Where the network runs.
+pub enum Backend<'a> {
+    Gpu {
+        ctx: &'a Context,
+        engine: &'a CgnEngine,
+    },
+    Cpu {
+        weights: &'a CgnWeights,
+        gripper: GripperParams,
+    },
+}
+
+/// One grasp in the input frame.
+#[derive(Clone, Debug)]
+pub struct Grasp {
+    /// Index among the 2048 sampled points, and the input row of its contact point.
+    pub sample: usize,
+    pub input_row: usize,
+    pub score: f32,
+    pub logit: f32,
+    /// ReLU(w_c) as the network reports it, the signed clamped width, and |w_c| (use this as the opening).
+    pub width: f32,
+    pub signed_width: f32,
+    pub pose: [[f64; 4]; 4],
+    pub contact: [f64; 3],
+    pub approach: [f32; 3],
+    pub baseline: [f32; 3],
+}
+
+/// Everything a run produces.
+pub struct GraspResult {
+    pub scene_source: String,
+    pub n_input: usize,
+    pub prepared: Prepared,
+    pub net: CgnOutput,
+    /// per sampled point: on the target mask?
+    pub sample_mask: Option<Vec<bool>>,
+    pub grasps: Vec<Grasp>,
+    pub stats: PostStats,
+    pub timings_ms: Vec<(String, f64)>,
+    pub world_offset: Option<[f64; 3]>,
+}
+
+/// Grasp `i` of the network output, moved to the input frame.
+pub fn grasp_in_input_frame(net: &CgnOutput, prep: &Prepared, i: usize) -> Grasp {
+    let g = &net.grasps[i * GRASP_STRIDE..(i + 1) * GRASP_STRIDE];
+    let mut pose = [[0f64; 4]; 4];
+    for r in 0..4 {
+        for c in 0..4 {
+            pose[r][c] = g[16 + 4 * r + c] as f64;
+        }
+    }
+    for r in 0..3 {
+        pose[r][3] += prep.mean[r];
+    }
+    let fps = net.fps_idx0[i] as usize;
+    Grasp {
+        sample: i,
+        input_row: prep.rows[fps],
+        score: g[1],
+        logit: g[0],
+        width: g[3],
+        signed_width: g[2],
+        pose,
+        contact: [
+            g[10] as f64 + prep.mean[0],
+            g[11] as f64 + prep.mean[1],
+            g[12] as f64 + prep.mean[2],
+        ],
+        approach: [g[7], g[8], g[9]],
+        baseline: [g[4], g[5], g[6]],
+    }
+}
+
+/// Run the network and post-processing on a loaded scene.
+pub fn run(
+    scene: &Scene,
+    backend: &Backend,
+    seed: Option<u64>,
+    post: &PostOptions,
+) -> Result<GraspResult> {
+    let mut timings = Vec::new();
+    let t = Instant::now();
+    let prepared = prepare(scene, seed)?;
+    timings.push((
+        "subsample+centre".to_string(),
+        t.elapsed().as_secs_f64() * 1e3,
+    ));
+    let t = Instant::now();
+    let net = match backend {
+        Backend::Gpu { ctx, engine } => engine.forward(ctx, &prepared.points, false)?,
+        Backend::Cpu { weights, gripper } => forward_cpu(weights, &prepared.points, *gripper)?,
+    };
+    let label = match backend {
+        Backend::Gpu { .. } => "network (GPU, one submission + readback)",
+        Backend::Cpu { .. } => "network (CPU reference)",
+    };
+    timings.push((label.to_string(), t.elapsed().as_secs_f64() * 1e3));
+    let t = Instant::now();
+    let sample_mask: Option<Vec<bool>> = prepared
+        .mask
+        .as_ref()
+        .map(|m| net.fps_idx0.iter().map(|&i| m[i as usize]).collect());
+    let (keep, stats) = postprocess(&net.grasps, sample_mask.as_deref(), &prepared.points, post);
+    let grasps = keep
+        .iter()
+        .map(|&i| grasp_in_input_frame(&net, &prepared, i))
+        .collect();
+    timings.push((
+        "post-processing".to_string(),
+        t.elapsed().as_secs_f64() * 1e3,
+    ));
+    Ok(GraspResult {
+        scene_source: scene.source.clone(),
+        n_input: scene.points.len() / 3,
+        prepared,
+        net,
+        sample_mask,
+        grasps,
+        stats,
+        timings_ms: timings,
+        world_offset: scene.world_offset,
+    })
+}
