@@ -1,6 +1,9 @@
 // Ball query for the three radii of a set-abstraction level in one scan (torch_cluster `radius`, CUDA semantics):
 // one thread per centre walks the sources in ascending index order and keeps, per radius, the first CAP with
 // ((dx*dx + dy*dy) + dz*dz) < r^2 (strict, f32). Unused slots are 0xffffffff; counts are written separately.
+// It also writes each centre's message-passing edge list with torch_geometric's self-loop quirk applied and a
+// fixed length cap + 1: the ball set without source #i, then source #i, then source #i repeated as padding
+// (duplicates change no max or min), so the GEMM path of the SA MLP sees (cap + 1) rows per centre.
 // Host constants: WG.
 
 struct Params {
@@ -16,6 +19,7 @@ struct Params {
 @group(0) @binding(2) var<storage, read> centres: array<f32>;      // m x 3
 @group(0) @binding(3) var<storage, read_write> nbr: array<u32>;    // 3 x m x cap
 @group(0) @binding(4) var<storage, read_write> cnt: array<u32>;    // 3 x m
+@group(0) @binding(5) var<storage, read_write> edges: array<u32>;  // 3 x m x (cap + 1)
 
 fn d2(a: vec3<f32>, b: vec3<f32>) -> f32 {
     let dx = a.x - b.x;
@@ -47,4 +51,19 @@ fn ball_query(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
     cnt[i] = k.x;
     cnt[p.m + i] = k.y;
     cnt[2u * p.m + i] = k.z;
+    let ne = p.cap + 1u;
+    for (var r = 0u; r < 3u; r = r + 1u) {
+        let nb = (r * p.m + i) * p.cap;
+        let eb = (r * p.m + i) * ne;
+        let kr = k[r];
+        var e = 0u;
+        for (var q = 0u; q < kr; q = q + 1u) {
+            let j = nbr[nb + q];
+            if (j != i) {
+                edges[eb + e] = j;
+                e = e + 1u;
+            }
+        }
+        for (; e < ne; e = e + 1u) { edges[eb + e] = i; }
+    }
 }

@@ -388,7 +388,10 @@ fn cgn_depth_image_to_cloud() {
 }
 
 /// Synthetic head outputs → grasps with chosen approach/baseline, to drive each post-processing step.
-fn synth(items: &[([f32; 3], [f32; 3], [f32; 3], f32)]) -> (Vec<f32>, Vec<f32>) {
+/// (contact, baseline, approach, logit)
+type SynthGrasp = ([f32; 3], [f32; 3], [f32; 3], f32);
+
+fn synth(items: &[SynthGrasp]) -> (Vec<f32>, Vec<f32>) {
     let mut heads = Vec::new();
     let mut pts = Vec::new();
     for (c, b, a, logit) in items {

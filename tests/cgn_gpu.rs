@@ -17,7 +17,9 @@ use tg_gpu::ops::ball_query::{ball_query3, ball_query_cpu};
 use tg_gpu::ops::build_grasps::{build_grasps, build_grasps_cpu, GripperParams};
 use tg_gpu::ops::fps::{fps, fps_cpu};
 use tg_gpu::ops::grasp_heads::{point_mlp_cpu, PackedMlp, PointMlp};
-use tg_gpu::ops::sa_mlp::{sa_branch, sa_branch_cpu, Dense, SaBranch, SaBranchGpu};
+use tg_gpu::ops::sa_mlp::{
+    sa_branch, sa_branch_cpu, sa_branch_gemm, Dense, SaBranch, SaBranchGpu, SaBranchMatmul,
+};
 use tg_gpu::ops::three_nn::{interpolate, interpolate_cpu, three_nn, three_nn_cpu};
 use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
@@ -87,10 +89,10 @@ fn cgn_gpu_fps_and_ball_query_match_cpu() {
     for &(n, m) in &[(3000usize, 256usize), (777, 100)] {
         let pts = cloud(&mut rng, n);
         let t = c.upload_f32(&pts, &[n, 3]).unwrap();
-        let (idx, pos, nbr, cnt) = c
+        let (idx, pos, nbr, cnt, edges) = c
             .run("fps+bq", |st| {
                 let (idx, pos) = fps(st, &t, n, m, 0)?;
-                let (nbr, cnt) = ball_query3(
+                let (nbr, cnt, edges) = ball_query3(
                     st,
                     &t,
                     n,
@@ -99,7 +101,7 @@ fn cgn_gpu_fps_and_ball_query_match_cpu() {
                     [0.02 * 0.02, 0.05 * 0.05, 0.1f32 * 0.1],
                     64,
                 )?;
-                Ok((idx, pos, nbr, cnt))
+                Ok((idx, pos, nbr, cnt, edges))
             })
             .unwrap();
         let want = fps_cpu(&pts, m, 0);
@@ -115,6 +117,7 @@ fn cgn_gpu_fps_and_ball_query_match_cpu() {
         assert_eq!(c.download_f32(&pos).unwrap(), cen);
         let gn = c.download_u32(&nbr).unwrap();
         let gc = c.download_u32(&cnt).unwrap();
+        let ge = c.download_u32(&edges).unwrap();
         let mut capped = 0;
         for (b, r) in [0.02f32, 0.05, 0.1].iter().enumerate() {
             let (wi, wc) = ball_query_cpu(&pts, &cen, r * r, 64);
@@ -123,6 +126,12 @@ fn cgn_gpu_fps_and_ball_query_match_cpu() {
                 &gn[b * m * 64..(b + 1) * m * 64],
                 &wi[..],
                 "neighbours radius {r}"
+            );
+            let we = tg_gpu::ops::ball_query::edges_padded_cpu(&wi, &wc, 64);
+            assert_eq!(
+                &ge[b * m * 65..(b + 1) * m * 65],
+                &we[..],
+                "self-loop edge lists radius {r}"
             );
             capped += wc.iter().filter(|&&k| k == 64).count();
         }
@@ -144,7 +153,8 @@ fn cgn_gpu_sa_branch_matches_cpu() {
         .flat_map(|&i| pts[3 * i as usize..3 * i as usize + 3].to_vec())
         .collect();
     let ct = c.upload_f32(&cen, &[m, 3]).unwrap();
-    // Level-0 form (no features) and level-1 form (features, factorised first layer), odd widths.
+    // Level-0 form (no features) and level-1 form (features, factorised first layer), odd widths; both the fused
+    // kernel and the GEMM path.
     for (c_in, widths) in [
         (0usize, [32usize, 48, 80]),
         (37, [64, 128, 256]),
@@ -161,60 +171,73 @@ fn cgn_gpu_sa_branch_matches_cpu() {
             .iter()
             .map(|b| SaBranchGpu::upload(c, b).unwrap())
             .collect();
+        let mms: Vec<SaBranchMatmul> = brs
+            .iter()
+            .map(|b| SaBranchMatmul::upload(c, b).unwrap())
+            .collect();
         let out = widths[2];
-        let y = c
-            .run("sa", |st| {
-                let (nbr, cnt) = ball_query3(
-                    st,
-                    &pt,
-                    n,
-                    &ct,
-                    m,
-                    [radii[0].powi(2), radii[1].powi(2), radii[2].powi(2)],
-                    64,
-                )?;
-                let y = st.alloc(&[m, 3 * out], DType::F32)?;
-                for (b, g) in gpu.iter().enumerate() {
-                    if c_in == 0 {
-                        sa_branch(st, g, b, &pt, &ct, &nbr, &cnt, None, &y, b * out)?;
-                    } else {
-                        use tg_gpu::ops::grasp_heads::{point_layer, LayerSpec};
-                        let lu = LayerSpec {
-                            out: g.o[0],
-                            w: g.off[0],
-                            b: None,
-                            affine: None,
-                            relu: false,
+        let r2 = [
+            radii[0] * radii[0],
+            radii[1] * radii[1],
+            radii[2] * radii[2],
+        ];
+        for gemm in [false, true] {
+            let y = c
+                .run("sa", |st| {
+                    let (nbr, cnt, edges) = ball_query3(st, &pt, n, &ct, m, r2, 64)?;
+                    let y = st.alloc(&[m, 3 * out], DType::F32)?;
+                    for (b, g) in gpu.iter().enumerate() {
+                        let uv = if c_in == 0 {
+                            None
+                        } else {
+                            use tg_gpu::ops::grasp_heads::{point_layer, LayerSpec};
+                            let lu = LayerSpec {
+                                out: g.o[0],
+                                w: g.off[0],
+                                b: None,
+                                affine: None,
+                                relu: false,
+                            };
+                            let u = point_layer(st, &g.wts, &lu, &ft, c_in, Some((&pt, 3)))?;
+                            let lv = LayerSpec {
+                                out: g.o[0],
+                                w: g.off[0] + c_in * g.o[0],
+                                b: None,
+                                affine: None,
+                                relu: false,
+                            };
+                            let v = point_layer(st, &g.wts, &lv, &ct, 3, None)?;
+                            Some((u, v))
                         };
-                        let u = point_layer(st, &g.wts, &lu, &ft, c_in, Some((&pt, 3)))?;
-                        let lv = LayerSpec {
-                            out: g.o[0],
-                            w: g.off[0] + c_in * g.o[0],
-                            b: None,
-                            affine: None,
-                            relu: false,
-                        };
-                        let v = point_layer(st, &g.wts, &lv, &ct, 3, None)?;
-                        sa_branch(st, g, b, &pt, &ct, &nbr, &cnt, Some((&u, &v)), &y, b * out)?;
+                        let uvr = uv.as_ref().map(|(u, v)| (u, v));
+                        if gemm {
+                            sa_branch_gemm(st, g, &mms[b], b, &pt, &ct, &edges, uvr, &y, b * out)?;
+                        } else {
+                            sa_branch(st, g, b, &pt, &ct, &nbr, &cnt, uvr, &y, b * out)?;
+                        }
                     }
-                }
-                Ok(y)
-            })
-            .unwrap();
-        let got = c.download_f32(&y).unwrap();
-        assert!(
-            got.iter().all(|v| v.is_finite()),
-            "poisoned output left unwritten"
-        );
-        for (b, br) in brs.iter().enumerate() {
-            let (idx, cnt) = ball_query_cpu(&pts, &cen, br.radius * br.radius, 64);
-            let want = sa_branch_cpu(br, &pts, &feat, &cen, &idx, &cnt, 64);
-            let g: Vec<f32> = (0..m)
-                .flat_map(|i| got[i * 3 * out + b * out..i * 3 * out + (b + 1) * out].to_vec())
-                .collect();
-            let e = rel_l2(&g, &want);
-            eprintln!("sa branch c_in={c_in} widths={widths:?} b={b}: rel-L2 {e:.2e}");
-            assert!(e <= 1e-4, "sa branch c_in={c_in} b={b}: rel L2 {e:.3e}");
+                    Ok(y)
+                })
+                .unwrap();
+            let got = c.download_f32(&y).unwrap();
+            assert!(
+                got.iter().all(|v| v.is_finite()),
+                "poisoned output left unwritten"
+            );
+            for (b, br) in brs.iter().enumerate() {
+                let (idx, cnt) = ball_query_cpu(&pts, &cen, br.radius * br.radius, 64);
+                let want = sa_branch_cpu(br, &pts, &feat, &cen, &idx, &cnt, 64);
+                let g: Vec<f32> = (0..m)
+                    .flat_map(|i| got[i * 3 * out + b * out..i * 3 * out + (b + 1) * out].to_vec())
+                    .collect();
+                let e = rel_l2(&g, &want);
+                let mode = if gemm { "gemm" } else { "fused" };
+                eprintln!("sa branch ({mode}) c_in={c_in} widths={widths:?} b={b}: rel-L2 {e:.2e}");
+                assert!(
+                    e <= 1e-4,
+                    "sa branch ({mode}) c_in={c_in} b={b}: rel L2 {e:.3e}"
+                );
+            }
         }
     }
 }

@@ -209,8 +209,8 @@ pub fn prepare(scene: &Scene, seed: Option<u64>) -> Result<Prepared> {
     };
     let mut mean = [0f64; 3];
     for &r in &rows {
-        for k in 0..3 {
-            mean[k] += scene.points[3 * r + k] as f64;
+        for (k, m) in mean.iter_mut().enumerate() {
+            *m += scene.points[3 * r + k] as f64;
         }
     }
     mean.iter_mut().for_each(|m| *m /= rows.len() as f64);
@@ -287,8 +287,8 @@ pub fn grasp_in_input_frame(net: &CgnOutput, prep: &Prepared, i: usize) -> Grasp
             pose[r][c] = g[16 + 4 * r + c] as f64;
         }
     }
-    for r in 0..3 {
-        pose[r][3] += prep.mean[r];
+    for (row, m) in pose.iter_mut().zip(prep.mean) {
+        row[3] += m;
     }
     let fps = net.fps_idx0[i] as usize;
     Grasp {

@@ -349,7 +349,7 @@ pub fn validate_cloud(points: &[f32]) -> Result<usize> {
     if points.is_empty() {
         return Err(Error::input("the point cloud is empty"));
     }
-    if points.len() % 3 != 0 {
+    if !points.len().is_multiple_of(3) {
         return Err(Error::input(format!(
             "point array length {} is not a multiple of 3",
             points.len()
@@ -387,7 +387,7 @@ pub fn level_sizes(n: usize) -> [usize; 3] {
 
 /// Concatenate row blocks [a (ca), b (cb)] → n × (ca + cb).
 pub fn concat_rows(a: &[f32], ca: usize, b: &[f32], cb: usize) -> Vec<f32> {
-    let n = if ca > 0 { a.len() / ca } else { b.len() / cb };
+    let n = a.len().checked_div(ca).unwrap_or_else(|| b.len() / cb);
     let mut out = Vec::with_capacity(n * (ca + cb));
     for r in 0..n {
         out.extend_from_slice(&a[r * ca..(r + 1) * ca]);

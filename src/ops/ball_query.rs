@@ -30,6 +30,20 @@ pub fn ball_query_cpu(src: &[f32], centres: &[f32], r2: f32, cap: usize) -> (Vec
     (idx, cnt)
 }
 
+/// CPU reference of the padded edge list the GPU ball query writes: `edges_with_self_loop`, then source #i
+/// repeated up to cap + 1 entries.
+pub fn edges_padded_cpu(idx: &[u32], cnt: &[u32], cap: usize) -> Vec<u32> {
+    let m = cnt.len();
+    let mut out = Vec::with_capacity(m * (cap + 1));
+    let mut e = Vec::new();
+    for i in 0..m {
+        edges_with_self_loop(idx, cnt, cap, i, &mut e);
+        e.resize(cap + 1, i as u32);
+        out.extend_from_slice(&e);
+    }
+    out
+}
+
 /// The edge set torch_geometric's PointNetConv uses with `add_self_loops=True` on this bipartite graph: the capped
 /// ball set plus source #i for centre #i (the self-loop quirk: delete edges j == i, then add (i → i)).
 pub fn edges_with_self_loop(idx: &[u32], cnt: &[u32], cap: usize, i: usize, out: &mut Vec<u32>) {
@@ -58,7 +72,8 @@ struct BqParams {
     r2: [f32; 4],
 }
 
-/// GPU ball query for three squared radii at once: (neighbours [3, m, cap] u32 padded with `PAD`, counts [3, m]).
+/// GPU ball query for three squared radii at once: (neighbours [3, m, cap] u32 padded with `PAD`, counts [3, m],
+/// self-loop edge lists [3, m, cap + 1] padded by repeating source #i — see `edges_padded_cpu`).
 pub fn ball_query3(
     st: &mut Stage,
     src: &Tensor,
@@ -67,8 +82,8 @@ pub fn ball_query3(
     m: usize,
     r2: [f32; 3],
     cap: usize,
-) -> Result<(Tensor, Tensor)> {
-    if src.numel() < 3 * n || centres.numel() < 3 * m || cap == 0 {
+) -> Result<(Tensor, Tensor, Tensor)> {
+    if src.numel() < 3 * n || centres.numel() < 3 * m || cap == 0 || m > n {
         return Err(Error::shape(
             "ball_query",
             format!("{n} sources, {m} centres, cap {cap}"),
@@ -77,6 +92,7 @@ pub fn ball_query3(
     let k = st.ctx().kernel(&BALL_QUERY, "ball_query", &[])?;
     let nbr = st.alloc(&[3, m, cap], DType::U32)?;
     let cnt = st.alloc(&[3, m], DType::U32)?;
+    let edges = st.alloc(&[3, m, cap + 1], DType::U32)?;
     let p = BqParams {
         n: n as u32,
         m: m as u32,
@@ -84,6 +100,11 @@ pub fn ball_query3(
         _pad: 0,
         r2: [r2[0], r2[1], r2[2], 0.0],
     };
-    st.dispatch_linear(&k, &p, &[src, centres, &nbr, &cnt], (m as u32).div_ceil(64))?;
-    Ok((nbr, cnt))
+    st.dispatch_linear(
+        &k,
+        &p,
+        &[src, centres, &nbr, &cnt, &edges],
+        (m as u32).div_ceil(64),
+    )?;
+    Ok((nbr, cnt, edges))
 }

@@ -19,6 +19,7 @@ pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &fps::FPS,
     &ball_query::BALL_QUERY,
     &sa_mlp::SA_MLP,
+    &sa_mlp::SA_GROUP,
     &three_nn::THREE_NN,
     &grasp_heads::GRASP_HEADS,
     &build_grasps::BUILD_GRASPS,

@@ -351,3 +351,149 @@ pub fn sa_branch(
         m as u32,
     )
 }
+
+// ---- GEMM path: grouping kernels (shaders/sa_group.wgsl) + the engine's tiled matmul for the per-edge layers ----
+
+pub static SA_GROUP: ShaderSpec = ShaderSpec {
+    name: "sa_group",
+    source: include_str!("../../shaders/sa_group.wgsl"),
+    consts: &[("WG", 256)],
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
+struct GroupParams {
+    m: u32,
+    ne: u32,
+    branch: u32,
+    c: u32,
+    b0: u32,
+    sc: u32,
+    sh: u32,
+    col: u32,
+    ystride: u32,
+    _a: u32,
+    _b: u32,
+    _c: u32,
+}
+
+/// [out, in]-layout copies of a branch's layers for the matmul (`ops::matmul` takes PyTorch's layout).
+pub struct SaBranchMatmul {
+    pub w: [Tensor; 3],
+    pub b: [Tensor; 3],
+}
+
+fn out_in(d: &Dense) -> Vec<f32> {
+    let mut w = vec![0f32; d.out * d.inp];
+    for o in 0..d.out {
+        for k in 0..d.inp {
+            w[o * d.inp + k] = d.wt[k * d.out + o];
+        }
+    }
+    w
+}
+
+impl SaBranchMatmul {
+    pub fn upload(ctx: &Context, br: &SaBranch) -> Result<SaBranchMatmul> {
+        let ls = [&br.first, &br.rest[0], &br.rest[1]];
+        let up = |d: &Dense| -> Result<(Tensor, Tensor)> {
+            Ok((
+                ctx.upload(&out_in(d), &[d.out, d.inp], DType::F32)?,
+                ctx.upload(&d.b, &[d.out], DType::F32)?,
+            ))
+        };
+        let (w0, b0) = up(ls[0])?;
+        let (w1, b1) = up(ls[1])?;
+        let (w2, b2) = up(ls[2])?;
+        Ok(SaBranchMatmul {
+            w: [w0, w1, w2],
+            b: [b0, b1, b2],
+        })
+    }
+}
+
+/// GEMM-path branch: rows for all m·(cap+1) edges, three matmuls (Linear → ReLU, BN folded), then max/min + affine
+/// into `y` at column `col`. Same results as `sa_branch` up to the matmul's summation order.
+#[allow(clippy::too_many_arguments)]
+pub fn sa_branch_gemm(
+    st: &mut Stage,
+    br: &SaBranchGpu,
+    mm: &SaBranchMatmul,
+    branch: usize,
+    src: &Tensor,
+    centres: &Tensor,
+    edges: &Tensor,
+    uv: Option<(&Tensor, &Tensor)>,
+    y: &Tensor,
+    col: usize,
+) -> Result<()> {
+    use crate::ops::matmul::{matmul, Act};
+    let m = centres.numel() / 3;
+    let ne = edges.numel() / (3 * m);
+    let rows = m * ne;
+    let ystride = y.numel() / m;
+    if col + br.o[2] > ystride || (uv.is_none() != (br.c_in == 0)) {
+        return Err(Error::shape(
+            "sa_group",
+            format!(
+                "output {:?} col {col} / u,v given for c_in {}",
+                y.shape, br.c_in
+            ),
+        ));
+    }
+    let base = GroupParams {
+        m: m as u32,
+        ne: ne as u32,
+        branch: branch as u32,
+        ystride: ystride as u32,
+        ..Default::default()
+    };
+    let h0 = match uv {
+        None => {
+            let k = st.ctx().kernel(&SA_GROUP, "edge_rel", &[])?;
+            let rel = st.alloc(&[rows, 3], DType::F32)?;
+            let p = GroupParams { c: 3, ..base };
+            st.dispatch_linear(
+                &k,
+                &p,
+                &[src, centres, edges, src, src, &br.wts, src, &rel],
+                (rows as u32).div_ceil(256),
+            )?;
+            matmul(st, &rel, &mm.w[0], Some(&mm.b[0]), Act::Relu)?
+        }
+        Some((u, v)) => {
+            let k = st.ctx().kernel(&SA_GROUP, "edge_uv", &[])?;
+            let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
+            let p = GroupParams {
+                c: br.o[0] as u32,
+                b0: br.off[1] as u32,
+                ..base
+            };
+            st.dispatch_linear(
+                &k,
+                &p,
+                &[src, centres, edges, u, v, &br.wts, src, &h],
+                ((rows * br.o[0]) as u32).div_ceil(256),
+            )?;
+            h
+        }
+    };
+    let h1 = matmul(st, &h0, &mm.w[1], Some(&mm.b[1]), Act::Relu)?;
+    drop(h0);
+    let h2 = matmul(st, &h1, &mm.w[2], Some(&mm.b[2]), Act::Relu)?;
+    drop(h1);
+    let k = st.ctx().kernel(&SA_GROUP, "edge_max", &[])?;
+    let p = GroupParams {
+        c: br.o[2] as u32,
+        sc: br.off[6] as u32,
+        sh: br.off[7] as u32,
+        col: col as u32,
+        ..base
+    };
+    st.dispatch_linear(
+        &k,
+        &p,
+        &[src, centres, edges, src, src, &br.wts, &h2, y],
+        ((m * br.o[2]) as u32).div_ceil(256),
+    )
+}

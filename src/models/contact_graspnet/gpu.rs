@@ -10,13 +10,34 @@ use crate::ops::ball_query::ball_query3;
 use crate::ops::build_grasps::{build_grasps, GripperParams};
 use crate::ops::fps::{fps, FPS_CHUNK};
 use crate::ops::grasp_heads::{point_layer, LayerSpec, PackedMlp};
-use crate::ops::sa_mlp::{sa_branch, SaBranchGpu};
+use crate::ops::sa_mlp::{sa_branch, sa_branch_gemm, SaBranchGpu, SaBranchMatmul};
 use crate::ops::three_nn::{interpolate, three_nn};
 use crate::{Error, Result};
 
+/// How the SA branches run. `Gemm` (default): grouped edge rows through the engine's tiled matmul, activations
+/// in global memory — fastest on lavapipe by far. `Fused`: one workgroup per centre, the MLP in workgroup memory,
+/// no edge activations in global memory. Both are tested against the CPU reference; `TG_GPU_CGN_SA=fused` selects
+/// the fused one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SaMode {
+    Gemm,
+    Fused,
+}
+
+impl SaMode {
+    pub fn from_env() -> SaMode {
+        match std::env::var("TG_GPU_CGN_SA").as_deref() {
+            Ok("fused") => SaMode::Fused,
+            _ => SaMode::Gemm,
+        }
+    }
+}
+
 /// Device-resident network.
 pub struct CgnEngine {
+    pub sa_mode: SaMode,
     sa: Vec<Vec<SaBranchGpu>>,
+    sa_mm: Vec<Vec<SaBranchMatmul>>,
     radii2: Vec<[f32; 3]>,
     fp: Vec<PackedMlp>,
     heads: PackedMlp,
@@ -52,6 +73,14 @@ impl CgnEngine {
                         .collect::<Result<Vec<_>>>()
                 })
                 .collect::<Result<Vec<_>>>()?;
+        let sa_mm =
+            w.sa.iter()
+                .map(|lv| {
+                    lv.iter()
+                        .map(|b| SaBranchMatmul::upload(ctx, b))
+                        .collect::<Result<Vec<_>>>()
+                })
+                .collect::<Result<Vec<_>>>()?;
         let radii2 =
             w.sa.iter()
                 .map(|lv| {
@@ -75,7 +104,9 @@ impl CgnEngine {
         let heads = PackedMlp::upload_heads(ctx, &w.heads)?;
         let input = ctx.upload(&vec![0f32; MAX_POINTS * 3], &[MAX_POINTS, 3], DType::F32)?;
         Ok(CgnEngine {
+            sa_mode: SaMode::from_env(),
             sa,
+            sa_mm,
             radii2,
             fp,
             heads,
@@ -111,6 +142,7 @@ impl CgnEngine {
         Ok(n)
     }
 
+    #[allow(clippy::too_many_arguments)]
     /// One SA level: FPS centres (level 0 gets them from the caller), ball query, three branches into one buffer.
     fn sa_level(
         &self,
@@ -123,13 +155,22 @@ impl CgnEngine {
         tags: &mut Vec<&'static str>,
     ) -> Result<Tensor> {
         let m = centres.numel() / 3;
-        let (nbr, cnt) = ball_query3(st, src, n, centres, m, self.radii2[l], NSAMPLE)?;
+        let (nbr, cnt, edges) = ball_query3(st, src, n, centres, m, self.radii2[l], NSAMPLE)?;
         tags.push("ball_query");
         let y = st.alloc(&[m, self.level_ch[l]], DType::F32)?;
         let mut col = 0;
         for (b, br) in self.sa[l].iter().enumerate() {
+            let mm = &self.sa_mm[l][b];
+            let gemm = self.sa_mode == SaMode::Gemm;
             match feat {
-                None => sa_branch(st, br, b, src, centres, &nbr, &cnt, None, &y, col)?,
+                None if gemm => {
+                    sa_branch_gemm(st, br, mm, b, src, centres, &edges, None, &y, col)?;
+                    tags.extend(["sa_mlp"; 5]);
+                }
+                None => {
+                    sa_branch(st, br, b, src, centres, &nbr, &cnt, None, &y, col)?;
+                    tags.push("sa_mlp");
+                }
                 Some(f) => {
                     // Factorised first Linear: u = W_x·x_j + W_p·p_j per source, v = W_p·c_i per centre.
                     let o0 = br.o[0];
@@ -149,11 +190,27 @@ impl CgnEngine {
                         relu: false,
                     };
                     let v = point_layer(st, &br.wts, &lv, centres, 3, None)?;
-                    sa_branch(st, br, b, src, centres, &nbr, &cnt, Some((&u, &v)), &y, col)?;
                     tags.extend(["sa_linear", "sa_linear"]);
+                    if gemm {
+                        sa_branch_gemm(
+                            st,
+                            br,
+                            mm,
+                            b,
+                            src,
+                            centres,
+                            &edges,
+                            Some((&u, &v)),
+                            &y,
+                            col,
+                        )?;
+                        tags.extend(["sa_mlp"; 4]);
+                    } else {
+                        sa_branch(st, br, b, src, centres, &nbr, &cnt, Some((&u, &v)), &y, col)?;
+                        tags.push("sa_mlp");
+                    }
                 }
             }
-            tags.push("sa_mlp");
             col += br.o[2];
         }
         Ok(y)
