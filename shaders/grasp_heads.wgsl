@@ -40,3 +40,29 @@ fn point_layer(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     if (p.s != 0xffffffffu) { acc = wts[p.s + o] * acc + wts[p.t + o]; }
     y[g] = acc;
 }
+
+// concat: y[r, :] = [x1[r, 0..c1], x2[r, 0..c2]] (rows x (c1 + c2)), the input of a matmul-path layer.
+@compute @workgroup_size(WG)
+fn concat(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_id) lid: vec3<u32>) {
+    let g = (wid.x + wid.y * nwg.x) * WG + lid.x;
+    let w = p.c1 + p.c2;
+    if (g >= p.rows * w) { return; }
+    let r = g / w;
+    let k = g % w;
+    if (k < p.c1) {
+        y[g] = x1[r * p.c1 + k];
+    } else {
+        y[g] = x2[r * p.c2 + (k - p.c1)];
+    }
+}
+
+// affine: y = s * x1 + t per channel (a final BatchNorm after a matmul-path stack), rows x out.
+@compute @workgroup_size(WG)
+fn affine(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+          @builtin(local_invocation_id) lid: vec3<u32>) {
+    let g = (wid.x + wid.y * nwg.x) * WG + lid.x;
+    if (g >= p.rows * p.out) { return; }
+    let o = g % p.out;
+    y[g] = wts[p.s + o] * x1[g] + wts[p.t + o];
+}

@@ -16,7 +16,7 @@ use tg_gpu::models::contact_graspnet::{forward_cpu, CgnOutput, CgnWeights};
 use tg_gpu::ops::ball_query::{ball_query3, ball_query_cpu};
 use tg_gpu::ops::build_grasps::{build_grasps, build_grasps_cpu, GripperParams};
 use tg_gpu::ops::fps::{fps, fps_cpu};
-use tg_gpu::ops::grasp_heads::{point_mlp_cpu, PackedMlp, PointMlp};
+use tg_gpu::ops::grasp_heads::{point_mlp_cpu, MatmulMlp, PackedMlp, PointMlp};
 use tg_gpu::ops::sa_mlp::{
     sa_branch, sa_branch_cpu, sa_branch_gemm, Dense, SaBranch, SaBranchGpu, SaBranchMatmul,
 };
@@ -259,6 +259,8 @@ fn cgn_gpu_three_nn_point_mlp_and_grasps_match_cpu() {
     let pm = PackedMlp::upload_mlp(c, &mlp).unwrap();
     let heads_w = dense(&mut rng, 3 + 33, 8);
     let ph = PackedMlp::upload_heads(c, &heads_w).unwrap();
+    let mm = MatmulMlp::upload_mlp(c, &mlp).unwrap();
+    let mh = MatmulMlp::upload_heads(c, &heads_w).unwrap();
     let (st_, tt, ft, kt) = (
         c.upload_f32(&src, &[n, 3]).unwrap(),
         c.upload_f32(&tgt, &[m, 3]).unwrap(),
@@ -266,14 +268,17 @@ fn cgn_gpu_three_nn_point_mlp_and_grasps_match_cpu() {
         c.upload_f32(&skip, &[m, 19]).unwrap(),
     );
     let g = GripperParams::default();
-    let (idx, w, x, y, h, gr) = c
+    let (idx, w, x, y, h, gr, y2, h2) = c
         .run("fp", |st| {
             let (idx, w) = three_nn(st, &st_, &tt)?;
             let x = interpolate(st, &idx, &w, &ft, ch)?;
             let y = pm.run(st, &x, ch, Some((&kt, 19)))?;
             let h = ph.run(st, &tt, 3, Some((&y, 33)))?;
             let gr = build_grasps(st, &h, &tt, g)?;
-            Ok((idx, w, x, y, h, gr))
+            // The matmul path of the same stacks.
+            let (y2, _) = mm.run(st, &x, ch, Some((&kt, 19)))?;
+            let (h2, _) = mh.run(st, &tt, 3, Some((&y2, 33)))?;
+            Ok((idx, w, x, y, h, gr, y2, h2))
         })
         .unwrap();
     let (wi, ww) = three_nn_cpu(&src, &tgt);
@@ -290,12 +295,16 @@ fn cgn_gpu_three_nn_point_mlp_and_grasps_match_cpu() {
     let gh = c.download_f32(&h).unwrap();
     let wg = build_grasps_cpu(&gh, &tgt, g);
     let eg = rel_l2(&c.download_f32(&gr).unwrap(), &wg);
-    eprintln!("interp {ex:.2e}, point mlp {ey:.2e}, heads {eh:.2e}, grasps {eg:.2e}");
+    let ey2 = rel_l2(&c.download_f32(&y2).unwrap(), &wy);
+    let eh2 = rel_l2(&c.download_f32(&h2).unwrap(), &wh);
+    eprintln!("interp {ex:.2e}, point mlp {ey:.2e} (matmul path {ey2:.2e}), heads {eh:.2e} ({eh2:.2e}), grasps {eg:.2e}");
     for (name, e) in [
         ("interp", ex),
         ("point mlp", ey),
         ("heads", eh),
         ("grasps", eg),
+        ("point mlp (matmul path)", ey2),
+        ("heads (matmul path)", eh2),
     ] {
         assert!(e <= 1e-4, "{name}: rel L2 {e:.3e}");
     }

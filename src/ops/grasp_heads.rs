@@ -239,3 +239,149 @@ impl PackedMlp {
         Ok(h)
     }
 }
+
+// ---- matmul path: concat + the engine's tiled matmul + affine (used by the engine's default mode) ----
+
+fn pl_params(rows: usize, c1: usize, c2: usize, out: usize, s: u32, t: u32) -> PlParams {
+    PlParams {
+        rows: rows as u32,
+        c1: c1 as u32,
+        c2: c2 as u32,
+        out: out as u32,
+        w: 0,
+        b: NONE,
+        s,
+        t,
+        relu: 0,
+        _a: 0,
+        _b: 0,
+        _c: 0,
+    }
+}
+
+/// GPU row concatenation [x1 (c1), x2 (c2)] → rows × (c1 + c2).
+pub fn concat_gpu(
+    st: &mut Stage,
+    x1: &Tensor,
+    c1: usize,
+    x2: &Tensor,
+    c2: usize,
+) -> Result<Tensor> {
+    let rows = x1.numel() / c1.max(1);
+    if x1.numel() != rows * c1 || x2.numel() != rows * c2 {
+        return Err(Error::shape(
+            "concat",
+            format!("{:?} ({c1} cols) and {:?} ({c2} cols)", x1.shape, x2.shape),
+        ));
+    }
+    let k = st.ctx().kernel(&GRASP_HEADS, "concat", &[])?;
+    let y = st.alloc(&[rows, c1 + c2], DType::F32)?;
+    let p = pl_params(rows, c1, c2, 0, NONE, NONE);
+    st.dispatch_linear(
+        &k,
+        &p,
+        &[x1, x2, x1, &y],
+        ((rows * (c1 + c2)) as u32).div_ceil(256),
+    )?;
+    Ok(y)
+}
+
+/// A point MLP for the matmul path: [out, in] weights, biases, and the final affine as one [scale | shift] buffer.
+pub struct MatmulMlp {
+    pub layers: Vec<(Tensor, Tensor)>,
+    pub relu: bool,
+    pub affine: Option<Tensor>,
+    pub inp: usize,
+    pub out: usize,
+}
+
+fn out_in(d: &Dense) -> Vec<f32> {
+    let mut w = vec![0f32; d.out * d.inp];
+    for o in 0..d.out {
+        for k in 0..d.inp {
+            w[o * d.inp + k] = d.wt[k * d.out + o];
+        }
+    }
+    w
+}
+
+impl MatmulMlp {
+    fn upload_layers(ctx: &Context, ls: &[Dense]) -> Result<Vec<(Tensor, Tensor)>> {
+        ls.iter()
+            .map(|d| {
+                Ok((
+                    ctx.upload(&out_in(d), &[d.out, d.inp], DType::F32)?,
+                    ctx.upload(&d.b, &[d.out], DType::F32)?,
+                ))
+            })
+            .collect()
+    }
+    pub fn upload_mlp(ctx: &Context, m: &PointMlp) -> Result<MatmulMlp> {
+        let mut st = m.scale.clone();
+        st.extend_from_slice(&m.shift);
+        Ok(MatmulMlp {
+            layers: Self::upload_layers(ctx, &m.layers)?,
+            relu: true,
+            affine: Some(ctx.upload(&st, &[st.len()], DType::F32)?),
+            inp: m.inp(),
+            out: m.out(),
+        })
+    }
+    pub fn upload_heads(ctx: &Context, h: &Dense) -> Result<MatmulMlp> {
+        Ok(MatmulMlp {
+            layers: Self::upload_layers(ctx, std::slice::from_ref(h))?,
+            relu: false,
+            affine: None,
+            inp: h.inp,
+            out: h.out,
+        })
+    }
+
+    /// Rows of [x1 (c1), x2 (c2)] through the stack (concat, matmuls, affine): the same maths as `point_mlp_cpu` /
+    /// `heads_cpu`, summed in the matmul's order. Returns (output, number of dispatches recorded).
+    pub fn run(
+        &self,
+        st: &mut Stage,
+        x1: &Tensor,
+        c1: usize,
+        x2: Option<(&Tensor, usize)>,
+    ) -> Result<(Tensor, usize)> {
+        use crate::ops::matmul::{matmul, Act};
+        let c2 = x2.map(|x| x.1).unwrap_or(0);
+        if c1 + c2 != self.inp {
+            return Err(Error::shape(
+                "point_mlp",
+                format!("inputs {c1} + {c2} columns, the MLP takes {}", self.inp),
+            ));
+        }
+        let mut disp = 0;
+        let x = match x2 {
+            Some((t, c)) if c > 0 => {
+                disp += 1;
+                concat_gpu(st, x1, c1, t, c)?
+            }
+            _ => x1.clone(),
+        };
+        let act = if self.relu { Act::Relu } else { Act::None };
+        let mut h = x;
+        for (w, b) in &self.layers {
+            h = matmul(st, &h, w, Some(b), act)?;
+            disp += 1;
+        }
+        if let Some(a) = &self.affine {
+            let rows = h.numel() / self.out;
+            let k = st.ctx().kernel(&GRASP_HEADS, "affine", &[])?;
+            let y = st.alloc(&[rows, self.out], DType::F32)?;
+            let p = pl_params(rows, 0, 0, self.out, 0, self.out as u32);
+            st.dispatch_linear(
+                &k,
+                &p,
+                &[&h, &h, a, &y],
+                ((rows * self.out) as u32).div_ceil(256),
+            )?;
+            disp += 1;
+            h = y;
+        }
+        Ok((h, disp))
+    }
+}

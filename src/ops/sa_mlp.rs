@@ -381,6 +381,8 @@ struct GroupParams {
 pub struct SaBranchMatmul {
     pub w: [Tensor; 3],
     pub b: [Tensor; 3],
+    /// W_p = the first layer's xyz columns [o0, 3], for v = W_p·c_i (levels with features).
+    pub wp: Option<Tensor>,
 }
 
 fn out_in(d: &Dense) -> Vec<f32> {
@@ -405,9 +407,20 @@ impl SaBranchMatmul {
         let (w0, b0) = up(ls[0])?;
         let (w1, b1) = up(ls[1])?;
         let (w2, b2) = up(ls[2])?;
+        let wp = if br.c_in > 0 {
+            let full = out_in(&br.first);
+            let k = br.c_in + 3;
+            let v: Vec<f32> = (0..br.first.out)
+                .flat_map(|o| full[o * k + br.c_in..o * k + k].to_vec())
+                .collect();
+            Some(ctx.upload(&v, &[br.first.out, 3], DType::F32)?)
+        } else {
+            None
+        };
         Ok(SaBranchMatmul {
             w: [w0, w1, w2],
             b: [b0, b1, b2],
+            wp,
         })
     }
 }

@@ -9,7 +9,7 @@ use crate::models::contact_graspnet::{
 use crate::ops::ball_query::ball_query3;
 use crate::ops::build_grasps::{build_grasps, GripperParams};
 use crate::ops::fps::{fps, FPS_CHUNK};
-use crate::ops::grasp_heads::{point_layer, LayerSpec, PackedMlp};
+use crate::ops::grasp_heads::{concat_gpu, point_layer, LayerSpec, MatmulMlp, PackedMlp};
 use crate::ops::sa_mlp::{sa_branch, sa_branch_gemm, SaBranchGpu, SaBranchMatmul};
 use crate::ops::three_nn::{interpolate, three_nn};
 use crate::{Error, Result};
@@ -41,6 +41,8 @@ pub struct CgnEngine {
     radii2: Vec<[f32; 3]>,
     fp: Vec<PackedMlp>,
     heads: PackedMlp,
+    fp_mm: Vec<MatmulMlp>,
+    heads_mm: MatmulMlp,
     level_ch: [usize; 3],
     /// Persistent input buffer for up to MAX_POINTS points (written per run, never reallocated).
     input: Tensor,
@@ -102,6 +104,11 @@ impl CgnEngine {
                 .map(|m| PackedMlp::upload_mlp(ctx, m))
                 .collect::<Result<Vec<_>>>()?;
         let heads = PackedMlp::upload_heads(ctx, &w.heads)?;
+        let fp_mm =
+            w.fp.iter()
+                .map(|m| MatmulMlp::upload_mlp(ctx, m))
+                .collect::<Result<Vec<_>>>()?;
+        let heads_mm = MatmulMlp::upload_heads(ctx, &w.heads)?;
         let input = ctx.upload(&vec![0f32; MAX_POINTS * 3], &[MAX_POINTS, 3], DType::F32)?;
         Ok(CgnEngine {
             sa_mode: SaMode::from_env(),
@@ -110,6 +117,8 @@ impl CgnEngine {
             radii2,
             fp,
             heads,
+            fp_mm,
+            heads_mm,
             level_ch: [
                 w.level_channels(0),
                 w.level_channels(1),
@@ -159,6 +168,7 @@ impl CgnEngine {
         tags.push("ball_query");
         let y = st.alloc(&[m, self.level_ch[l]], DType::F32)?;
         let mut col = 0;
+        let mut xp: Option<Tensor> = None;
         for (b, br) in self.sa[l].iter().enumerate() {
             let mm = &self.sa_mm[l][b];
             let gemm = self.sa_mode == SaMode::Gemm;
@@ -170,6 +180,25 @@ impl CgnEngine {
                 None => {
                     sa_branch(st, br, b, src, centres, &nbr, &cnt, None, &y, col)?;
                     tags.push("sa_mlp");
+                }
+                Some(f) if gemm => {
+                    // Factorised first Linear on the matmul: u = [x_j, p_j]·W0ᵀ per source, v = c_i·W_pᵀ.
+                    use crate::ops::matmul::{matmul, Act};
+                    if xp.is_none() {
+                        xp = Some(concat_gpu(st, f, br.c_in, src, 3)?);
+                        tags.push("sa_linear");
+                    }
+                    let x = xp
+                        .as_ref()
+                        .ok_or_else(|| Error::shape("cgn", "concat missing"))?;
+                    let u = matmul(st, x, &mm.w[0], None, Act::None)?;
+                    let wp = mm.wp.as_ref().ok_or_else(|| {
+                        Error::shape("cgn", "W_p missing for a level with features")
+                    })?;
+                    let v = matmul(st, centres, wp, None, Act::None)?;
+                    tags.extend(["sa_linear", "sa_linear"]);
+                    sa_branch_gemm(st, br, mm, b, src, centres, &edges, Some((&u, &v)), &y, col)?;
+                    tags.extend(["sa_mlp"; 4]);
                 }
                 Some(f) => {
                     // Factorised first Linear: u = W_x·x_j + W_p·p_j per source, v = W_p·c_i per centre.
@@ -191,29 +220,44 @@ impl CgnEngine {
                     };
                     let v = point_layer(st, &br.wts, &lv, centres, 3, None)?;
                     tags.extend(["sa_linear", "sa_linear"]);
-                    if gemm {
-                        sa_branch_gemm(
-                            st,
-                            br,
-                            mm,
-                            b,
-                            src,
-                            centres,
-                            &edges,
-                            Some((&u, &v)),
-                            &y,
-                            col,
-                        )?;
-                        tags.extend(["sa_mlp"; 4]);
-                    } else {
-                        sa_branch(st, br, b, src, centres, &nbr, &cnt, Some((&u, &v)), &y, col)?;
-                        tags.push("sa_mlp");
-                    }
+                    sa_branch(st, br, b, src, centres, &nbr, &cnt, Some((&u, &v)), &y, col)?;
+                    tags.push("sa_mlp");
                 }
             }
             col += br.o[2];
         }
         Ok(y)
+    }
+
+    /// FP module `fp` (None: the heads) on rows [x1 (c1), x2 (c2)], in the engine's mode. Returns (output, width).
+    #[allow(clippy::too_many_arguments)]
+    fn point_stack(
+        &self,
+        st: &mut Stage,
+        fp: Option<usize>,
+        x1: &Tensor,
+        c1: usize,
+        x2: (&Tensor, usize),
+        tag: &'static str,
+        tags: &mut Vec<&'static str>,
+    ) -> Result<(Tensor, usize)> {
+        if self.sa_mode == SaMode::Gemm {
+            let m = match fp {
+                Some(i) => &self.fp_mm[i],
+                None => &self.heads_mm,
+            };
+            let (y, d) = m.run(st, x1, c1, Some(x2))?;
+            tags.extend(std::iter::repeat_n(tag, d));
+            Ok((y, m.out))
+        } else {
+            let m = match fp {
+                Some(i) => &self.fp[i],
+                None => &self.heads,
+            };
+            let y = m.run(st, x1, c1, Some(x2))?;
+            tags.extend(std::iter::repeat_n(tag, m.layers.len()));
+            Ok((y, m.layers.last().map(|l| l.out).unwrap_or(0)))
+        }
     }
 
     /// Record the whole forward on the n points already in the input buffer.
@@ -244,26 +288,21 @@ impl CgnEngine {
         fps_tags(tags, m2);
         let l3 = self.sa_level(st, 2, &pos2, m1, Some(&l2), &pos3, tags)?;
         let [c1, c2, c3] = self.level_ch;
-        let fp_tags =
-            |tags: &mut Vec<&'static str>, k: usize| tags.extend(std::iter::repeat_n("fp", 2 + k));
         let (i0, w0) = three_nn(st, &pos3, &pos3)?;
         let x0 = interpolate(st, &i0, &w0, &l3, c3)?;
-        let f0 = self.fp[0].run(st, &x0, c3, Some((&l3, c3)))?;
-        fp_tags(tags, self.fp[0].layers.len());
-        let cf0 = self.fp[0].layers.last().map(|l| l.out).unwrap_or(0);
+        tags.extend(["fp", "fp"]);
+        let (f0, cf0) = self.point_stack(st, Some(0), &x0, c3, (&l3, c3), "fp", tags)?;
         let (i1, w1) = three_nn(st, &pos3, &pos2)?;
         let x1 = interpolate(st, &i1, &w1, &f0, cf0)?;
-        let f1 = self.fp[1].run(st, &x1, cf0, Some((&l2, c2)))?;
-        fp_tags(tags, self.fp[1].layers.len());
-        let cf1 = self.fp[1].layers.last().map(|l| l.out).unwrap_or(0);
+        tags.extend(["fp", "fp"]);
+        let (f1, cf1) = self.point_stack(st, Some(1), &x1, cf0, (&l2, c2), "fp", tags)?;
         let (i2, w2) = three_nn(st, &pos2, &pos1)?;
         let x2 = interpolate(st, &i2, &w2, &f1, cf1)?;
-        let fp2 = self.fp[2].run(st, &x2, cf1, Some((&l1, c1)))?;
-        fp_tags(tags, self.fp[2].layers.len());
-        let cf2 = self.fp[2].layers.last().map(|l| l.out).unwrap_or(0);
-        let heads = self.heads.run(st, &pos1, 3, Some((&fp2, cf2)))?;
+        tags.extend(["fp", "fp"]);
+        let (fp2, cf2) = self.point_stack(st, Some(2), &x2, cf1, (&l1, c1), "fp", tags)?;
+        let (heads, _) = self.point_stack(st, None, &pos1, 3, (&fp2, cf2), "heads", tags)?;
         let grasps = build_grasps(st, &heads, &pos1, self.gripper)?;
-        tags.extend(["heads", "heads"]);
+        tags.push("heads");
         Ok(GpuForward {
             idx0,
             idx1,
