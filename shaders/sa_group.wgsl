@@ -1,6 +1,7 @@
 // Set-abstraction grouping for the GEMM path of an SA branch (the per-edge MLP then runs as dense matmuls over
 // m * (cap + 1) edge rows, see ops::sa_mlp::sa_branch_gemm):
-// edge_rel: level 0 rows [p_j - c_i] (3 columns);
+// edge_l0:  level 0, first layer applied per edge: relu(b0 + W0 (p_j - c_i)) (o0 = c columns; W0 transposed in
+//           wts at w0, summed x, y, z in order like the CPU reference) — a K = 3 matmul would waste the tiles;
 // edge_uv:  levels 1-2, first layer already applied: relu((u_j - v_i) + b0) with the factorised u, v;
 // edge_max: per (centre, channel) max and min over the centre's rows of the last layer's output, then the last BN
 //           as s * max + t (s >= 0) or s * min + t (s < 0), written at column `col` of the level's output.
@@ -11,12 +12,13 @@ struct Params {
     ne: u32,       // rows per centre (cap + 1)
     branch: u32,   // which of ball_query's three edge lists
     c: u32,        // columns of the rows produced / reduced
-    b0: u32,       // edge_uv: offset of b0 in wts
+    b0: u32,       // edge_l0 / edge_uv: offset of b0 in wts
     sc: u32,       // edge_max: offsets of the affine in wts
     sh: u32,
     col: u32,      // edge_max: output column offset
     ystride: u32,  // edge_max: output row stride
-    _a: u32, _b: u32, _c: u32,
+    w0: u32,       // edge_l0: offset of W0^T in wts
+    _b: u32, _c: u32,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
@@ -34,15 +36,22 @@ fn gid(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
 }
 
 @compute @workgroup_size(WG)
-fn edge_rel(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-            @builtin(local_invocation_id) lid: vec3<u32>) {
-    let r = gid(wid, nwg, lid);
-    if (r >= p.m * p.ne) { return; }
+fn edge_l0(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_id) lid: vec3<u32>) {
+    let g = gid(wid, nwg, lid);
+    if (g >= p.m * p.ne * p.c) { return; }
+    let r = g / p.c;
+    let o = g % p.c;
     let i = r / p.ne;
     let j = edges[p.branch * p.m * p.ne + r];
-    out[3u * r] = src[3u * j] - centres[3u * i];
-    out[3u * r + 1u] = src[3u * j + 1u] - centres[3u * i + 1u];
-    out[3u * r + 2u] = src[3u * j + 2u] - centres[3u * i + 2u];
+    let rx = src[3u * j] - centres[3u * i];
+    let ry = src[3u * j + 1u] - centres[3u * i + 1u];
+    let rz = src[3u * j + 2u] - centres[3u * i + 2u];
+    var acc = wts[p.b0 + o];
+    acc = acc + wts[p.w0 + o] * rx;
+    acc = acc + wts[p.w0 + p.c + o] * ry;
+    acc = acc + wts[p.w0 + 2u * p.c + o] * rz;
+    out[g] = max(acc, 0.0);
 }
 
 @compute @workgroup_size(WG)

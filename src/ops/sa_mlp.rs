@@ -372,7 +372,7 @@ struct GroupParams {
     sh: u32,
     col: u32,
     ystride: u32,
-    _a: u32,
+    w0: u32,
     _b: u32,
     _c: u32,
 }
@@ -463,16 +463,18 @@ pub fn sa_branch_gemm(
     };
     let h0 = match uv {
         None => {
-            let k = st.ctx().kernel(&SA_GROUP, "edge_rel", &[])?;
-            let rel = st.alloc(&[rows, 3], DType::F32)?;
-            let p = GroupParams { c: 3, ..base };
-            st.dispatch_linear(
-                &k,
-                &p,
-                &[src, centres, edges, src, src, &br.wts, src, &rel],
-                (rows as u32).div_ceil(256),
-            )?;
-            matmul(st, &rel, &mm.w[0], Some(&mm.b[0]), Act::Relu)?
+            let k = st.ctx().kernel(&SA_GROUP, "edge_l0", &[])?;
+            let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
+            let p = GroupParams {
+                c: br.o[0] as u32,
+                b0: br.off[1] as u32,
+                w0: br.off[0] as u32,
+                ..base
+            };
+            let tensors = [src, centres, edges, src, src, &br.wts, src, &h];
+            let groups = ((rows * br.o[0]) as u32).div_ceil(256);
+            st.dispatch_linear(&k, &p, &tensors, groups)?;
+            h
         }
         Some((u, v)) => {
             let k = st.ctx().kernel(&SA_GROUP, "edge_uv", &[])?;

@@ -175,7 +175,7 @@ impl CgnEngine {
             match feat {
                 None if gemm => {
                     sa_branch_gemm(st, br, mm, b, src, centres, &edges, None, &y, col)?;
-                    tags.extend(["sa_mlp"; 5]);
+                    tags.extend(["sa_mlp"; 4]);
                 }
                 None => {
                     sa_branch(st, br, b, src, centres, &nbr, &cnt, None, &y, col)?;
