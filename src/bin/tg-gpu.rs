@@ -17,6 +17,8 @@ struct Cli {
     cmd: Cmd,
 }
 
+// GraspCloud's argument struct is large; the enum is parsed once, so the size difference does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Subcommand)]
 enum Cmd {
     /// List adapters and show the chosen one's limits and features.
