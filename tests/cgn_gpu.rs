@@ -23,13 +23,12 @@ use tg_gpu::ops::sa_mlp::{
 use tg_gpu::ops::three_nn::{interpolate, interpolate_cpu, three_nn, three_nn_cpu};
 use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
-fn ctx() -> &'static Context {
-    static C: OnceLock<Context> = OnceLock::new();
-    C.get_or_init(|| {
-        let c = test_context();
-        c.set_poison(true);
-        c
-    })
+/// A fresh context per test: wgpu's error scopes are per device and the tests run on parallel threads, so
+/// sharing one device across tests would interleave their scopes.
+fn ctx() -> Context {
+    let c = test_context();
+    c.set_poison(true);
+    c
 }
 
 /// A clustered random cloud (tabletop-like density so ball queries hit their cap sometimes).
@@ -84,7 +83,7 @@ fn branch(rng: &mut Rng, c_in: usize, widths: [usize; 3], radius: f32) -> SaBran
 
 #[test]
 fn cgn_gpu_fps_and_ball_query_match_cpu() {
-    let c = ctx();
+    let c = &ctx();
     let mut rng = Rng::fresh("cgn fps/ball query");
     for &(n, m) in &[(3000usize, 256usize), (777, 100)] {
         let pts = cloud(&mut rng, n);
@@ -141,7 +140,7 @@ fn cgn_gpu_fps_and_ball_query_match_cpu() {
 
 #[test]
 fn cgn_gpu_sa_branch_matches_cpu() {
-    let c = ctx();
+    let c = &ctx();
     let mut rng = Rng::fresh("cgn sa_mlp");
     let n = 1500;
     let m = 200;
@@ -244,7 +243,7 @@ fn cgn_gpu_sa_branch_matches_cpu() {
 
 #[test]
 fn cgn_gpu_three_nn_point_mlp_and_grasps_match_cpu() {
-    let c = ctx();
+    let c = &ctx();
     let mut rng = Rng::fresh("cgn three_nn/point_mlp/build_grasps");
     let (n, m, ch) = (300usize, 1100usize, 45usize);
     let src = cloud(&mut rng, n);
@@ -323,7 +322,7 @@ fn weights() -> &'static CgnWeights {
 
 #[test]
 fn cgn_gpu_forward_matches_cpu_on_real_scene() {
-    let c = ctx();
+    let c = &ctx();
     let pts = read_npy(
         &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cgn_005274/cloud.npy"),
     )
