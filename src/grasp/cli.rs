@@ -158,6 +158,9 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudArgs) -> Result<()> 
             t.elapsed().as_secs_f64() * 1e3,
         ));
         println!("backend: GPU, {}", ctx.describe());
+        if ctx.is_software() {
+            println!("  (software adapter: the network runs far slower than on a GPU; --cpu runs the CPU reference)");
+        }
         Backend::Gpu {
             ctx: &ctx,
             engine: &engine,
