@@ -1,0 +1,209 @@
+// Stable LSD radix sort of (u32 key, u32 value) pairs, 4 bits per pass, and the u32 exclusive prefix sum it needs.
+// Host side: src/ops/radix_sort.rs. Consts prepended by the registry: WG (threads per workgroup), EPT (elements per
+// thread; a block is WG*EPT elements). Workgroups are linearised as wid.x + wid.y * nwg.x so that dispatches over
+// 65535 workgroups can be split into 2-D.
+//
+// A pass: `histogram` counts digits per block into hist[digit * nblocks + block]; the exclusive scan of hist (digit
+// major) gives each (digit, block) its first output slot; `scatter` ranks each element among equal digits of its block
+// (stable: by element index) and writes it there.
+
+struct Params {
+    n: u32,
+    shift: u32,
+    nblocks: u32,
+    _pad: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+
+const RADIX: u32 = 16u;
+
+// ---------------------------------------------------------------- histogram
+@group(0) @binding(1) var<storage, read> h_keys: array<u32>;
+@group(0) @binding(2) var<storage, read_write> h_hist: array<u32>;
+
+var<workgroup> local_hist: array<atomic<u32>, 16>;
+
+@compute @workgroup_size(WG)
+fn histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_index) lid: u32) {
+    let b = wid.x + wid.y * nwg.x;
+    if (b >= p.nblocks) {
+        return;
+    }
+    if (lid < RADIX) {
+        atomicStore(&local_hist[lid], 0u);
+    }
+    workgroupBarrier();
+    let base = b * WG * EPT;
+    for (var e = 0u; e < EPT; e++) {
+        let i = base + lid * EPT + e;
+        if (i < p.n) {
+            atomicAdd(&local_hist[(h_keys[i] >> p.shift) & 15u], 1u);
+        }
+    }
+    workgroupBarrier();
+    if (lid < RADIX) {
+        h_hist[lid * p.nblocks + b] = atomicLoad(&local_hist[lid]);
+    }
+}
+
+// ---------------------------------------------------------------- scatter
+@group(0) @binding(1) var<storage, read> s_keys: array<u32>;
+@group(0) @binding(2) var<storage, read> s_vals: array<u32>;
+@group(0) @binding(3) var<storage, read> s_offsets: array<u32>;
+@group(0) @binding(4) var<storage, read_write> s_keys_out: array<u32>;
+@group(0) @binding(5) var<storage, read_write> s_vals_out: array<u32>;
+
+// Per-thread digit counts packed as 16-bit fields: digit d lives in word d/2 (vec4 d/8, lane (d/2)%4), bits 16*(d%2).
+// Counts stay ≤ WG*EPT ≤ 65535.
+var<workgroup> scan_lo: array<vec4<u32>, WG>;
+var<workgroup> scan_hi: array<vec4<u32>, WG>;
+
+fn packed_one(d: u32) -> array<vec4<u32>, 2> {
+    var r: array<vec4<u32>, 2>;
+    r[0] = vec4<u32>(0u);
+    r[1] = vec4<u32>(0u);
+    if (d < RADIX) {
+        r[d / 8u][(d / 2u) % 4u] = 1u << (16u * (d % 2u));
+    }
+    return r;
+}
+
+fn packed_get(lo: vec4<u32>, hi: vec4<u32>, d: u32) -> u32 {
+    var w: u32;
+    if (d < 8u) {
+        w = lo[(d / 2u) % 4u];
+    } else {
+        w = hi[(d / 2u) % 4u];
+    }
+    return (w >> (16u * (d % 2u))) & 0xFFFFu;
+}
+
+@compute @workgroup_size(WG)
+fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+           @builtin(local_invocation_index) lid: u32) {
+    let b = wid.x + wid.y * nwg.x;
+    if (b >= p.nblocks) {
+        return;
+    }
+    let base = b * WG * EPT + lid * EPT;
+    var digits: array<u32, EPT>;
+    var lo = vec4<u32>(0u);
+    var hi = vec4<u32>(0u);
+    for (var e = 0u; e < EPT; e++) {
+        let i = base + e;
+        var d = RADIX; // no digit: past the end
+        if (i < p.n) {
+            d = (s_keys[i] >> p.shift) & 15u;
+        }
+        digits[e] = d;
+        let one = packed_one(d);
+        lo += one[0];
+        hi += one[1];
+    }
+    // Inclusive Hillis–Steele scan of the packed counts over the workgroup.
+    scan_lo[lid] = lo;
+    scan_hi[lid] = hi;
+    workgroupBarrier();
+    for (var off = 1u; off < WG; off = off * 2u) {
+        var add_lo = vec4<u32>(0u);
+        var add_hi = vec4<u32>(0u);
+        if (lid >= off) {
+            add_lo = scan_lo[lid - off];
+            add_hi = scan_hi[lid - off];
+        }
+        workgroupBarrier();
+        scan_lo[lid] += add_lo;
+        scan_hi[lid] += add_hi;
+        workgroupBarrier();
+    }
+    // Exclusive prefix for this thread = inclusive − own counts.
+    let ex_lo = scan_lo[lid] - lo;
+    let ex_hi = scan_hi[lid] - hi;
+    var seen_lo = vec4<u32>(0u);
+    var seen_hi = vec4<u32>(0u);
+    for (var e = 0u; e < EPT; e++) {
+        let d = digits[e];
+        if (d < RADIX) {
+            let rank = packed_get(ex_lo, ex_hi, d) + packed_get(seen_lo, seen_hi, d);
+            let dst = s_offsets[d * p.nblocks + b] + rank;
+            let i = base + e;
+            s_keys_out[dst] = s_keys[i];
+            s_vals_out[dst] = s_vals[i];
+            let one = packed_one(d);
+            seen_lo += one[0];
+            seen_hi += one[1];
+        }
+    }
+}
+
+// ---------------------------------------------------------------- exclusive prefix sum (u32)
+// scan_blocks: each block of WG*EPT elements is scanned exclusively into c_out and its sum goes to c_sums[block].
+// add_offsets: c_out[i] += scanned_sums[block of i]. The host recurses on c_sums until one block remains; that
+// block's sum is the total.
+@group(0) @binding(1) var<storage, read> c_in: array<u32>;
+@group(0) @binding(2) var<storage, read_write> c_out: array<u32>;
+@group(0) @binding(3) var<storage, read_write> c_sums: array<u32>;
+
+var<workgroup> wsum: array<u32, WG>;
+
+@compute @workgroup_size(WG)
+fn scan_blocks(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let b = wid.x + wid.y * nwg.x;
+    if (b >= p.nblocks) {
+        return;
+    }
+    let base = b * WG * EPT + lid * EPT;
+    var vals: array<u32, EPT>;
+    var s = 0u;
+    for (var e = 0u; e < EPT; e++) {
+        var v = 0u;
+        if (base + e < p.n) {
+            v = c_in[base + e];
+        }
+        vals[e] = v;
+        s += v;
+    }
+    wsum[lid] = s;
+    workgroupBarrier();
+    for (var off = 1u; off < WG; off = off * 2u) {
+        var add = 0u;
+        if (lid >= off) {
+            add = wsum[lid - off];
+        }
+        workgroupBarrier();
+        wsum[lid] += add;
+        workgroupBarrier();
+    }
+    var run = wsum[lid] - s;
+    for (var e = 0u; e < EPT; e++) {
+        if (base + e < p.n) {
+            c_out[base + e] = run;
+        }
+        run += vals[e];
+    }
+    if (lid == WG - 1u) {
+        c_sums[b] = wsum[lid];
+    }
+}
+
+@group(0) @binding(1) var<storage, read> a_sums: array<u32>;
+@group(0) @binding(2) var<storage, read_write> a_out: array<u32>;
+
+@compute @workgroup_size(WG)
+fn add_offsets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+               @builtin(local_invocation_index) lid: u32) {
+    let b = wid.x + wid.y * nwg.x;
+    if (b >= p.nblocks) {
+        return;
+    }
+    let add = a_sums[b];
+    let base = b * WG * EPT + lid * EPT;
+    for (var e = 0u; e < EPT; e++) {
+        if (base + e < p.n) {
+            a_out[base + e] += add;
+        }
+    }
+}

@@ -1,0 +1,3 @@
+//! File formats: point clouds and arrays.
+
+pub mod ply;

@@ -1,0 +1,188 @@
+//! Pinhole cameras in the OpenCV convention and the orbit helper that reproduces TGS's render cameras.
+//!
+//! Conventions (one set, used by the CPU reference and the GPU renderer alike):
+//! - Camera frame: x right, y down, z forward (OpenCV). `w2c` maps world points to camera points.
+//! - Intrinsics `fx, fy, cx, cy` in pixels, with the image spanning [0, W] × [0, H] and pixel (i, j)'s centre at
+//!   (i + 0.5, j + 0.5). This is how TGS writes K (c = 256 for 512 px) and equals 3DGS's `((ndc + 1)·W − 1)/2` with a
+//!   centred principal point. An OpenCV calibration that puts pixel centres at integers needs +0.5 on cx and cy.
+//! - TGS render cameras (§1.4 of the spec): position on a sphere around the target, z up, azimuth 0 on +x, look at
+//!   the target; built OpenGL-style [right, up, −look | pos] and flipped to OpenCV by negating columns 1 and 2.
+
+use crate::{Error, Result};
+
+/// A camera: image size, intrinsics (see the module doc for the pixel convention) and world-to-camera rigid motion.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Camera {
+    pub width: u32,
+    pub height: u32,
+    pub fx: f32,
+    pub fy: f32,
+    pub cx: f32,
+    pub cy: f32,
+    /// World → camera rotation (row-major), OpenCV axes.
+    pub rot: [[f32; 3]; 3],
+    /// World → camera translation: p_cam = rot · p_world + trans.
+    pub trans: [f32; 3],
+}
+
+/// Orbit parameters: angles in degrees; azimuth 0 puts the camera on the target's +x side, elevation lifts it toward
+/// +z; `fov_y_deg` is the vertical field of view.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Orbit {
+    pub azimuth_deg: f32,
+    pub elevation_deg: f32,
+    pub distance: f32,
+    pub target: [f32; 3],
+    pub fov_y_deg: f32,
+}
+
+impl Default for Orbit {
+    /// TGS's defaults: view 0 at distance 1.9 with a 40° field of view.
+    fn default() -> Self {
+        Orbit { azimuth_deg: 0.0, elevation_deg: 0.0, distance: 1.9, target: [0.0; 3], fov_y_deg: 40.0 }
+    }
+}
+
+fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+}
+fn normalize(a: [f64; 3]) -> [f64; 3] {
+    let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
+    [a[0] / n, a[1] / n, a[2] / n]
+}
+
+impl Camera {
+    /// A camera from OpenCV intrinsics `k` (3×3, row-major) and an OpenCV camera-to-world matrix (4×4 or 3×4
+    /// row-major, rotation orthonormal).
+    pub fn from_k_c2w(width: u32, height: u32, k: [[f32; 3]; 3], c2w: [[f32; 4]; 3]) -> Result<Camera> {
+        let mut rot = [[0f32; 3]; 3];
+        let mut trans = [0f32; 3];
+        for i in 0..3 {
+            for j in 0..3 {
+                rot[i][j] = c2w[j][i]; // Rᵀ
+            }
+        }
+        for i in 0..3 {
+            trans[i] = -(0..3).map(|j| rot[i][j] * c2w[j][3]).sum::<f32>();
+        }
+        let cam = Camera { width, height, fx: k[0][0], fy: k[1][1], cx: k[0][2], cy: k[1][2], rot, trans };
+        cam.validate()?;
+        Ok(cam)
+    }
+
+    /// The TGS render camera for an orbit position (§1.4): look-at the target with +z up, centred principal point,
+    /// f = H / (2·tan(fov_y/2)) for both axes (square pixels).
+    pub fn orbit(width: u32, height: u32, o: &Orbit) -> Result<Camera> {
+        if !(o.distance.is_finite() && o.distance > 0.0) {
+            return Err(Error::input(format!("orbit distance must be positive and finite, got {}", o.distance)));
+        }
+        if !(o.fov_y_deg > 0.0 && o.fov_y_deg < 180.0) {
+            return Err(Error::input(format!("field of view must be in (0, 180) degrees, got {}", o.fov_y_deg)));
+        }
+        if !(o.azimuth_deg.is_finite() && o.elevation_deg.is_finite() && o.target.iter().all(|v| v.is_finite())) {
+            return Err(Error::input("orbit angles and target must be finite"));
+        }
+        if o.elevation_deg.abs() >= 90.0 {
+            // Looking straight down the up axis leaves `right` undefined.
+            return Err(Error::input(format!("orbit elevation must be in (−90, 90) degrees, got {}", o.elevation_deg)));
+        }
+        let (az, el) = ((o.azimuth_deg as f64).to_radians(), (o.elevation_deg as f64).to_radians());
+        let t = [o.target[0] as f64, o.target[1] as f64, o.target[2] as f64];
+        let d = o.distance as f64;
+        let pos = [t[0] + d * el.cos() * az.cos(), t[1] + d * el.cos() * az.sin(), t[2] + d * el.sin()];
+        let look = normalize(sub(t, pos));
+        let right = normalize(cross(look, [0.0, 0.0, 1.0]));
+        let up = cross(right, look);
+        // OpenCV c2w columns: right, −up (y down), look (z forward).
+        let cols = [right, [-up[0], -up[1], -up[2]], look];
+        let mut c2w = [[0f32; 4]; 3];
+        for r in 0..3 {
+            for (c, col) in cols.iter().enumerate() {
+                c2w[r][c] = col[r] as f32;
+            }
+            c2w[r][3] = pos[r] as f32;
+        }
+        let f = (height as f64 / (2.0 * ((o.fov_y_deg as f64).to_radians() / 2.0).tan())) as f32;
+        let k = [[f, 0.0, width as f32 / 2.0], [0.0, f, height as f32 / 2.0], [0.0, 0.0, 1.0]];
+        Camera::from_k_c2w(width, height, k, c2w)
+    }
+
+    /// Checks the image size and intrinsics; a zero-sized image is an error.
+    pub fn validate(&self) -> Result<()> {
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::input(format!("image size must be non-zero, got {}×{}", self.width, self.height)));
+        }
+        if self.width > 16384 || self.height > 16384 {
+            return Err(Error::input(format!("image size {}×{} exceeds 16384", self.width, self.height)));
+        }
+        let k = [self.fx, self.fy, self.cx, self.cy];
+        if !k.iter().all(|v| v.is_finite()) || self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err(Error::input(format!("camera intrinsics must be finite with fx, fy > 0, got {k:?}")));
+        }
+        if !self.rot.iter().flatten().chain(self.trans.iter()).all(|v| v.is_finite()) {
+            return Err(Error::input("camera extrinsics contain NaN or infinity"));
+        }
+        Ok(())
+    }
+
+    /// Camera centre in world coordinates: −Rᵀ·t.
+    pub fn position(&self) -> [f32; 3] {
+        let mut p = [0f32; 3];
+        for (i, pi) in p.iter_mut().enumerate() {
+            *pi = -(0..3).map(|j| self.rot[j][i] * self.trans[j]).sum::<f32>();
+        }
+        p
+    }
+
+    /// World → camera.
+    pub fn to_camera(&self, p: [f32; 3]) -> [f32; 3] {
+        let r = &self.rot;
+        [
+            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + self.trans[0],
+            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + self.trans[1],
+            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + self.trans[2],
+        ]
+    }
+
+    /// The 4×4 w2c, row-major.
+    pub fn w2c(&self) -> [[f32; 4]; 4] {
+        let mut m = [[0f32; 4]; 4];
+        for i in 0..3 {
+            m[i][..3].copy_from_slice(&self.rot[i]);
+            m[i][3] = self.trans[i];
+        }
+        m[3][3] = 1.0;
+        m
+    }
+
+    /// tan of the half fields of view, (W / 2fx, H / 2fy), as 3DGS passes them.
+    pub fn tan_half_fov(&self) -> (f32, f32) {
+        (self.width as f32 / (2.0 * self.fx), self.height as f32 / (2.0 * self.fy))
+    }
+
+    /// The 3DGS projection matrix P (row-major; znear/zfar only shape the unused z row), so that the 3DGS
+    /// `full_proj_transform` is (P·w2c)ᵀ. Exposed to check conventions against TGS's recorded matrices.
+    pub fn projection_3dgs(&self, znear: f32, zfar: f32) -> [[f32; 4]; 4] {
+        let (tx, ty) = self.tan_half_fov();
+        let mut p = [[0f32; 4]; 4];
+        p[0][0] = 1.0 / tx;
+        p[1][1] = 1.0 / ty;
+        p[2][2] = zfar / (zfar - znear);
+        p[2][3] = -zfar * znear / (zfar - znear);
+        p[3][2] = 1.0;
+        p
+    }
+
+    /// The turntable of `n` frames TGS renders (azimuth 0, 360/n, …), starting from `base`.
+    pub fn turntable(width: u32, height: u32, base: &Orbit, n: usize) -> Result<Vec<Camera>> {
+        (0..n)
+            .map(|i| {
+                let o = Orbit { azimuth_deg: base.azimuth_deg + 360.0 * i as f32 / n as f32, ..*base };
+                Camera::orbit(width, height, &o)
+            })
+            .collect()
+    }
+}

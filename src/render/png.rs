@@ -1,0 +1,46 @@
+//! PNG output for rendered frames, written atomically (temporary file + rename, never a partial PNG).
+//!
+//! Quantisation follows TGS's frame saving: clip to [0, 1], ×255, truncate to u8.
+
+use super::cpu::RenderImage;
+use crate::io::ply::write_atomic;
+use crate::{Error, Result};
+use std::path::Path;
+
+fn quantize(v: f32) -> u8 {
+    // NaN maps to 0 (`as` saturates and sends NaN to 0), so a broken pixel is visible, not a panic.
+    (v.clamp(0.0, 1.0) * 255.0) as u8
+}
+
+/// The frame as 8-bit RGB (or RGBA with the alpha image when `with_alpha`).
+pub fn to_8bit(img: &RenderImage, with_alpha: bool) -> Vec<u8> {
+    let n = (img.width * img.height) as usize;
+    let ch = if with_alpha { 4 } else { 3 };
+    let mut out = Vec::with_capacity(n * ch);
+    for i in 0..n {
+        out.extend(img.rgb[i * 3..i * 3 + 3].iter().map(|&v| quantize(v)));
+        if with_alpha {
+            out.push(quantize(img.alpha[i]));
+        }
+    }
+    out
+}
+
+/// Encodes to PNG bytes.
+pub fn encode_png(img: &RenderImage, with_alpha: bool) -> Result<Vec<u8>> {
+    let px = to_8bit(img, with_alpha);
+    let mut bytes = Vec::new();
+    let ct = if with_alpha { image::ExtendedColorType::Rgba8 } else { image::ExtendedColorType::Rgb8 };
+    use image::ImageEncoder;
+    image::codecs::png::PngEncoder::new(&mut bytes)
+        .write_image(&px, img.width, img.height, ct)
+        .map_err(|e| Error::input(format!("PNG encoding failed: {e}")))?;
+    Ok(bytes)
+}
+
+/// Writes a PNG atomically.
+pub fn write_png(path: impl AsRef<Path>, img: &RenderImage, with_alpha: bool) -> Result<()> {
+    let path = path.as_ref();
+    let bytes = encode_png(img, with_alpha).map_err(|e| Error::file(path, e.to_string()))?;
+    write_atomic(path, &bytes)
+}
