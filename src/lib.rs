@@ -6,5 +6,10 @@
 
 pub mod error;
 pub use error::{Error, Result};
+pub mod bench;
+pub mod gpu;
 pub mod io;
+pub mod ops;
 pub mod render;
+pub mod testutil;
+pub mod weights;
