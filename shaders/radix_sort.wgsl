@@ -1,4 +1,4 @@
-// Stable LSD radix sort of (u32 key, u32 value) pairs, 4 bits per pass, and the u32 exclusive prefix sum it needs.
+// Stable LSD radix sort of (u32 key, u32 value) pairs, 4 bits per pass (the prefix sum it needs is prefix_sum.wgsl).
 // Host side: src/ops/radix_sort.rs. Consts prepended by the registry: WG (threads per workgroup), EPT (elements per
 // thread; a block is WG*EPT elements). Workgroups are linearised as wid.x + wid.y * nwg.x so that dispatches over
 // 65535 workgroups can be split into 2-D.
@@ -19,8 +19,12 @@ struct Params {
 const RADIX: u32 = 16u;
 
 // ---------------------------------------------------------------- histogram
-@group(0) @binding(1) var<storage, read> h_keys: array<u32>;
-@group(0) @binding(2) var<storage, read_write> h_hist: array<u32>;
+// One binding set for both entry points (the registry builds one layout per file): histogram uses keys and hist.
+@group(0) @binding(1) var<storage, read> s_keys: array<u32>;
+@group(0) @binding(2) var<storage, read> s_vals: array<u32>;
+@group(0) @binding(3) var<storage, read_write> s_hist: array<u32>;
+@group(0) @binding(4) var<storage, read_write> s_keys_out: array<u32>;
+@group(0) @binding(5) var<storage, read_write> s_vals_out: array<u32>;
 
 var<workgroup> local_hist: array<atomic<u32>, 16>;
 
@@ -39,21 +43,17 @@ fn histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     for (var e = 0u; e < EPT; e++) {
         let i = base + lid * EPT + e;
         if (i < p.n) {
-            atomicAdd(&local_hist[(h_keys[i] >> p.shift) & 15u], 1u);
+            atomicAdd(&local_hist[(s_keys[i] >> p.shift) & 15u], 1u);
         }
     }
     workgroupBarrier();
     if (lid < RADIX) {
-        h_hist[lid * p.nblocks + b] = atomicLoad(&local_hist[lid]);
+        s_hist[lid * p.nblocks + b] = atomicLoad(&local_hist[lid]);
     }
 }
 
 // ---------------------------------------------------------------- scatter
-@group(0) @binding(1) var<storage, read> s_keys: array<u32>;
-@group(0) @binding(2) var<storage, read> s_vals: array<u32>;
-@group(0) @binding(3) var<storage, read> s_offsets: array<u32>;
-@group(0) @binding(4) var<storage, read_write> s_keys_out: array<u32>;
-@group(0) @binding(5) var<storage, read_write> s_vals_out: array<u32>;
+// scatter: s_hist holds the scanned histogram (each (digit, block)'s first output slot).
 
 // Per-thread digit counts packed as 16-bit fields: digit d lives in word d/2 (vec4 d/8, lane (d/2)%4), bits 16*(d%2).
 // Counts stay ≤ WG*EPT ≤ 65535.
@@ -127,83 +127,13 @@ fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
         let d = digits[e];
         if (d < RADIX) {
             let rank = packed_get(ex_lo, ex_hi, d) + packed_get(seen_lo, seen_hi, d);
-            let dst = s_offsets[d * p.nblocks + b] + rank;
+            let dst = s_hist[d * p.nblocks + b] + rank;
             let i = base + e;
             s_keys_out[dst] = s_keys[i];
             s_vals_out[dst] = s_vals[i];
             let one = packed_one(d);
             seen_lo += one[0];
             seen_hi += one[1];
-        }
-    }
-}
-
-// ---------------------------------------------------------------- exclusive prefix sum (u32)
-// scan_blocks: each block of WG*EPT elements is scanned exclusively into c_out and its sum goes to c_sums[block].
-// add_offsets: c_out[i] += scanned_sums[block of i]. The host recurses on c_sums until one block remains; that
-// block's sum is the total.
-@group(0) @binding(1) var<storage, read> c_in: array<u32>;
-@group(0) @binding(2) var<storage, read_write> c_out: array<u32>;
-@group(0) @binding(3) var<storage, read_write> c_sums: array<u32>;
-
-var<workgroup> wsum: array<u32, WG>;
-
-@compute @workgroup_size(WG)
-fn scan_blocks(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-               @builtin(local_invocation_index) lid: u32) {
-    let b = wid.x + wid.y * nwg.x;
-    if (b >= p.nblocks) {
-        return;
-    }
-    let base = b * WG * EPT + lid * EPT;
-    var vals: array<u32, EPT>;
-    var s = 0u;
-    for (var e = 0u; e < EPT; e++) {
-        var v = 0u;
-        if (base + e < p.n) {
-            v = c_in[base + e];
-        }
-        vals[e] = v;
-        s += v;
-    }
-    wsum[lid] = s;
-    workgroupBarrier();
-    for (var off = 1u; off < WG; off = off * 2u) {
-        var add = 0u;
-        if (lid >= off) {
-            add = wsum[lid - off];
-        }
-        workgroupBarrier();
-        wsum[lid] += add;
-        workgroupBarrier();
-    }
-    var run = wsum[lid] - s;
-    for (var e = 0u; e < EPT; e++) {
-        if (base + e < p.n) {
-            c_out[base + e] = run;
-        }
-        run += vals[e];
-    }
-    if (lid == WG - 1u) {
-        c_sums[b] = wsum[lid];
-    }
-}
-
-@group(0) @binding(1) var<storage, read> a_sums: array<u32>;
-@group(0) @binding(2) var<storage, read_write> a_out: array<u32>;
-
-@compute @workgroup_size(WG)
-fn add_offsets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
-               @builtin(local_invocation_index) lid: u32) {
-    let b = wid.x + wid.y * nwg.x;
-    if (b >= p.nblocks) {
-        return;
-    }
-    let add = a_sums[b];
-    let base = b * WG * EPT + lid * EPT;
-    for (var e = 0u; e < EPT; e++) {
-        if (base + e < p.n) {
-            a_out[base + e] += add;
         }
     }
 }

@@ -1,5 +1,4 @@
 // Gaussian splatting, stage 2: tile–Gaussian intersections. Consts: WG.
-// `gather_counts`: counts in depth order (their exclusive scan gives each Gaussian its first intersection slot).
 // `emit`: each visible Gaussian, in depth order, writes (tile id, Gaussian index) for every tile of its rectangle.
 // The number written is the count from `project`, and the tile of the k-th slot comes from the same rectangle, so
 // count and emit cannot disagree; should the rectangle ever hold fewer tiles than counted, the remaining slots get the
@@ -13,19 +12,6 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-
-@group(0) @binding(1) var<storage, read> g_vals: array<u32>;
-@group(0) @binding(2) var<storage, read> g_counts: array<u32>;
-@group(0) @binding(3) var<storage, read_write> g_sorted_counts: array<u32>;
-
-@compute @workgroup_size(WG)
-fn gather_counts(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let j = gid.x + gid.y * nwg.x * WG;
-    if (j >= p.n) {
-        return;
-    }
-    g_sorted_counts[j] = g_counts[g_vals[j]];
-}
 
 @group(0) @binding(1) var<storage, read> e_vals: array<u32>;
 @group(0) @binding(2) var<storage, read> e_rects: array<vec4<u32>>;

@@ -11,18 +11,17 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 
-@group(0) @binding(1) var<storage, read_write> c_ranges: array<vec2<u32>>;
+// One binding set for both entry points (the registry builds one layout per file).
+@group(0) @binding(1) var<storage, read> r_keys: array<u32>;
+@group(0) @binding(2) var<storage, read_write> r_ranges: array<vec2<u32>>;
 
 @compute @workgroup_size(WG)
 fn clear_ranges(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
     let t = gid.x + gid.y * nwg.x * WG;
     if (t < p.num_tiles) {
-        c_ranges[t] = vec2<u32>(0u);
+        r_ranges[t] = vec2<u32>(0u);
     }
 }
-
-@group(0) @binding(1) var<storage, read> r_keys: array<u32>;
-@group(0) @binding(2) var<storage, read_write> r_ranges: array<vec2<u32>>;
 
 @compute @workgroup_size(WG)
 fn tile_ranges(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {

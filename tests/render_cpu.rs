@@ -34,7 +34,7 @@ fn cam(w: u32, h: u32) -> Camera {
 fn render_cpu_single_centred_gaussian_matches_analytic() {
     let (w, h) = (64u32, 48u32);
     let c = cam(w, h);
-    let (s, o, rgb, bg) = (0.01f32, 0.8f32, [0.9f32, 0.2, 0.4], [0.1f32, 0.3, 1.0]);
+    let (s, o, rgb, bg) = (0.08f32, 0.8f32, [0.9f32, 0.2, 0.4], [0.1f32, 0.3, 1.0]);
     let g = one([0.0; 3], s, o, rgb);
     let img = render_cpu(&g, &c, &RenderOptions { background: bg }).unwrap();
     // Analytic: Σ₂D = (f·s/z)² I + 0.3, centre at (W/2 − 0.5, H/2 − 0.5), z = 1.9.
@@ -108,9 +108,9 @@ fn render_cpu_two_overlapping_blend_front_to_back() {
 fn render_cpu_transmittance_cutoff_stops_blending() {
     // 3 opaque splats: α = 0.99 each, T after two = 1e-4·... → the third would push T below 1e-4 and is not blended.
     let c = cam(16, 16);
-    let mut g = one([0.5, 0.0, 0.0], 0.2, 1.0, [1.0, 0.0, 0.0]);
-    g = concat(&g, &one([0.0, 0.0, 0.0], 0.2, 1.0, [0.0, 1.0, 0.0]));
-    g = concat(&g, &one([-0.5, 0.0, 0.0], 0.2, 1.0, [0.0, 0.0, 1.0]));
+    let mut g = one([0.5, 0.0, 0.0], 2.0, 1.0, [1.0, 0.0, 0.0]);
+    g = concat(&g, &one([0.0, 0.0, 0.0], 2.0, 1.0, [0.0, 1.0, 0.0]));
+    g = concat(&g, &one([-0.5, 0.0, 0.0], 2.0, 1.0, [0.0, 0.0, 1.0]));
     let img = render_cpu(&g, &c, &RenderOptions { background: [0.0; 3] }).unwrap();
     let i = 8 * 16 + 8;
     // Centre pixel α is 0.99 (clamped). After the first T = 0.01, after the second T would be 1e-4 (< 1e-4 in f32?

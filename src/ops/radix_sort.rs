@@ -1,0 +1,165 @@
+//! GPU radix sort of (u32 key, u32 value) pairs (`shaders/radix_sort.wgsl`) and the u32 exclusive prefix sum it is
+//! built on (`shaders/prefix_sum.wgsl`), with their CPU references.
+//!
+//! The sort is a stable LSD radix sort, 4 bits per pass (histogram per block → exclusive scan of the digit-major
+//! histogram → stable scatter), over only the low `bits` bits of the key, so a key known to be < 2¹¹ costs 3 passes
+//! rather than 8. Stability makes two sorts compose: sorting by depth and then stably by tile gives (tile, depth)
+//! order without a 64-bit key. Blocks are `WG·EPT` elements; dispatches over 65535 workgroups go 2-D.
+
+use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static RADIX_SORT: ShaderSpec = ShaderSpec {
+    name: "radix_sort",
+    source: include_str!("../../shaders/radix_sort.wgsl"),
+    consts: &[("WG", 256), ("EPT", 4)],
+};
+
+pub static PREFIX_SUM: ShaderSpec = ShaderSpec {
+    name: "prefix_sum",
+    source: include_str!("../../shaders/prefix_sum.wgsl"),
+    consts: &[("WG", 256), ("EPT", 4)],
+};
+
+/// Workgroup shape of the sort and scan kernels. The default is 256 threads × 4 elements; tests use small blocks
+/// to reach the 2-D dispatch path with modest sizes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SortConfig {
+    pub wg: u32,
+    pub ept: u32,
+}
+
+impl Default for SortConfig {
+    fn default() -> Self {
+        SortConfig { wg: 256, ept: 4 }
+    }
+}
+
+impl SortConfig {
+    fn block(self) -> u32 {
+        self.wg * self.ept
+    }
+    fn consts(self) -> [(&'static str, u32); 2] {
+        [("WG", self.wg), ("EPT", self.ept)]
+    }
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    n: u32,
+    shift: u32,
+    nblocks: u32,
+    _pad: u32,
+}
+
+fn check_u32(op: &str, t: &Tensor, n: usize) -> Result<()> {
+    if t.dtype != DType::U32 || t.numel() < n {
+        return Err(Error::shape(op, format!("expected ≥ {n} u32 elements, got {:?} {:?}", t.shape, t.dtype)));
+    }
+    Ok(())
+}
+
+/// Exclusive prefix sum of the first `n` elements of `input` (u32, wrapping). Returns (sums [n], total [1]).
+pub fn exclusive_scan(st: &mut Stage, input: &Tensor, n: usize, cfg: SortConfig) -> Result<(Tensor, Tensor)> {
+    check_u32("exclusive_scan", input, n)?;
+    if n > u32::MAX as usize {
+        return Err(Error::shape("exclusive_scan", format!("{n} elements is over u32")));
+    }
+    let out = st.alloc(&[n.max(1)], DType::U32)?;
+    if n == 0 {
+        st.zero(&out);
+        return Ok((out.clone(), out));
+    }
+    let total = scan_level(st, input, &out, n as u32, cfg)?;
+    Ok((out, total))
+}
+
+/// Scans `input[..n]` into `out`; returns a one-element tensor holding the total.
+fn scan_level(st: &mut Stage, input: &Tensor, out: &Tensor, n: u32, cfg: SortConfig) -> Result<Tensor> {
+    let ctx = st.ctx();
+    let nblocks = n.div_ceil(cfg.block());
+    let sums = st.alloc(&[nblocks as usize], DType::U32)?;
+    let k = ctx.kernel(&PREFIX_SUM, "scan_blocks", &cfg.consts())?;
+    let p = Params { n, shift: 0, nblocks, _pad: 0 };
+    st.dispatch_linear(&k, &p, &[input, out, &sums], nblocks)?;
+    if nblocks == 1 {
+        return Ok(sums);
+    }
+    let scanned = st.alloc(&[nblocks as usize], DType::U32)?;
+    let total = scan_level(st, &sums, &scanned, nblocks, cfg)?;
+    let k = ctx.kernel(&PREFIX_SUM, "add_offsets", &cfg.consts())?;
+    st.dispatch_linear(&k, &p, &[input, out, &scanned], nblocks)?;
+    Ok(total)
+}
+
+/// Sorts the first `n` (key, value) pairs by the low 4·⌈bits/4⌉ bits of the key, stably. Returns new tensors (the inputs
+/// are left unchanged). Keys with higher bits set are sorted by their low bits only.
+pub fn sort_pairs(
+    st: &mut Stage,
+    keys: &Tensor,
+    vals: &Tensor,
+    n: usize,
+    bits: u32,
+    cfg: SortConfig,
+) -> Result<(Tensor, Tensor)> {
+    check_u32("sort_pairs keys", keys, n)?;
+    check_u32("sort_pairs values", vals, n)?;
+    if bits > 32 || n > u32::MAX as usize {
+        return Err(Error::shape("sort_pairs", format!("bits {bits} > 32 or {n} elements over u32")));
+    }
+    if cfg.block() > 65535 {
+        return Err(Error::shape("sort_pairs", "block of more than 65535 elements overflows the packed counters"));
+    }
+    let ctx = st.ctx();
+    let len = [n.max(1)];
+    let bufs = [
+        (st.alloc(&len, DType::U32)?, st.alloc(&len, DType::U32)?),
+        (st.alloc(&len, DType::U32)?, st.alloc(&len, DType::U32)?),
+    ];
+    let passes = bits.div_ceil(4).max(1);
+    let nblocks = (n as u32).div_ceil(cfg.block()).max(1);
+    let hist = st.alloc(&[16 * nblocks as usize], DType::U32)?;
+    let kh = ctx.kernel(&RADIX_SORT, "histogram", &cfg.consts())?;
+    let ks = ctx.kernel(&RADIX_SORT, "scatter", &cfg.consts())?;
+    if n == 0 {
+        st.zero(&bufs[0].0);
+        st.zero(&bufs[0].1);
+        let [a, _] = bufs;
+        return Ok(a);
+    }
+    for pass in 0..passes {
+        let p = Params { n: n as u32, shift: 4 * pass, nblocks, _pad: 0 };
+        let (src_k, src_v) = if pass == 0 { (keys, vals) } else { (&bufs[(pass as usize + 1) % 2].0, &bufs[(pass as usize + 1) % 2].1) };
+        let (dk, dv) = (&bufs[pass as usize % 2].0, &bufs[pass as usize % 2].1);
+        // Both entry points share one binding set; the histogram only touches keys and hist.
+        st.dispatch_linear(&kh, &p, &[src_k, src_v, &hist, dk, dv], nblocks)?;
+        let (offsets, _) = exclusive_scan(st, &hist, 16 * nblocks as usize, cfg)?;
+        st.dispatch_linear(&ks, &p, &[src_k, src_v, &offsets, dk, dv], nblocks)?;
+    }
+    let [a, b] = bufs;
+    Ok(if (passes - 1) % 2 == 0 { a } else { b })
+}
+
+/// CPU reference: stable sort of the pairs by the low 4·⌈bits/4⌉ bits of the key (what the GPU passes cover).
+pub fn sort_pairs_cpu(keys: &[u32], vals: &[u32], bits: u32) -> (Vec<u32>, Vec<u32>) {
+    let eff = 4 * bits.div_ceil(4).max(1);
+    let mask = if eff >= 32 { u32::MAX } else { (1u32 << eff) - 1 };
+    let mut idx: Vec<usize> = (0..keys.len()).collect();
+    idx.sort_by_key(|&i| keys[i] & mask);
+    (idx.iter().map(|&i| keys[i]).collect(), idx.iter().map(|&i| vals[i]).collect())
+}
+
+/// CPU reference for `exclusive_scan`: (prefix sums, total), wrapping.
+pub fn exclusive_scan_cpu(v: &[u32]) -> (Vec<u32>, u32) {
+    let mut acc = 0u32;
+    let out = v
+        .iter()
+        .map(|&x| {
+            let o = acc;
+            acc = acc.wrapping_add(x);
+            o
+        })
+        .collect();
+    (out, acc)
+}

@@ -1,0 +1,263 @@
+//! The GPU tile renderer: host side of `shaders/splat_*.wgsl`.
+//!
+//! Two stages per frame with one readback between them (the intersection count, needed to size the intersection
+//! list and its sort):
+//! 1. `project` (per Gaussian: cull, Σ₂D, conic, radius, tile rectangle, SH colour, depth key and tile count);
+//!    radix sort of (depth bits, index) over all 32 bits (culled Gaussians carry 0xFFFFFFFF and sort last; positive
+//!    f32 depths order like their bit patterns); `gather_counts` in depth order; exclusive scan → each Gaussian's
+//!    first intersection slot and the total.
+//! 2. `emit` (tile id, index) pairs in depth order; a *stable* radix sort by tile id over only ⌈log₂(tiles + 1)⌉ bits;
+//!    `clear_ranges` + `tile_ranges`; `rasterize` (one 16×16 workgroup per tile).
+//!
+//! Why two 32-bit sorts rather than one packed key: a packed (tile | depth) key has only 32 − 13 = 19 bits of depth
+//! at 1080p, so nearby splats would tie and blend in index order rather than depth order, which the CPU reference and
+//! 3DGS (64-bit keys) do not do. The stable tile sort of a depth-sorted list gives exact (tile, depth, index) order,
+//! the same order the CPU reference uses, and the tile pass needs only 3–4 digit passes.
+//!
+//! Every buffer comes from the context's pool, so rendering the same scene again with the same camera size creates
+//! no buffers. The scene itself ([`GpuScene`]) is uploaded once.
+
+use super::camera::Camera;
+use super::cpu::{tile_grid, RenderImage, RenderOptions};
+use super::gaussian_ply::Gaussians;
+use crate::gpu::{Context, DType, ShaderSpec, Tensor};
+use crate::ops::radix_sort::{exclusive_scan, sort_pairs, SortConfig};
+use crate::{Error, Result};
+
+pub static SPLAT_PROJECT: ShaderSpec = ShaderSpec {
+    name: "splat_project",
+    source: include_str!("../../shaders/splat_project.wgsl"),
+    consts: &[("WG", 256)],
+};
+pub static SPLAT_GATHER: ShaderSpec = ShaderSpec {
+    name: "splat_gather",
+    source: include_str!("../../shaders/splat_gather.wgsl"),
+    consts: &[("WG", 256)],
+};
+pub static SPLAT_EMIT: ShaderSpec =
+    ShaderSpec { name: "splat_emit", source: include_str!("../../shaders/splat_emit.wgsl"), consts: &[("WG", 256)] };
+pub static SPLAT_TILE_RANGES: ShaderSpec = ShaderSpec {
+    name: "splat_tile_ranges",
+    source: include_str!("../../shaders/splat_tile_ranges.wgsl"),
+    consts: &[("WG", 256)],
+};
+pub static SPLAT_RASTERIZE: ShaderSpec = ShaderSpec {
+    name: "splat_rasterize",
+    source: include_str!("../../shaders/splat_rasterize.wgsl"),
+    consts: &[],
+};
+
+const WG: u32 = 256;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ProjectParams {
+    r0: [f32; 4],
+    r1: [f32; 4],
+    r2: [f32; 4],
+    campos: [f32; 4],
+    focal: [f32; 4],
+    lim: [f32; 4],
+    n: u32,
+    sh_deg: u32,
+    width: u32,
+    height: u32,
+    grid_x: u32,
+    grid_y: u32,
+    _p: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct EmitParams {
+    n: u32,
+    capacity: u32,
+    num_tiles: u32,
+    grid_x: u32,
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct RangeParams {
+    n: u32,
+    num_tiles: u32,
+    _p: [u32; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct RasterParams {
+    bg: [f32; 4],
+    width: u32,
+    height: u32,
+    grid_x: u32,
+    _p: u32,
+}
+
+/// A scene uploaded once: 3 vec4 per Gaussian ([mean, opacity], [scale, 0], [q]) and the SH coefficients.
+pub struct GpuScene {
+    pub gauss: Tensor,
+    pub sh: Tensor,
+    pub n: usize,
+    pub sh_degree: u32,
+}
+
+impl GpuScene {
+    /// Validates (NaN, sizes) and uploads.
+    pub fn upload(ctx: &Context, g: &Gaussians) -> Result<GpuScene> {
+        g.validate()?;
+        let n = g.len();
+        if n >= (u32::MAX / 64) as usize {
+            return Err(Error::input(format!("{n} Gaussians is more than the renderer indexes")));
+        }
+        let mut packed = Vec::with_capacity(n.max(1) * 12);
+        for i in 0..n {
+            let (m, s, q) = (g.means[i], g.scales[i], g.rotations[i]);
+            packed.extend_from_slice(&[m[0], m[1], m[2], g.opacities[i], s[0], s[1], s[2], 0.0]);
+            packed.extend_from_slice(&q);
+        }
+        if n == 0 {
+            packed.resize(12, 0.0);
+        }
+        let mut sh = g.sh.clone();
+        if sh.is_empty() {
+            sh.push(0.0);
+        }
+        Ok(GpuScene {
+            gauss: ctx.upload_f32(&packed, &[n.max(1), 12])?,
+            sh: ctx.upload_f32(&sh, &[sh.len()])?,
+            n,
+            sh_degree: g.sh_degree,
+        })
+    }
+}
+
+/// Per-frame counters, for tests and the bench.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FrameStats {
+    pub intersections: u32,
+    pub tiles: u32,
+}
+
+/// Renders `scene` from `cam` on the GPU.
+pub fn render_gpu(ctx: &Context, scene: &GpuScene, cam: &Camera, opts: &RenderOptions) -> Result<RenderImage> {
+    Ok(render_gpu_ex(ctx, scene, cam, opts, false)?.0)
+}
+
+/// Like [`render_gpu`]; with `profile`, also returns GPU milliseconds per kernel (summed over its dispatches, where
+/// the adapter has timestamps).
+pub fn render_gpu_ex(
+    ctx: &Context,
+    scene: &GpuScene,
+    cam: &Camera,
+    opts: &RenderOptions,
+    profile: bool,
+) -> Result<(RenderImage, FrameStats, Vec<(String, f64)>)> {
+    cam.validate()?;
+    if !opts.background.iter().all(|v| v.is_finite()) {
+        return Err(Error::input(format!("background colour must be finite, got {:?}", opts.background)));
+    }
+    let (gx, gy) = tile_grid(cam.width, cam.height);
+    let num_tiles = gx * gy;
+    let n = scene.n as u32;
+    let mk = |label: &str| if profile { ctx.stage_profiled(label, 256) } else { ctx.stage(label) };
+    let mut times: Vec<(String, f64)> = Vec::new();
+    let mut add_times = |t: Vec<(String, f64)>| {
+        for (name, ms) in t {
+            match times.iter_mut().find(|(k, _)| *k == name) {
+                Some(e) => e.1 += ms,
+                None => times.push((name, ms)),
+            }
+        }
+    };
+    let cfg = SortConfig::default();
+
+    // ---- stage 1: project, depth sort, intersection offsets
+    let mut st = mk("render: project + depth sort");
+    let nn = scene.n.max(1);
+    let splats = st.alloc(&[nn, 12], DType::F32)?;
+    let rects = st.alloc(&[nn, 4], DType::U32)?;
+    let keys = st.alloc(&[nn], DType::U32)?;
+    let vals = st.alloc(&[nn], DType::U32)?;
+    let counts = st.alloc(&[nn], DType::U32)?;
+    let w = cam.width as f32;
+    let h = cam.height as f32;
+    let pos = cam.position();
+    let row = |i: usize| [cam.rot[i][0], cam.rot[i][1], cam.rot[i][2], cam.trans[i]];
+    let pp = ProjectParams {
+        r0: row(0),
+        r1: row(1),
+        r2: row(2),
+        campos: [pos[0], pos[1], pos[2], 0.0],
+        focal: [cam.fx, cam.fy, cam.cx, cam.cy],
+        lim: [-1.3 * cam.cx / cam.fx, 1.3 * (w - cam.cx) / cam.fx, -1.3 * cam.cy / cam.fy, 1.3 * (h - cam.cy) / cam.fy],
+        n,
+        sh_deg: scene.sh_degree,
+        width: cam.width,
+        height: cam.height,
+        grid_x: gx,
+        grid_y: gy,
+        _p: [0; 2],
+    };
+    let k = ctx.kernel(&SPLAT_PROJECT, "project", &[("WG", WG)])?;
+    st.dispatch_linear(&k, &pp, &[&scene.gauss, &scene.sh, &splats, &rects, &keys, &vals, &counts], n.div_ceil(WG))?;
+    let (_, sorted_vals) = sort_pairs(&mut st, &keys, &vals, scene.n, 32, cfg)?;
+    let sorted_counts = st.alloc(&[nn], DType::U32)?;
+    let ep = EmitParams { n, capacity: 0, num_tiles, grid_x: gx };
+    let k = ctx.kernel(&SPLAT_GATHER, "gather_counts", &[("WG", WG)])?;
+    st.dispatch_linear(&k, &ep, &[&sorted_vals, &counts, &sorted_counts], n.div_ceil(WG))?;
+    let (offsets, total) = exclusive_scan(&mut st, &sorted_counts, scene.n, cfg)?;
+    add_times(if profile { st.submit_profiled()? } else { st.submit().map(|_| Vec::new())? });
+    // The one readback: the number of intersections.
+    let n_isect = if scene.n == 0 { 0 } else { ctx.download_u32(&total)?[0] };
+    let max_elems = ctx.limits.max_storage_buffer_binding_size / 4;
+    if n_isect as u64 > max_elems {
+        return Err(Error::input(format!(
+            "{n_isect} tile intersections exceed the adapter's buffer limit ({max_elems} elements); render smaller \
+             or with fewer/smaller Gaussians"
+        )));
+    }
+
+    // ---- stage 2: emit, tile sort, ranges, rasterize
+    let mut st = mk("render: emit + tile sort + rasterize");
+    let m = n_isect as usize;
+    let isect_keys = st.alloc(&[m.max(1)], DType::U32)?;
+    let isect_vals = st.alloc(&[m.max(1)], DType::U32)?;
+    let ep = EmitParams { n, capacity: n_isect, num_tiles, grid_x: gx };
+    let k = ctx.kernel(&SPLAT_EMIT, "emit", &[("WG", WG)])?;
+    st.dispatch_linear(&k, &ep, &[&sorted_vals, &rects, &counts, &offsets, &isect_keys, &isect_vals], n.div_ceil(WG))?;
+    // Tile ids go up to num_tiles (the sentinel).
+    let tile_bits = 32 - num_tiles.leading_zeros();
+    let (tile_keys, tile_vals) = sort_pairs(&mut st, &isect_keys, &isect_vals, m, tile_bits, cfg)?;
+    let ranges = st.alloc(&[num_tiles as usize, 2], DType::U32)?;
+    let rp = RangeParams { n: n_isect, num_tiles, _p: [0; 2] };
+    let k = ctx.kernel(&SPLAT_TILE_RANGES, "clear_ranges", &[("WG", WG)])?;
+    st.dispatch_linear(&k, &rp, &[&tile_keys, &ranges], num_tiles.div_ceil(WG))?;
+    if m > 0 {
+        let k = ctx.kernel(&SPLAT_TILE_RANGES, "tile_ranges", &[("WG", WG)])?;
+        st.dispatch_linear(&k, &rp, &[&tile_keys, &ranges], n_isect.div_ceil(WG))?;
+    }
+    let npx = (cam.width * cam.height) as usize;
+    let rgba = st.alloc(&[npx, 4], DType::F32)?;
+    let depth = st.alloc(&[npx], DType::F32)?;
+    let bg = opts.background;
+    let rp = RasterParams { bg: [bg[0], bg[1], bg[2], 0.0], width: cam.width, height: cam.height, grid_x: gx, _p: 0 };
+    let k = ctx.kernel(&SPLAT_RASTERIZE, "rasterize", &[])?;
+    st.dispatch(&k, &rp, &[&tile_vals, &ranges, &splats, &rgba, &depth], [gx, gy, 1])?;
+    add_times(if profile { st.submit_profiled()? } else { st.submit().map(|_| Vec::new())? });
+
+    let rgba = ctx.download_f32(&rgba)?;
+    let depth = ctx.download_f32(&depth)?;
+    let mut img = RenderImage {
+        width: cam.width,
+        height: cam.height,
+        rgb: Vec::with_capacity(npx * 3),
+        alpha: Vec::with_capacity(npx),
+        depth,
+    };
+    for px in rgba.chunks_exact(4) {
+        img.rgb.extend_from_slice(&px[..3]);
+        img.alpha.push(px[3]);
+    }
+    Ok((img, FrameStats { intersections: n_isect, tiles: num_tiles }, times))
+}
