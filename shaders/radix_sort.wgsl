@@ -35,8 +35,9 @@ fn histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     if (b >= p.nblocks) {
         return;
     }
-    if (lid < RADIX) {
-        atomicStore(&local_hist[lid], 0u);
+    // Strided so that workgroups narrower than the radix also cover every digit.
+    for (var d = lid; d < RADIX; d += WG) {
+        atomicStore(&local_hist[d], 0u);
     }
     workgroupBarrier();
     let base = b * WG * EPT;
@@ -47,8 +48,8 @@ fn histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
         }
     }
     workgroupBarrier();
-    if (lid < RADIX) {
-        s_hist[lid * p.nblocks + b] = atomicLoad(&local_hist[lid]);
+    for (var d = lid; d < RADIX; d += WG) {
+        s_hist[d * p.nblocks + b] = atomicLoad(&local_hist[d]);
     }
 }
 

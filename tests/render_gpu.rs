@@ -38,8 +38,8 @@ fn random_scene(rng: &mut Rng, n: usize) -> Gaussians {
     for i in 0..n {
         // Mostly in front of the camera (at +1.9 x looking at the origin); some behind it, some off-screen.
         let m = match i % 10 {
-            0 => [rng.range(1.9, 4.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)],
-            1 => [rng.range(-1.0, 1.0), rng.range(2.0, 6.0), rng.range(-6.0, 6.0)],
+            7 => [rng.range(1.9, 4.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)],
+            8 => [rng.range(-1.0, 1.0), rng.range(2.0, 6.0), rng.range(-6.0, 6.0)],
             _ => [rng.range(-0.8, 0.8), rng.range(-0.6, 0.6), rng.range(-0.6, 0.6)],
         };
         g.means.push(m);
@@ -72,6 +72,14 @@ fn cam(w: u32, h: u32, az: f32, el: f32) -> Camera {
     Camera::orbit(w, h, &Orbit { azimuth_deg: az, elevation_deg: el, ..Orbit::default() }).unwrap()
 }
 
+/// Exact equality, reporting the first difference instead of printing a million elements.
+fn same(got: &[u32], want: &[u32], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: length");
+    if let Some(i) = got.iter().zip(want).position(|(a, b)| a != b) {
+        panic!("{what}: first difference at {i}: got {} want {}", got[i], want[i]);
+    }
+}
+
 #[test]
 fn render_gpu_radix_sort_and_scan_match_cpu() {
     let ctx = test_context();
@@ -82,6 +90,8 @@ fn render_gpu_radix_sort_and_scan_match_cpu() {
         (5000, 32, SortConfig::default()),
         (40_000, 11, SortConfig::default()),
         (3000, 7, SortConfig { wg: 32, ept: 3 }),
+        // A workgroup narrower than the radix (16 digits).
+        (5000, 12, SortConfig { wg: 8, ept: 2 }),
         // 65 536 blocks of 16: the histogram, scatter and scan dispatches all need the 2-D split.
         (65_535 * 16 + 777, 8, SortConfig { wg: 8, ept: 2 }),
     ];
@@ -99,10 +109,10 @@ fn render_gpu_radix_sort_and_scan_match_cpu() {
             })
             .unwrap();
         let (ck, cv) = sort_pairs_cpu(&keys, &vals, bits);
-        assert_eq!(ctx.download_u32(&sk).unwrap()[..n], ck[..], "keys n={n} bits={bits}");
-        assert_eq!(ctx.download_u32(&sv).unwrap()[..n], cv[..], "values (stability) n={n} bits={bits}");
+        same(&ctx.download_u32(&sk).unwrap()[..n], &ck, &format!("keys n={n} bits={bits} {cfg:?}"));
+        same(&ctx.download_u32(&sv).unwrap()[..n], &cv, &format!("values (stability) n={n} bits={bits}"));
         let (cs, ct) = exclusive_scan_cpu(&keys);
-        assert_eq!(ctx.download_u32(&scan).unwrap()[..n], cs[..], "scan n={n}");
+        same(&ctx.download_u32(&scan).unwrap()[..n], &cs, &format!("scan n={n} {cfg:?}"));
         assert_eq!(ctx.download_u32(&total).unwrap()[0], ct, "scan total n={n}");
     }
     // Bad input is an error, not a panic.
