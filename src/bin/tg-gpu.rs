@@ -21,6 +21,43 @@ struct Cli {
 enum Cmd {
     /// List adapters and show the chosen one's limits and features.
     Info,
+    /// Render a Gaussian-splat PLY to PNG (headless), from an orbit camera around the origin.
+    Render {
+        /// 3DGS-layout PLY (x y z, f_dc_*, f_rest_*, opacity, scale_*, rot_*).
+        scene: std::path::PathBuf,
+        /// Output PNG (with --turntable N: <stem>_000.png ... <stem>_{N-1}.png).
+        #[arg(long)]
+        out: std::path::PathBuf,
+        #[arg(long, default_value_t = 512)]
+        width: u32,
+        #[arg(long, default_value_t = 512)]
+        height: u32,
+        /// Vertical field of view, degrees.
+        #[arg(long, default_value_t = 40.0)]
+        fov: f32,
+        /// Degrees around +z; 0 looks from +x (TGS view 0).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        azimuth: f32,
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        elevation: f32,
+        #[arg(long, default_value_t = 1.9, allow_negative_numbers = true)]
+        distance: f32,
+        /// r,g,b in [0, 1], or white/black.
+        #[arg(long, default_value = "white")]
+        background: String,
+        /// Write N frames at azimuths azimuth + 360·k/N.
+        #[arg(long)]
+        turntable: Option<usize>,
+        /// The PLY uses TGS's coefficient-major f_rest order (TGS save_ply) instead of 3DGS's.
+        #[arg(long)]
+        tgs_layout: bool,
+        /// Write RGBA (alpha = coverage).
+        #[arg(long)]
+        alpha: bool,
+        /// Use the CPU reference renderer (no GPU needed).
+        #[arg(long)]
+        cpu: bool,
+    },
     /// Benchmarks (median of N runs, CPU reference in the same run, adapter named).
     Bench {
         #[command(subcommand)]
@@ -30,6 +67,14 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// Gaussian splatting: median ms per frame and per stage at 16k, 100k, 1M Gaussians, 512² and 1920×1080.
+    Render {
+        /// Only 16k and 100k Gaussians at 512² and 256², fewer repetitions.
+        #[arg(long)]
+        quick: bool,
+        #[arg(long, default_value_t = 10)]
+        reps: usize,
+    },
     /// Core kernels: matmul, elementwise, ...
     Kernels {
         /// Smaller sizes and fewer repetitions.
@@ -64,6 +109,47 @@ fn context(cli: &Cli) -> tg_gpu::Result<Context> {
 
 fn run(cli: Cli) -> tg_gpu::Result<()> {
     match &cli.cmd {
+        Cmd::Render {
+            scene,
+            out,
+            width,
+            height,
+            fov,
+            azimuth,
+            elevation,
+            distance,
+            background,
+            turntable,
+            tgs_layout,
+            alpha,
+            cpu,
+        } => {
+            let bg = parse_background(background)?;
+            let mut job = tg_gpu::render::RenderJob::new(scene, out);
+            job.width = *width;
+            job.height = *height;
+            job.orbit = tg_gpu::render::Orbit {
+                azimuth_deg: *azimuth,
+                elevation_deg: *elevation,
+                distance: *distance,
+                target: [0.0; 3],
+                fov_y_deg: *fov,
+            };
+            job.background = bg;
+            job.turntable = *turntable;
+            job.alpha = *alpha;
+            job.cpu = *cpu;
+            if *tgs_layout {
+                job.layout = tg_gpu::render::ShLayout::CoefficientMajor;
+            }
+            // Check the options before starting a device.
+            job.plan()?;
+            let ctx = if *cpu { None } else { Some(context(&cli)?) };
+            for p in job.run(ctx.as_ref())? {
+                println!("{}", p.display());
+            }
+            Ok(())
+        }
         Cmd::Info => {
             println!("adapters:");
             for a in tg_gpu::gpu::list_adapters() {
@@ -102,6 +188,17 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
         Cmd::Bench { what } => {
             let ctx = context(&cli)?;
             match what {
+                BenchWhat::Render { quick, reps } => {
+                    let (sizes, res): (&[usize], &[(u32, u32)]) = if *quick {
+                        (&[16_384, 100_000], &[(256, 256), (512, 512)])
+                    } else {
+                        (&[16_384, 100_000, 1_000_000], &[(512, 512), (1920, 1080)])
+                    };
+                    let reps = if *quick { (*reps).min(3) } else { *reps };
+                    let rows = tg_gpu::render::bench_render(&ctx, sizes, res, reps, 16_384)?;
+                    tg_gpu::render::job::print_render_bench(&ctx, &rows);
+                    Ok(())
+                }
                 BenchWhat::Kernels { quick } => {
                     let rows = tg_gpu::bench::bench_kernels(&ctx, *quick)?;
                     tg_gpu::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
@@ -143,6 +240,26 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             }
         }
     }
+}
+
+/// `r,g,b` with components in [0, 1], or `white` / `black`.
+fn parse_background(s: &str) -> tg_gpu::Result<[f32; 3]> {
+    match s.trim() {
+        "white" => return Ok([1.0; 3]),
+        "black" => return Ok([0.0; 3]),
+        _ => {}
+    }
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| tg_gpu::Error::input(format!("--background `{s}`: expected r,g,b or white/black")))?;
+    if v.len() != 3 || !v.iter().all(|c| (0.0..=1.0).contains(c)) {
+        return Err(tg_gpu::Error::input(format!(
+            "--background `{s}`: expected three numbers in [0, 1]"
+        )));
+    }
+    Ok([v[0], v[1], v[2]])
 }
 
 fn main() {

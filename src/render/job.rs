@@ -1,0 +1,216 @@
+//! The headless render-to-PNG job behind `tg-gpu render` (and its library form), plus `tg-gpu bench render`.
+//!
+//! Defined results and errors:
+//! - every option is checked before anything is read or written (zero-sized image, field of view outside (0, 180),
+//!   non-positive distance, non-finite background, an output path not ending in `.png` → `Error::Input`);
+//! - the PLY is read fully and validated (malformed/truncated file, missing property, NaN/inf → `Error::File`
+//!   naming the file); a scene with no Gaussians is an error;
+//! - a camera inside a Gaussian, or any Gaussian whose centre is not at least 0.2 in front of the camera, renders
+//!   without that Gaussian (3DGS's near cull) — not an error;
+//! - each PNG is written to a temporary file and renamed, so a failure never leaves a partial PNG.
+//!   With `turntable = Some(n)`, frame k goes to `<stem>_<k:03>.png` at azimuth `azimuth + 360·k/n`.
+
+use super::camera::{Camera, Orbit};
+use super::cpu::{render_cpu, RenderImage, RenderOptions};
+use super::gaussian_ply::{Gaussians, ShLayout};
+use super::gpu::{render_gpu, render_gpu_ex, GpuScene};
+use super::png::write_png;
+use crate::bench::median;
+use crate::gpu::Context;
+use crate::testutil::Rng;
+use crate::{Error, Result};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Everything `tg-gpu render` takes.
+#[derive(Clone, Debug)]
+pub struct RenderJob {
+    pub input: PathBuf,
+    pub layout: ShLayout,
+    pub out: PathBuf,
+    pub width: u32,
+    pub height: u32,
+    pub orbit: Orbit,
+    pub background: [f32; 3],
+    pub turntable: Option<usize>,
+    /// Write RGBA with the alpha image.
+    pub alpha: bool,
+    /// Use the CPU reference renderer instead of the GPU.
+    pub cpu: bool,
+}
+
+impl RenderJob {
+    /// TGS's defaults: 512², 40°, distance 1.9, white background, 3DGS PLY layout.
+    pub fn new(input: impl Into<PathBuf>, out: impl Into<PathBuf>) -> RenderJob {
+        RenderJob {
+            input: input.into(),
+            layout: ShLayout::ChannelMajor,
+            out: out.into(),
+            width: 512,
+            height: 512,
+            orbit: Orbit::default(),
+            background: [1.0; 3],
+            turntable: None,
+            alpha: false,
+            cpu: false,
+        }
+    }
+
+    /// The cameras and output paths, after checking every option.
+    pub fn plan(&self) -> Result<Vec<(Camera, PathBuf)>> {
+        let ext_ok = self.out.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
+        if !ext_ok {
+            return Err(Error::input(format!("output `{}` must end in .png", self.out.display())));
+        }
+        if !self.background.iter().all(|v| v.is_finite()) {
+            return Err(Error::input(format!("background must be finite, got {:?}", self.background)));
+        }
+        match self.turntable {
+            None => Ok(vec![(Camera::orbit(self.width, self.height, &self.orbit)?, self.out.clone())]),
+            Some(0) => Err(Error::input("--turntable needs at least 1 frame")),
+            Some(n) if n > 100_000 => Err(Error::input(format!("--turntable {n} is more than 100000 frames"))),
+            Some(n) => {
+                let cams = Camera::turntable(self.width, self.height, &self.orbit, n)?;
+                let stem = self.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+                let dir = self.out.parent().map(Path::to_path_buf).unwrap_or_default();
+                Ok(cams.into_iter().enumerate().map(|(k, c)| (c, dir.join(format!("{stem}_{k:03}.png")))).collect())
+            }
+        }
+    }
+
+    /// Runs the job; returns the PNG paths written. `ctx` is needed unless `cpu` is set.
+    pub fn run(&self, ctx: Option<&Context>) -> Result<Vec<PathBuf>> {
+        let plan = self.plan()?;
+        let g = Gaussians::read_ply(&self.input, self.layout)?;
+        if g.is_empty() {
+            return Err(Error::file(&self.input, "the PLY contains no Gaussians"));
+        }
+        let opts = RenderOptions { background: self.background };
+        let scene = match (self.cpu, ctx) {
+            (true, _) => None,
+            (false, Some(ctx)) => Some((ctx, GpuScene::upload(ctx, &g)?)),
+            (false, None) => return Err(Error::input("GPU rendering needs a device context")),
+        };
+        let mut written = Vec::with_capacity(plan.len());
+        for (cam, path) in plan {
+            let img = match &scene {
+                Some((ctx, s)) => render_gpu(ctx, s, &cam, &opts)?,
+                None => render_cpu(&g, &cam, &opts)?,
+            };
+            write_png(&path, &img, self.alpha)?;
+            written.push(path);
+        }
+        Ok(written)
+    }
+}
+
+/// A random scene of `n` Gaussians filling roughly the unit sphere the way TGS objects do (scales up to ~0.05,
+/// SH degree 3), for benchmarks.
+pub fn synthetic_scene(n: usize, rng: &mut Rng) -> Gaussians {
+    let mut g = Gaussians { sh_degree: 3, ..Default::default() };
+    // Smaller splats for denser scenes keep the screen coverage (and the work per pixel) comparable.
+    let base = 0.03 * (16384.0 / n.max(1) as f32).cbrt();
+    for _ in 0..n {
+        let m = [rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), rng.range(-0.5, 0.5)];
+        g.means.push(m);
+        g.scales.push([base * rng.range(0.2, 1.5), base * rng.range(0.2, 1.5), base * rng.range(0.2, 1.5)]);
+        g.rotations.push([rng.normal(), rng.normal(), rng.normal(), rng.normal()]);
+        g.opacities.push(rng.range(0.05, 1.0));
+        for _ in 0..48 {
+            g.sh.push(rng.normal() * 0.3);
+        }
+    }
+    g
+}
+
+/// One line of `tg-gpu bench render`.
+#[derive(Clone, Debug)]
+pub struct RenderBenchRow {
+    pub gaussians: usize,
+    pub width: u32,
+    pub height: u32,
+    /// Median wall-clock ms per frame (both submissions, the readback of the count and the image download).
+    pub frame_ms: f64,
+    /// Median GPU ms per kernel (timestamp queries; empty where the adapter has none).
+    pub stages: Vec<(String, f64)>,
+    pub intersections: u32,
+    /// CPU reference time for the same frame (small cases only).
+    pub cpu_ms: Option<f64>,
+}
+
+/// Benchmarks the GPU renderer on synthetic scenes: `sizes` × `resolutions`, median of `reps` frames after a warm-up;
+/// the CPU reference is timed once for scenes of at most `cpu_max` Gaussians at the smallest resolution.
+pub fn bench_render(
+    ctx: &Context,
+    sizes: &[usize],
+    resolutions: &[(u32, u32)],
+    reps: usize,
+    cpu_max: usize,
+) -> Result<Vec<RenderBenchRow>> {
+    let mut rng = Rng::new(0x5EED_5A1A7);
+    let mut rows = Vec::new();
+    for &n in sizes {
+        let g = synthetic_scene(n, &mut rng);
+        let scene = GpuScene::upload(ctx, &g)?;
+        for (ri, &(w, h)) in resolutions.iter().enumerate() {
+            let cam = Camera::orbit(w, h, &Orbit { azimuth_deg: 30.0, elevation_deg: 15.0, ..Orbit::default() })?;
+            let opts = RenderOptions::default();
+            let (_, stats, _) = render_gpu_ex(ctx, &scene, &cam, &opts, false)?;
+            let mut frame = Vec::with_capacity(reps);
+            for _ in 0..reps.max(1) {
+                let t = Instant::now();
+                let _img: RenderImage = render_gpu(ctx, &scene, &cam, &opts)?;
+                frame.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+            // Per-stage GPU times from separate profiled frames, so the timestamps do not slow the timed ones.
+            let mut per: Vec<(String, Vec<f64>)> = Vec::new();
+            for _ in 0..reps.clamp(1, 5) {
+                let (_, _, t) = render_gpu_ex(ctx, &scene, &cam, &opts, true)?;
+                for (k, ms) in t {
+                    match per.iter_mut().find(|(n, _)| *n == k) {
+                        Some(e) => e.1.push(ms),
+                        None => per.push((k, vec![ms])),
+                    }
+                }
+            }
+            let cpu_ms = if n <= cpu_max && ri == 0 {
+                let t = Instant::now();
+                render_cpu(&g, &cam, &opts)?;
+                Some(t.elapsed().as_secs_f64() * 1e3)
+            } else {
+                None
+            };
+            rows.push(RenderBenchRow {
+                gaussians: n,
+                width: w,
+                height: h,
+                frame_ms: median(frame),
+                stages: per.into_iter().map(|(k, v)| (k, median(v))).collect(),
+                intersections: stats.intersections,
+                cpu_ms,
+            });
+        }
+    }
+    Ok(rows)
+}
+
+pub fn print_render_bench(ctx: &Context, rows: &[RenderBenchRow]) {
+    println!("# tg-gpu bench render (median ms; stages are GPU timestamps summed per kernel)");
+    println!("# adapter: {}", ctx.describe());
+    println!(
+        "{:>9} {:>11} {:>10} {:>10} {:>10}  stages",
+        "gaussians", "image", "isects", "frame ms", "cpu ms"
+    );
+    for r in rows {
+        let stages: Vec<String> = r.stages.iter().map(|(k, v)| format!("{}={v:.3}", k.trim_start_matches("splat_"))).collect();
+        println!(
+            "{:>9} {:>11} {:>10} {:>10.3} {:>10}  {}",
+            r.gaussians,
+            format!("{}x{}", r.width, r.height),
+            r.intersections,
+            r.frame_ms,
+            r.cpu_ms.map(|c| format!("{c:.1}")).unwrap_or_else(|| "-".into()),
+            if stages.is_empty() { "(no timestamps)".to_string() } else { stages.join(" ") }
+        );
+    }
+}
