@@ -68,7 +68,10 @@ fn render_cpu_single_centred_gaussian_matches_analytic() {
             max_err = max_err.max((img.depth[i] as f64 - 1.9 * a).abs() / 1.9);
         }
     }
-    assert!(covered > 20, "footprint too small to test: {covered} pixels");
+    assert!(
+        covered > 20,
+        "footprint too small to test: {covered} pixels"
+    );
     // f32 evaluation of exp and the conic versus f64: a few ulps of 1.
     assert!(max_err < 2e-5, "max error {max_err}");
     // The four centre pixels are 0.5 px from the mean in both axes.
@@ -93,12 +96,24 @@ fn render_cpu_two_overlapping_blend_front_to_back() {
             let pw = -0.5 * (pi.conic[0] * dx * dx + pi.conic[2] * dy * dy) - pi.conic[1] * dx * dy;
             (pi.opacity * pw.exp()).min(0.99)
         };
-        let (fi, bi) = if p[0].depth < p[1].depth { (0, 1) } else { (1, 0) };
+        let (fi, bi) = if p[0].depth < p[1].depth {
+            (0, 1)
+        } else {
+            (1, 0)
+        };
         let (af, ab) = (alpha(&p[fi]), alpha(&p[bi]));
-        assert!(af > 0.5 && ab > 0.4, "both splats must be dense at the centre: {af} {ab}");
+        assert!(
+            af > 0.5 && ab > 0.4,
+            "both splats must be dense at the centre: {af} {ab}"
+        );
         let want = [af, (1.0 - af) * (1.0 - ab), (1.0 - af) * ab];
-        for k in 0..3 {
-            assert!((img.rgb[i * 3 + k] - want[k]).abs() < 1e-6, "channel {k}: {} vs {}", img.rgb[i * 3 + k], want[k]);
+        for (k, &wk) in want.iter().enumerate() {
+            assert!(
+                (img.rgb[i * 3 + k] - wk).abs() < 1e-6,
+                "channel {k}: {} vs {}",
+                img.rgb[i * 3 + k],
+                wk
+            );
         }
         assert!((img.alpha[i] - (1.0 - (1.0 - af) * (1.0 - ab))).abs() < 1e-6);
     }
@@ -111,14 +126,29 @@ fn render_cpu_transmittance_cutoff_stops_blending() {
     let mut g = one([0.5, 0.0, 0.0], 2.0, 1.0, [1.0, 0.0, 0.0]);
     g = concat(&g, &one([0.0, 0.0, 0.0], 2.0, 1.0, [0.0, 1.0, 0.0]));
     g = concat(&g, &one([-0.5, 0.0, 0.0], 2.0, 1.0, [0.0, 0.0, 1.0]));
-    let img = render_cpu(&g, &c, &RenderOptions { background: [0.0; 3] }).unwrap();
+    let img = render_cpu(
+        &g,
+        &c,
+        &RenderOptions {
+            background: [0.0; 3],
+        },
+    )
+    .unwrap();
     let i = 8 * 16 + 8;
     // Centre pixel α is 0.99 (clamped). After the first T = 0.01, after the second T would be 1e-4 (< 1e-4 in f32?
     // 0.01·0.01 rounds to 9.9999e-5) so the second is dropped too: only red contributes.
     let t2 = 0.01f32 * (1.0 - 0.99f32);
     let expect_green = if t2 < 1e-4 { 0.0 } else { 0.99 * 0.01 };
-    assert!((img.rgb[i * 3] - 0.99).abs() < 1e-5, "red {}", img.rgb[i * 3]);
-    assert!((img.rgb[i * 3 + 1] - expect_green).abs() < 1e-5, "green {}", img.rgb[i * 3 + 1]);
+    assert!(
+        (img.rgb[i * 3] - 0.99).abs() < 1e-5,
+        "red {}",
+        img.rgb[i * 3]
+    );
+    assert!(
+        (img.rgb[i * 3 + 1] - expect_green).abs() < 1e-5,
+        "green {}",
+        img.rgb[i * 3 + 1]
+    );
     assert!(img.rgb[i * 3 + 2] < 1e-4, "blue {}", img.rgb[i * 3 + 2]);
 }
 
@@ -132,33 +162,65 @@ fn render_cpu_sh_direction_is_world_space_camera_to_mean() {
     g.sh[3 * 3] = 0.4; // coefficient 3, red: −C1·x, x = −1 at view 0 → +0.4·C1
     g.sh[2 * 3 + 1] = 0.4; // coefficient 2, green: +C1·z, z = 0
     let p = cpu::project_one(&g, 0, &c);
-    assert!((p.color[0] - (0.5 + SH_C1 * 0.4)).abs() < 1e-6, "{:?}", p.color);
+    assert!(
+        (p.color[0] - (0.5 + SH_C1 * 0.4)).abs() < 1e-6,
+        "{:?}",
+        p.color
+    );
     assert!((p.color[1] - 0.5).abs() < 1e-6);
     // From the +y side (azimuth 90°), dir = (0, −1, 0): red loses its term.
-    let c90 = Camera::orbit(16, 16, &Orbit { azimuth_deg: 90.0, ..Orbit::default() }).unwrap();
+    let c90 = Camera::orbit(
+        16,
+        16,
+        &Orbit {
+            azimuth_deg: 90.0,
+            ..Orbit::default()
+        },
+    )
+    .unwrap();
     let p = cpu::project_one(&g, 0, &c90);
     assert!((p.color[0] - 0.5).abs() < 1e-6, "{:?}", p.color);
 }
 
 #[test]
 fn render_camera_orbit_matches_tgs_view0() {
-    let j: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string("tests/data/render/tgs_view0_camera.json").unwrap()).unwrap();
-    let arr = |k: &str| -> Vec<f32> { j[k].as_array().unwrap().iter().map(|v| v.as_f64().unwrap() as f32).collect() };
-    let (view, proj, campos, tanfov) = (arr("viewmatrix"), arr("projmatrix"), arr("campos"), arr("tanfov"));
+    let j: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string("tests/data/render/tgs_view0_camera.json").unwrap(),
+    )
+    .unwrap();
+    let arr = |k: &str| -> Vec<f32> {
+        j[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap() as f32)
+            .collect()
+    };
+    let (view, proj, campos, tanfov) = (
+        arr("viewmatrix"),
+        arr("projmatrix"),
+        arr("campos"),
+        arr("tanfov"),
+    );
     let c = Camera::orbit(512, 512, &Orbit::default()).unwrap();
     let w2c = c.w2c();
     for r in 0..4 {
         for col in 0..4 {
             // The stored viewmatrix is w2cᵀ.
-            assert!((w2c[r][col] - view[col * 4 + r]).abs() < 1e-6, "w2c[{r}][{col}]");
+            assert!(
+                (w2c[r][col] - view[col * 4 + r]).abs() < 1e-6,
+                "w2c[{r}][{col}]"
+            );
         }
     }
     let p = c.projection_3dgs(0.01, 100.0);
     for r in 0..4 {
         for col in 0..4 {
             let full: f32 = (0..4).map(|k| p[r][k] * w2c[k][col]).sum();
-            assert!((full - proj[col * 4 + r]).abs() < 1e-5, "full_proj[{r}][{col}] {full} vs {}", proj[col * 4 + r]);
+            assert!(
+                (full - proj[col * 4 + r]).abs() < 1e-5,
+                "full_proj[{r}][{col}] {full} vs {}",
+                proj[col * 4 + r]
+            );
         }
     }
     let pos = c.position();
@@ -172,9 +234,20 @@ fn render_camera_orbit_matches_tgs_view0() {
     // Turntable: frame k is at azimuth 360k/n; 90° puts the camera on +y.
     let tt = Camera::turntable(8, 8, &Orbit::default(), 4).unwrap();
     let p1 = tt[1].position();
-    assert!(p1[0].abs() < 1e-6 && (p1[1] - 1.9).abs() < 1e-6 && p1[2].abs() < 1e-6, "{p1:?}");
+    assert!(
+        p1[0].abs() < 1e-6 && (p1[1] - 1.9).abs() < 1e-6 && p1[2].abs() < 1e-6,
+        "{p1:?}"
+    );
     // Elevation lifts toward +z and the camera still looks at the target (centre projects to the image centre).
-    let ce = Camera::orbit(8, 8, &Orbit { elevation_deg: 30.0, ..Orbit::default() }).unwrap();
+    let ce = Camera::orbit(
+        8,
+        8,
+        &Orbit {
+            elevation_deg: 30.0,
+            ..Orbit::default()
+        },
+    )
+    .unwrap();
     assert!((ce.position()[2] - 1.9 * 0.5).abs() < 1e-6);
     let t = ce.to_camera([0.0; 3]);
     assert!(t[0].abs() < 1e-6 && t[1].abs() < 1e-6 && (t[2] - 1.9).abs() < 1e-6);
@@ -189,21 +262,44 @@ fn render_cpu_culls_behind_and_inside_and_rejects_bad_input() {
     for mean in [[3.0, 0.0, 0.0], [1.9, 0.0, 0.0], [1.75, 0.0, 0.0]] {
         let g = one(mean, 5.0, 1.0, [0.0; 3]);
         let img = render_cpu(&g, &c, &RenderOptions::default()).unwrap();
-        assert!(img.rgb.iter().all(|&v| v == 1.0) && img.alpha.iter().all(|&a| a == 0.0), "{mean:?}");
+        assert!(
+            img.rgb.iter().all(|&v| v == 1.0) && img.alpha.iter().all(|&a| a == 0.0),
+            "{mean:?}"
+        );
     }
     // Degenerate scale and zero quaternion: still a finite 0.3-px² splat at the right place.
     let mut g = one([0.0; 3], 0.0, 1.0, [0.0; 3]);
     g.rotations[0] = [0.0; 4];
     let p = cpu::project_one(&g, 0, &c);
-    assert!(p.n_tiles() > 0 && p.xy == [7.5, 7.5] && (p.conic[0] - 1.0 / 0.3).abs() < 1e-4, "{p:?}");
+    assert!(
+        p.n_tiles() > 0 && p.xy == [7.5, 7.5] && (p.conic[0] - 1.0 / 0.3).abs() < 1e-4,
+        "{p:?}"
+    );
     // NaN anywhere → error naming it; zero-sized image → error.
     let mut bad = one([0.0; 3], 0.1, 1.0, [0.0; 3]);
     bad.opacities[0] = f32::NAN;
-    let e = render_cpu(&bad, &c, &RenderOptions::default()).unwrap_err().to_string();
+    let e = render_cpu(&bad, &c, &RenderOptions::default())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("opacity"), "{e}");
     assert!(Camera::orbit(0, 16, &Orbit::default()).is_err());
-    assert!(Camera::orbit(16, 16, &Orbit { distance: 0.0, ..Orbit::default() }).is_err());
+    assert!(Camera::orbit(
+        16,
+        16,
+        &Orbit {
+            distance: 0.0,
+            ..Orbit::default()
+        }
+    )
+    .is_err());
     // An empty scene renders the background.
-    let img = render_cpu(&Gaussians::default(), &c, &RenderOptions { background: [0.25; 3] }).unwrap();
+    let img = render_cpu(
+        &Gaussians::default(),
+        &c,
+        &RenderOptions {
+            background: [0.25; 3],
+        },
+    )
+    .unwrap();
     assert!(img.rgb.iter().all(|&v| v == 0.25));
 }

@@ -2,12 +2,17 @@
 //! degenerate and culled Gaussians (PSNR ≥ 45 dB), the TGS fixture scene, determinism and buffer reuse.
 //! Every test runs with pool poisoning on (fresh buffers are NaN-filled), so unwritten outputs fail.
 
-use tg_gpu::ops::radix_sort::{exclusive_scan, exclusive_scan_cpu, sort_pairs, sort_pairs_cpu, SortConfig};
+use tg_gpu::gpu::DType;
+use tg_gpu::ops::radix_sort::{
+    exclusive_scan, exclusive_scan_cpu, sort_pairs, sort_pairs_cpu, SortConfig,
+};
 use tg_gpu::render::cpu::SH_C0;
 use tg_gpu::render::gpu::render_gpu_ex;
-use tg_gpu::render::{render_cpu, render_gpu, Camera, Gaussians, GpuScene, Orbit, RenderImage, RenderOptions, ShLayout};
+use tg_gpu::render::{
+    render_cpu, render_gpu, Camera, Gaussians, GpuScene, Orbit, RenderImage, RenderOptions,
+    ShLayout,
+};
 use tg_gpu::testutil::{test_context, Rng};
-use tg_gpu::gpu::DType;
 
 /// PSNR (peak 1) over the clipped colours and the alpha; any non-finite GPU value gives −∞.
 fn psnr(a: &RenderImage, b: &RenderImage) -> f64 {
@@ -34,13 +39,28 @@ fn psnr(a: &RenderImage, b: &RenderImage) -> f64 {
 fn random_scene(rng: &mut Rng, n: usize) -> Gaussians {
     let deg = rng.below(4) as u32;
     let k = ((deg + 1) * (deg + 1)) as usize;
-    let mut g = Gaussians { sh_degree: deg, ..Default::default() };
+    let mut g = Gaussians {
+        sh_degree: deg,
+        ..Default::default()
+    };
     for i in 0..n {
         // Mostly in front of the camera (at +1.9 x looking at the origin); some behind it, some off-screen.
         let m = match i % 10 {
-            7 => [rng.range(1.9, 4.0), rng.range(-1.0, 1.0), rng.range(-1.0, 1.0)],
-            8 => [rng.range(-1.0, 1.0), rng.range(2.0, 6.0), rng.range(-6.0, 6.0)],
-            _ => [rng.range(-0.8, 0.8), rng.range(-0.6, 0.6), rng.range(-0.6, 0.6)],
+            7 => [
+                rng.range(1.9, 4.0),
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+            ],
+            8 => [
+                rng.range(-1.0, 1.0),
+                rng.range(2.0, 6.0),
+                rng.range(-6.0, 6.0),
+            ],
+            _ => [
+                rng.range(-0.8, 0.8),
+                rng.range(-0.6, 0.6),
+                rng.range(-0.6, 0.6),
+            ],
         };
         g.means.push(m);
         let mut s = [0f32; 3];
@@ -60,7 +80,8 @@ fn random_scene(rng: &mut Rng, n: usize) -> Gaussians {
             _ => [rng.normal(), rng.normal(), rng.normal(), rng.normal()],
         };
         g.rotations.push(q);
-        g.opacities.push(if i % 11 == 2 { 1.0 } else { rng.uniform() });
+        g.opacities
+            .push(if i % 11 == 2 { 1.0 } else { rng.uniform() });
         for _ in 0..k * 3 {
             g.sh.push(rng.normal() * 0.6);
         }
@@ -69,14 +90,26 @@ fn random_scene(rng: &mut Rng, n: usize) -> Gaussians {
 }
 
 fn cam(w: u32, h: u32, az: f32, el: f32) -> Camera {
-    Camera::orbit(w, h, &Orbit { azimuth_deg: az, elevation_deg: el, ..Orbit::default() }).unwrap()
+    Camera::orbit(
+        w,
+        h,
+        &Orbit {
+            azimuth_deg: az,
+            elevation_deg: el,
+            ..Orbit::default()
+        },
+    )
+    .unwrap()
 }
 
 /// Exact equality, reporting the first difference instead of printing a million elements.
 fn same(got: &[u32], want: &[u32], what: &str) {
     assert_eq!(got.len(), want.len(), "{what}: length");
     if let Some(i) = got.iter().zip(want).position(|(a, b)| a != b) {
-        panic!("{what}: first difference at {i}: got {} want {}", got[i], want[i]);
+        panic!(
+            "{what}: first difference at {i}: got {} want {}",
+            got[i], want[i]
+        );
     }
 }
 
@@ -97,7 +130,9 @@ fn render_gpu_radix_sort_and_scan_match_cpu() {
     ];
     for &(n, bits, cfg) in cases {
         // Few distinct low digits so stability is exercised by many ties.
-        let keys: Vec<u32> = (0..n).map(|_| rng.next_u64() as u32 & if bits < 12 { 0xF0F } else { u32::MAX }).collect();
+        let keys: Vec<u32> = (0..n)
+            .map(|_| rng.next_u64() as u32 & if bits < 12 { 0xF0F } else { u32::MAX })
+            .collect();
         let vals: Vec<u32> = (0..n as u32).collect();
         let tk = ctx.upload_u32(&keys, &[n]).unwrap();
         let tv = ctx.upload_u32(&vals, &[n]).unwrap();
@@ -109,15 +144,37 @@ fn render_gpu_radix_sort_and_scan_match_cpu() {
             })
             .unwrap();
         let (ck, cv) = sort_pairs_cpu(&keys, &vals, bits);
-        same(&ctx.download_u32(&sk).unwrap()[..n], &ck, &format!("keys n={n} bits={bits} {cfg:?}"));
-        same(&ctx.download_u32(&sv).unwrap()[..n], &cv, &format!("values (stability) n={n} bits={bits}"));
+        same(
+            &ctx.download_u32(&sk).unwrap()[..n],
+            &ck,
+            &format!("keys n={n} bits={bits} {cfg:?}"),
+        );
+        same(
+            &ctx.download_u32(&sv).unwrap()[..n],
+            &cv,
+            &format!("values (stability) n={n} bits={bits}"),
+        );
         let (cs, ct) = exclusive_scan_cpu(&keys);
-        same(&ctx.download_u32(&scan).unwrap()[..n], &cs, &format!("scan n={n} {cfg:?}"));
+        same(
+            &ctx.download_u32(&scan).unwrap()[..n],
+            &cs,
+            &format!("scan n={n} {cfg:?}"),
+        );
         assert_eq!(ctx.download_u32(&total).unwrap()[0], ct, "scan total n={n}");
     }
     // Bad input is an error, not a panic.
     let t = ctx.upload_f32(&[1.0], &[1]).unwrap();
-    assert!(ctx.run("bad", |st| sort_pairs(st, &t, &t, 1, 32, SortConfig::default()).map(|_| ())).is_err());
+    assert!(ctx
+        .run("bad", |st| sort_pairs(
+            st,
+            &t,
+            &t,
+            1,
+            32,
+            SortConfig::default()
+        )
+        .map(|_| ()))
+        .is_err());
     let _ = DType::U32;
 }
 
@@ -126,23 +183,37 @@ fn render_gpu_matches_cpu_on_random_scenes() {
     let ctx = test_context();
     let mut rng = Rng::fresh("render_gpu_random_scenes");
     // (Gaussians, width, height): odd sizes leave partial tiles.
-    let cases = [(1usize, 40u32, 30u32), (9, 64, 64), (300, 67, 45), (2500, 128, 96), (20_000, 160, 120)];
+    let cases = [
+        (1usize, 40u32, 30u32),
+        (9, 64, 64),
+        (300, 67, 45),
+        (2500, 128, 96),
+        (20_000, 160, 120),
+    ];
     for (n, w, h) in cases {
         let g = random_scene(&mut rng, n);
         let c = cam(w, h, rng.range(0.0, 360.0), rng.range(-40.0, 40.0));
-        let opts = RenderOptions { background: [rng.uniform(), rng.uniform(), rng.uniform()] };
+        let opts = RenderOptions {
+            background: [rng.uniform(), rng.uniform(), rng.uniform()],
+        };
         let want = render_cpu(&g, &c, &opts).unwrap();
         let scene = GpuScene::upload(&ctx, &g).unwrap();
         let (got, stats, _) = render_gpu_ex(&ctx, &scene, &c, &opts, false).unwrap();
         let p = psnr(&got, &want);
         let covered = want.alpha.iter().filter(|&&a| a > 0.1).count();
-        eprintln!("n={n} {w}x{h} deg={} isect={} covered={covered} PSNR {p:.1} dB", g.sh_degree, stats.intersections);
+        eprintln!(
+            "n={n} {w}x{h} deg={} isect={} covered={covered} PSNR {p:.1} dB",
+            g.sh_degree, stats.intersections
+        );
         // Same operations in f32 on both sides; differences are exp/sqrt ulps and the rare threshold flip.
         assert!(p >= 45.0, "n={n}: PSNR {p:.2} dB < 45");
         let dd = tg_gpu::testutil::rel_l2(&got.depth, &want.depth);
         assert!(dd < 1e-2 || covered == 0, "depth rel-L2 {dd}");
         if n >= 300 {
-            assert!(covered > 0, "scene does not cover the image; the test would be vacuous");
+            assert!(
+                covered > 0,
+                "scene does not cover the image; the test would be vacuous"
+            );
         }
     }
 }
@@ -174,22 +245,35 @@ fn render_gpu_hand_built_cases_are_exact() {
     rev.opacities.extend(&a.opacities);
     rev.sh.extend(&a.sh);
     let c = cam(48, 40, 0.0, 0.0);
-    let opts = RenderOptions { background: [0.0, 1.0, 0.0] };
+    let opts = RenderOptions {
+        background: [0.0, 1.0, 0.0],
+    };
     for g in [a, both, rev] {
         let want = render_cpu(&g, &c, &opts).unwrap();
         let got = render_gpu(&ctx, &GpuScene::upload(&ctx, &g).unwrap(), &c, &opts).unwrap();
-        let err = tg_gpu::testutil::max_abs(&got.rgb, &want.rgb).max(tg_gpu::testutil::max_abs(&got.alpha, &want.alpha));
+        let err = tg_gpu::testutil::max_abs(&got.rgb, &want.rgb)
+            .max(tg_gpu::testutil::max_abs(&got.alpha, &want.alpha));
         assert!(err < 1e-5, "max abs error {err}");
     }
     // Empty scene: background everywhere.
-    let got = render_gpu(&ctx, &GpuScene::upload(&ctx, &Gaussians::default()).unwrap(), &c, &opts).unwrap();
+    let got = render_gpu(
+        &ctx,
+        &GpuScene::upload(&ctx, &Gaussians::default()).unwrap(),
+        &c,
+        &opts,
+    )
+    .unwrap();
     assert!(got.rgb.chunks(3).all(|p| p == [0.0, 1.0, 0.0]) && got.alpha.iter().all(|&a| a == 0.0));
 }
 
 #[test]
 fn render_gpu_tgs_scene_deterministic_and_allocation_free() {
     let ctx = test_context();
-    let g = Gaussians::read_ply("tests/data/render/tgs_subset4096.ply", ShLayout::CoefficientMajor).unwrap();
+    let g = Gaussians::read_ply(
+        "tests/data/render/tgs_subset4096.ply",
+        ShLayout::CoefficientMajor,
+    )
+    .unwrap();
     let scene = GpuScene::upload(&ctx, &g).unwrap();
     let opts = RenderOptions::default();
     for (az, el) in [(0.0, 0.0), (93.0, 20.0)] {
@@ -207,7 +291,21 @@ fn render_gpu_tgs_scene_deterministic_and_allocation_free() {
     let first = render_gpu(&ctx, &scene, &c, &opts).unwrap();
     let before = ctx.pool_allocations();
     let second = render_gpu(&ctx, &scene, &c, &opts).unwrap();
-    assert_eq!(ctx.pool_allocations(), before, "rendering the same scene again allocated buffers");
-    let bytes = |i: &RenderImage| -> Vec<u32> { i.rgb.iter().chain(&i.alpha).chain(&i.depth).map(|v| v.to_bits()).collect() };
-    assert!(bytes(&first) == bytes(&second), "two renders of the same input differ");
+    assert_eq!(
+        ctx.pool_allocations(),
+        before,
+        "rendering the same scene again allocated buffers"
+    );
+    let bytes = |i: &RenderImage| -> Vec<u32> {
+        i.rgb
+            .iter()
+            .chain(&i.alpha)
+            .chain(&i.depth)
+            .map(|v| v.to_bits())
+            .collect()
+    };
+    assert!(
+        bytes(&first) == bytes(&second),
+        "two renders of the same input differ"
+    );
 }

@@ -253,7 +253,9 @@ fn parse_background(s: &str) -> tg_gpu::Result<[f32; 3]> {
         .split(',')
         .map(|t| t.trim().parse::<f32>())
         .collect::<Result<_, _>>()
-        .map_err(|_| tg_gpu::Error::input(format!("--background `{s}`: expected r,g,b or white/black")))?;
+        .map_err(|_| {
+            tg_gpu::Error::input(format!("--background `{s}`: expected r,g,b or white/black"))
+        })?;
     if v.len() != 3 || !v.iter().all(|c| (0.0..=1.0).contains(c)) {
         return Err(tg_gpu::Error::input(format!(
             "--background `{s}`: expected three numbers in [0, 1]"

@@ -88,8 +88,15 @@ impl ScalarType {
 /// The values of one property, column-wise (one entry per element row).
 #[derive(Clone, Debug, PartialEq)]
 pub enum PlyData {
-    Scalar { ty: ScalarType, values: Vec<f64> },
-    List { count_ty: ScalarType, item_ty: ScalarType, values: Vec<Vec<f64>> },
+    Scalar {
+        ty: ScalarType,
+        values: Vec<f64>,
+    },
+    List {
+        count_ty: ScalarType,
+        item_ty: ScalarType,
+        values: Vec<Vec<f64>>,
+    },
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -100,13 +107,32 @@ pub struct PlyProperty {
 
 impl PlyProperty {
     pub fn scalar(name: &str, ty: ScalarType, values: Vec<f64>) -> Self {
-        PlyProperty { name: name.to_string(), data: PlyData::Scalar { ty, values } }
+        PlyProperty {
+            name: name.to_string(),
+            data: PlyData::Scalar { ty, values },
+        }
     }
     pub fn scalar_f32(name: &str, values: &[f32]) -> Self {
-        Self::scalar(name, ScalarType::F32, values.iter().map(|&v| v as f64).collect())
+        Self::scalar(
+            name,
+            ScalarType::F32,
+            values.iter().map(|&v| v as f64).collect(),
+        )
     }
-    pub fn list(name: &str, count_ty: ScalarType, item_ty: ScalarType, values: Vec<Vec<f64>>) -> Self {
-        PlyProperty { name: name.to_string(), data: PlyData::List { count_ty, item_ty, values } }
+    pub fn list(
+        name: &str,
+        count_ty: ScalarType,
+        item_ty: ScalarType,
+        values: Vec<Vec<f64>>,
+    ) -> Self {
+        PlyProperty {
+            name: name.to_string(),
+            data: PlyData::List {
+                count_ty,
+                item_ty,
+                values,
+            },
+        }
     }
     pub fn len(&self) -> usize {
         match &self.data {
@@ -135,7 +161,11 @@ pub struct PlyElement {
 
 impl PlyElement {
     pub fn new(name: &str, count: usize) -> Self {
-        PlyElement { name: name.to_string(), count, properties: Vec::new() }
+        PlyElement {
+            name: name.to_string(),
+            count,
+            properties: Vec::new(),
+        }
     }
     pub fn property(&self, name: &str) -> Option<&PlyProperty> {
         self.properties.iter().find(|p| p.name == name)
@@ -157,7 +187,10 @@ impl PlyElement {
             ))
         })?;
         p.values().ok_or_else(|| {
-            Error::input(format!("PLY property `{}.{name}` is a list, expected a scalar", self.name))
+            Error::input(format!(
+                "PLY property `{}.{name}` is a list, expected a scalar",
+                self.name
+            ))
         })
     }
     /// Adds a property after checking that it has one value per row.
@@ -185,7 +218,11 @@ pub struct Ply {
 
 impl Default for Ply {
     fn default() -> Self {
-        Ply { format: PlyFormat::BinaryLittleEndian, comments: Vec::new(), elements: Vec::new() }
+        Ply {
+            format: PlyFormat::BinaryLittleEndian,
+            comments: Vec::new(),
+            elements: Vec::new(),
+        }
     }
 }
 
@@ -194,6 +231,9 @@ enum PropDecl {
     Scalar(ScalarType),
     List(ScalarType, ScalarType),
 }
+
+/// Header element description: name, row count, properties.
+type ElementDecl = (String, usize, Vec<(String, PropDecl)>);
 
 /// A cursor over the data section that knows where it is, for error messages.
 struct Reader<'a> {
@@ -210,14 +250,18 @@ impl Ply {
     pub fn require(&self, name: &str) -> Result<&PlyElement> {
         self.element(name).ok_or_else(|| {
             let have: Vec<&str> = self.elements.iter().map(|e| e.name.as_str()).collect();
-            Error::input(format!("PLY has no element `{name}` (it has: {})", have.join(" ")))
+            Error::input(format!(
+                "PLY has no element `{name}` (it has: {})",
+                have.join(" ")
+            ))
         })
     }
 
     /// Reads and parses a file; every error names `path`.
     pub fn read(path: impl AsRef<Path>) -> Result<Ply> {
         let path = path.as_ref();
-        let bytes = std::fs::read(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+        let bytes =
+            std::fs::read(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
         Ply::parse(&bytes, path)
     }
 
@@ -242,14 +286,15 @@ impl Ply {
         } else if data_start < bytes.len() {
             return Err(err("PLY `end_header` is not followed by a newline".into()));
         }
-        let header = std::str::from_utf8(&bytes[..hdr_end]).map_err(|_| err("PLY header is not ASCII".into()))?;
+        let header = std::str::from_utf8(&bytes[..hdr_end])
+            .map_err(|_| err("PLY header is not ASCII".into()))?;
         let mut lines = header.lines().map(|l| l.trim_end_matches('\r'));
         if lines.next().map(str::trim) != Some("ply") {
             return Err(err("not a PLY file (first line is not `ply`)".into()));
         }
         let mut format = None;
         let mut comments = Vec::new();
-        let mut decls: Vec<(String, usize, Vec<(String, PropDecl)>)> = Vec::new();
+        let mut decls: Vec<ElementDecl> = Vec::new();
         for (i, line) in lines.enumerate() {
             let lno = i + 2;
             let toks: Vec<&str> = line.split_whitespace().collect();
@@ -260,59 +305,88 @@ impl Ply {
                 }
                 Some("format") => {
                     if toks.len() != 3 {
-                        return Err(err(format!("PLY header line {lno}: malformed `format` line `{line}`")));
+                        return Err(err(format!(
+                            "PLY header line {lno}: malformed `format` line `{line}`"
+                        )));
                     }
                     format = Some(match toks[1] {
                         "ascii" => PlyFormat::Ascii,
                         "binary_little_endian" => PlyFormat::BinaryLittleEndian,
                         "binary_big_endian" => PlyFormat::BinaryBigEndian,
-                        f => return Err(err(format!("PLY header line {lno}: unknown format `{f}`"))),
+                        f => {
+                            return Err(err(format!("PLY header line {lno}: unknown format `{f}`")))
+                        }
                     });
                     if toks[2] != "1.0" {
-                        return Err(err(format!("PLY header line {lno}: unsupported version `{}`", toks[2])));
+                        return Err(err(format!(
+                            "PLY header line {lno}: unsupported version `{}`",
+                            toks[2]
+                        )));
                     }
                 }
                 Some("element") => {
                     if toks.len() != 3 {
-                        return Err(err(format!("PLY header line {lno}: malformed `element` line `{line}`")));
+                        return Err(err(format!(
+                            "PLY header line {lno}: malformed `element` line `{line}`"
+                        )));
                     }
                     let count: usize = toks[2].parse().map_err(|_| {
-                        err(format!("PLY header line {lno}: element `{}` has a bad count `{}`", toks[1], toks[2]))
+                        err(format!(
+                            "PLY header line {lno}: element `{}` has a bad count `{}`",
+                            toks[1], toks[2]
+                        ))
                     })?;
                     decls.push((toks[1].to_string(), count, Vec::new()));
                 }
                 Some("property") => {
                     let Some(el) = decls.last_mut() else {
-                        return Err(err(format!("PLY header line {lno}: `property` before any `element`")));
+                        return Err(err(format!(
+                            "PLY header line {lno}: `property` before any `element`"
+                        )));
                     };
-                    let bad_type =
-                        |t: &str| err(format!("PLY header line {lno}: unknown property type `{t}` in `{line}`"));
+                    let bad_type = |t: &str| {
+                        err(format!(
+                            "PLY header line {lno}: unknown property type `{t}` in `{line}`"
+                        ))
+                    };
                     if toks.get(1) == Some(&"list") {
                         if toks.len() != 5 {
-                            return Err(err(format!("PLY header line {lno}: malformed list property `{line}`")));
+                            return Err(err(format!(
+                                "PLY header line {lno}: malformed list property `{line}`"
+                            )));
                         }
                         let ct = ScalarType::parse(toks[2]).ok_or_else(|| bad_type(toks[2]))?;
                         let it = ScalarType::parse(toks[3]).ok_or_else(|| bad_type(toks[3]))?;
                         if !ct.is_integer() {
-                            return Err(err(format!("PLY header line {lno}: list count type must be an integer")));
+                            return Err(err(format!(
+                                "PLY header line {lno}: list count type must be an integer"
+                            )));
                         }
                         el.2.push((toks[4].to_string(), PropDecl::List(ct, it)));
                     } else {
                         if toks.len() != 3 {
-                            return Err(err(format!("PLY header line {lno}: malformed property `{line}`")));
+                            return Err(err(format!(
+                                "PLY header line {lno}: malformed property `{line}`"
+                            )));
                         }
                         let t = ScalarType::parse(toks[1]).ok_or_else(|| bad_type(toks[1]))?;
                         el.2.push((toks[2].to_string(), PropDecl::Scalar(t)));
                     }
                 }
                 Some(other) => {
-                    return Err(err(format!("PLY header line {lno}: unknown keyword `{other}`")));
+                    return Err(err(format!(
+                        "PLY header line {lno}: unknown keyword `{other}`"
+                    )));
                 }
             }
         }
         let format = format.ok_or_else(|| err("PLY header has no `format` line".into()))?;
 
-        let mut rd = Reader { bytes, pos: data_start, path };
+        let mut rd = Reader {
+            bytes,
+            pos: data_start,
+            path,
+        };
         let mut ascii_tokens = if format == PlyFormat::Ascii {
             let body = std::str::from_utf8(&bytes[data_start..])
                 .map_err(|_| err("ascii PLY body is not valid text".into()))?;
@@ -330,7 +404,9 @@ impl Ply {
                     PropDecl::List(c, _) => c.size(),
                 })
                 .sum();
-            if format != PlyFormat::Ascii && count.saturating_mul(min_row) > bytes.len() - rd.pos.min(bytes.len()) {
+            if format != PlyFormat::Ascii
+                && count.saturating_mul(min_row) > bytes.len() - rd.pos.min(bytes.len())
+            {
                 return Err(err(format!(
                     "PLY truncated: element `{name}` declares {count} rows of at least {min_row} bytes, but only {} \
                      bytes remain",
@@ -340,15 +416,22 @@ impl Ply {
             let mut cols: Vec<PlyData> = props
                 .iter()
                 .map(|(_, d)| match *d {
-                    PropDecl::Scalar(ty) => PlyData::Scalar { ty, values: Vec::with_capacity(count) },
-                    PropDecl::List(count_ty, item_ty) => {
-                        PlyData::List { count_ty, item_ty, values: Vec::with_capacity(count) }
-                    }
+                    PropDecl::Scalar(ty) => PlyData::Scalar {
+                        ty,
+                        values: Vec::with_capacity(count),
+                    },
+                    PropDecl::List(count_ty, item_ty) => PlyData::List {
+                        count_ty,
+                        item_ty,
+                        values: Vec::with_capacity(count),
+                    },
                 })
                 .collect();
             for row in 0..count {
                 for (pi, (pname, _)) in props.iter().enumerate() {
-                    let at = |what: &str| format!("element `{name}` row {row} of {count}, property `{pname}`: {what}");
+                    let at = |what: &str| {
+                        format!("element `{name}` row {row} of {count}, property `{pname}`: {what}")
+                    };
                     match &mut cols[pi] {
                         PlyData::Scalar { ty, values } => {
                             let v = match ascii_tokens.as_mut() {
@@ -357,13 +440,20 @@ impl Ply {
                             };
                             values.push(v);
                         }
-                        PlyData::List { count_ty, item_ty, values } => {
+                        PlyData::List {
+                            count_ty,
+                            item_ty,
+                            values,
+                        } => {
                             let n = match ascii_tokens.as_mut() {
                                 Some(t) => ascii_value(t, *count_ty, path, &at)?,
                                 None => rd.value(*count_ty, format, &at)?,
                             };
                             if n < 0.0 {
-                                return Err(err(format!("PLY {}", at(&format!("negative list length {n}")))));
+                                return Err(err(format!(
+                                    "PLY {}",
+                                    at(&format!("negative list length {n}"))
+                                )));
                             }
                             let n = n as usize;
                             if ascii_tokens.is_none() && n * item_ty.size() > bytes.len() - rd.pos {
@@ -384,11 +474,22 @@ impl Ply {
                     }
                 }
             }
-            let properties =
-                props.into_iter().zip(cols).map(|((name, _), data)| PlyProperty { name, data }).collect();
-            elements.push(PlyElement { name, count, properties });
+            let properties = props
+                .into_iter()
+                .zip(cols)
+                .map(|((name, _), data)| PlyProperty { name, data })
+                .collect();
+            elements.push(PlyElement {
+                name,
+                count,
+                properties,
+            });
         }
-        Ok(Ply { format, comments, elements })
+        Ok(Ply {
+            format,
+            comments,
+            elements,
+        })
     }
 
     /// Serialises to bytes in `self.format`. Errors on inconsistent row counts, integer values out of their type's
@@ -410,12 +511,18 @@ impl Ply {
         let bad_name = |n: &str| n.is_empty() || n.chars().any(|c| c.is_whitespace());
         for e in &self.elements {
             if bad_name(&e.name) {
-                return Err(Error::input(format!("PLY element name `{}` is empty or has whitespace", e.name)));
+                return Err(Error::input(format!(
+                    "PLY element name `{}` is empty or has whitespace",
+                    e.name
+                )));
             }
             let _ = writeln!(h, "element {} {}", e.name, e.count);
             for p in &e.properties {
                 if bad_name(&p.name) {
-                    return Err(Error::input(format!("PLY property name `{}` is empty or has whitespace", p.name)));
+                    return Err(Error::input(format!(
+                        "PLY property name `{}` is empty or has whitespace",
+                        p.name
+                    )));
                 }
                 if p.len() != e.count {
                     return Err(Error::input(format!(
@@ -430,29 +537,41 @@ impl Ply {
                     PlyData::Scalar { ty, .. } => {
                         let _ = writeln!(h, "property {} {}", ty.name(), p.name);
                     }
-                    PlyData::List { count_ty, item_ty, .. } => {
+                    PlyData::List {
+                        count_ty, item_ty, ..
+                    } => {
                         if !count_ty.is_integer() {
-                            return Err(Error::input(format!("PLY list `{}` count type must be an integer", p.name)));
+                            return Err(Error::input(format!(
+                                "PLY list `{}` count type must be an integer",
+                                p.name
+                            )));
                         }
-                        let _ = writeln!(h, "property list {} {} {}", count_ty.name(), item_ty.name(), p.name);
+                        let _ = writeln!(
+                            h,
+                            "property list {} {} {}",
+                            count_ty.name(),
+                            item_ty.name(),
+                            p.name
+                        );
                     }
                 }
             }
         }
         h.push_str("end_header\n");
         let mut out = h.into_bytes();
-        let check = |v: f64, ty: ScalarType, e: &PlyElement, p: &PlyProperty, row: usize| -> Result<()> {
-            let (lo, hi) = ty.range();
-            if ty.is_integer() && !(v >= lo && v <= hi && v.fract() == 0.0) {
-                return Err(Error::input(format!(
-                    "PLY `{}.{}` row {row}: value {v} does not fit type {}",
-                    e.name,
-                    p.name,
-                    ty.name()
-                )));
-            }
-            Ok(())
-        };
+        let check =
+            |v: f64, ty: ScalarType, e: &PlyElement, p: &PlyProperty, row: usize| -> Result<()> {
+                let (lo, hi) = ty.range();
+                if ty.is_integer() && !(v >= lo && v <= hi && v.fract() == 0.0) {
+                    return Err(Error::input(format!(
+                        "PLY `{}.{}` row {row}: value {v} does not fit type {}",
+                        e.name,
+                        p.name,
+                        ty.name()
+                    )));
+                }
+                Ok(())
+            };
         for e in &self.elements {
             for row in 0..e.count {
                 let mut first = true;
@@ -462,10 +581,20 @@ impl Ply {
                             check(values[row], *ty, e, p, row)?;
                             put(&mut out, values[row], *ty, self.format, &mut first);
                         }
-                        PlyData::List { count_ty, item_ty, values } => {
+                        PlyData::List {
+                            count_ty,
+                            item_ty,
+                            values,
+                        } => {
                             let items = &values[row];
                             check(items.len() as f64, *count_ty, e, p, row)?;
-                            put(&mut out, items.len() as f64, *count_ty, self.format, &mut first);
+                            put(
+                                &mut out,
+                                items.len() as f64,
+                                *count_ty,
+                                self.format,
+                                &mut first,
+                            );
                             for &v in items {
                                 check(v, *item_ty, e, p, row)?;
                                 put(&mut out, v, *item_ty, self.format, &mut first);
@@ -495,8 +624,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let fname = path.file_name().ok_or_else(|| Error::file(path, "output path has no file name"))?;
-    let tmp = dir.join(format!(".{}.tmp{}", fname.to_string_lossy(), std::process::id()));
+    let fname = path
+        .file_name()
+        .ok_or_else(|| Error::file(path, "output path has no file name"))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp{}",
+        fname.to_string_lossy(),
+        std::process::id()
+    ));
     let res = std::fs::write(&tmp, bytes).and_then(|_| std::fs::rename(&tmp, path));
     if let Err(e) = res {
         let _ = std::fs::remove_file(&tmp);
@@ -515,29 +650,62 @@ fn ascii_value<'a>(
     path: &Path,
     at: &dyn Fn(&str) -> String,
 ) -> Result<f64> {
-    let t = toks.next().ok_or_else(|| Error::file(path, format!("PLY truncated: {}", at("no more values"))))?;
+    let t = toks
+        .next()
+        .ok_or_else(|| Error::file(path, format!("PLY truncated: {}", at("no more values"))))?;
     let v: f64 = if ty.is_integer() {
         t.parse::<i64>().map(|v| v as f64).map_err(|_| {
-            Error::file(path, format!("PLY {}", at(&format!("`{t}` is not a {} integer", ty.name()))))
+            Error::file(
+                path,
+                format!(
+                    "PLY {}",
+                    at(&format!("`{t}` is not a {} integer", ty.name()))
+                ),
+            )
         })?
     } else {
-        t.parse::<f64>()
-            .map_err(|_| Error::file(path, format!("PLY {}", at(&format!("`{t}` is not a number")))))?
+        t.parse::<f64>().map_err(|_| {
+            Error::file(
+                path,
+                format!("PLY {}", at(&format!("`{t}` is not a number"))),
+            )
+        })?
     };
     let (lo, hi) = ty.range();
     if ty.is_integer() && !(lo..=hi).contains(&v) {
-        return Err(Error::file(path, format!("PLY {}", at(&format!("{t} is out of range for {}", ty.name())))));
+        return Err(Error::file(
+            path,
+            format!(
+                "PLY {}",
+                at(&format!("{t} is out of range for {}", ty.name()))
+            ),
+        ));
     }
-    Ok(if ty == ScalarType::F32 { v as f32 as f64 } else { v })
+    Ok(if ty == ScalarType::F32 {
+        v as f32 as f64
+    } else {
+        v
+    })
 }
 
 impl Reader<'_> {
-    fn value(&mut self, ty: ScalarType, fmt: PlyFormat, at: &dyn Fn(&str) -> String) -> Result<f64> {
+    fn value(
+        &mut self,
+        ty: ScalarType,
+        fmt: PlyFormat,
+        at: &dyn Fn(&str) -> String,
+    ) -> Result<f64> {
         let n = ty.size();
         if self.pos + n > self.bytes.len() {
             return Err(Error::file(
                 self.path,
-                format!("PLY truncated: {}", at(&format!("needs {n} bytes, {} left", self.bytes.len() - self.pos))),
+                format!(
+                    "PLY truncated: {}",
+                    at(&format!(
+                        "needs {n} bytes, {} left",
+                        self.bytes.len() - self.pos
+                    ))
+                ),
             ));
         }
         let b = &self.bytes[self.pos..self.pos + n];
@@ -546,7 +714,11 @@ impl Reader<'_> {
         macro_rules! rd {
             ($t:ty) => {{
                 let arr: [u8; std::mem::size_of::<$t>()] = b.try_into().unwrap();
-                (if le { <$t>::from_le_bytes(arr) } else { <$t>::from_be_bytes(arr) }) as f64
+                (if le {
+                    <$t>::from_le_bytes(arr)
+                } else {
+                    <$t>::from_be_bytes(arr)
+                }) as f64
             }};
         }
         Ok(match ty {

@@ -55,16 +55,30 @@ struct Params {
 
 fn check_u32(op: &str, t: &Tensor, n: usize) -> Result<()> {
     if t.dtype != DType::U32 || t.numel() < n {
-        return Err(Error::shape(op, format!("expected ≥ {n} u32 elements, got {:?} {:?}", t.shape, t.dtype)));
+        return Err(Error::shape(
+            op,
+            format!(
+                "expected ≥ {n} u32 elements, got {:?} {:?}",
+                t.shape, t.dtype
+            ),
+        ));
     }
     Ok(())
 }
 
 /// Exclusive prefix sum of the first `n` elements of `input` (u32, wrapping). Returns (sums [n], total [1]).
-pub fn exclusive_scan(st: &mut Stage, input: &Tensor, n: usize, cfg: SortConfig) -> Result<(Tensor, Tensor)> {
+pub fn exclusive_scan(
+    st: &mut Stage,
+    input: &Tensor,
+    n: usize,
+    cfg: SortConfig,
+) -> Result<(Tensor, Tensor)> {
     check_u32("exclusive_scan", input, n)?;
     if n > u32::MAX as usize {
-        return Err(Error::shape("exclusive_scan", format!("{n} elements is over u32")));
+        return Err(Error::shape(
+            "exclusive_scan",
+            format!("{n} elements is over u32"),
+        ));
     }
     let out = st.alloc(&[n.max(1)], DType::U32)?;
     if n == 0 {
@@ -76,12 +90,23 @@ pub fn exclusive_scan(st: &mut Stage, input: &Tensor, n: usize, cfg: SortConfig)
 }
 
 /// Scans `input[..n]` into `out`; returns a one-element tensor holding the total.
-fn scan_level(st: &mut Stage, input: &Tensor, out: &Tensor, n: u32, cfg: SortConfig) -> Result<Tensor> {
+fn scan_level(
+    st: &mut Stage,
+    input: &Tensor,
+    out: &Tensor,
+    n: u32,
+    cfg: SortConfig,
+) -> Result<Tensor> {
     let ctx = st.ctx();
     let nblocks = n.div_ceil(cfg.block());
     let sums = st.alloc(&[nblocks as usize], DType::U32)?;
     let k = ctx.kernel(&PREFIX_SUM, "scan_blocks", &cfg.consts())?;
-    let p = Params { n, shift: 0, nblocks, _pad: 0 };
+    let p = Params {
+        n,
+        shift: 0,
+        nblocks,
+        _pad: 0,
+    };
     st.dispatch_linear(&k, &p, &[input, out, &sums], nblocks)?;
     if nblocks == 1 {
         return Ok(sums);
@@ -106,10 +131,16 @@ pub fn sort_pairs(
     check_u32("sort_pairs keys", keys, n)?;
     check_u32("sort_pairs values", vals, n)?;
     if bits > 32 || n > u32::MAX as usize {
-        return Err(Error::shape("sort_pairs", format!("bits {bits} > 32 or {n} elements over u32")));
+        return Err(Error::shape(
+            "sort_pairs",
+            format!("bits {bits} > 32 or {n} elements over u32"),
+        ));
     }
     if cfg.block() > 65535 {
-        return Err(Error::shape("sort_pairs", "block of more than 65535 elements overflows the packed counters"));
+        return Err(Error::shape(
+            "sort_pairs",
+            "block of more than 65535 elements overflows the packed counters",
+        ));
     }
     let ctx = st.ctx();
     let len = [n.max(1)];
@@ -129,8 +160,20 @@ pub fn sort_pairs(
         return Ok(a);
     }
     for pass in 0..passes {
-        let p = Params { n: n as u32, shift: 4 * pass, nblocks, _pad: 0 };
-        let (src_k, src_v) = if pass == 0 { (keys, vals) } else { (&bufs[(pass as usize + 1) % 2].0, &bufs[(pass as usize + 1) % 2].1) };
+        let p = Params {
+            n: n as u32,
+            shift: 4 * pass,
+            nblocks,
+            _pad: 0,
+        };
+        let (src_k, src_v) = if pass == 0 {
+            (keys, vals)
+        } else {
+            (
+                &bufs[(pass as usize + 1) % 2].0,
+                &bufs[(pass as usize + 1) % 2].1,
+            )
+        };
         let (dk, dv) = (&bufs[pass as usize % 2].0, &bufs[pass as usize % 2].1);
         // Both entry points share one binding set; the histogram only touches keys and hist.
         st.dispatch_linear(&kh, &p, &[src_k, src_v, &hist, dk, dv], nblocks)?;
@@ -138,16 +181,23 @@ pub fn sort_pairs(
         st.dispatch_linear(&ks, &p, &[src_k, src_v, &offsets, dk, dv], nblocks)?;
     }
     let [a, b] = bufs;
-    Ok(if (passes - 1) % 2 == 0 { a } else { b })
+    Ok(if (passes - 1).is_multiple_of(2) { a } else { b })
 }
 
 /// CPU reference: stable sort of the pairs by the low 4·⌈bits/4⌉ bits of the key (what the GPU passes cover).
 pub fn sort_pairs_cpu(keys: &[u32], vals: &[u32], bits: u32) -> (Vec<u32>, Vec<u32>) {
     let eff = 4 * bits.div_ceil(4).max(1);
-    let mask = if eff >= 32 { u32::MAX } else { (1u32 << eff) - 1 };
+    let mask = if eff >= 32 {
+        u32::MAX
+    } else {
+        (1u32 << eff) - 1
+    };
     let mut idx: Vec<usize> = (0..keys.len()).collect();
     idx.sort_by_key(|&i| keys[i] & mask);
-    (idx.iter().map(|&i| keys[i]).collect(), idx.iter().map(|&i| vals[i]).collect())
+    (
+        idx.iter().map(|&i| keys[i]).collect(),
+        idx.iter().map(|&i| vals[i]).collect(),
+    )
 }
 
 /// CPU reference for `exclusive_scan`: (prefix sums, total), wrapping.

@@ -39,7 +39,13 @@ pub struct Orbit {
 impl Default for Orbit {
     /// TGS's defaults: view 0 at distance 1.9 with a 40° field of view.
     fn default() -> Self {
-        Orbit { azimuth_deg: 0.0, elevation_deg: 0.0, distance: 1.9, target: [0.0; 3], fov_y_deg: 40.0 }
+        Orbit {
+            azimuth_deg: 0.0,
+            elevation_deg: 0.0,
+            distance: 1.9,
+            target: [0.0; 3],
+            fov_y_deg: 40.0,
+        }
     }
 }
 
@@ -47,7 +53,11 @@ fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 fn normalize(a: [f64; 3]) -> [f64; 3] {
     let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
@@ -57,7 +67,12 @@ fn normalize(a: [f64; 3]) -> [f64; 3] {
 impl Camera {
     /// A camera from OpenCV intrinsics `k` (3×3, row-major) and an OpenCV camera-to-world matrix (4×4 or 3×4
     /// row-major, rotation orthonormal).
-    pub fn from_k_c2w(width: u32, height: u32, k: [[f32; 3]; 3], c2w: [[f32; 4]; 3]) -> Result<Camera> {
+    pub fn from_k_c2w(
+        width: u32,
+        height: u32,
+        k: [[f32; 3]; 3],
+        c2w: [[f32; 4]; 3],
+    ) -> Result<Camera> {
         let mut rot = [[0f32; 3]; 3];
         let mut trans = [0f32; 3];
         for i in 0..3 {
@@ -68,7 +83,16 @@ impl Camera {
         for i in 0..3 {
             trans[i] = -(0..3).map(|j| rot[i][j] * c2w[j][3]).sum::<f32>();
         }
-        let cam = Camera { width, height, fx: k[0][0], fy: k[1][1], cx: k[0][2], cy: k[1][2], rot, trans };
+        let cam = Camera {
+            width,
+            height,
+            fx: k[0][0],
+            fy: k[1][1],
+            cx: k[0][2],
+            cy: k[1][2],
+            rot,
+            trans,
+        };
         cam.validate()?;
         Ok(cam)
     }
@@ -77,22 +101,41 @@ impl Camera {
     /// f = H / (2·tan(fov_y/2)) for both axes (square pixels).
     pub fn orbit(width: u32, height: u32, o: &Orbit) -> Result<Camera> {
         if !(o.distance.is_finite() && o.distance > 0.0) {
-            return Err(Error::input(format!("orbit distance must be positive and finite, got {}", o.distance)));
+            return Err(Error::input(format!(
+                "orbit distance must be positive and finite, got {}",
+                o.distance
+            )));
         }
         if !(o.fov_y_deg > 0.0 && o.fov_y_deg < 180.0) {
-            return Err(Error::input(format!("field of view must be in (0, 180) degrees, got {}", o.fov_y_deg)));
+            return Err(Error::input(format!(
+                "field of view must be in (0, 180) degrees, got {}",
+                o.fov_y_deg
+            )));
         }
-        if !(o.azimuth_deg.is_finite() && o.elevation_deg.is_finite() && o.target.iter().all(|v| v.is_finite())) {
+        if !(o.azimuth_deg.is_finite()
+            && o.elevation_deg.is_finite()
+            && o.target.iter().all(|v| v.is_finite()))
+        {
             return Err(Error::input("orbit angles and target must be finite"));
         }
         if o.elevation_deg.abs() >= 90.0 {
             // Looking straight down the up axis leaves `right` undefined.
-            return Err(Error::input(format!("orbit elevation must be in (−90, 90) degrees, got {}", o.elevation_deg)));
+            return Err(Error::input(format!(
+                "orbit elevation must be in (−90, 90) degrees, got {}",
+                o.elevation_deg
+            )));
         }
-        let (az, el) = ((o.azimuth_deg as f64).to_radians(), (o.elevation_deg as f64).to_radians());
+        let (az, el) = (
+            (o.azimuth_deg as f64).to_radians(),
+            (o.elevation_deg as f64).to_radians(),
+        );
         let t = [o.target[0] as f64, o.target[1] as f64, o.target[2] as f64];
         let d = o.distance as f64;
-        let pos = [t[0] + d * el.cos() * az.cos(), t[1] + d * el.cos() * az.sin(), t[2] + d * el.sin()];
+        let pos = [
+            t[0] + d * el.cos() * az.cos(),
+            t[1] + d * el.cos() * az.sin(),
+            t[2] + d * el.sin(),
+        ];
         let look = normalize(sub(t, pos));
         let right = normalize(cross(look, [0.0, 0.0, 1.0]));
         let up = cross(right, look);
@@ -106,23 +149,41 @@ impl Camera {
             c2w[r][3] = pos[r] as f32;
         }
         let f = (height as f64 / (2.0 * ((o.fov_y_deg as f64).to_radians() / 2.0).tan())) as f32;
-        let k = [[f, 0.0, width as f32 / 2.0], [0.0, f, height as f32 / 2.0], [0.0, 0.0, 1.0]];
+        let k = [
+            [f, 0.0, width as f32 / 2.0],
+            [0.0, f, height as f32 / 2.0],
+            [0.0, 0.0, 1.0],
+        ];
         Camera::from_k_c2w(width, height, k, c2w)
     }
 
     /// Checks the image size and intrinsics; a zero-sized image is an error.
     pub fn validate(&self) -> Result<()> {
         if self.width == 0 || self.height == 0 {
-            return Err(Error::input(format!("image size must be non-zero, got {}×{}", self.width, self.height)));
+            return Err(Error::input(format!(
+                "image size must be non-zero, got {}×{}",
+                self.width, self.height
+            )));
         }
         if self.width > 16384 || self.height > 16384 {
-            return Err(Error::input(format!("image size {}×{} exceeds 16384", self.width, self.height)));
+            return Err(Error::input(format!(
+                "image size {}×{} exceeds 16384",
+                self.width, self.height
+            )));
         }
         let k = [self.fx, self.fy, self.cx, self.cy];
         if !k.iter().all(|v| v.is_finite()) || self.fx <= 0.0 || self.fy <= 0.0 {
-            return Err(Error::input(format!("camera intrinsics must be finite with fx, fy > 0, got {k:?}")));
+            return Err(Error::input(format!(
+                "camera intrinsics must be finite with fx, fy > 0, got {k:?}"
+            )));
         }
-        if !self.rot.iter().flatten().chain(self.trans.iter()).all(|v| v.is_finite()) {
+        if !self
+            .rot
+            .iter()
+            .flatten()
+            .chain(self.trans.iter())
+            .all(|v| v.is_finite())
+        {
             return Err(Error::input("camera extrinsics contain NaN or infinity"));
         }
         Ok(())
@@ -150,9 +211,9 @@ impl Camera {
     /// The 4×4 w2c, row-major.
     pub fn w2c(&self) -> [[f32; 4]; 4] {
         let mut m = [[0f32; 4]; 4];
-        for i in 0..3 {
-            m[i][..3].copy_from_slice(&self.rot[i]);
-            m[i][3] = self.trans[i];
+        for (i, row) in m.iter_mut().take(3).enumerate() {
+            row[..3].copy_from_slice(&self.rot[i]);
+            row[3] = self.trans[i];
         }
         m[3][3] = 1.0;
         m
@@ -160,7 +221,10 @@ impl Camera {
 
     /// tan of the half fields of view, (W / 2fx, H / 2fy), as 3DGS passes them.
     pub fn tan_half_fov(&self) -> (f32, f32) {
-        (self.width as f32 / (2.0 * self.fx), self.height as f32 / (2.0 * self.fy))
+        (
+            self.width as f32 / (2.0 * self.fx),
+            self.height as f32 / (2.0 * self.fy),
+        )
     }
 
     /// The 3DGS projection matrix P (row-major; znear/zfar only shape the unused z row), so that the 3DGS
@@ -180,7 +244,10 @@ impl Camera {
     pub fn turntable(width: u32, height: u32, base: &Orbit, n: usize) -> Result<Vec<Camera>> {
         (0..n)
             .map(|i| {
-                let o = Orbit { azimuth_deg: base.azimuth_deg + 360.0 * i as f32 / n as f32, ..*base };
+                let o = Orbit {
+                    azimuth_deg: base.azimuth_deg + 360.0 * i as f32 / n as f32,
+                    ..*base
+                };
                 Camera::orbit(width, height, &o)
             })
             .collect()

@@ -30,9 +30,22 @@ pub const LOW_PASS: f32 = 0.3;
 
 pub const SH_C0: f32 = 0.282_094_8;
 pub const SH_C1: f32 = 0.488_602_52;
-pub const SH_C2: [f32; 5] = [1.092_548_4, -1.092_548_4, 0.315_391_57, -1.092_548_4, 0.546_274_2];
-pub const SH_C3: [f32; 7] =
-    [-0.590_043_6, 2.890_611_4, -0.457_045_8, 0.373_176_33, -0.457_045_8, 1.445_305_7, -0.590_043_6];
+pub const SH_C2: [f32; 5] = [
+    1.092_548_4,
+    -1.092_548_4,
+    0.315_391_57,
+    -1.092_548_4,
+    0.546_274_2,
+];
+pub const SH_C3: [f32; 7] = [
+    -0.590_043_6,
+    2.890_611_4,
+    -0.457_045_8,
+    0.373_176_33,
+    -0.457_045_8,
+    1.445_305_7,
+    -0.590_043_6,
+];
 
 /// Options shared by the CPU and GPU renderers.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -43,7 +56,9 @@ pub struct RenderOptions {
 
 impl Default for RenderOptions {
     fn default() -> Self {
-        RenderOptions { background: [1.0, 1.0, 1.0] }
+        RenderOptions {
+            background: [1.0, 1.0, 1.0],
+        }
     }
 }
 
@@ -131,23 +146,45 @@ pub fn eval_sh(deg: u32, sh: &[f32], d: [f32; 3]) -> [f32; 3] {
 
 /// 3-D covariance (upper triangle xx, xy, xz, yy, yz, zz) from scale and quaternion (w, x, y, z).
 pub fn covariance_3d(s: [f32; 3], q: [f32; 4]) -> [f32; 6] {
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt().max(1e-12);
+    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        .sqrt()
+        .max(1e-12);
     let (r, x, y, z) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
     let rot = [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - r * z), 2.0 * (x * z + r * y)],
-        [2.0 * (x * y + r * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - r * x)],
-        [2.0 * (x * z - r * y), 2.0 * (y * z + r * x), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - r * z),
+            2.0 * (x * z + r * y),
+        ],
+        [
+            2.0 * (x * y + r * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - r * x),
+        ],
+        [
+            2.0 * (x * z - r * y),
+            2.0 * (y * z + r * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ];
     // M = R·S; Σ = M·Mᵀ.
     let m: [[f32; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| rot[i][j] * s[j]));
     let dot = |a: usize, b: usize| m[a][0] * m[b][0] + m[a][1] * m[b][1] + m[a][2] * m[b][2];
-    [dot(0, 0), dot(0, 1), dot(0, 2), dot(1, 1), dot(1, 2), dot(2, 2)]
+    [
+        dot(0, 0),
+        dot(0, 1),
+        dot(0, 2),
+        dot(1, 1),
+        dot(1, 2),
+        dot(2, 2),
+    ]
 }
 
 /// Projects Gaussian `i` (3DGS's preprocess step).
 pub fn project_one(g: &Gaussians, i: usize, cam: &Camera) -> Projected {
     let t = cam.to_camera(g.means[i]);
-    if !(t[2] > NEAR_CULL) {
+    // Written so that NaN also culls.
+    if t[2].partial_cmp(&NEAR_CULL) != Some(std::cmp::Ordering::Greater) {
         return Projected::CULLED;
     }
     let cov = covariance_3d(g.scales[i], g.rotations[i]);
@@ -168,7 +205,11 @@ pub fn project_one(g: &Gaussians, i: usize, cam: &Camera) -> Projected {
     let w = &cam.rot;
     let t0: [f32; 3] = std::array::from_fn(|k| j00 * w[0][k] + j02 * w[2][k]);
     let t1: [f32; 3] = std::array::from_fn(|k| j11 * w[1][k] + j12 * w[2][k]);
-    let sig = [[cov[0], cov[1], cov[2]], [cov[1], cov[3], cov[4]], [cov[2], cov[4], cov[5]]];
+    let sig = [
+        [cov[0], cov[1], cov[2]],
+        [cov[1], cov[3], cov[4]],
+        [cov[2], cov[4], cov[5]],
+    ];
     let st = |v: &[f32; 3]| -> [f32; 3] {
         std::array::from_fn(|r| sig[r][0] * v[0] + sig[r][1] * v[1] + sig[r][2] * v[2])
     };
@@ -177,7 +218,7 @@ pub fn project_one(g: &Gaussians, i: usize, cam: &Camera) -> Projected {
     let b = t0[0] * s1[0] + t0[1] * s1[1] + t0[2] * s1[2];
     let c = t1[0] * s1[0] + t1[1] * s1[1] + t1[2] * s1[2] + LOW_PASS;
     let det = a * c - b * b;
-    if !(det > 0.0) {
+    if det.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return Projected::CULLED;
     }
     let det_inv = 1.0 / det;
@@ -190,7 +231,10 @@ pub fn project_one(g: &Gaussians, i: usize, cam: &Camera) -> Projected {
     let v = fy * (t[1] / tz) + cam.cy - 0.5;
     let (gx, gy) = tile_grid(cam.width, cam.height);
     let rect = tile_rect(u, v, radius, gx, gy);
-    if !(radius.is_finite() && u.is_finite() && v.is_finite()) || rect[2] <= rect[0] || rect[3] <= rect[1] {
+    if !(radius.is_finite() && u.is_finite() && v.is_finite())
+        || rect[2] <= rect[0]
+        || rect[3] <= rect[1]
+    {
         return Projected::CULLED;
     }
     let k = g.sh_coeffs();
@@ -230,13 +274,26 @@ pub fn project_all(g: &Gaussians, cam: &Camera) -> Vec<Projected> {
 
 /// Visible Gaussians in blending order: by depth, ties by index (what a stable sort of the index order gives).
 pub fn depth_order(p: &[Projected]) -> Vec<u32> {
-    let mut idx: Vec<u32> = (0..p.len() as u32).filter(|&i| p[i as usize].n_tiles() > 0).collect();
-    idx.sort_by(|&a, &b| p[a as usize].depth.total_cmp(&p[b as usize].depth).then(a.cmp(&b)));
+    let mut idx: Vec<u32> = (0..p.len() as u32)
+        .filter(|&i| p[i as usize].n_tiles() > 0)
+        .collect();
+    idx.sort_by(|&a, &b| {
+        p[a as usize]
+            .depth
+            .total_cmp(&p[b as usize].depth)
+            .then(a.cmp(&b))
+    });
     idx
 }
 
 /// Blends one pixel over `list` (indices into `p`, front to back); returns (rgb, alpha, depth).
-pub fn blend_pixel(p: &[Projected], list: &[u32], px: f32, py: f32, bg: [f32; 3]) -> ([f32; 3], f32, f32) {
+pub fn blend_pixel(
+    p: &[Projected],
+    list: &[u32],
+    px: f32,
+    py: f32,
+    bg: [f32; 3],
+) -> ([f32; 3], f32, f32) {
     let mut t = 1.0f32;
     let mut c = [0f32; 3];
     let mut depth = 0f32;
@@ -257,13 +314,17 @@ pub fn blend_pixel(p: &[Projected], list: &[u32], px: f32, py: f32, bg: [f32; 3]
             break;
         }
         let w = alpha * t;
-        for k in 0..3 {
-            c[k] += g.color[k] * w;
+        for (ck, gk) in c.iter_mut().zip(g.color) {
+            *ck += gk * w;
         }
         depth += g.depth * w;
         t = test_t;
     }
-    ([c[0] + t * bg[0], c[1] + t * bg[1], c[2] + t * bg[2]], 1.0 - t, depth)
+    (
+        [c[0] + t * bg[0], c[1] + t * bg[1], c[2] + t * bg[2]],
+        1.0 - t,
+        depth,
+    )
 }
 
 /// Renders on the CPU. Checks the camera and the scene first (zero-sized image, NaN values → error).

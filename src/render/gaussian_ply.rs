@@ -57,10 +57,16 @@ impl Gaussians {
     pub fn validate(&self) -> Result<()> {
         let n = self.len();
         if self.sh_degree > 3 {
-            return Err(Error::input(format!("SH degree {} is above 3", self.sh_degree)));
+            return Err(Error::input(format!(
+                "SH degree {} is above 3",
+                self.sh_degree
+            )));
         }
         let k = self.sh_coeffs();
-        if self.scales.len() != n || self.rotations.len() != n || self.opacities.len() != n || self.sh.len() != n * k * 3
+        if self.scales.len() != n
+            || self.rotations.len() != n
+            || self.opacities.len() != n
+            || self.sh.len() != n * k * 3
         {
             return Err(Error::input(format!(
                 "Gaussian arrays disagree: {n} means, {} scales, {} rotations, {} opacities, {} SH values \
@@ -72,7 +78,11 @@ impl Gaussians {
                 n * k * 3
             )));
         }
-        let bad = |what: &str, i: usize| Err(Error::input(format!("Gaussian {i}: {what} is NaN or infinite")));
+        let bad = |what: &str, i: usize| {
+            Err(Error::input(format!(
+                "Gaussian {i}: {what} is NaN or infinite"
+            )))
+        };
         for i in 0..n {
             if !self.means[i].iter().all(|v| v.is_finite()) {
                 return bad("position", i);
@@ -86,7 +96,10 @@ impl Gaussians {
             if !self.opacities[i].is_finite() {
                 return bad("opacity", i);
             }
-            if !self.sh[i * k * 3..(i + 1) * k * 3].iter().all(|v| v.is_finite()) {
+            if !self.sh[i * k * 3..(i + 1) * k * 3]
+                .iter()
+                .all(|v| v.is_finite())
+            {
                 return bad("SH coefficient", i);
             }
         }
@@ -100,7 +113,10 @@ impl Gaussians {
         let col = |name: &str| -> Result<Vec<f32>> {
             let c = v.scalar_f32(name)?;
             if let Some(i) = c.iter().position(|x| !x.is_finite()) {
-                return Err(Error::input(format!("PLY property `vertex.{name}` row {i} is {}", c[i])));
+                return Err(Error::input(format!(
+                    "PLY property `vertex.{name}` row {i} is {}",
+                    c[i]
+                )));
             }
             Ok(c)
         };
@@ -126,7 +142,9 @@ impl Gaussians {
         } else {
             [vec![0.0; n], vec![0.0; n], vec![0.0; n]]
         };
-        let rest: Vec<Vec<f32>> = (0..n_rest).map(|i| col(&format!("f_rest_{i}"))).collect::<Result<_>>()?;
+        let rest: Vec<Vec<f32>> = (0..n_rest)
+            .map(|i| col(&format!("f_rest_{i}")))
+            .collect::<Result<_>>()?;
         let mut sh = vec![0f32; n * k * 3];
         for i in 0..n {
             for c in 0..3 {
@@ -143,8 +161,12 @@ impl Gaussians {
         let sigmoid = |x: f32| 1.0 / (1.0 + (-x).exp());
         let g = Gaussians {
             means: (0..n).map(|i| [x[i], y[i], z[i]]).collect(),
-            scales: (0..n).map(|i| [s[0][i].exp(), s[1][i].exp(), s[2][i].exp()]).collect(),
-            rotations: (0..n).map(|i| [r[0][i], r[1][i], r[2][i], r[3][i]]).collect(),
+            scales: (0..n)
+                .map(|i| [s[0][i].exp(), s[1][i].exp(), s[2][i].exp()])
+                .collect(),
+            rotations: (0..n)
+                .map(|i| [r[0][i], r[1][i], r[2][i], r[3][i]])
+                .collect(),
             opacities: op.iter().map(|&o| sigmoid(o)).collect(),
             sh,
             sh_degree,
@@ -178,27 +200,46 @@ impl Gaussians {
             v.push(PlyProperty::scalar_f32(name, &vec![0.0; n]))?;
         }
         for c in 0..3 {
-            v.push(PlyProperty::scalar_f32(&format!("f_dc_{c}"), &comp(&|i| self.sh[i * k * 3 + c])))?;
+            v.push(PlyProperty::scalar_f32(
+                &format!("f_dc_{c}"),
+                &comp(&|i| self.sh[i * k * 3 + c]),
+            ))?;
         }
         for j in 0..3 * (k - 1) {
             let (m, c) = match layout {
                 ShLayout::ChannelMajor => (j % (k - 1), j / (k - 1)),
                 ShLayout::CoefficientMajor => (j / 3, j % 3),
             };
-            v.push(PlyProperty::scalar_f32(&format!("f_rest_{j}"), &comp(&|i| self.sh[i * k * 3 + (m + 1) * 3 + c])))?;
+            v.push(PlyProperty::scalar_f32(
+                &format!("f_rest_{j}"),
+                &comp(&|i| self.sh[i * k * 3 + (m + 1) * 3 + c]),
+            ))?;
         }
         let logit = |o: f32| {
             let o = (o as f64).clamp(1e-6, 1.0 - 1e-6);
             (o / (1.0 - o)).ln() as f32
         };
-        v.push(PlyProperty::scalar_f32("opacity", &comp(&|i| logit(self.opacities[i]))))?;
+        v.push(PlyProperty::scalar_f32(
+            "opacity",
+            &comp(&|i| logit(self.opacities[i])),
+        ))?;
         for a in 0..3 {
-            v.push(PlyProperty::scalar_f32(&format!("scale_{a}"), &comp(&|i| self.scales[i][a].max(1e-30).ln())))?;
+            v.push(PlyProperty::scalar_f32(
+                &format!("scale_{a}"),
+                &comp(&|i| self.scales[i][a].max(1e-30).ln()),
+            ))?;
         }
         for a in 0..4 {
-            v.push(PlyProperty::scalar_f32(&format!("rot_{a}"), &comp(&|i| self.rotations[i][a])))?;
+            v.push(PlyProperty::scalar_f32(
+                &format!("rot_{a}"),
+                &comp(&|i| self.rotations[i][a]),
+            ))?;
         }
-        Ok(Ply { format: PlyFormat::BinaryLittleEndian, comments: vec!["written by tg-gpu".into()], elements: vec![v] })
+        Ok(Ply {
+            format: PlyFormat::BinaryLittleEndian,
+            comments: vec!["written by tg-gpu".into()],
+            elements: vec![v],
+        })
     }
 
     /// Writes a Gaussian PLY atomically.

@@ -34,8 +34,11 @@ pub static SPLAT_GATHER: ShaderSpec = ShaderSpec {
     source: include_str!("../../shaders/splat_gather.wgsl"),
     consts: &[("WG", 256)],
 };
-pub static SPLAT_EMIT: ShaderSpec =
-    ShaderSpec { name: "splat_emit", source: include_str!("../../shaders/splat_emit.wgsl"), consts: &[("WG", 256)] };
+pub static SPLAT_EMIT: ShaderSpec = ShaderSpec {
+    name: "splat_emit",
+    source: include_str!("../../shaders/splat_emit.wgsl"),
+    consts: &[("WG", 256)],
+};
 pub static SPLAT_TILE_RANGES: ShaderSpec = ShaderSpec {
     name: "splat_tile_ranges",
     source: include_str!("../../shaders/splat_tile_ranges.wgsl"),
@@ -108,7 +111,9 @@ impl GpuScene {
         g.validate()?;
         let n = g.len();
         if n >= (u32::MAX / 64) as usize {
-            return Err(Error::input(format!("{n} Gaussians is more than the renderer indexes")));
+            return Err(Error::input(format!(
+                "{n} Gaussians is more than the renderer indexes"
+            )));
         }
         let mut packed = Vec::with_capacity(n.max(1) * 12);
         for i in 0..n {
@@ -132,6 +137,9 @@ impl GpuScene {
     }
 }
 
+/// GPU milliseconds per kernel name.
+pub type StageTimes = Vec<(String, f64)>;
+
 /// Per-frame counters, for tests and the bench.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FrameStats {
@@ -140,7 +148,12 @@ pub struct FrameStats {
 }
 
 /// Renders `scene` from `cam` on the GPU.
-pub fn render_gpu(ctx: &Context, scene: &GpuScene, cam: &Camera, opts: &RenderOptions) -> Result<RenderImage> {
+pub fn render_gpu(
+    ctx: &Context,
+    scene: &GpuScene,
+    cam: &Camera,
+    opts: &RenderOptions,
+) -> Result<RenderImage> {
     Ok(render_gpu_ex(ctx, scene, cam, opts, false)?.0)
 }
 
@@ -152,15 +165,24 @@ pub fn render_gpu_ex(
     cam: &Camera,
     opts: &RenderOptions,
     profile: bool,
-) -> Result<(RenderImage, FrameStats, Vec<(String, f64)>)> {
+) -> Result<(RenderImage, FrameStats, StageTimes)> {
     cam.validate()?;
     if !opts.background.iter().all(|v| v.is_finite()) {
-        return Err(Error::input(format!("background colour must be finite, got {:?}", opts.background)));
+        return Err(Error::input(format!(
+            "background colour must be finite, got {:?}",
+            opts.background
+        )));
     }
     let (gx, gy) = tile_grid(cam.width, cam.height);
     let num_tiles = gx * gy;
     let n = scene.n as u32;
-    let mk = |label: &str| if profile { ctx.stage_profiled(label, 256) } else { ctx.stage(label) };
+    let mk = |label: &str| {
+        if profile {
+            ctx.stage_profiled(label, 256)
+        } else {
+            ctx.stage(label)
+        }
+    };
     let mut times: Vec<(String, f64)> = Vec::new();
     let mut add_times = |t: Vec<(String, f64)>| {
         for (name, ms) in t {
@@ -190,7 +212,12 @@ pub fn render_gpu_ex(
         r2: row(2),
         campos: [pos[0], pos[1], pos[2], 0.0],
         focal: [cam.fx, cam.fy, cam.cx, cam.cy],
-        lim: [-1.3 * cam.cx / cam.fx, 1.3 * (w - cam.cx) / cam.fx, -1.3 * cam.cy / cam.fy, 1.3 * (h - cam.cy) / cam.fy],
+        lim: [
+            -1.3 * cam.cx / cam.fx,
+            1.3 * (w - cam.cx) / cam.fx,
+            -1.3 * cam.cy / cam.fy,
+            1.3 * (h - cam.cy) / cam.fy,
+        ],
         n,
         sh_deg: scene.sh_degree,
         width: cam.width,
@@ -200,16 +227,47 @@ pub fn render_gpu_ex(
         _p: [0; 2],
     };
     let k = ctx.kernel(&SPLAT_PROJECT, "project", &[("WG", WG)])?;
-    st.dispatch_linear(&k, &pp, &[&scene.gauss, &scene.sh, &splats, &rects, &keys, &vals, &counts], n.div_ceil(WG))?;
+    st.dispatch_linear(
+        &k,
+        &pp,
+        &[
+            &scene.gauss,
+            &scene.sh,
+            &splats,
+            &rects,
+            &keys,
+            &vals,
+            &counts,
+        ],
+        n.div_ceil(WG),
+    )?;
     let (_, sorted_vals) = sort_pairs(&mut st, &keys, &vals, scene.n, 32, cfg)?;
     let sorted_counts = st.alloc(&[nn], DType::U32)?;
-    let ep = EmitParams { n, capacity: 0, num_tiles, grid_x: gx };
+    let ep = EmitParams {
+        n,
+        capacity: 0,
+        num_tiles,
+        grid_x: gx,
+    };
     let k = ctx.kernel(&SPLAT_GATHER, "gather_counts", &[("WG", WG)])?;
-    st.dispatch_linear(&k, &ep, &[&sorted_vals, &counts, &sorted_counts], n.div_ceil(WG))?;
+    st.dispatch_linear(
+        &k,
+        &ep,
+        &[&sorted_vals, &counts, &sorted_counts],
+        n.div_ceil(WG),
+    )?;
     let (offsets, total) = exclusive_scan(&mut st, &sorted_counts, scene.n, cfg)?;
-    add_times(if profile { st.submit_profiled()? } else { st.submit().map(|_| Vec::new())? });
+    add_times(if profile {
+        st.submit_profiled()?
+    } else {
+        st.submit().map(|_| Vec::new())?
+    });
     // The one readback: the number of intersections.
-    let n_isect = if scene.n == 0 { 0 } else { ctx.download_u32(&total)?[0] };
+    let n_isect = if scene.n == 0 {
+        0
+    } else {
+        ctx.download_u32(&total)?[0]
+    };
     let max_elems = ctx.limits.max_storage_buffer_binding_size / 4;
     if n_isect as u64 > max_elems {
         return Err(Error::input(format!(
@@ -223,14 +281,35 @@ pub fn render_gpu_ex(
     let m = n_isect as usize;
     let isect_keys = st.alloc(&[m.max(1)], DType::U32)?;
     let isect_vals = st.alloc(&[m.max(1)], DType::U32)?;
-    let ep = EmitParams { n, capacity: n_isect, num_tiles, grid_x: gx };
+    let ep = EmitParams {
+        n,
+        capacity: n_isect,
+        num_tiles,
+        grid_x: gx,
+    };
     let k = ctx.kernel(&SPLAT_EMIT, "emit", &[("WG", WG)])?;
-    st.dispatch_linear(&k, &ep, &[&sorted_vals, &rects, &counts, &offsets, &isect_keys, &isect_vals], n.div_ceil(WG))?;
+    st.dispatch_linear(
+        &k,
+        &ep,
+        &[
+            &sorted_vals,
+            &rects,
+            &counts,
+            &offsets,
+            &isect_keys,
+            &isect_vals,
+        ],
+        n.div_ceil(WG),
+    )?;
     // Tile ids go up to num_tiles (the sentinel).
     let tile_bits = 32 - num_tiles.leading_zeros();
     let (tile_keys, tile_vals) = sort_pairs(&mut st, &isect_keys, &isect_vals, m, tile_bits, cfg)?;
     let ranges = st.alloc(&[num_tiles as usize, 2], DType::U32)?;
-    let rp = RangeParams { n: n_isect, num_tiles, _p: [0; 2] };
+    let rp = RangeParams {
+        n: n_isect,
+        num_tiles,
+        _p: [0; 2],
+    };
     let k = ctx.kernel(&SPLAT_TILE_RANGES, "clear_ranges", &[("WG", WG)])?;
     st.dispatch_linear(&k, &rp, &[&tile_keys, &ranges], num_tiles.div_ceil(WG))?;
     if m > 0 {
@@ -241,10 +320,25 @@ pub fn render_gpu_ex(
     let rgba = st.alloc(&[npx, 4], DType::F32)?;
     let depth = st.alloc(&[npx], DType::F32)?;
     let bg = opts.background;
-    let rp = RasterParams { bg: [bg[0], bg[1], bg[2], 0.0], width: cam.width, height: cam.height, grid_x: gx, _p: 0 };
+    let rp = RasterParams {
+        bg: [bg[0], bg[1], bg[2], 0.0],
+        width: cam.width,
+        height: cam.height,
+        grid_x: gx,
+        _p: 0,
+    };
     let k = ctx.kernel(&SPLAT_RASTERIZE, "rasterize", &[])?;
-    st.dispatch(&k, &rp, &[&tile_vals, &ranges, &splats, &rgba, &depth], [gx, gy, 1])?;
-    add_times(if profile { st.submit_profiled()? } else { st.submit().map(|_| Vec::new())? });
+    st.dispatch(
+        &k,
+        &rp,
+        &[&tile_vals, &ranges, &splats, &rgba, &depth],
+        [gx, gy, 1],
+    )?;
+    add_times(if profile {
+        st.submit_profiled()?
+    } else {
+        st.submit().map(|_| Vec::new())?
+    });
 
     let rgba = ctx.download_f32(&rgba)?;
     let depth = ctx.download_f32(&depth)?;
@@ -259,5 +353,12 @@ pub fn render_gpu_ex(
         img.rgb.extend_from_slice(&px[..3]);
         img.alpha.push(px[3]);
     }
-    Ok((img, FrameStats { intersections: n_isect, tiles: num_tiles }, times))
+    Ok((
+        img,
+        FrameStats {
+            intersections: n_isect,
+            tiles: num_tiles,
+        },
+        times,
+    ))
 }

@@ -58,22 +58,45 @@ impl RenderJob {
 
     /// The cameras and output paths, after checking every option.
     pub fn plan(&self) -> Result<Vec<(Camera, PathBuf)>> {
-        let ext_ok = self.out.extension().and_then(|e| e.to_str()).is_some_and(|e| e.eq_ignore_ascii_case("png"));
+        let ext_ok = self
+            .out
+            .extension()
+            .and_then(|e| e.to_str())
+            .is_some_and(|e| e.eq_ignore_ascii_case("png"));
         if !ext_ok {
-            return Err(Error::input(format!("output `{}` must end in .png", self.out.display())));
+            return Err(Error::input(format!(
+                "output `{}` must end in .png",
+                self.out.display()
+            )));
         }
         if !self.background.iter().all(|v| v.is_finite()) {
-            return Err(Error::input(format!("background must be finite, got {:?}", self.background)));
+            return Err(Error::input(format!(
+                "background must be finite, got {:?}",
+                self.background
+            )));
         }
         match self.turntable {
-            None => Ok(vec![(Camera::orbit(self.width, self.height, &self.orbit)?, self.out.clone())]),
+            None => Ok(vec![(
+                Camera::orbit(self.width, self.height, &self.orbit)?,
+                self.out.clone(),
+            )]),
             Some(0) => Err(Error::input("--turntable needs at least 1 frame")),
-            Some(n) if n > 100_000 => Err(Error::input(format!("--turntable {n} is more than 100000 frames"))),
+            Some(n) if n > 100_000 => Err(Error::input(format!(
+                "--turntable {n} is more than 100000 frames"
+            ))),
             Some(n) => {
                 let cams = Camera::turntable(self.width, self.height, &self.orbit, n)?;
-                let stem = self.out.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+                let stem = self
+                    .out
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default();
                 let dir = self.out.parent().map(Path::to_path_buf).unwrap_or_default();
-                Ok(cams.into_iter().enumerate().map(|(k, c)| (c, dir.join(format!("{stem}_{k:03}.png")))).collect())
+                Ok(cams
+                    .into_iter()
+                    .enumerate()
+                    .map(|(k, c)| (c, dir.join(format!("{stem}_{k:03}.png"))))
+                    .collect())
             }
         }
     }
@@ -85,7 +108,9 @@ impl RenderJob {
         if g.is_empty() {
             return Err(Error::file(&self.input, "the PLY contains no Gaussians"));
         }
-        let opts = RenderOptions { background: self.background };
+        let opts = RenderOptions {
+            background: self.background,
+        };
         let scene = match (self.cpu, ctx) {
             (true, _) => None,
             (false, Some(ctx)) => Some((ctx, GpuScene::upload(ctx, &g)?)),
@@ -107,14 +132,26 @@ impl RenderJob {
 /// A random scene of `n` Gaussians filling roughly the unit sphere the way TGS objects do (scales up to ~0.05,
 /// SH degree 3), for benchmarks.
 pub fn synthetic_scene(n: usize, rng: &mut Rng) -> Gaussians {
-    let mut g = Gaussians { sh_degree: 3, ..Default::default() };
+    let mut g = Gaussians {
+        sh_degree: 3,
+        ..Default::default()
+    };
     // Smaller splats for denser scenes keep the screen coverage (and the work per pixel) comparable.
     let base = 0.03 * (16384.0 / n.max(1) as f32).cbrt();
     for _ in 0..n {
-        let m = [rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), rng.range(-0.5, 0.5)];
+        let m = [
+            rng.range(-0.5, 0.5),
+            rng.range(-0.5, 0.5),
+            rng.range(-0.5, 0.5),
+        ];
         g.means.push(m);
-        g.scales.push([base * rng.range(0.2, 1.5), base * rng.range(0.2, 1.5), base * rng.range(0.2, 1.5)]);
-        g.rotations.push([rng.normal(), rng.normal(), rng.normal(), rng.normal()]);
+        g.scales.push([
+            base * rng.range(0.2, 1.5),
+            base * rng.range(0.2, 1.5),
+            base * rng.range(0.2, 1.5),
+        ]);
+        g.rotations
+            .push([rng.normal(), rng.normal(), rng.normal(), rng.normal()]);
         g.opacities.push(rng.range(0.05, 1.0));
         for _ in 0..48 {
             g.sh.push(rng.normal() * 0.3);
@@ -153,7 +190,15 @@ pub fn bench_render(
         let g = synthetic_scene(n, &mut rng);
         let scene = GpuScene::upload(ctx, &g)?;
         for (ri, &(w, h)) in resolutions.iter().enumerate() {
-            let cam = Camera::orbit(w, h, &Orbit { azimuth_deg: 30.0, elevation_deg: 15.0, ..Orbit::default() })?;
+            let cam = Camera::orbit(
+                w,
+                h,
+                &Orbit {
+                    azimuth_deg: 30.0,
+                    elevation_deg: 15.0,
+                    ..Orbit::default()
+                },
+            )?;
             let opts = RenderOptions::default();
             let (_, stats, _) = render_gpu_ex(ctx, &scene, &cam, &opts, false)?;
             let mut frame = Vec::with_capacity(reps);
@@ -202,15 +247,25 @@ pub fn print_render_bench(ctx: &Context, rows: &[RenderBenchRow]) {
         "gaussians", "image", "isects", "frame ms", "cpu ms"
     );
     for r in rows {
-        let stages: Vec<String> = r.stages.iter().map(|(k, v)| format!("{}={v:.3}", k.trim_start_matches("splat_"))).collect();
+        let stages: Vec<String> = r
+            .stages
+            .iter()
+            .map(|(k, v)| format!("{}={v:.3}", k.trim_start_matches("splat_")))
+            .collect();
         println!(
             "{:>9} {:>11} {:>10} {:>10.3} {:>10}  {}",
             r.gaussians,
             format!("{}x{}", r.width, r.height),
             r.intersections,
             r.frame_ms,
-            r.cpu_ms.map(|c| format!("{c:.1}")).unwrap_or_else(|| "-".into()),
-            if stages.is_empty() { "(no timestamps)".to_string() } else { stages.join(" ") }
+            r.cpu_ms
+                .map(|c| format!("{c:.1}"))
+                .unwrap_or_else(|| "-".into()),
+            if stages.is_empty() {
+                "(no timestamps)".to_string()
+            } else {
+                stages.join(" ")
+            }
         );
     }
 }

@@ -30,7 +30,11 @@ pub fn to_8bit(img: &RenderImage, with_alpha: bool) -> Vec<u8> {
 pub fn encode_png(img: &RenderImage, with_alpha: bool) -> Result<Vec<u8>> {
     let px = to_8bit(img, with_alpha);
     let mut bytes = Vec::new();
-    let ct = if with_alpha { image::ExtendedColorType::Rgba8 } else { image::ExtendedColorType::Rgb8 };
+    let ct = if with_alpha {
+        image::ExtendedColorType::Rgba8
+    } else {
+        image::ExtendedColorType::Rgb8
+    };
     use image::ImageEncoder;
     image::codecs::png::PngEncoder::new(&mut bytes)
         .write_image(&px, img.width, img.height, ct)
