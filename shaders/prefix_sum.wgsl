@@ -1,4 +1,4 @@
-// u32 exclusive prefix sum, block-wise with a recursion on block sums driven by the host (src/ops/radix_sort.rs).
+// u32 exclusive prefix sum (saturating at 0xFFFFFFFF), block-wise with a recursion on block sums driven by the host (src/ops/radix_sort.rs).
 // Consts: WG, EPT (a block is WG*EPT elements). Workgroups are linearised as wid.x + wid.y * nwg.x.
 // scan_blocks: each block of c_in is scanned exclusively into c_out and its sum goes to c_sums[block].
 // add_offsets: c_out[i] += c_sums[block of i] (here c_sums holds the scanned block sums; c_in is not read).
@@ -19,6 +19,13 @@ struct Params {
 
 var<workgroup> wsum: array<u32, WG>;
 
+// Saturating add: a sum that does not fit in u32 sticks at 0xFFFFFFFF (so the host can detect it) instead of
+// wrapping to a small, plausible-looking number. Saturation is associative, so unsaturated prefixes stay exact.
+fn sat_add(a: u32, b: u32) -> u32 {
+    let s = a + b;
+    return select(s, 0xFFFFFFFFu, s < a);
+}
+
 @compute @workgroup_size(WG)
 fn scan_blocks(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                @builtin(local_invocation_index) lid: u32) {
@@ -35,7 +42,7 @@ fn scan_blocks(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             v = c_in[base + e];
         }
         vals[e] = v;
-        s += v;
+        s = sat_add(s, v);
     }
     wsum[lid] = s;
     workgroupBarrier();
@@ -45,15 +52,19 @@ fn scan_blocks(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             add = wsum[lid - off];
         }
         workgroupBarrier();
-        wsum[lid] += add;
+        wsum[lid] = sat_add(wsum[lid], add);
         workgroupBarrier();
     }
-    var run = wsum[lid] - s;
+    // Exclusive prefix = the previous thread's inclusive value (not inclusive − own, which saturation would break).
+    var run = 0u;
+    if (lid > 0u) {
+        run = wsum[lid - 1u];
+    }
     for (var e = 0u; e < EPT; e++) {
         if (base + e < p.n) {
             c_out[base + e] = run;
         }
-        run += vals[e];
+        run = sat_add(run, vals[e]);
     }
     if (lid == WG - 1u) {
         c_sums[b] = wsum[lid];
@@ -72,7 +83,7 @@ fn add_offsets(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     let base = b * WG * EPT + lid * EPT;
     for (var e = 0u; e < EPT; e++) {
         if (base + e < p.n) {
-            c_out[base + e] += add;
+            c_out[base + e] = sat_add(c_out[base + e], add);
         }
     }
 }

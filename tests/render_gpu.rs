@@ -162,6 +162,21 @@ fn render_gpu_radix_sort_and_scan_match_cpu() {
         );
         assert_eq!(ctx.download_u32(&total).unwrap()[0], ct, "scan total n={n}");
     }
+    // The scan saturates instead of wrapping: 3 × 2³¹ sticks at u32::MAX, the prefix before it stays exact.
+    let big = ctx
+        .upload_u32(&[1u32 << 31, 5, 1 << 31, 1 << 31], &[4])
+        .unwrap();
+    let (sc, tot) = ctx
+        .run("sat", |st| {
+            exclusive_scan(st, &big, 4, SortConfig { wg: 8, ept: 1 })
+        })
+        .unwrap();
+    same(
+        &ctx.download_u32(&sc).unwrap(),
+        &[0, 1 << 31, (1 << 31) + 5, u32::MAX],
+        "saturating scan",
+    );
+    assert_eq!(ctx.download_u32(&tot).unwrap()[0], u32::MAX);
     // Bad input is an error, not a panic.
     let t = ctx.upload_f32(&[1.0], &[1]).unwrap();
     assert!(ctx

@@ -66,7 +66,8 @@ fn check_u32(op: &str, t: &Tensor, n: usize) -> Result<()> {
     Ok(())
 }
 
-/// Exclusive prefix sum of the first `n` elements of `input` (u32, wrapping). Returns (sums [n], total [1]).
+/// Exclusive prefix sum of the first `n` elements of `input` (u32, saturating at `u32::MAX` so that an overflow is
+/// visible). Returns (sums [n], total [1]).
 pub fn exclusive_scan(
     st: &mut Stage,
     input: &Tensor,
@@ -200,14 +201,14 @@ pub fn sort_pairs_cpu(keys: &[u32], vals: &[u32], bits: u32) -> (Vec<u32>, Vec<u
     )
 }
 
-/// CPU reference for `exclusive_scan`: (prefix sums, total), wrapping.
+/// CPU reference for `exclusive_scan`: (prefix sums, total), saturating.
 pub fn exclusive_scan_cpu(v: &[u32]) -> (Vec<u32>, u32) {
     let mut acc = 0u32;
     let out = v
         .iter()
         .map(|&x| {
             let o = acc;
-            acc = acc.wrapping_add(x);
+            acc = acc.saturating_add(x);
             o
         })
         .collect();

@@ -269,6 +269,7 @@ pub fn render_gpu_ex(
         ctx.download_u32(&total)?[0]
     };
     let max_elems = ctx.limits.max_storage_buffer_binding_size / 4;
+    // (A saturated scan reads u32::MAX and lands here too.)
     if n_isect as u64 > max_elems {
         return Err(Error::input(format!(
             "{n_isect} tile intersections exceed the adapter's buffer limit ({max_elems} elements); render smaller \
