@@ -324,3 +324,73 @@ fn render_gpu_tgs_scene_deterministic_and_allocation_free() {
         "two renders of the same input differ"
     );
 }
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct EmitParams {
+    n: u32,
+    capacity: u32,
+    num_tiles: u32,
+    grid_x: u32,
+}
+
+#[test]
+fn render_gpu_emit_writes_sentinels_on_shortfall_and_respects_capacity() {
+    // Drive the emit kernel directly with counts that disagree with the rectangles: slots past a rectangle's area
+    // get the sentinel tile id, and nothing is written past the capacity.
+    let ctx = test_context();
+    let (gx, gy) = (4u32, 3u32);
+    let num_tiles = gx * gy;
+    // Gaussian 0: rect x 1..3, y 0..2 (4 tiles) but counted 6; Gaussian 1: rect x 0..1, y 2..3 (1 tile), counted 1;
+    // Gaussian 2: culled (count 0).
+    let rects: Vec<u32> = vec![1, 0, 3, 2, 0, 2, 1, 3, 0, 0, 0, 0];
+    let counts = [6u32, 1, 0];
+    let order = [1u32, 0, 2]; // depth order
+    let offsets = [0u32, 1, 7]; // exclusive scan of counts in depth order
+    let t_rects = ctx.upload_u32(&rects, &[3, 4]).unwrap();
+    let t_counts = ctx.upload_u32(&counts, &[3]).unwrap();
+    let t_order = ctx.upload_u32(&order, &[3]).unwrap();
+    let t_off = ctx.upload_u32(&offsets, &[3]).unwrap();
+    for capacity in [7u32, 5] {
+        let (k_out, v_out) = ctx
+            .run("emit test", |st| {
+                let ko = st.alloc(&[8], tg_gpu::gpu::DType::U32)?;
+                let vo = st.alloc(&[8], tg_gpu::gpu::DType::U32)?;
+                let k = st
+                    .ctx()
+                    .kernel(&tg_gpu::render::gpu::SPLAT_EMIT, "emit", &[])?;
+                let p = EmitParams {
+                    n: 3,
+                    capacity,
+                    num_tiles,
+                    grid_x: gx,
+                };
+                st.dispatch_linear(
+                    &k,
+                    &p,
+                    &[&t_order, &t_rects, &t_counts, &t_off, &ko, &vo],
+                    1,
+                )?;
+                Ok((ko, vo))
+            })
+            .unwrap();
+        let keys = ctx.download_u32(&k_out).unwrap();
+        let vals = ctx.download_u32(&v_out).unwrap();
+        let s = num_tiles;
+        let want_k = [2 * gx, 1, 2, gx + 1, gx + 2, s, s];
+        let want_v = [1u32, 0, 0, 0, 0, 0, 0];
+        let c = capacity as usize;
+        same(
+            &keys[..c],
+            &want_k[..c],
+            &format!("tile ids, capacity {capacity}"),
+        );
+        same(
+            &vals[..c],
+            &want_v[..c],
+            &format!("indices, capacity {capacity}"),
+        );
+        // Past the capacity the poison (0xFFFFFFFF) is untouched.
+        assert!(keys[c..].iter().all(|&k| k == u32::MAX), "{keys:?}");
+    }
+}
