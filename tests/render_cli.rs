@@ -105,11 +105,35 @@ fn render_cli_writes_pngs_gpu_and_cpu_agree() {
     ]);
     assert_eq!(s.lines().count(), 3, "{s}");
     let names = pngs(&d);
+    let _ = &names;
     for k in 0..3 {
         assert!(names.contains(&format!("spin_{k:03}.png")), "{names:?}");
     }
     let f = image::open(d.join("spin_001.png")).unwrap();
     assert!(f.color().has_alpha());
+    // Depth: 16-bit millimetres; the object sits around the 1.9 m orbit radius (it spans about ±1 m).
+    let dp = d.join("depth.png");
+    run_ok(&[
+        "render",
+        SCENE,
+        "--out",
+        d.join("c.png").to_str().unwrap(),
+        "--depth",
+        dp.to_str().unwrap(),
+        "--width",
+        "32",
+        "--height",
+        "32",
+        "--tgs-layout",
+    ]);
+    let dimg = image::open(&dp).unwrap().to_luma16();
+    let covered: Vec<u16> = dimg.as_raw().iter().copied().filter(|&v| v > 0).collect();
+    assert!(covered.len() > 50, "{} covered depth pixels", covered.len());
+    assert!(
+        covered.iter().all(|&v| (800..3000).contains(&v)),
+        "{:?}",
+        &covered[..8]
+    );
     // A camera inside the object (distance 0.05): defined result, Gaussians too near are dropped; still succeeds.
     run_ok(&[
         "render",

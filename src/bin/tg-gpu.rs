@@ -57,6 +57,9 @@ enum Cmd {
         /// Use the CPU reference renderer (no GPU needed).
         #[arg(long)]
         cpu: bool,
+        /// Also write the depth image here: 16-bit PNG, mean depth in millimetres, 0 = uncovered.
+        #[arg(long)]
+        depth: Option<std::path::PathBuf>,
     },
     /// Benchmarks (median of N runs, CPU reference in the same run, adapter named).
     Bench {
@@ -123,6 +126,7 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             tgs_layout,
             alpha,
             cpu,
+            depth,
         } => {
             let bg = parse_background(background)?;
             let mut job = tg_gpu::render::RenderJob::new(scene, out);
@@ -139,6 +143,7 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             job.turntable = *turntable;
             job.alpha = *alpha;
             job.cpu = *cpu;
+            job.depth_out = depth.clone();
             if *tgs_layout {
                 job.layout = tg_gpu::render::ShLayout::CoefficientMajor;
             }

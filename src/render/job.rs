@@ -14,7 +14,7 @@ use super::camera::{Camera, Orbit};
 use super::cpu::{render_cpu, RenderImage, RenderOptions};
 use super::gaussian_ply::{Gaussians, ShLayout};
 use super::gpu::{render_gpu, render_gpu_ex, GpuScene};
-use super::png::write_png;
+use super::png::{write_depth_png, write_png};
 use crate::bench::median;
 use crate::gpu::Context;
 use crate::testutil::Rng;
@@ -37,6 +37,8 @@ pub struct RenderJob {
     pub alpha: bool,
     /// Use the CPU reference renderer instead of the GPU.
     pub cpu: bool,
+    /// Also write the depth image (16-bit millimetres, see `png::depth_to_mm16`); turntable frames get `_<k:03>`.
+    pub depth_out: Option<PathBuf>,
 }
 
 impl RenderJob {
@@ -53,21 +55,24 @@ impl RenderJob {
             turntable: None,
             alpha: false,
             cpu: false,
+            depth_out: None,
         }
     }
 
-    /// The cameras and output paths, after checking every option.
-    pub fn plan(&self) -> Result<Vec<(Camera, PathBuf)>> {
-        let ext_ok = self
-            .out
-            .extension()
-            .and_then(|e| e.to_str())
-            .is_some_and(|e| e.eq_ignore_ascii_case("png"));
-        if !ext_ok {
-            return Err(Error::input(format!(
-                "output `{}` must end in .png",
-                self.out.display()
-            )));
+    /// The cameras and output paths (colour, depth), after checking every option.
+    pub fn plan(&self) -> Result<Vec<(Camera, PathBuf, Option<PathBuf>)>> {
+        let is_png = |p: &Path| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+        };
+        for p in std::iter::once(&self.out).chain(self.depth_out.as_ref()) {
+            if !is_png(p) {
+                return Err(Error::input(format!(
+                    "output `{}` must end in .png",
+                    p.display()
+                )));
+            }
         }
         if !self.background.iter().all(|v| v.is_finite()) {
             return Err(Error::input(format!(
@@ -75,10 +80,19 @@ impl RenderJob {
                 self.background
             )));
         }
+        let frame = |p: &Path, k: usize| {
+            let stem = p
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let dir = p.parent().map(Path::to_path_buf).unwrap_or_default();
+            dir.join(format!("{stem}_{k:03}.png"))
+        };
         match self.turntable {
             None => Ok(vec![(
                 Camera::orbit(self.width, self.height, &self.orbit)?,
                 self.out.clone(),
+                self.depth_out.clone(),
             )]),
             Some(0) => Err(Error::input("--turntable needs at least 1 frame")),
             Some(n) if n > 100_000 => Err(Error::input(format!(
@@ -86,16 +100,13 @@ impl RenderJob {
             ))),
             Some(n) => {
                 let cams = Camera::turntable(self.width, self.height, &self.orbit, n)?;
-                let stem = self
-                    .out
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                let dir = self.out.parent().map(Path::to_path_buf).unwrap_or_default();
                 Ok(cams
                     .into_iter()
                     .enumerate()
-                    .map(|(k, c)| (c, dir.join(format!("{stem}_{k:03}.png"))))
+                    .map(|(k, c)| {
+                        let d = self.depth_out.as_ref().map(|d| frame(d, k));
+                        (c, frame(&self.out, k), d)
+                    })
                     .collect())
             }
         }
@@ -117,13 +128,17 @@ impl RenderJob {
             (false, None) => return Err(Error::input("GPU rendering needs a device context")),
         };
         let mut written = Vec::with_capacity(plan.len());
-        for (cam, path) in plan {
+        for (cam, path, depth_path) in plan {
             let img = match &scene {
                 Some((ctx, s)) => render_gpu(ctx, s, &cam, &opts)?,
                 None => render_cpu(&g, &cam, &opts)?,
             };
             write_png(&path, &img, self.alpha)?;
             written.push(path);
+            if let Some(d) = depth_path {
+                write_depth_png(&d, &img)?;
+                written.push(d);
+            }
         }
         Ok(written)
     }

@@ -48,3 +48,33 @@ pub fn write_png(path: impl AsRef<Path>, img: &RenderImage, with_alpha: bool) ->
     let bytes = encode_png(img, with_alpha).map_err(|e| Error::file(path, e.to_string()))?;
     write_atomic(path, &bytes)
 }
+
+/// The depth image as 16-bit grayscale millimetres: the mean depth of the covered part, ΣzαᵢTᵢ / (1 − T), where the
+/// coverage 1 − T is at least 1e−3, and 0 (no data) elsewhere; clamped to 65535 mm.
+pub fn depth_to_mm16(img: &RenderImage) -> Vec<u16> {
+    img.depth
+        .iter()
+        .zip(&img.alpha)
+        .map(|(&d, &a)| {
+            if a >= 1e-3 && d.is_finite() {
+                ((d / a) * 1000.0).round().clamp(0.0, 65535.0) as u16
+            } else {
+                0
+            }
+        })
+        .collect()
+}
+
+/// Writes the depth image (see [`depth_to_mm16`]) as a 16-bit grayscale PNG, atomically.
+pub fn write_depth_png(path: impl AsRef<Path>, img: &RenderImage) -> Result<()> {
+    let path = path.as_ref();
+    let mm = depth_to_mm16(img);
+    // The encoder takes 16-bit samples in native byte order (it writes them big endian itself).
+    let raw: Vec<u8> = mm.iter().flat_map(|v| v.to_ne_bytes()).collect();
+    let mut bytes = Vec::new();
+    use image::ImageEncoder;
+    image::codecs::png::PngEncoder::new(&mut bytes)
+        .write_image(&raw, img.width, img.height, image::ExtendedColorType::L16)
+        .map_err(|e| Error::file(path, format!("PNG encoding failed: {e}")))?;
+    write_atomic(path, &bytes)
+}
