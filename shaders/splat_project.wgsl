@@ -2,7 +2,8 @@
 // rectangle, and write the depth sort key. Mirrors `project_one` in src/render/cpu.rs operation for operation.
 // Consts: WG.
 //
-// Inputs: gauss = 3 vec4 per Gaussian [mean.xyz, opacity], [scale.xyz, 0], [q.wxyz]; sh = (deg+1)²·3 floats each.
+// Inputs (one chunk of the scene): gauss = 3 vec4 per Gaussian [mean.xyz, opacity], [scale.xyz, 0], [q.wxyz];
+// sh = (deg+1)²·3 floats each.
 // Outputs: splats (ProjSplat), rects (tile rectangle [x0, y0, x1, y1)), keys (depth bits, 0xFFFFFFFF if culled),
 // vals (index), counts (tiles covered, 0 if culled).
 
@@ -19,7 +20,7 @@ struct Params {
     height: u32,
     grid_x: u32,
     grid_y: u32,
-    _p0: u32,
+    base: u32, // index of this chunk's first Gaussian (the scene is uploaded in chunks under the binding limit)
     _p1: u32,
 }
 
@@ -106,13 +107,15 @@ fn tile_coord(x: f32, hi: u32) -> u32 {
 
 @compute @workgroup_size(WG)
 fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
-    let i = gid.x + gid.y * nwg.x * WG;
-    if (i >= p.n) {
+    let li = gid.x + gid.y * nwg.x * WG;
+    if (li >= p.n) {
         return;
     }
-    let g0 = gauss[3u * i];
-    let g1 = gauss[3u * i + 1u];
-    let q4 = gauss[3u * i + 2u];
+    // li indexes this chunk's inputs, i the scene-wide outputs.
+    let i = p.base + li;
+    let g0 = gauss[3u * li];
+    let g1 = gauss[3u * li + 1u];
+    let q4 = gauss[3u * li + 2u];
     let m = g0.xyz;
     let t = vec3<f32>(dot(p.r0.xyz, m) + p.r0.w, dot(p.r1.xyz, m) + p.r1.w, dot(p.r2.xyz, m) + p.r2.w);
     // `!(z > near)` also culls NaN.
@@ -180,7 +183,7 @@ fn project(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroup
     let k = (p.sh_deg + 1u) * (p.sh_deg + 1u);
     let d = m - p.campos.xyz;
     let dir = d / sqrt(dot(d, d));
-    let col = max(eval_sh(p.sh_deg, i * k * 3u, dir) + 0.5, vec3<f32>(0.0));
+    let col = max(eval_sh(p.sh_deg, li * k * 3u, dir) + 0.5, vec3<f32>(0.0));
     splats[i] = ProjSplat(vec2<f32>(u, v), tz, g0.w, conic, vec4<f32>(col, 0.0));
     rects[i] = rect;
     keys[i] = bitcast<u32>(tz);

@@ -319,6 +319,14 @@ fn render_gpu_tgs_scene_deterministic_and_allocation_free() {
             .map(|v| v.to_bits())
             .collect()
     };
+    // Uploading in chunks (as 1M-Gaussian scenes are, to stay under the binding limit) changes nothing.
+    let chunked = GpuScene::upload_chunked(&ctx, &g, 777).unwrap();
+    assert_eq!(chunked.chunks.len(), 4096usize.div_ceil(777));
+    let third = render_gpu(&ctx, &chunked, &c, &opts).unwrap();
+    assert!(
+        bytes(&first) == bytes(&third),
+        "chunked upload renders differently"
+    );
     assert!(
         bytes(&first) == bytes(&second),
         "two renders of the same input differ"

@@ -67,7 +67,8 @@ struct ProjectParams {
     height: u32,
     grid_x: u32,
     grid_y: u32,
-    _p: [u32; 2],
+    base: u32,
+    _p: u32,
 }
 
 #[repr(C)]
@@ -97,10 +98,18 @@ struct RasterParams {
     _p: u32,
 }
 
-/// A scene uploaded once: 3 vec4 per Gaussian ([mean, opacity], [scale, 0], [q]) and the SH coefficients.
-pub struct GpuScene {
+/// One uploaded range of Gaussians: 3 vec4 each ([mean, opacity], [scale, 0], [q]) and their SH coefficients.
+pub struct SceneChunk {
+    pub start: usize,
+    pub len: usize,
     pub gauss: Tensor,
     pub sh: Tensor,
+}
+
+/// A scene uploaded once, in chunks that each fit the adapter's storage-binding limit (1M degree-3 Gaussians have
+/// 192 MB of SH, over WebGPU's default 128 MiB binding).
+pub struct GpuScene {
+    pub chunks: Vec<SceneChunk>,
     pub n: usize,
     pub sh_degree: u32,
 }
@@ -115,22 +124,54 @@ impl GpuScene {
                 "{n} Gaussians is more than the renderer indexes"
             )));
         }
-        let mut packed = Vec::with_capacity(n.max(1) * 12);
-        for i in 0..n {
-            let (m, s, q) = (g.means[i], g.scales[i], g.rotations[i]);
-            packed.extend_from_slice(&[m[0], m[1], m[2], g.opacities[i], s[0], s[1], s[2], 0.0]);
-            packed.extend_from_slice(&q);
-        }
-        if n == 0 {
-            packed.resize(12, 0.0);
-        }
-        let mut sh = g.sh.clone();
-        if sh.is_empty() {
-            sh.push(0.0);
+        let k3 = g.sh_coeffs() * 3;
+        let per = (k3 * 4).max(48) as u64;
+        let chunk = ((ctx.limits.max_storage_buffer_binding_size / per) as usize).clamp(1, 1 << 24);
+        GpuScene::upload_chunked(ctx, g, chunk)
+    }
+
+    /// [`GpuScene::upload`] with at most `chunk` Gaussians per uploaded range (tests use small chunks).
+    pub fn upload_chunked(ctx: &Context, g: &Gaussians, chunk: usize) -> Result<GpuScene> {
+        g.validate()?;
+        let n = g.len();
+        let chunk = chunk.max(1);
+        let k3 = g.sh_coeffs() * 3;
+        let mut chunks = Vec::new();
+        let mut start = 0;
+        loop {
+            let len = chunk.min(n - start);
+            let mut packed = Vec::with_capacity(len.max(1) * 12);
+            for i in start..start + len {
+                let (m, s, q) = (g.means[i], g.scales[i], g.rotations[i]);
+                packed.extend_from_slice(&[
+                    m[0],
+                    m[1],
+                    m[2],
+                    g.opacities[i],
+                    s[0],
+                    s[1],
+                    s[2],
+                    0.0,
+                ]);
+                packed.extend_from_slice(&q);
+            }
+            // Bindings are never empty.
+            packed.resize(packed.len().max(12), 0.0);
+            let mut sh = g.sh[start * k3..(start + len) * k3].to_vec();
+            sh.resize(sh.len().max(1), 0.0);
+            chunks.push(SceneChunk {
+                start,
+                len,
+                gauss: ctx.upload_f32(&packed, &[len.max(1), 12])?,
+                sh: ctx.upload_f32(&sh, &[sh.len()])?,
+            });
+            start += len;
+            if start >= n {
+                break;
+            }
         }
         Ok(GpuScene {
-            gauss: ctx.upload_f32(&packed, &[n.max(1), 12])?,
-            sh: ctx.upload_f32(&sh, &[sh.len()])?,
+            chunks,
             n,
             sh_degree: g.sh_degree,
         })
@@ -224,23 +265,19 @@ pub fn render_gpu_ex(
         height: cam.height,
         grid_x: gx,
         grid_y: gy,
-        _p: [0; 2],
+        base: 0,
+        _p: 0,
     };
     let k = ctx.kernel(&SPLAT_PROJECT, "project", &[("WG", WG)])?;
-    st.dispatch_linear(
-        &k,
-        &pp,
-        &[
-            &scene.gauss,
-            &scene.sh,
-            &splats,
-            &rects,
-            &keys,
-            &vals,
-            &counts,
-        ],
-        n.div_ceil(WG),
-    )?;
+    for c in &scene.chunks {
+        let pc = ProjectParams {
+            n: c.len as u32,
+            base: c.start as u32,
+            ..pp
+        };
+        let bufs = [&c.gauss, &c.sh, &splats, &rects, &keys, &vals, &counts];
+        st.dispatch_linear(&k, &pc, &bufs, (c.len as u32).div_ceil(WG))?;
+    }
     let (_, sorted_vals) = sort_pairs(&mut st, &keys, &vals, scene.n, 32, cfg)?;
     let sorted_counts = st.alloc(&[nn], DType::U32)?;
     let ep = EmitParams {
