@@ -33,6 +33,7 @@ const T_MIN: f32 = 1e-4;
 
 var<workgroup> batch: array<ProjSplat, BATCH>;
 var<workgroup> n_done: atomic<u32>;
+var<workgroup> tile_range: vec2<u32>;
 
 @compute @workgroup_size(16, 16)
 fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid3: vec3<u32>,
@@ -41,7 +42,6 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id
     let px = wid.x * 16u + lid3.x;
     let py = wid.y * 16u + lid3.y;
     let inside = px < p.width && py < p.height;
-    let range = ranges[tile];
     let pixf = vec2<f32>(f32(px), f32(py));
     var t = 1.0;
     var c = vec3<f32>(0.0);
@@ -49,8 +49,10 @@ fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id
     var done = !inside;
     if (lid == 0u) {
         atomicStore(&n_done, 0u);
+        tile_range = ranges[tile];
     }
-    workgroupBarrier();
+    // Through workgroup memory so the loop bounds are provably uniform (storage reads are not, to WGSL).
+    let range = workgroupUniformLoad(&tile_range);
     if (done) {
         atomicAdd(&n_done, 1u);
     }
