@@ -65,8 +65,8 @@ fn normalize(a: [f64; 3]) -> [f64; 3] {
 }
 
 impl Camera {
-    /// A camera from OpenCV intrinsics `k` (3×3, row-major) and an OpenCV camera-to-world matrix (4×4 or 3×4
-    /// row-major, rotation orthonormal).
+    /// A camera from intrinsics `k` (3×3, row-major, pixel convention of the module doc) and an OpenCV
+    /// camera-to-world matrix (top 3 rows of the 4×4, row-major; rotation orthonormal).
     pub fn from_k_c2w(
         width: u32,
         height: u32,
