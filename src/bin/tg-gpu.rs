@@ -200,8 +200,11 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
                         (&[16_384, 100_000, 1_000_000], &[(512, 512), (1920, 1080)])
                     };
                     let reps = if *quick { (*reps).min(3) } else { *reps };
-                    let rows = tg_gpu::render::bench_render(&ctx, sizes, res, reps, 16_384)?;
-                    tg_gpu::render::job::print_render_bench(&ctx, &rows);
+                    // Rows print as they finish: the 1M-Gaussian cases take minutes on a software adapter.
+                    tg_gpu::render::job::print_render_bench_header(&ctx);
+                    tg_gpu::render::bench_render(&ctx, sizes, res, reps, 16_384, &mut |r| {
+                        tg_gpu::render::job::print_render_bench_row(r)
+                    })?;
                     Ok(())
                 }
                 BenchWhat::Kernels { quick } => {

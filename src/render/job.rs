@@ -198,6 +198,7 @@ pub fn bench_render(
     resolutions: &[(u32, u32)],
     reps: usize,
     cpu_max: usize,
+    on_row: &mut dyn FnMut(&RenderBenchRow),
 ) -> Result<Vec<RenderBenchRow>> {
     let mut rng = Rng::new(0x5EED_5A1A7);
     let mut rows = Vec::new();
@@ -240,7 +241,7 @@ pub fn bench_render(
             } else {
                 None
             };
-            rows.push(RenderBenchRow {
+            let row = RenderBenchRow {
                 gaussians: n,
                 width: w,
                 height: h,
@@ -248,39 +249,44 @@ pub fn bench_render(
                 stages: per.into_iter().map(|(k, v)| (k, median(v))).collect(),
                 intersections: stats.intersections,
                 cpu_ms,
-            });
+            };
+            on_row(&row);
+            rows.push(row);
         }
     }
     Ok(rows)
 }
 
-pub fn print_render_bench(ctx: &Context, rows: &[RenderBenchRow]) {
+/// The header of the `tg-gpu bench render` table.
+pub fn print_render_bench_header(ctx: &Context) {
     println!("# tg-gpu bench render (median ms; stages are GPU timestamps summed per kernel)");
     println!("# adapter: {}", ctx.describe());
     println!(
         "{:>9} {:>11} {:>10} {:>10} {:>10}  stages",
         "gaussians", "image", "isects", "frame ms", "cpu ms"
     );
-    for r in rows {
-        let stages: Vec<String> = r
-            .stages
-            .iter()
-            .map(|(k, v)| format!("{}={v:.3}", k.trim_start_matches("splat_")))
-            .collect();
-        println!(
-            "{:>9} {:>11} {:>10} {:>10.3} {:>10}  {}",
-            r.gaussians,
-            format!("{}x{}", r.width, r.height),
-            r.intersections,
-            r.frame_ms,
-            r.cpu_ms
-                .map(|c| format!("{c:.1}"))
-                .unwrap_or_else(|| "-".into()),
-            if stages.is_empty() {
-                "(no timestamps)".to_string()
-            } else {
-                stages.join(" ")
-            }
-        );
-    }
+}
+
+/// One row of the `tg-gpu bench render` table.
+pub fn print_render_bench_row(r: &RenderBenchRow) {
+    let stages: Vec<String> = r
+        .stages
+        .iter()
+        .map(|(k, v)| format!("{}={v:.3}", k.trim_start_matches("splat_")))
+        .collect();
+    println!(
+        "{:>9} {:>11} {:>10} {:>10.3} {:>10}  {}",
+        r.gaussians,
+        format!("{}x{}", r.width, r.height),
+        r.intersections,
+        r.frame_ms,
+        r.cpu_ms
+            .map(|c| format!("{c:.1}"))
+            .unwrap_or_else(|| "-".into()),
+        if stages.is_empty() {
+            "(no timestamps)".to_string()
+        } else {
+            stages.join(" ")
+        }
+    );
 }
