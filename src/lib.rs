@@ -12,5 +12,6 @@ pub mod grasp;
 pub mod io;
 pub mod models;
 pub mod ops;
+pub mod render;
 pub mod testutil;
 pub mod weights;

@@ -33,6 +33,46 @@ enum Cmd {
     },
     /// Contact-GraspNet on a point cloud / depth image / cgn-pytorch scene → ranked 6-DoF grasps.
     GraspCloud(tg_gpu::grasp::cli::GraspCloudArgs),
+    /// Render a Gaussian-splat PLY to PNG (headless), from an orbit camera around the origin.
+    Render {
+        /// 3DGS-layout PLY (x y z, f_dc_*, f_rest_*, opacity, scale_*, rot_*).
+        scene: std::path::PathBuf,
+        /// Output PNG (with --turntable N: <stem>_000.png ... <stem>_{N-1}.png).
+        #[arg(long)]
+        out: std::path::PathBuf,
+        #[arg(long, default_value_t = 512)]
+        width: u32,
+        #[arg(long, default_value_t = 512)]
+        height: u32,
+        /// Vertical field of view, degrees.
+        #[arg(long, default_value_t = 40.0)]
+        fov: f32,
+        /// Degrees around +z; 0 looks from +x (TGS view 0).
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        azimuth: f32,
+        #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+        elevation: f32,
+        #[arg(long, default_value_t = 1.9, allow_negative_numbers = true)]
+        distance: f32,
+        /// r,g,b in [0, 1], or white/black.
+        #[arg(long, default_value = "white")]
+        background: String,
+        /// Write N frames at azimuths azimuth + 360·k/N.
+        #[arg(long)]
+        turntable: Option<usize>,
+        /// The PLY uses TGS's coefficient-major f_rest order (TGS save_ply) instead of 3DGS's.
+        #[arg(long)]
+        tgs_layout: bool,
+        /// Write RGBA (alpha = coverage).
+        #[arg(long)]
+        alpha: bool,
+        /// Use the CPU reference renderer (no GPU needed).
+        #[arg(long)]
+        cpu: bool,
+        /// Also write the depth image here: 16-bit PNG, mean depth in millimetres, 0 = uncovered.
+        #[arg(long)]
+        depth: Option<std::path::PathBuf>,
+    },
     /// Benchmarks (median of N runs, CPU reference in the same run, adapter named).
     Bench {
         #[command(subcommand)]
@@ -44,6 +84,14 @@ enum Cmd {
 enum BenchWhat {
     /// Contact-GraspNet forward + post-processing on a 20000-point cloud: median ms per stage, CPU reference time.
     Grasp(tg_gpu::grasp::bench::BenchGraspArgs),
+    /// Gaussian splatting: median ms per frame and per stage at 16k, 100k, 1M Gaussians, 512² and 1920×1080.
+    Render {
+        /// Only 16k and 100k Gaussians at 512² and 256², fewer repetitions.
+        #[arg(long)]
+        quick: bool,
+        #[arg(long, default_value_t = 10)]
+        reps: usize,
+    },
     /// Core kernels: matmul, elementwise, ...
     Kernels {
         /// Smaller sizes and fewer repetitions.
@@ -78,6 +126,49 @@ fn context(cli: &Cli) -> tg_gpu::Result<Context> {
 
 fn run(cli: Cli) -> tg_gpu::Result<()> {
     match &cli.cmd {
+        Cmd::Render {
+            scene,
+            out,
+            width,
+            height,
+            fov,
+            azimuth,
+            elevation,
+            distance,
+            background,
+            turntable,
+            tgs_layout,
+            alpha,
+            cpu,
+            depth,
+        } => {
+            let bg = parse_background(background)?;
+            let mut job = tg_gpu::render::RenderJob::new(scene, out);
+            job.width = *width;
+            job.height = *height;
+            job.orbit = tg_gpu::render::Orbit {
+                azimuth_deg: *azimuth,
+                elevation_deg: *elevation,
+                distance: *distance,
+                target: [0.0; 3],
+                fov_y_deg: *fov,
+            };
+            job.background = bg;
+            job.turntable = *turntable;
+            job.alpha = *alpha;
+            job.cpu = *cpu;
+            job.depth_out = depth.clone();
+            if *tgs_layout {
+                job.layout = tg_gpu::render::ShLayout::CoefficientMajor;
+            }
+            // Check the options before starting a device.
+            job.plan()?;
+            let ctx = if *cpu { None } else { Some(context(&cli)?) };
+            for p in job.run(ctx.as_ref())? {
+                println!("{}", p.display());
+            }
+            Ok(())
+        }
         Cmd::Info => {
             println!("adapters:");
             for a in tg_gpu::gpu::list_adapters() {
@@ -130,6 +221,20 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             let ctx = context(&cli)?;
             match what {
                 BenchWhat::Grasp(a) => tg_gpu::grasp::bench::run_bench_grasp(&ctx, a),
+                BenchWhat::Render { quick, reps } => {
+                    let (sizes, res): (&[usize], &[(u32, u32)]) = if *quick {
+                        (&[16_384, 100_000], &[(256, 256), (512, 512)])
+                    } else {
+                        (&[16_384, 100_000, 1_000_000], &[(512, 512), (1920, 1080)])
+                    };
+                    let reps = if *quick { (*reps).min(3) } else { *reps };
+                    // Rows print as they finish: the 1M-Gaussian cases take minutes on a software adapter.
+                    tg_gpu::render::job::print_render_bench_header(&ctx);
+                    tg_gpu::render::bench_render(&ctx, sizes, res, reps, 16_384, &mut |r| {
+                        tg_gpu::render::job::print_render_bench_row(r)
+                    })?;
+                    Ok(())
+                }
                 BenchWhat::Kernels { quick } => {
                     let rows = tg_gpu::bench::bench_kernels(&ctx, *quick)?;
                     tg_gpu::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
@@ -171,6 +276,28 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             }
         }
     }
+}
+
+/// `r,g,b` with components in [0, 1], or `white` / `black`.
+fn parse_background(s: &str) -> tg_gpu::Result<[f32; 3]> {
+    match s.trim() {
+        "white" => return Ok([1.0; 3]),
+        "black" => return Ok([0.0; 3]),
+        _ => {}
+    }
+    let v: Vec<f32> = s
+        .split(',')
+        .map(|t| t.trim().parse::<f32>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| {
+            tg_gpu::Error::input(format!("--background `{s}`: expected r,g,b or white/black"))
+        })?;
+    if v.len() != 3 || !v.iter().all(|c| (0.0..=1.0).contains(c)) {
+        return Err(tg_gpu::Error::input(format!(
+            "--background `{s}`: expected three numbers in [0, 1]"
+        )));
+    }
+    Ok([v[0], v[1], v[2]])
 }
 
 fn main() {

@@ -11,6 +11,7 @@ pub mod grasp_heads;
 pub mod matmul;
 pub mod sa_mlp;
 pub mod three_nn;
+pub mod radix_sort;
 
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
 pub static ALL_SHADERS: &[&ShaderSpec] = &[
@@ -23,4 +24,11 @@ pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &three_nn::THREE_NN,
     &grasp_heads::GRASP_HEADS,
     &build_grasps::BUILD_GRASPS,
+    &radix_sort::RADIX_SORT,
+    &radix_sort::PREFIX_SUM,
+    &crate::render::gpu::SPLAT_GATHER,
+    &crate::render::gpu::SPLAT_PROJECT,
+    &crate::render::gpu::SPLAT_EMIT,
+    &crate::render::gpu::SPLAT_TILE_RANGES,
+    &crate::render::gpu::SPLAT_RASTERIZE,
 ];
