@@ -556,3 +556,81 @@ fn cgn_cli_reads_wheel_scene_npz() {
     );
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// PLY clouds (ascii and binary, through `io::ply`) with the mask as a vertex scalar property.
+#[test]
+fn cgn_ply_input_with_mask_property() {
+    use tg_gpu::io::ply::{Ply, PlyElement, PlyFormat, PlyProperty, ScalarType};
+    let d = tmp("ply");
+    let pts = scene_points();
+    let mask = read_npy(&root().join("examples/cgn_005274/mask.npy"))
+        .unwrap()
+        .to_f64();
+    let n = pts.len() / 3;
+    for (fmt, name) in [
+        (PlyFormat::Ascii, "a.ply"),
+        (PlyFormat::BinaryLittleEndian, "b.ply"),
+    ] {
+        let mut v = PlyElement::new("vertex", n);
+        for (k, axis) in ["x", "y", "z"].iter().enumerate() {
+            let col: Vec<f32> = (0..n).map(|i| pts[3 * i + k]).collect();
+            v.push(PlyProperty::scalar_f32(axis, &col)).unwrap();
+        }
+        v.push(PlyProperty::scalar("target", ScalarType::U8, mask.clone()))
+            .unwrap();
+        let ply = Ply {
+            format: fmt,
+            comments: vec![],
+            elements: vec![v],
+        };
+        let p = d.join(name);
+        ply.write(&p).unwrap();
+        let o = InputOptions {
+            mask_property: Some("target".into()),
+            ..Default::default()
+        };
+        let s = load_input(&p, &o).unwrap();
+        let worst = s
+            .points
+            .iter()
+            .zip(&pts)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0f32, f32::max);
+        assert!(worst <= 1e-6, "{name}: max coordinate error {worst}");
+        if fmt == PlyFormat::BinaryLittleEndian {
+            assert_eq!(s.points, pts, "binary PLY is exact");
+        }
+        let m = s.mask.unwrap();
+        assert_eq!(m.iter().filter(|&&b| b).count(), 1940);
+        let e = load_input(
+            &p,
+            &InputOptions {
+                mask_property: Some("nope".into()),
+                ..Default::default()
+            },
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("nope") && e.to_string().contains(name),
+            "{e}"
+        );
+    }
+    // A truncated binary PLY → error naming the file; --mask-property on a .npy input is refused.
+    let b = std::fs::read(d.join("b.ply")).unwrap();
+    let t = d.join("t.ply");
+    std::fs::write(&t, &b[..b.len() / 2]).unwrap();
+    assert!(load_input(&t, &InputOptions::default())
+        .unwrap_err()
+        .to_string()
+        .contains("t.ply"));
+    let np = root().join("examples/cgn_005274/cloud.npy");
+    assert!(load_input(
+        &np,
+        &InputOptions {
+            mask_property: Some("target".into()),
+            ..Default::default()
+        }
+    )
+    .is_err());
+    std::fs::remove_dir_all(&d).ok();
+}

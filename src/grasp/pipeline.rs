@@ -1,4 +1,5 @@
-//! Point cloud → ranked grasps: input loading, the reference's subsampling, centring, the network (GPU engine or the
+//! Point cloud → ranked grasps: input loading (`.npy`, PLY ascii/binary with an optional scalar mask property,
+//! cgn-pytorch `.npz` scenes, depth images), the reference's subsampling, centring, the network (GPU engine or the
 //! CPU reference), post-processing, and the results in the **input frame**.
 //!
 //! Frames:
@@ -45,6 +46,8 @@ pub struct Scene {
 pub struct InputOptions {
     /// Per-point mask `.npy` (bool / integer, length N).
     pub mask: Option<PathBuf>,
+    /// PLY inputs: a vertex scalar property holding the mask (non-zero = target).
+    pub mask_property: Option<String>,
     /// Depth images: intrinsics, optional mask image, optional camera-to-world 4×4 `.npy` (OpenCV camera axes).
     pub intrinsics: Option<Intrinsics>,
     pub mask_image: Option<PathBuf>,
@@ -76,7 +79,8 @@ fn cloud_from_array(a: &Array, path: &Path) -> Result<Vec<f32>> {
     Ok(a.to_f32())
 }
 
-/// Load `.npy` (N×3), a cgn-pytorch scene `.npz` (cloud `arr_0[0]`, target mask `arr_2`), or a depth image
+/// Load `.npy` (N×3), PLY (vertex x, y, z; `mask_property` names a vertex scalar used as the mask), a cgn-pytorch
+/// scene `.npz` (cloud `arr_0[0]`, target mask `arr_2`), or a depth image
 /// (`.png` 16-bit mm / `.npy` H×W metres, with `intrinsics`).
 pub fn load_input(path: &Path, o: &InputOptions) -> Result<Scene> {
     let ext = path
@@ -138,11 +142,29 @@ pub fn load_input(path: &Path, o: &InputOptions) -> Result<Scene> {
             }
             "png" => return Err(Error::file(path, "a depth PNG needs --intrinsics fx,fy,cx,cy")),
             "ply" => {
-                return Err(Error::file(path, "PLY input is not available in this build (io::ply is not merged yet)"))
+                let ply = crate::io::ply::Ply::read(path)?;
+                let v = ply.require("vertex").map_err(|e| Error::file(path, e.to_string()))?;
+                let named = |e: Error| Error::file(path, e.to_string());
+                let (x, y, z) = (
+                    v.scalar_f32("x").map_err(named)?,
+                    v.scalar_f32("y").map_err(named)?,
+                    v.scalar_f32("z").map_err(named)?,
+                );
+                let points = (0..x.len()).flat_map(|i| [x[i], y[i], z[i]]).collect();
+                let mask = match &o.mask_property {
+                    Some(name) => Some(v.scalar_f32(name).map_err(named)?.iter().map(|&m| m != 0.0).collect()),
+                    None => None,
+                };
+                Scene { points, mask, source, world_offset: None }
             }
-            other => return Err(Error::file(path, format!("unknown input type `.{other}`: expected .npy, .npz, or a depth image with --intrinsics"))),
+            other => return Err(Error::file(path, format!("unknown input type `.{other}`: expected .npy, .ply, .npz, or a depth image with --intrinsics"))),
         }
     };
+    if o.mask_property.is_some() && ext != "ply" {
+        return Err(Error::input(
+            "--mask-property reads a vertex property of a PLY input; use --mask FILE.npy here",
+        ));
+    }
     if let Some(m) = &o.mask {
         if o.intrinsics.is_some() {
             return Err(Error::input(
