@@ -314,7 +314,9 @@ fn weights() -> &'static CgnWeights {
 
 #[test]
 fn cgn_gpu_forward_matches_cpu_on_real_scene() {
-    let c = ctx();
+    // Its own context: the allocation count below must not see other tests' work on a shared pool.
+    let own = test_context();
+    let c = &own;
     let pts = read_npy(
         &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cgn_005274/cloud.npy"),
     )
