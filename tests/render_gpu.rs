@@ -123,6 +123,8 @@ fn render_gpu_radix_sort_and_scan_match_cpu() {
         (5000, 32, SortConfig::default()),
         (40_000, 11, SortConfig::default()),
         (3000, 7, SortConfig { wg: 32, ept: 3 }),
+        // The shape the renderer picks on software adapters.
+        (70_000, 32, SortConfig { wg: 64, ept: 32 }),
         // A workgroup narrower than the radix (16 digits).
         (5000, 12, SortConfig { wg: 8, ept: 2 }),
         // 65 536 blocks of 16: the histogram, scatter and scan dispatches all need the 2-D split.

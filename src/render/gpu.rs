@@ -233,7 +233,7 @@ pub fn render_gpu_ex(
             }
         }
     };
-    let cfg = SortConfig::default();
+    let cfg = SortConfig::for_adapter(ctx);
 
     // ---- stage 1: project, depth sort, intersection offsets
     let mut st = mk("render: project + depth sort");
