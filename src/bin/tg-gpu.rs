@@ -21,6 +21,16 @@ struct Cli {
 enum Cmd {
     /// List adapters and show the chosen one's limits and features.
     Info,
+    /// Convert a PyTorch zip checkpoint (.pth/.ckpt) to safetensors (restricted unpickler: never runs code).
+    Convert {
+        input: std::path::PathBuf,
+        output: std::path::PathBuf,
+        /// Top-level checkpoint key holding the weights (default: `state_dict` when present, else the whole file).
+        #[arg(long)]
+        key: Option<String>,
+    },
+    /// Contact-GraspNet on a point cloud / depth image / cgn-pytorch scene → ranked 6-DoF grasps.
+    GraspCloud(tg_gpu::grasp::cli::GraspCloudArgs),
     /// Render a Gaussian-splat PLY to PNG (headless), from an orbit camera around the origin.
     Render {
         /// 3DGS-layout PLY (x y z, f_dc_*, f_rest_*, opacity, scale_*, rot_*).
@@ -70,6 +80,8 @@ enum Cmd {
 
 #[derive(Subcommand)]
 enum BenchWhat {
+    /// Contact-GraspNet forward + post-processing on a 20000-point cloud: median ms per stage, CPU reference time.
+    Grasp(tg_gpu::grasp::bench::BenchGraspArgs),
     /// Gaussian splatting: median ms per frame and per stage at 16k, 100k, 1M Gaussians, 512² and 1920×1080.
     Render {
         /// Only 16k and 100k Gaussians at 512² and 256², fewer repetitions.
@@ -190,9 +202,23 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             );
             Ok(())
         }
+        Cmd::Convert { input, output, key } => {
+            let r = tg_gpu::weights::pth::convert_pth(input, output, key.as_deref())?;
+            println!(
+                "{} -> {}: {} tensors, {} bytes (key `{}`)",
+                input.display(),
+                output.display(),
+                r.tensors,
+                r.bytes,
+                r.source_key
+            );
+            Ok(())
+        }
+        Cmd::GraspCloud(a) => tg_gpu::grasp::cli::run_grasp_cloud(cli.adapter.as_deref(), a),
         Cmd::Bench { what } => {
             let ctx = context(&cli)?;
             match what {
+                BenchWhat::Grasp(a) => tg_gpu::grasp::bench::run_bench_grasp(&ctx, a),
                 BenchWhat::Render { quick, reps } => {
                     let (sizes, res): (&[usize], &[(u32, u32)]) = if *quick {
                         (&[16_384, 100_000], &[(256, 256), (512, 512)])

@@ -3,14 +3,27 @@
 
 use crate::gpu::ShaderSpec;
 
+pub mod ball_query;
+pub mod build_grasps;
 pub mod elementwise;
+pub mod fps;
+pub mod grasp_heads;
 pub mod matmul;
+pub mod sa_mlp;
+pub mod three_nn;
 pub mod radix_sort;
 
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
 pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &matmul::MATMUL,
     &elementwise::ELEMENTWISE,
+    &fps::FPS,
+    &ball_query::BALL_QUERY,
+    &sa_mlp::SA_MLP,
+    &sa_mlp::SA_GROUP,
+    &three_nn::THREE_NN,
+    &grasp_heads::GRASP_HEADS,
+    &build_grasps::BUILD_GRASPS,
     &radix_sort::RADIX_SORT,
     &radix_sort::PREFIX_SUM,
     &crate::render::gpu::SPLAT_GATHER,

@@ -1,6 +1,8 @@
 //! Weights: memory-mapped safetensors files, a candle-style `VarBuilder` (prefixes, checkpoint names kept
 //! verbatim, every shape checked at load), and an atomic safetensors writer used by `tg-gpu convert`.
 
+pub mod pth;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

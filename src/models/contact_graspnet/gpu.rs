@@ -1,0 +1,313 @@
+//! The GPU forward of Contact-GraspNet: weights uploaded once (`CgnEngine::new`), the whole network recorded into
+//! one stage (one submission), every intermediate from the buffer pool so a second run of the same size allocates
+//! nothing. Same semantics and summation order as `forward_cpu`.
+
+use crate::gpu::{Context, DType, Stage, Tensor};
+use crate::models::contact_graspnet::{
+    level_sizes, validate_cloud, CgnOutput, CgnWeights, MAX_POINTS, NSAMPLE,
+};
+use crate::ops::ball_query::ball_query3;
+use crate::ops::build_grasps::{build_grasps, GripperParams};
+use crate::ops::fps::{fps, FPS_CHUNK};
+use crate::ops::grasp_heads::{point_layer, LayerSpec, PackedMlp};
+use crate::ops::sa_mlp::{sa_branch, sa_branch_gemm, SaBranchGpu, SaBranchMatmul};
+use crate::ops::three_nn::{interpolate, three_nn};
+use crate::{Error, Result};
+
+/// How the SA branches run. `Gemm` (default): grouped edge rows through the engine's tiled matmul, activations
+/// in global memory — fastest on lavapipe by far. `Fused`: one workgroup per centre, the MLP in workgroup memory,
+/// no edge activations in global memory. Both are tested against the CPU reference; `TG_GPU_CGN_SA=fused` selects
+/// the fused one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SaMode {
+    Gemm,
+    Fused,
+}
+
+impl SaMode {
+    pub fn from_env() -> SaMode {
+        match std::env::var("TG_GPU_CGN_SA").as_deref() {
+            Ok("fused") => SaMode::Fused,
+            _ => SaMode::Gemm,
+        }
+    }
+}
+
+/// Device-resident network.
+pub struct CgnEngine {
+    pub sa_mode: SaMode,
+    sa: Vec<Vec<SaBranchGpu>>,
+    sa_mm: Vec<Vec<SaBranchMatmul>>,
+    radii2: Vec<[f32; 3]>,
+    fp: Vec<PackedMlp>,
+    heads: PackedMlp,
+    level_ch: [usize; 3],
+    /// Persistent input buffer for up to MAX_POINTS points (written per run, never reallocated).
+    input: Tensor,
+    pub gripper: GripperParams,
+}
+
+/// The tensors one recorded forward produces (all pooled).
+pub struct GpuForward {
+    pub idx0: Tensor,
+    pub idx1: Tensor,
+    pub idx2: Tensor,
+    pub pos1: Tensor,
+    pub pos2: Tensor,
+    pub pos3: Tensor,
+    pub l1: Tensor,
+    pub l2: Tensor,
+    pub l3: Tensor,
+    pub fp2: Tensor,
+    pub heads: Tensor,
+    pub grasps: Tensor,
+}
+
+impl CgnEngine {
+    pub fn new(ctx: &Context, w: &CgnWeights, gripper: GripperParams) -> Result<CgnEngine> {
+        let sa =
+            w.sa.iter()
+                .map(|lv| {
+                    lv.iter()
+                        .map(|b| SaBranchGpu::upload(ctx, b))
+                        .collect::<Result<Vec<_>>>()
+                })
+                .collect::<Result<Vec<_>>>()?;
+        let sa_mm =
+            w.sa.iter()
+                .map(|lv| {
+                    lv.iter()
+                        .map(|b| SaBranchMatmul::upload(ctx, b))
+                        .collect::<Result<Vec<_>>>()
+                })
+                .collect::<Result<Vec<_>>>()?;
+        let radii2 =
+            w.sa.iter()
+                .map(|lv| {
+                    if lv.len() != 3 {
+                        return Err(Error::shape(
+                            "cgn",
+                            format!("{} branches per level, the engine takes 3", lv.len()),
+                        ));
+                    }
+                    Ok([
+                        lv[0].radius * lv[0].radius,
+                        lv[1].radius * lv[1].radius,
+                        lv[2].radius * lv[2].radius,
+                    ])
+                })
+                .collect::<Result<Vec<_>>>()?;
+        let fp =
+            w.fp.iter()
+                .map(|m| PackedMlp::upload_mlp(ctx, m))
+                .collect::<Result<Vec<_>>>()?;
+        let heads = PackedMlp::upload_heads(ctx, &w.heads)?;
+        let input = ctx.upload(&vec![0f32; MAX_POINTS * 3], &[MAX_POINTS, 3], DType::F32)?;
+        Ok(CgnEngine {
+            sa_mode: SaMode::from_env(),
+            sa,
+            sa_mm,
+            radii2,
+            fp,
+            heads,
+            level_ch: [
+                w.level_channels(0),
+                w.level_channels(1),
+                w.level_channels(2),
+            ],
+            input,
+            gripper,
+        })
+    }
+
+    /// The input buffer viewed as n × 3.
+    fn input_view(&self, n: usize) -> Tensor {
+        Tensor {
+            buf: self.input.buf.clone(),
+            shape: vec![n, 3],
+            dtype: DType::F32,
+            offset: 0,
+        }
+    }
+
+    /// Copy an n×3 cloud into the input buffer (validated: finite, 2048 ≤ n ≤ MAX_POINTS).
+    pub fn set_input(&self, ctx: &Context, points: &[f32]) -> Result<usize> {
+        let n = validate_cloud(points)?;
+        if n > MAX_POINTS {
+            return Err(Error::input(format!(
+                "{n} points: subsample to at most {MAX_POINTS} first"
+            )));
+        }
+        ctx.write(&self.input_view(n), points)?;
+        Ok(n)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    /// One SA level: FPS centres (level 0 gets them from the caller), ball query, three branches into one buffer.
+    fn sa_level(
+        &self,
+        st: &mut Stage,
+        l: usize,
+        src: &Tensor,
+        n: usize,
+        feat: Option<&Tensor>,
+        centres: &Tensor,
+        tags: &mut Vec<&'static str>,
+    ) -> Result<Tensor> {
+        let m = centres.numel() / 3;
+        let (nbr, cnt, edges) = ball_query3(st, src, n, centres, m, self.radii2[l], NSAMPLE)?;
+        tags.push("ball_query");
+        let y = st.alloc(&[m, self.level_ch[l]], DType::F32)?;
+        let mut col = 0;
+        for (b, br) in self.sa[l].iter().enumerate() {
+            let mm = &self.sa_mm[l][b];
+            let gemm = self.sa_mode == SaMode::Gemm;
+            match feat {
+                None if gemm => {
+                    sa_branch_gemm(st, br, mm, b, src, centres, &edges, None, &y, col)?;
+                    tags.extend(["sa_mlp"; 5]);
+                }
+                None => {
+                    sa_branch(st, br, b, src, centres, &nbr, &cnt, None, &y, col)?;
+                    tags.push("sa_mlp");
+                }
+                Some(f) => {
+                    // Factorised first Linear: u = W_x·x_j + W_p·p_j per source, v = W_p·c_i per centre.
+                    let o0 = br.o[0];
+                    let lu = LayerSpec {
+                        out: o0,
+                        w: br.off[0],
+                        b: None,
+                        affine: None,
+                        relu: false,
+                    };
+                    let u = point_layer(st, &br.wts, &lu, f, br.c_in, Some((src, 3)))?;
+                    let lv = LayerSpec {
+                        out: o0,
+                        w: br.off[0] + br.c_in * o0,
+                        b: None,
+                        affine: None,
+                        relu: false,
+                    };
+                    let v = point_layer(st, &br.wts, &lv, centres, 3, None)?;
+                    tags.extend(["sa_linear", "sa_linear"]);
+                    if gemm {
+                        sa_branch_gemm(
+                            st,
+                            br,
+                            mm,
+                            b,
+                            src,
+                            centres,
+                            &edges,
+                            Some((&u, &v)),
+                            &y,
+                            col,
+                        )?;
+                        tags.extend(["sa_mlp"; 4]);
+                    } else {
+                        sa_branch(st, br, b, src, centres, &nbr, &cnt, Some((&u, &v)), &y, col)?;
+                        tags.push("sa_mlp");
+                    }
+                }
+            }
+            col += br.o[2];
+        }
+        Ok(y)
+    }
+
+    /// Record the whole forward on the n points already in the input buffer.
+    pub fn record(&self, st: &mut Stage, n: usize) -> Result<GpuForward> {
+        self.record_tagged(st, n, &mut Vec::new())
+    }
+
+    /// `record`, also pushing one stage tag per dispatch (fps, ball_query, sa_linear, sa_mlp, fp, heads) so a
+    /// profiled stage's timestamps can be grouped by stage.
+    pub fn record_tagged(
+        &self,
+        st: &mut Stage,
+        n: usize,
+        tags: &mut Vec<&'static str>,
+    ) -> Result<GpuForward> {
+        let pts = self.input_view(n);
+        let [m0, m1, m2] = level_sizes(n);
+        let fps_tags = |tags: &mut Vec<&'static str>, m: usize| {
+            tags.extend(std::iter::repeat_n("fps", m.div_ceil(FPS_CHUNK)))
+        };
+        let (idx0, pos1) = fps(st, &pts, n, m0, 0)?;
+        fps_tags(tags, m0);
+        let l1 = self.sa_level(st, 0, &pts, n, None, &pos1, tags)?;
+        let (idx1, pos2) = fps(st, &pos1, m0, m1, 0)?;
+        fps_tags(tags, m1);
+        let l2 = self.sa_level(st, 1, &pos1, m0, Some(&l1), &pos2, tags)?;
+        let (idx2, pos3) = fps(st, &pos2, m1, m2, 0)?;
+        fps_tags(tags, m2);
+        let l3 = self.sa_level(st, 2, &pos2, m1, Some(&l2), &pos3, tags)?;
+        let [c1, c2, c3] = self.level_ch;
+        let fp_tags =
+            |tags: &mut Vec<&'static str>, k: usize| tags.extend(std::iter::repeat_n("fp", 2 + k));
+        let (i0, w0) = three_nn(st, &pos3, &pos3)?;
+        let x0 = interpolate(st, &i0, &w0, &l3, c3)?;
+        let f0 = self.fp[0].run(st, &x0, c3, Some((&l3, c3)))?;
+        fp_tags(tags, self.fp[0].layers.len());
+        let cf0 = self.fp[0].layers.last().map(|l| l.out).unwrap_or(0);
+        let (i1, w1) = three_nn(st, &pos3, &pos2)?;
+        let x1 = interpolate(st, &i1, &w1, &f0, cf0)?;
+        let f1 = self.fp[1].run(st, &x1, cf0, Some((&l2, c2)))?;
+        fp_tags(tags, self.fp[1].layers.len());
+        let cf1 = self.fp[1].layers.last().map(|l| l.out).unwrap_or(0);
+        let (i2, w2) = three_nn(st, &pos2, &pos1)?;
+        let x2 = interpolate(st, &i2, &w2, &f1, cf1)?;
+        let fp2 = self.fp[2].run(st, &x2, cf1, Some((&l1, c1)))?;
+        fp_tags(tags, self.fp[2].layers.len());
+        let cf2 = self.fp[2].layers.last().map(|l| l.out).unwrap_or(0);
+        let heads = self.heads.run(st, &pos1, 3, Some((&fp2, cf2)))?;
+        let grasps = build_grasps(st, &heads, &pos1, self.gripper)?;
+        tags.extend(["heads", "heads"]);
+        Ok(GpuForward {
+            idx0,
+            idx1,
+            idx2,
+            pos1,
+            pos2,
+            pos3,
+            l1,
+            l2,
+            l3,
+            fp2,
+            heads,
+            grasps,
+        })
+    }
+
+    /// Upload, run in one submission, and read back what the pipeline needs (`full`: every intermediate too).
+    pub fn forward(&self, ctx: &Context, points: &[f32], full: bool) -> Result<CgnOutput> {
+        let n = self.set_input(ctx, points)?;
+        let mut st = ctx.stage("contact-graspnet forward");
+        let g = self.record(&mut st, n)?;
+        st.submit()?;
+        download(ctx, &g, full)
+    }
+}
+
+/// Read a recorded forward back into the CPU struct (`full` = also the per-level features).
+pub fn download(ctx: &Context, g: &GpuForward, full: bool) -> Result<CgnOutput> {
+    let mut o = CgnOutput {
+        fps_idx0: ctx.download_u32(&g.idx0)?,
+        pos1: ctx.download_f32(&g.pos1)?,
+        heads: ctx.download_f32(&g.heads)?,
+        grasps: ctx.download_f32(&g.grasps)?,
+        ..Default::default()
+    };
+    if full {
+        o.fps_idx1 = ctx.download_u32(&g.idx1)?;
+        o.fps_idx2 = ctx.download_u32(&g.idx2)?;
+        o.pos2 = ctx.download_f32(&g.pos2)?;
+        o.pos3 = ctx.download_f32(&g.pos3)?;
+        o.l1 = ctx.download_f32(&g.l1)?;
+        o.l2 = ctx.download_f32(&g.l2)?;
+        o.l3 = ctx.download_f32(&g.l3)?;
+        o.fp2 = ctx.download_f32(&g.fp2)?;
+    }
+    Ok(o)
+}
