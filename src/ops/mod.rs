@@ -9,9 +9,9 @@ pub mod elementwise;
 pub mod fps;
 pub mod grasp_heads;
 pub mod matmul;
+pub mod radix_sort;
 pub mod sa_mlp;
 pub mod three_nn;
-pub mod radix_sort;
 
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
 pub static ALL_SHADERS: &[&ShaderSpec] = &[
