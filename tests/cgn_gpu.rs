@@ -322,6 +322,7 @@ fn weights() -> &'static CgnWeights {
 
 #[test]
 fn cgn_gpu_forward_matches_cpu_on_real_scene() {
+    // ctx() gives every test its own context, so the allocation count below sees only this test's pool.
     let c = &ctx();
     let pts = read_npy(
         &std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/cgn_005274/cloud.npy"),
