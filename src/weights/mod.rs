@@ -18,6 +18,8 @@ pub enum WDType {
     F64,
     I64,
     I32,
+    I16,
+    I8,
     U8,
     Bool,
 }
@@ -27,8 +29,8 @@ impl WDType {
         match self {
             WDType::F64 | WDType::I64 => 8,
             WDType::F32 | WDType::I32 => 4,
-            WDType::F16 | WDType::BF16 => 2,
-            WDType::U8 | WDType::Bool => 1,
+            WDType::F16 | WDType::BF16 | WDType::I16 => 2,
+            WDType::I8 | WDType::U8 | WDType::Bool => 1,
         }
     }
     pub fn safetensors_name(self) -> &'static str {
@@ -39,6 +41,8 @@ impl WDType {
             WDType::F64 => "F64",
             WDType::I64 => "I64",
             WDType::I32 => "I32",
+            WDType::I16 => "I16",
+            WDType::I8 => "I8",
             WDType::U8 => "U8",
             WDType::Bool => "BOOL",
         }
@@ -52,6 +56,8 @@ impl WDType {
             D::F64 => WDType::F64,
             D::I64 => WDType::I64,
             D::I32 => WDType::I32,
+            D::I16 => WDType::I16,
+            D::I8 => WDType::I8,
             D::U8 => WDType::U8,
             D::BOOL => WDType::Bool,
             _ => return None,
@@ -95,6 +101,11 @@ impl RawTensor<'_> {
                 .chunks_exact(4)
                 .map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]]) as f32)
                 .collect(),
+            WDType::I16 => d
+                .chunks_exact(2)
+                .map(|c| i16::from_le_bytes([c[0], c[1]]) as f32)
+                .collect(),
+            WDType::I8 => d.iter().map(|&b| b as i8 as f32).collect(),
             WDType::U8 | WDType::Bool => d.iter().map(|&b| b as f32).collect(),
         }
     }
@@ -284,16 +295,11 @@ pub struct WriteTensor<'a> {
     pub data: std::borrow::Cow<'a, [u8]>,
 }
 
-/// Write a safetensors file: u64 header length, JSON header (tensors in the given order, data offsets packed in
-/// that order, padded with spaces to a multiple of 8), then the data. Written to a temporary file and renamed,
-/// so a failure never leaves a partial file under `path`.
-pub fn write_safetensors(
-    path: &Path,
-    tensors: &[WriteTensor],
-    metadata: &BTreeMap<String, String>,
-) -> Result<()> {
+/// Serialise tensors as a safetensors file image: u64 header length, JSON header (`__metadata__` first, then the
+/// tensors in the given order, data offsets packed in that order) padded with spaces to a multiple of 8, then the
+/// data in the same order. Deterministic: the same tensors and metadata give the same bytes.
+pub fn safetensors_bytes(tensors: &[WriteTensor], metadata: &[(&str, String)]) -> Result<Vec<u8>> {
     let mut header = String::from("{");
-    let mut first = true;
     if !metadata.is_empty() {
         header.push_str("\"__metadata__\":{");
         for (i, (k, v)) in metadata.iter().enumerate() {
@@ -303,27 +309,26 @@ pub fn write_safetensors(
             header.push_str(&format!("{}:{}", json_str(k), json_str(v)));
         }
         header.push('}');
-        first = false;
     }
     let mut off = 0usize;
-    for t in tensors {
+    let mut seen = std::collections::HashSet::new();
+    for (i, t) in tensors.iter().enumerate() {
+        if !seen.insert(t.name.as_str()) {
+            return Err(Error::input(format!("duplicate tensor name `{}`", t.name)));
+        }
         let n: usize = t.shape.iter().product::<usize>() * t.dtype.size();
         if n != t.data.len() {
-            return Err(Error::Weight {
-                file: path.display().to_string(),
-                name: t.name.clone(),
-                msg: format!(
-                    "{} bytes for shape {:?} of {:?}",
-                    t.data.len(),
-                    t.shape,
-                    t.dtype
-                ),
-            });
+            return Err(Error::input(format!(
+                "tensor `{}`: {} bytes for shape {:?} of {:?}",
+                t.name,
+                t.data.len(),
+                t.shape,
+                t.dtype
+            )));
         }
-        if !first {
+        if i > 0 || !metadata.is_empty() {
             header.push(',');
         }
-        first = false;
         let shape: Vec<String> = t.shape.iter().map(|d| d.to_string()).collect();
         header.push_str(&format!(
             "{}:{{\"dtype\":\"{}\",\"shape\":[{}],\"data_offsets\":[{},{}]}}",
@@ -345,7 +350,22 @@ pub fn write_safetensors(
     for t in tensors {
         out.extend_from_slice(&t.data);
     }
-    write_atomic(path, &out)
+    Ok(out)
+}
+
+/// Write a safetensors file (see `safetensors_bytes`; metadata in key order) through a temporary file and a
+/// rename, so a failure never leaves a partial file under `path`.
+pub fn write_safetensors(
+    path: &Path,
+    tensors: &[WriteTensor],
+    metadata: &BTreeMap<String, String>,
+) -> Result<()> {
+    let meta: Vec<(&str, String)> = metadata
+        .iter()
+        .map(|(k, v)| (k.as_str(), v.clone()))
+        .collect();
+    let bytes = safetensors_bytes(tensors, &meta).map_err(|e| Error::file(path, e.to_string()))?;
+    write_atomic(path, &bytes)
 }
 
 fn json_str(s: &str) -> String {

@@ -17,45 +17,10 @@ use std::path::{Path, PathBuf};
 
 use crate::{Error, Result};
 
-/// Element type of a tensor or array read from a pickle.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum PtDType {
-    F64,
-    F32,
-    F16,
-    BF16,
-    I64,
-    I32,
-    I16,
-    I8,
-    U8,
-    Bool,
-}
+/// Element type of a tensor or array read from a pickle: the crate's one weight dtype.
+pub use crate::weights::WDType as PtDType;
 
 impl PtDType {
-    pub fn size(self) -> usize {
-        match self {
-            PtDType::F64 | PtDType::I64 => 8,
-            PtDType::F32 | PtDType::I32 => 4,
-            PtDType::F16 | PtDType::BF16 | PtDType::I16 => 2,
-            PtDType::I8 | PtDType::U8 | PtDType::Bool => 1,
-        }
-    }
-    /// The dtype name safetensors uses.
-    pub fn safetensors_name(self) -> &'static str {
-        match self {
-            PtDType::F64 => "F64",
-            PtDType::F32 => "F32",
-            PtDType::F16 => "F16",
-            PtDType::BF16 => "BF16",
-            PtDType::I64 => "I64",
-            PtDType::I32 => "I32",
-            PtDType::I16 => "I16",
-            PtDType::I8 => "I8",
-            PtDType::U8 => "U8",
-            PtDType::Bool => "BOOL",
-        }
-    }
     fn from_storage_class(name: &str) -> Option<PtDType> {
         Some(match name {
             "DoubleStorage" => PtDType::F64,
@@ -957,75 +922,21 @@ impl Checkpoint {
     }
 }
 
-/// Serialise tensors as a safetensors file image: u64 header length, JSON header (`__metadata__` first, then the
-/// tensors in the given order) padded with spaces to a multiple of 8, then the data in the same order.
-/// Deterministic: the same tensors and metadata give the same bytes.
+/// Serialise checkpoint tensors as a safetensors file image (the crate's one writer, `weights::safetensors_bytes`).
 pub fn safetensors_bytes(tensors: &[PthTensor], metadata: &[(&str, String)]) -> Result<Vec<u8>> {
-    let js = |s: &str| serde_json::to_string(s).unwrap_or_else(|_| format!("\"{s}\""));
-    let mut header = String::from("{");
-    if !metadata.is_empty() {
-        header.push_str("\"__metadata__\":{");
-        for (i, (k, v)) in metadata.iter().enumerate() {
-            if i > 0 {
-                header.push(',');
-            }
-            header.push_str(&format!("{}:{}", js(k), js(v)));
-        }
-        header.push('}');
-    }
-    let mut off = 0usize;
-    let mut seen = std::collections::HashSet::new();
-    for (i, t) in tensors.iter().enumerate() {
-        if !seen.insert(t.name.as_str()) {
-            return Err(Error::input(format!("duplicate tensor name `{}`", t.name)));
-        }
-        if i > 0 || !metadata.is_empty() {
-            header.push(',');
-        }
-        let shape: Vec<String> = t.shape.iter().map(|s| s.to_string()).collect();
-        header.push_str(&format!(
-            "{}:{{\"dtype\":\"{}\",\"shape\":[{}],\"data_offsets\":[{},{}]}}",
-            js(&t.name),
-            t.dtype.safetensors_name(),
-            shape.join(","),
-            off,
-            off + t.data.len()
-        ));
-        off += t.data.len();
-    }
-    header.push('}');
-    while header.len() % 8 != 0 {
-        header.push(' ');
-    }
-    let mut out = Vec::with_capacity(8 + header.len() + off);
-    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    for t in tensors {
-        out.extend_from_slice(&t.data);
-    }
-    Ok(out)
+    let views: Vec<crate::weights::WriteTensor> = tensors
+        .iter()
+        .map(|t| crate::weights::WriteTensor {
+            name: t.name.clone(),
+            dtype: t.dtype,
+            shape: t.shape.clone(),
+            data: std::borrow::Cow::Borrowed(&t.data),
+        })
+        .collect();
+    crate::weights::safetensors_bytes(&views, metadata)
 }
 
-/// Write `bytes` to `path` atomically (temp file in the same directory, then rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let name = path
-        .file_name()
-        .ok_or_else(|| Error::file(path, "output path has no file name"))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
-    std::fs::write(&tmp, bytes).map_err(|e| Error::file(&tmp, format!("cannot write: {e}")))?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::file(path, format!("cannot rename temp file into place: {e}"))
-    })
-}
+pub use crate::weights::write_atomic;
 
 /// Summary of a conversion.
 #[derive(Debug)]
