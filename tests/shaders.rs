@@ -64,3 +64,40 @@ fn unknown_constant_override_is_an_error() {
     let spec = ALL_SHADERS[0];
     assert!(spec.resolve(&[("NO_SUCH_CONST", 1)]).is_err());
 }
+
+#[test]
+fn every_include_snippet_is_registered_and_act_codes_match() {
+    let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders/lib");
+    for e in std::fs::read_dir(dir).unwrap().filter_map(|e| e.ok()) {
+        let name = e.file_name().to_string_lossy().to_string();
+        let src = std::fs::read_to_string(e.path()).unwrap();
+        assert!(
+            tg_gpu::gpu::registry::INCLUDES
+                .iter()
+                .any(|(n, s)| *n == name && *s == src),
+            "shaders/lib/{name} is not in registry::INCLUDES"
+        );
+    }
+    // The activation codes in shaders/lib/activation.wgsl are `ops::matmul::Act`'s discriminants.
+    use tg_gpu::ops::matmul::Act;
+    let act = tg_gpu::gpu::registry::INCLUDES
+        .iter()
+        .find(|(n, _)| *n == "activation.wgsl")
+        .unwrap()
+        .1;
+    for (code, needle) in [
+        (Act::Gelu as u32, "erf_f"),
+        (Act::Silu as u32, "exp(-v)"),
+        (Act::Relu as u32, "max(v, 0.0)"),
+    ] {
+        let case = format!("case {code}u:");
+        let line = act
+            .lines()
+            .find(|l| l.contains(&case))
+            .unwrap_or_else(|| panic!("no `{case}`"));
+        assert!(
+            line.contains(needle),
+            "{case} should compute {needle}: {line}"
+        );
+    }
+}

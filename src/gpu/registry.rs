@@ -9,6 +9,12 @@ use std::sync::{Arc, Mutex};
 use crate::gpu::Context;
 use crate::{Error, Result};
 
+/// WGSL snippets in `shaders/lib/` that kernels pull in with a line `#include "name.wgsl"`.
+pub static INCLUDES: &[(&str, &str)] = &[(
+    "activation.wgsl",
+    include_str!("../../shaders/lib/activation.wgsl"),
+)];
+
 /// One WGSL source file and the `u32` constants it expects the host to define (with their defaults).
 pub struct ShaderSpec {
     pub name: &'static str,
@@ -48,7 +54,15 @@ impl ShaderSpec {
         let mut head = String::new();
         let mut body = String::with_capacity(self.source.len() + 256);
         for line in self.source.lines() {
-            if line.trim_start().starts_with("enable ") {
+            if let Some(name) = line.trim().strip_prefix("#include ") {
+                let name = name.trim().trim_matches('"');
+                match INCLUDES.iter().find(|(n, _)| *n == name) {
+                    Some((_, src)) => body.push_str(src),
+                    // Left in place: naga then reports the unknown include with its line.
+                    None => body.push_str(line),
+                }
+                body.push('\n');
+            } else if line.trim_start().starts_with("enable ") {
                 head.push_str(line);
                 head.push('\n');
             } else {
