@@ -4,7 +4,14 @@
 use crate::gpu::ShaderSpec;
 
 pub mod elementwise;
+pub mod layernorm;
 pub mod matmul;
+pub mod softmax;
 
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
-pub static ALL_SHADERS: &[&ShaderSpec] = &[&matmul::MATMUL, &elementwise::ELEMENTWISE];
+pub static ALL_SHADERS: &[&ShaderSpec] = &[
+    &matmul::MATMUL,
+    &elementwise::ELEMENTWISE,
+    &layernorm::LAYERNORM,
+    &softmax::SOFTMAX,
+];

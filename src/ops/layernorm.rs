@@ -1,0 +1,223 @@
+//! LayerNorm over the last dim (`shaders/layernorm.wgsl`) with eps, optional affine weight/bias and an optional
+//! per-sample modulation — TGS's adaptive LayerNorm (spec §3.3): y = (LN(x)·w + b)·(1 + scale) + shift, where the
+//! modulation tensor is the `Modulation` module's raw output `[samples, 2·dim]` (scale first, shift second) and each
+//! sample covers `rows / samples` consecutive rows. Also GroupNorm over channels-last tokens `[B, N, C]` (PyTorch's
+//! GroupNorm on the channel-first transpose: groups of C/G consecutive channels, statistics over N·C/G values).
+//! CPU references (f64 statistics) beside the host ops.
+
+use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static LAYERNORM: ShaderSpec = ShaderSpec {
+    name: "layernorm",
+    source: include_str!("../../shaders/layernorm.wgsl"),
+    consts: &[("WG", 256)],
+};
+
+const WG: u32 = 256;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    rows: u32,
+    dim: u32,
+    eps: f32,
+    flags: u32,
+    rows_per_sample: u32,
+    groups: u32,
+    _p: [u32; 2],
+}
+
+/// Affine parameters of a norm: weight and bias, each `[dim]`.
+#[derive(Clone, Copy)]
+pub struct Affine<'a> {
+    pub weight: &'a Tensor,
+    pub bias: &'a Tensor,
+}
+
+fn check_affine(op: &str, aff: Option<Affine>, dim: usize) -> Result<()> {
+    if let Some(a) = aff {
+        if a.weight.numel() != dim || a.bias.numel() != dim {
+            return Err(Error::shape(
+                op,
+                format!(
+                    "affine weight {:?} / bias {:?}: expected {dim} each",
+                    a.weight.shape, a.bias.shape
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// y = LN(x) over the last dim, then the affine (if any), then the modulation (if any: `[samples, 2·dim]`, with
+/// `samples` dividing the row count).
+pub fn layernorm(
+    st: &mut Stage,
+    x: &Tensor,
+    eps: f32,
+    affine: Option<Affine>,
+    modulation: Option<&Tensor>,
+) -> Result<Tensor> {
+    let y = st.alloc_f32(&x.shape)?;
+    layernorm_into(st, x, eps, affine, modulation, &y)?;
+    Ok(y)
+}
+
+/// As `layernorm`, into an existing tensor of x's size.
+pub fn layernorm_into(
+    st: &mut Stage,
+    x: &Tensor,
+    eps: f32,
+    affine: Option<Affine>,
+    modulation: Option<&Tensor>,
+    y: &Tensor,
+) -> Result<()> {
+    let dim = x.dim_back(0);
+    if x.shape.is_empty() || dim == 0 {
+        return Err(Error::shape(
+            "layernorm",
+            format!("input {:?} has no last dim", x.shape),
+        ));
+    }
+    if y.numel() != x.numel() {
+        return Err(Error::shape(
+            "layernorm",
+            format!("output {:?} for input {:?}", y.shape, x.shape),
+        ));
+    }
+    let rows = x.numel() / dim;
+    check_affine("layernorm", affine, dim)?;
+    let mut rows_per_sample = rows.max(1);
+    if let Some(m) = modulation {
+        let samples = m.numel() / (2 * dim);
+        if !m.numel().is_multiple_of(2 * dim) || samples == 0 || !rows.is_multiple_of(samples) {
+            return Err(Error::shape(
+                "layernorm",
+                format!(
+                    "modulation {:?} must be [samples, 2·{dim}] with samples dividing the {rows} rows of {:?}",
+                    m.shape, x.shape
+                ),
+            ));
+        }
+        rows_per_sample = rows / samples;
+    }
+    let p = Params {
+        rows: rows as u32,
+        dim: dim as u32,
+        eps,
+        flags: affine.is_some() as u32 | (modulation.is_some() as u32) << 1,
+        rows_per_sample: rows_per_sample as u32,
+        groups: 1,
+        _p: [0; 2],
+    };
+    let k = st.ctx().kernel(&LAYERNORM, "layernorm", &[("WG", WG)])?;
+    let (w, b) = affine.map(|a| (a.weight, a.bias)).unwrap_or((x, x));
+    st.dispatch_linear(&k, &p, &[x, w, b, modulation.unwrap_or(x), y], rows as u32)
+}
+
+/// GroupNorm of channels-last tokens x `[B, N, C]` (or `[N, C]`, B = 1) with `groups` groups of C/groups
+/// consecutive channels.
+pub fn groupnorm(
+    st: &mut Stage,
+    x: &Tensor,
+    groups: usize,
+    eps: f32,
+    affine: Option<Affine>,
+) -> Result<Tensor> {
+    let c = x.dim_back(0);
+    let n = x.dim_back(1);
+    if x.shape.len() < 2 || groups == 0 || !c.is_multiple_of(groups) || x.numel() == 0 {
+        return Err(Error::shape(
+            "groupnorm",
+            format!(
+                "input {:?} must be [B, N, C] with C divisible by {groups} groups",
+                x.shape
+            ),
+        ));
+    }
+    check_affine("groupnorm", affine, c)?;
+    let samples = x.numel() / (n * c);
+    let y = st.alloc_f32(&x.shape)?;
+    let p = Params {
+        rows: samples as u32,
+        dim: c as u32,
+        eps,
+        flags: affine.is_some() as u32,
+        rows_per_sample: n as u32,
+        groups: groups as u32,
+        _p: [0; 2],
+    };
+    let k = st.ctx().kernel(&LAYERNORM, "groupnorm", &[("WG", WG)])?;
+    let (w, b) = affine.map(|a| (a.weight, a.bias)).unwrap_or((x, x));
+    st.dispatch_linear(&k, &p, &[x, w, b, x, &y], (samples * groups) as u32)?;
+    Ok(y)
+}
+
+/// CPU reference of `layernorm`: `affine` = (weight, bias), `modulation` = `[samples, 2·dim]`.
+pub fn layernorm_cpu(
+    x: &[f32],
+    dim: usize,
+    eps: f32,
+    affine: Option<(&[f32], &[f32])>,
+    modulation: Option<&[f32]>,
+) -> Vec<f32> {
+    let rows = x.len() / dim;
+    let rps = modulation
+        .map(|m| rows / (m.len() / (2 * dim)))
+        .unwrap_or(rows.max(1));
+    let mut y = vec![0f32; x.len()];
+    for r in 0..rows {
+        let xr = &x[r * dim..(r + 1) * dim];
+        let mean = xr.iter().map(|&v| v as f64).sum::<f64>() / dim as f64;
+        let var = xr.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / dim as f64;
+        let rstd = 1.0 / (var + eps as f64).sqrt();
+        for i in 0..dim {
+            let mut v = (xr[i] as f64 - mean) * rstd;
+            if let Some((w, b)) = affine {
+                v = v * w[i] as f64 + b[i] as f64;
+            }
+            if let Some(m) = modulation {
+                let mr = &m[(r / rps) * 2 * dim..];
+                v = v * (1.0 + mr[i] as f64) + mr[dim + i] as f64;
+            }
+            y[r * dim + i] = v as f32;
+        }
+    }
+    y
+}
+
+/// CPU reference of `groupnorm` on channels-last `[B, n, c]`.
+pub fn groupnorm_cpu(
+    x: &[f32],
+    n: usize,
+    c: usize,
+    groups: usize,
+    eps: f32,
+    affine: Option<(&[f32], &[f32])>,
+) -> Vec<f32> {
+    let cg = c / groups;
+    let mut y = vec![0f32; x.len()];
+    for s in 0..x.len() / (n * c) {
+        let xs = &x[s * n * c..(s + 1) * n * c];
+        for g in 0..groups {
+            let vals =
+                || (0..n).flat_map(move |t| (0..cg).map(move |j| xs[t * c + g * cg + j] as f64));
+            let cnt = (n * cg) as f64;
+            let mean = vals().sum::<f64>() / cnt;
+            let var = vals().map(|v| (v - mean).powi(2)).sum::<f64>() / cnt;
+            let rstd = 1.0 / (var + eps as f64).sqrt();
+            for t in 0..n {
+                for j in 0..cg {
+                    let ch = g * cg + j;
+                    let mut v = (xs[t * c + ch] as f64 - mean) * rstd;
+                    if let Some((w, b)) = affine {
+                        v = v * w[ch] as f64 + b[ch] as f64;
+                    }
+                    y[s * n * c + t * c + ch] = v as f32;
+                }
+            }
+        }
+    }
+    y
+}

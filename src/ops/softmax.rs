@@ -1,0 +1,58 @@
+//! Numerically stable softmax over the last dim (`shaders/softmax.wgsl`), with its CPU reference.
+
+use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static SOFTMAX: ShaderSpec = ShaderSpec {
+    name: "softmax",
+    source: include_str!("../../shaders/softmax.wgsl"),
+    consts: &[("WG", 256)],
+};
+
+const WG: u32 = 256;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    rows: u32,
+    dim: u32,
+    _p: [u32; 2],
+}
+
+/// Softmax of x over its last dim into a new pooled tensor.
+pub fn softmax(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
+    let dim = x.dim_back(0);
+    if x.shape.is_empty() || dim == 0 {
+        return Err(Error::shape(
+            "softmax",
+            format!("input {:?} has no last dim", x.shape),
+        ));
+    }
+    let rows = x.numel() / dim;
+    let y = st.alloc_f32(&x.shape)?;
+    let k = st.ctx().kernel(&SOFTMAX, "softmax", &[("WG", WG)])?;
+    st.dispatch_linear(
+        &k,
+        &Params {
+            rows: rows as u32,
+            dim: dim as u32,
+            _p: [0; 2],
+        },
+        &[x, &y],
+        rows as u32,
+    )?;
+    Ok(y)
+}
+
+/// CPU reference (f64 sums).
+pub fn softmax_cpu(x: &[f32], dim: usize) -> Vec<f32> {
+    let mut y = vec![0f32; x.len()];
+    for (xr, yr) in x.chunks(dim).zip(y.chunks_mut(dim)) {
+        let mx = xr.iter().cloned().fold(f32::NEG_INFINITY, f32::max) as f64;
+        let s: f64 = xr.iter().map(|&v| (v as f64 - mx).exp()).sum();
+        for (o, &v) in yr.iter_mut().zip(xr) {
+            *o = ((v as f64 - mx).exp() / s) as f32;
+        }
+    }
+    y
+}
