@@ -3,6 +3,7 @@
 
 use crate::gpu::ShaderSpec;
 
+pub mod attention;
 pub mod elementwise;
 pub mod layernorm;
 pub mod matmul;
@@ -14,4 +15,5 @@ pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &elementwise::ELEMENTWISE,
     &layernorm::LAYERNORM,
     &softmax::SOFTMAX,
+    &attention::ATTENTION,
 ];

@@ -1,0 +1,205 @@
+//! Fused multi-head scaled dot-product attention (`shaders/attention.wgsl`), flash-attention style: online softmax
+//! over key tiles, so memory stays O(N·d) up to 4096 queries × 4096 keys and beyond. Self- and cross-attention take
+//! q `[Nq, heads·D]` and k, v `[Nk, heads·D]` (separate tensors, or strided views of one fused buffer through
+//! `AttnInput`). Tile sizes are host constants (`AttnTiles`). No subgroup path: the kernel only needs workgroup
+//! memory, so it runs unchanged on every adapter. CPU reference beside it.
+
+use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::{Error, Result};
+
+pub static ATTENTION: ShaderSpec = ShaderSpec {
+    name: "attention",
+    source: include_str!("../../shaders/attention.wgsl"),
+    consts: &[("BQ", 64), ("BK", 32), ("D", 64)],
+};
+
+/// Head dim of every attention in TGS / DINOv2.
+pub const HEAD_DIM: usize = 64;
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct Params {
+    nq: u32,
+    nk: u32,
+    heads: u32,
+    scale: f32,
+    ldq: u32,
+    ldk: u32,
+    ldv: u32,
+    ldo: u32,
+    qoff: u32,
+    koff: u32,
+    voff: u32,
+    ooff: u32,
+}
+
+/// Queries per workgroup and keys per tile.
+#[derive(Clone, Copy, Debug)]
+pub struct AttnTiles {
+    pub bq: u32,
+    pub bk: u32,
+}
+
+impl Default for AttnTiles {
+    fn default() -> Self {
+        AttnTiles { bq: 64, bk: 32 }
+    }
+}
+
+/// A sequence operand: rows of `t` with row stride `ld` elements, starting at element `offset` (so q, k and v can be
+/// column blocks of one fused `[N, 3·heads·D]` projection).
+#[derive(Clone, Copy)]
+pub struct AttnInput<'a> {
+    pub t: &'a Tensor,
+    pub rows: usize,
+    pub ld: usize,
+    pub offset: usize,
+}
+
+impl<'a> AttnInput<'a> {
+    /// The whole tensor `[rows, width]`.
+    pub fn whole(t: &'a Tensor) -> AttnInput<'a> {
+        AttnInput {
+            t,
+            rows: t.numel() / t.dim_back(0).max(1),
+            ld: t.dim_back(0),
+            offset: 0,
+        }
+    }
+}
+
+/// out `[Nq, heads·64]` = MHA(q, k, v) with scale 1/√64.
+pub fn attention(
+    st: &mut Stage,
+    q: &Tensor,
+    k: &Tensor,
+    v: &Tensor,
+    heads: usize,
+) -> Result<Tensor> {
+    let nq = q.numel() / q.dim_back(0).max(1);
+    let out = st.alloc_f32(&[nq, heads * HEAD_DIM])?;
+    attention_into(
+        st,
+        AttnInput::whole(q),
+        AttnInput::whole(k),
+        AttnInput::whole(v),
+        heads,
+        1.0 / (HEAD_DIM as f32).sqrt(),
+        &out,
+        AttnTiles::default(),
+    )?;
+    Ok(out)
+}
+
+fn check(op: &str, a: &AttnInput, width: usize) -> Result<()> {
+    let need = a.offset + a.rows.saturating_sub(1) * a.ld + width;
+    if a.ld < width || a.rows == 0 || (a.rows > 0 && need > a.t.numel()) {
+        return Err(Error::shape(
+            "attention",
+            format!(
+                "{op}: {} rows of {width} (stride {}, offset {}) do not fit in {:?}",
+                a.rows, a.ld, a.offset, a.t.shape
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// General form: explicit views, scale, tiles; writes `out` (`[Nq, heads·64]`, contiguous).
+#[allow(clippy::too_many_arguments)]
+pub fn attention_into(
+    st: &mut Stage,
+    q: AttnInput,
+    k: AttnInput,
+    v: AttnInput,
+    heads: usize,
+    scale: f32,
+    out: &Tensor,
+    tiles: AttnTiles,
+) -> Result<()> {
+    let width = heads * HEAD_DIM;
+    check("q", &q, width)?;
+    check("k", &k, width)?;
+    check("v", &v, width)?;
+    if k.rows != v.rows {
+        return Err(Error::shape(
+            "attention",
+            format!("k has {} rows, v {}", k.rows, v.rows),
+        ));
+    }
+    if out.numel() != q.rows * width {
+        return Err(Error::shape(
+            "attention",
+            format!("output {:?} for {} queries × {width}", out.shape, q.rows),
+        ));
+    }
+    if heads == 0 || heads > crate::gpu::MAX_GROUPS_PER_DIM as usize {
+        return Err(Error::shape("attention", format!("{heads} heads")));
+    }
+    let kern = st.ctx().kernel(
+        &ATTENTION,
+        "attention",
+        &[("BQ", tiles.bq), ("BK", tiles.bk), ("D", HEAD_DIM as u32)],
+    )?;
+    let p = Params {
+        nq: q.rows as u32,
+        nk: k.rows as u32,
+        heads: heads as u32,
+        scale,
+        ldq: q.ld as u32,
+        ldk: k.ld as u32,
+        ldv: v.ld as u32,
+        ldo: width as u32,
+        qoff: q.offset as u32,
+        koff: k.offset as u32,
+        voff: v.offset as u32,
+        ooff: 0,
+    };
+    let gx = (q.rows as u32).div_ceil(tiles.bq);
+    st.dispatch(&kern, &p, &[q.t, k.t, v.t, out], [gx, heads as u32, 1])
+}
+
+/// CPU reference on contiguous q `[nq, heads·64]`, k/v `[nk, heads·64]` (f64 scores and sums).
+pub fn attention_cpu(
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    nq: usize,
+    nk: usize,
+    heads: usize,
+    scale: f32,
+) -> Vec<f32> {
+    let w = heads * HEAD_DIM;
+    let mut out = vec![0f32; nq * w];
+    let mut s = vec![0f64; nk];
+    for h in 0..heads {
+        for i in 0..nq {
+            let qr = &q[i * w + h * HEAD_DIM..][..HEAD_DIM];
+            let mut mx = f64::NEG_INFINITY;
+            for (j, sj) in s.iter_mut().enumerate() {
+                let kr = &k[j * w + h * HEAD_DIM..][..HEAD_DIM];
+                *sj = qr
+                    .iter()
+                    .zip(kr)
+                    .map(|(&a, &b)| a as f64 * b as f64)
+                    .sum::<f64>()
+                    * scale as f64;
+                mx = mx.max(*sj);
+            }
+            let mut l = 0.0;
+            let mut acc = [0f64; HEAD_DIM];
+            for (j, &sj) in s.iter().enumerate() {
+                let pj = (sj - mx).exp();
+                l += pj;
+                let vr = &v[j * w + h * HEAD_DIM..][..HEAD_DIM];
+                for d in 0..HEAD_DIM {
+                    acc[d] += pj * vr[d] as f64;
+                }
+            }
+            for d in 0..HEAD_DIM {
+                out[i * w + h * HEAD_DIM + d] = (acc[d] / l) as f32;
+            }
+        }
+    }
+    out
+}
