@@ -4,6 +4,7 @@
 use crate::gpu::ShaderSpec;
 
 pub mod attention;
+pub mod conv;
 pub mod elementwise;
 pub mod layernorm;
 pub mod matmul;
@@ -16,4 +17,5 @@ pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &layernorm::LAYERNORM,
     &softmax::SOFTMAX,
     &attention::ATTENTION,
+    &conv::CONV,
 ];
