@@ -8,6 +8,7 @@ pub mod conv;
 pub mod elementwise;
 pub mod layernorm;
 pub mod matmul;
+pub mod resample;
 pub mod softmax;
 
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
@@ -18,4 +19,5 @@ pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &softmax::SOFTMAX,
     &attention::ATTENTION,
     &conv::CONV,
+    &resample::RESAMPLE,
 ];

@@ -1,0 +1,95 @@
+// Bilinear and bicubic resampling with PyTorch's align_corners=False semantics (no antialiasing).
+// Source coordinate of output index i: src = (i + 0.5)·scale − 0.5, where scale = in/out for a size-based resize and
+// 1/scale_factor when PyTorch is given a scale factor (the DINOv2 position-embedding interpolation, spec §3.2).
+// Bilinear clamps src at 0 and uses taps floor(src), floor(src)+1 (clamped to the last index); bicubic
+// (upsample_bicubic2d, A = −0.75) uses taps floor(src)−1 .. floor(src)+2 clamped to [0, n − 1], no src clamp.
+// Layout: planes [P, H, W] or channels-last [B, H, W, C] (P = B·C), the output in the input's layout.
+// One invocation per output element; linear workgroup index wid.x + wid.y·nwg.x. Host constant: WG.
+
+struct Params {
+    planes: u32,
+    channels: u32,  // C of the channels-last layout (1 for planes)
+    h: u32,
+    w: u32,
+    ho: u32,
+    wo: u32,
+    sy: f32,
+    sx: f32,
+    mode: u32,      // 0 bilinear, 1 bicubic
+    chlast: u32,    // 0 planes, 1 channels-last
+    _p0: u32,
+    _p1: u32,
+}
+
+@group(0) @binding(0) var<uniform> p: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+
+const A: f32 = -0.75;
+
+fn cc1(t: f32) -> f32 { return ((A + 2.0) * t - (A + 3.0)) * t * t + 1.0; }
+fn cc2(t: f32) -> f32 { return ((A * t - 5.0 * A) * t + 8.0 * A) * t - 4.0 * A; }
+
+// Element (plane, iy, ix) of the input.
+fn at(pl: u32, iy: i32, ix: i32) -> f32 {
+    let yy = u32(clamp(iy, 0, i32(p.h) - 1));
+    let xx = u32(clamp(ix, 0, i32(p.w) - 1));
+    if (p.chlast == 0u) {
+        return x[(pl * p.h + yy) * p.w + xx];
+    }
+    let b = pl / p.channels;
+    let c = pl % p.channels;
+    return x[((b * p.h + yy) * p.w + xx) * p.channels + c];
+}
+
+fn cubic_w(t: f32) -> vec4<f32> {
+    return vec4<f32>(cc2(t + 1.0), cc1(t), cc1(1.0 - t), cc2(2.0 - t));
+}
+
+@compute @workgroup_size(WG)
+fn resample(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+            @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = (wid.x + wid.y * nwg.x) * WG + lid.x;
+    let total = p.planes * p.ho * p.wo;
+    if (i >= total) { return; }
+    // Output index in the chosen layout.
+    var pl: u32;
+    var oy: u32;
+    var ox: u32;
+    if (p.chlast == 0u) {
+        ox = i % p.wo;
+        oy = (i / p.wo) % p.ho;
+        pl = i / (p.wo * p.ho);
+    } else {
+        let c = i % p.channels;
+        let pix = i / p.channels;
+        ox = pix % p.wo;
+        oy = (pix / p.wo) % p.ho;
+        pl = (pix / (p.wo * p.ho)) * p.channels + c;
+    }
+    var fy = (f32(oy) + 0.5) * p.sy - 0.5;
+    var fx = (f32(ox) + 0.5) * p.sx - 0.5;
+    var v = 0.0;
+    if (p.mode == 0u) {
+        fy = max(fy, 0.0);
+        fx = max(fx, 0.0);
+        let y0 = i32(floor(fy));
+        let x0 = i32(floor(fx));
+        let ly = fy - f32(y0);
+        let lx = fx - f32(x0);
+        // at() clamps y0 + 1 / x0 + 1 to the last row/column, as PyTorch does.
+        v = (1.0 - ly) * ((1.0 - lx) * at(pl, y0, x0) + lx * at(pl, y0, x0 + 1))
+            + ly * ((1.0 - lx) * at(pl, y0 + 1, x0) + lx * at(pl, y0 + 1, x0 + 1));
+    } else {
+        let y0 = i32(floor(fy));
+        let x0 = i32(floor(fx));
+        let wy = cubic_w(fy - f32(y0));
+        let wx = cubic_w(fx - f32(x0));
+        for (var a = 0; a < 4; a++) {
+            let r = wx.x * at(pl, y0 - 1 + a, x0 - 1) + wx.y * at(pl, y0 - 1 + a, x0)
+                + wx.z * at(pl, y0 - 1 + a, x0 + 1) + wx.w * at(pl, y0 - 1 + a, x0 + 2);
+            v += wy[a] * r;
+        }
+    }
+    y[i] = v;
+}
