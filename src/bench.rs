@@ -136,5 +136,186 @@ pub fn bench_kernels(ctx: &Context, quick: bool) -> Result<Vec<Row>> {
     }
     rows.push(bench_matmul(ctx, 325, 2304, 768, MatmulTiles::default(), reps, true)?);
     rows.extend(bench_elementwise(ctx, if quick { 1 << 20 } else { 1 << 24 }, reps)?);
+    rows.extend(bench_transformer_kernels(ctx, quick, reps)?);
+    Ok(rows)
+}
+
+/// Time `f` on the GPU (median of `reps`, submit + wait) and `cpu` once; one bench row.
+#[allow(clippy::too_many_arguments)]
+fn gpu_cpu_row(
+    ctx: &Context,
+    kernel: &str,
+    size: String,
+    work: f64,
+    unit: &'static str,
+    reps: usize,
+    f: impl Fn(&mut crate::gpu::Stage) -> Result<()>,
+    cpu: Option<&dyn Fn()>,
+) -> Result<Row> {
+    let gpu_ms = time_ms(reps, || {
+        ctx.run(kernel, |st| f(st))?;
+        ctx.wait()
+    })?;
+    let cpu_ms = cpu.map(|c| {
+        let s = Instant::now();
+        c();
+        s.elapsed().as_secs_f64() * 1e3
+    });
+    Ok(Row { kernel: kernel.into(), size, gpu_ms, work, unit, cpu_ms })
+}
+
+/// LayerNorm, GroupNorm, softmax, attention, convolutions and resampling at the sizes TGS runs them.
+fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<Vec<Row>> {
+    use crate::ops::{attention, conv, layernorm, resample, softmax};
+    let mut rng = Rng::new(11);
+    let mut rows = Vec::new();
+
+    // Adaptive LayerNorm over DINOv2's 325 tokens × 768 (read x, write y, ≈ 8 B per element).
+    let (n, d) = (325, 768);
+    let x = rng.vec_normal(n * d, 1.0);
+    let w = rng.vec_normal(d, 1.0);
+    let m = rng.vec_normal(2 * d, 0.1);
+    let (xt, wt, mt) = (ctx.upload_f32(&x, &[n, d])?, ctx.upload_f32(&w, &[d])?, ctx.upload_f32(&m, &[1, 2 * d])?);
+    let aff = layernorm::Affine { weight: &wt, bias: &wt };
+    rows.push(gpu_cpu_row(
+        ctx,
+        "layernorm+mod",
+        format!("{n}x{d}"),
+        8.0 * (n * d) as f64,
+        "GB/s",
+        reps,
+        |st| layernorm::layernorm(st, &xt, 1e-6, Some(aff), Some(&mt)).map(drop),
+        Some(&|| drop(std::hint::black_box(layernorm::layernorm_cpu(&x, d, 1e-6, Some((&w, &w)), Some(&m))))),
+    )?);
+    // GroupNorm of the 2048 point tokens × 512, 32 groups.
+    let (n, d) = (2048, 512);
+    let x = rng.vec_normal(n * d, 1.0);
+    let xt = ctx.upload_f32(&x, &[1, n, d])?;
+    rows.push(gpu_cpu_row(
+        ctx,
+        "groupnorm/32",
+        format!("{n}x{d}"),
+        8.0 * (n * d) as f64,
+        "GB/s",
+        reps,
+        |st| layernorm::groupnorm(st, &xt, 32, 1e-6, None).map(drop),
+        Some(&|| drop(std::hint::black_box(layernorm::groupnorm_cpu(&x, n, d, 32, 1e-6, None)))),
+    )?);
+    // Softmax rows of 2048.
+    let (r, d) = (2048, 2048);
+    let x = rng.vec_normal(r * d, 2.0);
+    let xt = ctx.upload_f32(&x, &[r, d])?;
+    rows.push(gpu_cpu_row(
+        ctx,
+        "softmax",
+        format!("{r}x{d}"),
+        8.0 * (r * d) as f64,
+        "GB/s",
+        reps,
+        |st| softmax::softmax(st, &xt).map(drop),
+        Some(&|| drop(std::hint::black_box(softmax::softmax_cpu(&x, d)))),
+    )?);
+    // Attention: FLOPs = 4·Nq·Nk·d·heads (q·kᵀ and p·v).
+    let hd = attention::HEAD_DIM;
+    // 4096 × 4096 only on hardware: it takes about 10 s per run on lavapipe.
+    let shapes: &[(usize, usize, usize)] = if quick {
+        &[(325, 325, 12), (2048, 2048, 8)]
+    } else if ctx.is_software() {
+        &[(325, 325, 12), (2048, 325, 8), (2048, 2048, 8)]
+    } else {
+        &[(325, 325, 12), (2048, 325, 8), (2048, 2048, 8), (4096, 4096, 8)]
+    };
+    for &(nq, nk, heads) in shapes {
+        let wd = heads * hd;
+        let q = rng.vec_normal(nq * wd, 1.0);
+        let k = rng.vec_normal(nk * wd, 1.0);
+        let v = rng.vec_normal(nk * wd, 1.0);
+        let (qt, kt, vt) = (ctx.upload_f32(&q, &[nq, wd])?, ctx.upload_f32(&k, &[nk, wd])?, ctx.upload_f32(&v, &[nk, wd])?);
+        let ot = ctx.run("alloc", |st| st.alloc_f32(&[nq, wd]))?;
+        let tiles = attention::AttnTiles::default();
+        // The f64 CPU reference runs at well under 1 GFLOP/s: time it up to 2048 × 2048 × 8 (≈ 4.3 GFLOP).
+        let cpu_fn = || drop(std::hint::black_box(attention::attention_cpu(&q, &k, &v, nq, nk, heads, 0.125)));
+        let cpu: Option<&dyn Fn()> = if nq * nk <= 2048 * 2048 { Some(&cpu_fn) } else { None };
+        rows.push(gpu_cpu_row(
+            ctx,
+            &format!("attention {}x{}", tiles.bq, tiles.bk),
+            format!("{nq}x{nk}x{heads}x{hd}"),
+            4.0 * (nq * nk * hd * heads) as f64,
+            "GFLOP/s",
+            reps,
+            |st| {
+                attention::attention_into(
+                    st,
+                    attention::AttnInput::whole(&qt),
+                    attention::AttnInput::whole(&kt),
+                    attention::AttnInput::whole(&vt),
+                    heads,
+                    0.125,
+                    &ot,
+                    tiles,
+                )
+            },
+            cpu,
+        )?);
+    }
+    // Patch embedding: 3×252×252 → 324 tokens × 768 (14×14 stride 14), FLOPs of the matmul.
+    let (c, h, o, k) = (3, 252, 768, 14);
+    let x = rng.vec_normal(c * h * h, 1.0);
+    let w = rng.vec_normal(o * c * k * k, 0.05);
+    let b = rng.vec_normal(o, 0.1);
+    let (xt, wt, bt) = (ctx.upload_f32(&x, &[1, c, h, h])?, ctx.upload_f32(&w, &[o, c, k, k])?, ctx.upload_f32(&b, &[o])?);
+    let p = (h / k) * (h / k);
+    rows.push(gpu_cpu_row(
+        ctx,
+        "conv2d patch14",
+        format!("{c}x{h}x{h}->{o}"),
+        2.0 * (p * o * c * k * k) as f64,
+        "GFLOP/s",
+        reps,
+        |st| conv::conv2d(st, &xt, &wt, Some(&bt), k, 0).map(drop),
+        Some(&|| drop(std::hint::black_box(conv::conv2d_cpu(&x, 1, c, h, h, &w, o, k, k, Some(&b), k, 0)))),
+    )?);
+    // ConvTranspose2d k = s = 2: 3 planes × 512 × 32×32 → 80 × 64×64 (spec §8).
+    let (bn, cin, hh, cout) = (3, 512, 32, 80);
+    let x = rng.vec_normal(bn * cin * hh * hh, 1.0);
+    let w = rng.vec_normal(cin * cout * 4, 0.05);
+    let (xt, wt) = (ctx.upload_f32(&x, &[bn, cin, hh, hh])?, ctx.upload_f32(&w, &[cin, cout, 2, 2])?);
+    rows.push(gpu_cpu_row(
+        ctx,
+        "conv_transpose2d k2s2",
+        format!("{bn}x{cin}x{hh}x{hh}->{cout}"),
+        2.0 * (bn * cout * 4 * hh * hh * cin) as f64,
+        "GFLOP/s",
+        reps,
+        |st| conv::conv_transpose2d(st, &xt, conv::Layout::Nchw, hh, hh, &wt, None, 2, 0).map(drop),
+        Some(&|| drop(std::hint::black_box(conv::conv_transpose2d_cpu(&x, bn, cin, hh, hh, &w, cout, 2, 2, None, 2, 0)))),
+    )?);
+    // Resampling: the position-embedding bicubic (768 × 37×37 → 18×18 by scale factor) and a bilinear upsampling
+    // of 768 × 18×18 patch features to 252×252 (bytes written dominate).
+    let f = 18.1 / 37.0;
+    let x = rng.vec_normal(768 * 37 * 37, 1.0);
+    let xt = ctx.upload_f32(&x, &[768, 37, 37])?;
+    rows.push(gpu_cpu_row(
+        ctx,
+        "bicubic (factor)",
+        "768x37x37->18x18".into(),
+        4.0 * (768 * (37 * 37 + 18 * 18)) as f64,
+        "GB/s",
+        reps,
+        |st| resample::resample(st, &xt, resample::ImageLayout::Planes, 37, 37, resample::Size::Factor(f, f), resample::Filter::Bicubic).map(drop),
+        Some(&|| drop(std::hint::black_box(resample::resample_cpu(&x, 37, 37, resample::Size::Factor(f, f), resample::Filter::Bicubic)))),
+    )?);
+    let x = rng.vec_normal(768 * 18 * 18, 1.0);
+    let xt = ctx.upload_f32(&x, &[768, 18, 18])?;
+    rows.push(gpu_cpu_row(
+        ctx,
+        "bilinear",
+        "768x18x18->252x252".into(),
+        4.0 * (768 * (18 * 18 + 252 * 252)) as f64,
+        "GB/s",
+        reps,
+        |st| resample::resample(st, &xt, resample::ImageLayout::Planes, 18, 18, resample::Size::To(252, 252), resample::Filter::Bilinear).map(drop),
+        Some(&|| drop(std::hint::black_box(resample::resample_cpu(&x, 18, 18, resample::Size::To(252, 252), resample::Filter::Bilinear)))),
+    )?);
     Ok(rows)
 }
