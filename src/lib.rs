@@ -8,6 +8,7 @@ pub mod error;
 pub use error::{Error, Result};
 pub mod gpu;
 pub mod ops;
+pub mod models;
 pub mod weights;
 pub mod testutil;
 pub mod bench;

@@ -1,0 +1,4 @@
+//! The networks: TGS's image input and cameras (`tgs`), the camera embedder MLP, camera-modulated DINOv2 and the
+//! point generator.
+
+pub mod tgs;
