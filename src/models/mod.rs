@@ -3,4 +3,5 @@
 
 pub mod camera_embedder;
 pub mod dinov2;
+pub mod point_generator;
 pub mod tgs;
