@@ -67,6 +67,8 @@ fn extract_tgs_tiny_fixtures() {
         "cam_emb_main",
         "dino_pg_pos_embed_interp",
         "dino_pg_tokens",
+        "dino_main_pos_embed_interp",
+        "dino_main_tokens",
         "points_coarse",
     ];
     subset(
@@ -74,15 +76,22 @@ fn extract_tgs_tiny_fixtures() {
         &dst.join("goldens.safetensors"),
         |n| GOLDENS.contains(&n),
     );
-    // The point generator's path (camera embedders, its modulations, tokens, Transformer1D, output layer) and the
-    // main camera embedder; the SPD++ upsampler and the main DINOv2 backbone (image_tokenizer.model.*) are left out
-    // to keep the repo small.
+    // Everything up to the coarse points and the main tokens: camera embedders, both tokenizers' modulations, the
+    // main DINOv2 (image_tokenizer.*), the point tokens, Transformer1D and output layer. The SPD++ upsampler and the
+    // unused mask tokens are left out to keep the repo small.
     subset(
         &src.join("tiny_tgs.safetensors"),
-        &dst.join("tiny_tgs_pg.safetensors"),
+        &dst.join("tiny_tgs_coarse.safetensors"),
         |n| {
-            (n.starts_with("camera_embedder.") || n.starts_with("pointcloud_generator."))
+            [
+                "camera_embedder.",
+                "pointcloud_generator.",
+                "image_tokenizer.",
+            ]
+            .iter()
+            .any(|p| n.starts_with(p))
                 && !n.starts_with("pointcloud_generator.pointcloud_upsampling.")
+                && !n.ends_with("mask_token")
         },
     );
     subset(
