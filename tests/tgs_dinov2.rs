@@ -109,46 +109,6 @@ fn pg_dinov2_config_pos_embed_and_tokens_match_goldens() {
     assert!(e < 1e-4, "gpu tokens max abs {e}");
 }
 
-fn random_layer(rng: &mut Rng, d: usize, m: usize, c: usize) -> LayerWeights {
-    // PyTorch-default-like scales (±1/√fan_in), norms near 1, LayerScale O(1), modulation std 0.1 as the fixture.
-    let lin = |rng: &mut Rng, o: usize, i: usize| {
-        rng.vec_uniform(o * i, -1.0, 1.0)
-            .iter()
-            .map(|v| v / (i as f32).sqrt())
-            .collect::<Vec<_>>()
-    };
-    let near1 = |rng: &mut Rng, n: usize| {
-        rng.vec_normal(n, 0.1)
-            .iter()
-            .map(|v| v + 1.0)
-            .collect::<Vec<_>>()
-    };
-    LayerWeights {
-        norm1_w: near1(rng, d),
-        norm1_b: rng.vec_normal(d, 0.05),
-        q_w: lin(rng, d, d).iter().map(|v| v * 2.0).collect(),
-        q_b: rng.vec_normal(d, 0.05),
-        k_w: lin(rng, d, d).iter().map(|v| v * 2.0).collect(),
-        k_b: rng.vec_normal(d, 0.05),
-        v_w: lin(rng, d, d),
-        v_b: rng.vec_normal(d, 0.05),
-        o_w: lin(rng, d, d),
-        o_b: rng.vec_normal(d, 0.05),
-        ls1: rng.vec_uniform(d, 0.5, 1.5),
-        norm2_w: near1(rng, d),
-        norm2_b: rng.vec_normal(d, 0.05),
-        fc1_w: lin(rng, m, d),
-        fc1_b: rng.vec_normal(m, 0.05),
-        fc2_w: lin(rng, d, m),
-        fc2_b: rng.vec_normal(d, 0.05),
-        ls2: rng.vec_uniform(d, 0.5, 1.5),
-        mod1_w: rng.vec_normal(2 * d * c, 0.1),
-        mod1_b: rng.vec_normal(2 * d, 0.1),
-        mod2_w: rng.vec_normal(2 * d * c, 0.1),
-        mod2_b: rng.vec_normal(2 * d, 0.1),
-    }
-}
-
 #[test]
 fn full_width_block_gpu_matches_cpu() {
     // dinov2-base width: 768, 12 heads, MLP 3072, 325 tokens, 768-wide condition.
@@ -171,7 +131,7 @@ fn full_width_block_gpu_matches_cpu() {
         patch_b: rng.vec_normal(d, 0.1),
         cls: rng.vec_normal(d, 0.5),
         pos: rng.vec_normal((1 + 18 * 18) * d, 0.5),
-        layers: vec![random_layer(&mut rng, d, m, c)],
+        layers: vec![LayerWeights::seeded(&cfg, &mut rng)],
         ln_w: vec![1.0; d],
         ln_b: vec![0.0; d],
     };

@@ -32,6 +32,15 @@ enum BenchWhat {
         #[arg(long)]
         quick: bool,
     },
+    /// Reconstruction part 1 at full size on seeded weights: DINOv2-B and the point generator, per block and whole.
+    Reconstruct {
+        /// Fewer repetitions; no CPU reference for the point-transformer block.
+        #[arg(long)]
+        quick: bool,
+        /// Also time the whole networks on a software adapter (minutes on lavapipe).
+        #[arg(long)]
+        full: bool,
+    },
 }
 
 fn context(cli: &Cli) -> tg_gpu::Result<Context> {
@@ -66,6 +75,11 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
                 BenchWhat::Kernels { quick } => {
                     let rows = tg_gpu::bench::bench_kernels(&ctx, *quick)?;
                     tg_gpu::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
+                    Ok(())
+                }
+                BenchWhat::Reconstruct { quick, full } => {
+                    let rows = tg_gpu::models::tgs::bench::bench_reconstruct(&ctx, *quick, *full)?;
+                    tg_gpu::bench::print_table(&ctx, "tg-gpu bench reconstruct", &rows);
                     Ok(())
                 }
             }

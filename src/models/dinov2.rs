@@ -615,3 +615,66 @@ impl Dinov2 {
         )
     }
 }
+
+/// Linear weight `[o, i]` uniform in ±1/√i (PyTorch's default init range).
+pub(crate) fn seeded_linear(rng: &mut crate::testutil::Rng, o: usize, i: usize) -> Vec<f32> {
+    let s = 1.0 / (i as f32).sqrt();
+    rng.vec_uniform(o * i, -s, s)
+}
+
+/// Norm weight 1 + N(0, 0.1²).
+pub(crate) fn seeded_norm(rng: &mut crate::testutil::Rng, n: usize) -> Vec<f32> {
+    rng.vec_normal(n, 0.1).iter().map(|v| v + 1.0).collect()
+}
+
+impl LayerWeights {
+    /// Random weights at the fixture's scales (README §6: PyTorch-default linears with q/k ×2, norms near 1,
+    /// LayerScale U(0.5, 1.5), modulation N(0, 0.1²)), for benches and tests without a checkpoint.
+    pub fn seeded(cfg: &Dinov2Config, rng: &mut crate::testutil::Rng) -> LayerWeights {
+        let (d, m, c) = (cfg.hidden, cfg.mlp, cfg.cond_dim);
+        let x2 = |v: Vec<f32>| v.into_iter().map(|x| 2.0 * x).collect::<Vec<_>>();
+        LayerWeights {
+            norm1_w: seeded_norm(rng, d),
+            norm1_b: rng.vec_normal(d, 0.05),
+            q_w: x2(seeded_linear(rng, d, d)),
+            q_b: rng.vec_normal(d, 0.05),
+            k_w: x2(seeded_linear(rng, d, d)),
+            k_b: rng.vec_normal(d, 0.05),
+            v_w: seeded_linear(rng, d, d),
+            v_b: rng.vec_normal(d, 0.05),
+            o_w: seeded_linear(rng, d, d),
+            o_b: rng.vec_normal(d, 0.05),
+            ls1: rng.vec_uniform(d, 0.5, 1.5),
+            norm2_w: seeded_norm(rng, d),
+            norm2_b: rng.vec_normal(d, 0.05),
+            fc1_w: seeded_linear(rng, m, d),
+            fc1_b: rng.vec_normal(m, 0.05),
+            fc2_w: seeded_linear(rng, d, m),
+            fc2_b: rng.vec_normal(d, 0.05),
+            ls2: rng.vec_uniform(d, 0.5, 1.5),
+            mod1_w: rng.vec_normal(2 * d * c, 0.1),
+            mod1_b: rng.vec_normal(2 * d, 0.1),
+            mod2_w: rng.vec_normal(2 * d * c, 0.1),
+            mod2_b: rng.vec_normal(2 * d, 0.1),
+        }
+    }
+}
+
+impl Dinov2Weights {
+    /// A whole random tokenizer of configuration `cfg` (see `LayerWeights::seeded`).
+    pub fn seeded(cfg: Dinov2Config, rng: &mut crate::testutil::Rng) -> Dinov2Weights {
+        let d = cfg.hidden;
+        Dinov2Weights {
+            cfg,
+            patch_w: seeded_linear(rng, d, 3 * PATCH * PATCH),
+            patch_b: rng.vec_normal(d, 0.05),
+            cls: rng.vec_normal(d, 0.5),
+            pos: rng.vec_normal((1 + cfg.pos_grid * cfg.pos_grid) * d, 0.5),
+            layers: (0..cfg.layers)
+                .map(|_| LayerWeights::seeded(&cfg, rng))
+                .collect(),
+            ln_w: seeded_norm(rng, d),
+            ln_b: rng.vec_normal(d, 0.05),
+        }
+    }
+}

@@ -411,9 +411,66 @@ pub struct PointGenerator {
 }
 
 impl PointGenerator {
+    /// The learned point tokens `[points, channels]` (the Transformer1D input).
+    pub fn tokens_tensor(&self) -> Tensor {
+        self.tokens.clone()
+    }
+
     /// DINOv2 tokens `[m, cross_dim]` → coarse points `[points, 3]`.
     pub fn forward(&self, st: &mut Stage, image_tokens: &Tensor) -> Result<Tensor> {
         let h = self.backbone.forward(st, &self.tokens, image_tokens)?;
         matmul(st, &h, &self.point_w, Some(&self.point_b), Act::None)
+    }
+}
+
+impl BlockWeights {
+    /// Random block at the fixture's scales (PyTorch-default linears, q/k ×2, norms near 1).
+    pub fn seeded(cfg: &Transformer1DConfig, rng: &mut crate::testutil::Rng) -> BlockWeights {
+        use crate::models::dinov2::{seeded_linear as lin, seeded_norm};
+        let (i, x, f) = (cfg.inner, cfg.cross_dim, cfg.ff);
+        let x2 = |v: Vec<f32>| v.into_iter().map(|a| 2.0 * a).collect::<Vec<_>>();
+        let nrm = |rng: &mut crate::testutil::Rng| (seeded_norm(rng, i), rng.vec_normal(i, 0.05));
+        BlockWeights {
+            norm1: nrm(rng),
+            q1: x2(lin(rng, i, i)),
+            k1: x2(lin(rng, i, i)),
+            v1: lin(rng, i, i),
+            out1: (lin(rng, i, i), rng.vec_normal(i, 0.05)),
+            norm2: nrm(rng),
+            q2: x2(lin(rng, i, i)),
+            k2: x2(lin(rng, i, x)),
+            v2: lin(rng, i, x),
+            out2: (lin(rng, i, i), rng.vec_normal(i, 0.05)),
+            norm3: nrm(rng),
+            ff0: (lin(rng, 2 * f, i), rng.vec_normal(2 * f, 0.05)),
+            ff2: (lin(rng, i, f), rng.vec_normal(i, 0.05)),
+        }
+    }
+}
+
+impl PointGeneratorWeights {
+    /// A random point generator of `points` tokens and backbone `cfg` (benches, tests without a checkpoint).
+    pub fn seeded(
+        points: usize,
+        cfg: Transformer1DConfig,
+        rng: &mut crate::testutil::Rng,
+    ) -> PointGeneratorWeights {
+        use crate::models::dinov2::{seeded_linear as lin, seeded_norm};
+        let c = cfg.channels;
+        let backbone = Transformer1DWeights {
+            cfg,
+            norm: (seeded_norm(rng, c), rng.vec_normal(c, 0.05)),
+            proj_in: (lin(rng, cfg.inner, c), rng.vec_normal(cfg.inner, 0.05)),
+            blocks: (0..cfg.layers)
+                .map(|_| BlockWeights::seeded(&cfg, rng))
+                .collect(),
+            proj_out: (lin(rng, c, cfg.inner), rng.vec_normal(c, 0.05)),
+        };
+        PointGeneratorWeights {
+            tokens: rng.vec_normal(points * c, 1.0),
+            points,
+            backbone,
+            point_layer: (lin(rng, 3, c), rng.vec_normal(3, 0.05)),
+        }
     }
 }
