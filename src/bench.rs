@@ -71,7 +71,15 @@ pub fn print_table(ctx: &Context, title: &str, rows: &[Row]) {
 }
 
 /// Bench the matmul at `m×n×k` with tiles `tiles`; the CPU reference is timed once when `cpu` is set.
-pub fn bench_matmul(ctx: &Context, m: usize, n: usize, k: usize, tiles: MatmulTiles, reps: usize, cpu: bool) -> Result<Row> {
+pub fn bench_matmul(
+    ctx: &Context,
+    m: usize,
+    n: usize,
+    k: usize,
+    tiles: MatmulTiles,
+    reps: usize,
+    cpu: bool,
+) -> Result<Row> {
     let mut rng = Rng::new(7);
     let x = rng.vec_normal(m * k, 1.0);
     let w = rng.vec_normal(n * k, 1.0);
@@ -79,7 +87,9 @@ pub fn bench_matmul(ctx: &Context, m: usize, n: usize, k: usize, tiles: MatmulTi
     let wt = ctx.upload_f32(&w, &[n, k])?;
     let yt = ctx.run("alloc", |st| st.alloc_f32(&[m, n]))?;
     let gpu_ms = time_ms(reps, || {
-        ctx.run("bench matmul", |st| matmul_into(st, &xt, &wt, None, Act::None, &yt, tiles))?;
+        ctx.run("bench matmul", |st| {
+            matmul_into(st, &xt, &wt, None, Act::None, &yt, tiles)
+        })?;
         ctx.wait()
     })?;
     let cpu_ms = if cpu {
@@ -113,7 +123,14 @@ fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
     let s = Instant::now();
     std::hint::black_box(elementwise::add_act_cpu(&a, &b, Act::None));
     let cpu = s.elapsed().as_secs_f64() * 1e3;
-    rows.push(Row { kernel: "add".into(), size: format!("{n}"), gpu_ms, work: 12.0 * n as f64, unit: "GB/s", cpu_ms: Some(cpu) });
+    rows.push(Row {
+        kernel: "add".into(),
+        size: format!("{n}"),
+        gpu_ms,
+        work: 12.0 * n as f64,
+        unit: "GB/s",
+        cpu_ms: Some(cpu),
+    });
     let gpu_ms = time_ms(reps, || {
         ctx.run("bench gelu", |st| elementwise::gelu(st, &at).map(drop))?;
         ctx.wait()
@@ -121,7 +138,14 @@ fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
     let s = Instant::now();
     std::hint::black_box(a.iter().map(|&v| Act::Gelu.apply(v)).collect::<Vec<_>>());
     let cpu = s.elapsed().as_secs_f64() * 1e3;
-    rows.push(Row { kernel: "gelu".into(), size: format!("{n}"), gpu_ms, work: 8.0 * n as f64, unit: "GB/s", cpu_ms: Some(cpu) });
+    rows.push(Row {
+        kernel: "gelu".into(),
+        size: format!("{n}"),
+        gpu_ms,
+        work: 8.0 * n as f64,
+        unit: "GB/s",
+        cpu_ms: Some(cpu),
+    });
     Ok(rows)
 }
 
@@ -129,13 +153,37 @@ fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
 pub fn bench_kernels(ctx: &Context, quick: bool) -> Result<Vec<Row>> {
     let reps = if quick { 3 } else { 10 };
     let mut rows = Vec::new();
-    let sizes: &[usize] = if quick { &[256, 512] } else { &[256, 1024, 2048] };
+    let sizes: &[usize] = if quick {
+        &[256, 512]
+    } else {
+        &[256, 1024, 2048]
+    };
     for &s in sizes {
         // The CPU reference is f64-accumulated and single-threaded: time it only where it takes seconds at most.
-        rows.push(bench_matmul(ctx, s, s, s, MatmulTiles::default(), reps, s <= 1024)?);
+        rows.push(bench_matmul(
+            ctx,
+            s,
+            s,
+            s,
+            MatmulTiles::default(),
+            reps,
+            s <= 1024,
+        )?);
     }
-    rows.push(bench_matmul(ctx, 325, 2304, 768, MatmulTiles::default(), reps, true)?);
-    rows.extend(bench_elementwise(ctx, if quick { 1 << 20 } else { 1 << 24 }, reps)?);
+    rows.push(bench_matmul(
+        ctx,
+        325,
+        2304,
+        768,
+        MatmulTiles::default(),
+        reps,
+        true,
+    )?);
+    rows.extend(bench_elementwise(
+        ctx,
+        if quick { 1 << 20 } else { 1 << 24 },
+        reps,
+    )?);
     rows.extend(bench_transformer_kernels(ctx, quick, reps)?);
     Ok(rows)
 }
@@ -161,7 +209,14 @@ fn gpu_cpu_row(
         c();
         s.elapsed().as_secs_f64() * 1e3
     });
-    Ok(Row { kernel: kernel.into(), size, gpu_ms, work, unit, cpu_ms })
+    Ok(Row {
+        kernel: kernel.into(),
+        size,
+        gpu_ms,
+        work,
+        unit,
+        cpu_ms,
+    })
 }
 
 /// LayerNorm, GroupNorm, softmax, attention, convolutions and resampling at the sizes TGS runs them.
@@ -175,8 +230,15 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
     let x = rng.vec_normal(n * d, 1.0);
     let w = rng.vec_normal(d, 1.0);
     let m = rng.vec_normal(2 * d, 0.1);
-    let (xt, wt, mt) = (ctx.upload_f32(&x, &[n, d])?, ctx.upload_f32(&w, &[d])?, ctx.upload_f32(&m, &[1, 2 * d])?);
-    let aff = layernorm::Affine { weight: &wt, bias: &wt };
+    let (xt, wt, mt) = (
+        ctx.upload_f32(&x, &[n, d])?,
+        ctx.upload_f32(&w, &[d])?,
+        ctx.upload_f32(&m, &[1, 2 * d])?,
+    );
+    let aff = layernorm::Affine {
+        weight: &wt,
+        bias: &wt,
+    };
     rows.push(gpu_cpu_row(
         ctx,
         "layernorm+mod",
@@ -185,7 +247,15 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         "GB/s",
         reps,
         |st| layernorm::layernorm(st, &xt, 1e-6, Some(aff), Some(&mt)).map(drop),
-        Some(&|| drop(std::hint::black_box(layernorm::layernorm_cpu(&x, d, 1e-6, Some((&w, &w)), Some(&m))))),
+        Some(&|| {
+            drop(std::hint::black_box(layernorm::layernorm_cpu(
+                &x,
+                d,
+                1e-6,
+                Some((&w, &w)),
+                Some(&m),
+            )))
+        }),
     )?);
     // GroupNorm of the 2048 point tokens × 512, 32 groups.
     let (n, d) = (2048, 512);
@@ -199,7 +269,11 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         "GB/s",
         reps,
         |st| layernorm::groupnorm(st, &xt, 32, 1e-6, None).map(drop),
-        Some(&|| drop(std::hint::black_box(layernorm::groupnorm_cpu(&x, n, d, 32, 1e-6, None)))),
+        Some(&|| {
+            drop(std::hint::black_box(layernorm::groupnorm_cpu(
+                &x, n, d, 32, 1e-6, None,
+            )))
+        }),
     )?);
     // Softmax rows of 2048.
     let (r, d) = (2048, 2048);
@@ -223,19 +297,36 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
     } else if ctx.is_software() {
         &[(325, 325, 12), (2048, 325, 8), (2048, 2048, 8)]
     } else {
-        &[(325, 325, 12), (2048, 325, 8), (2048, 2048, 8), (4096, 4096, 8)]
+        &[
+            (325, 325, 12),
+            (2048, 325, 8),
+            (2048, 2048, 8),
+            (4096, 4096, 8),
+        ]
     };
     for &(nq, nk, heads) in shapes {
         let wd = heads * hd;
         let q = rng.vec_normal(nq * wd, 1.0);
         let k = rng.vec_normal(nk * wd, 1.0);
         let v = rng.vec_normal(nk * wd, 1.0);
-        let (qt, kt, vt) = (ctx.upload_f32(&q, &[nq, wd])?, ctx.upload_f32(&k, &[nk, wd])?, ctx.upload_f32(&v, &[nk, wd])?);
+        let (qt, kt, vt) = (
+            ctx.upload_f32(&q, &[nq, wd])?,
+            ctx.upload_f32(&k, &[nk, wd])?,
+            ctx.upload_f32(&v, &[nk, wd])?,
+        );
         let ot = ctx.run("alloc", |st| st.alloc_f32(&[nq, wd]))?;
         let tiles = attention::AttnTiles::default();
         // The f64 CPU reference runs at well under 1 GFLOP/s: time it up to 2048 × 2048 × 8 (≈ 4.3 GFLOP).
-        let cpu_fn = || drop(std::hint::black_box(attention::attention_cpu(&q, &k, &v, nq, nk, heads, 0.125)));
-        let cpu: Option<&dyn Fn()> = if nq * nk <= 2048 * 2048 { Some(&cpu_fn) } else { None };
+        let cpu_fn = || {
+            drop(std::hint::black_box(attention::attention_cpu(
+                &q, &k, &v, nq, nk, heads, 0.125,
+            )))
+        };
+        let cpu: Option<&dyn Fn()> = if nq * nk <= 2048 * 2048 {
+            Some(&cpu_fn)
+        } else {
+            None
+        };
         rows.push(gpu_cpu_row(
             ctx,
             &format!("attention {}x{}", tiles.bq, tiles.bk),
@@ -263,7 +354,11 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
     let x = rng.vec_normal(c * h * h, 1.0);
     let w = rng.vec_normal(o * c * k * k, 0.05);
     let b = rng.vec_normal(o, 0.1);
-    let (xt, wt, bt) = (ctx.upload_f32(&x, &[1, c, h, h])?, ctx.upload_f32(&w, &[o, c, k, k])?, ctx.upload_f32(&b, &[o])?);
+    let (xt, wt, bt) = (
+        ctx.upload_f32(&x, &[1, c, h, h])?,
+        ctx.upload_f32(&w, &[o, c, k, k])?,
+        ctx.upload_f32(&b, &[o])?,
+    );
     let p = (h / k) * (h / k);
     rows.push(gpu_cpu_row(
         ctx,
@@ -273,13 +368,31 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         "GFLOP/s",
         reps,
         |st| conv::conv2d(st, &xt, &wt, Some(&bt), k, 0).map(drop),
-        Some(&|| drop(std::hint::black_box(conv::conv2d_cpu(&x, 1, c, h, h, &w, o, k, k, Some(&b), k, 0)))),
+        Some(&|| {
+            drop(std::hint::black_box(conv::conv2d_cpu(
+                &x,
+                1,
+                c,
+                h,
+                h,
+                &w,
+                o,
+                k,
+                k,
+                Some(&b),
+                k,
+                0,
+            )))
+        }),
     )?);
     // ConvTranspose2d k = s = 2: 3 planes × 512 × 32×32 → 80 × 64×64 (spec §8).
     let (bn, cin, hh, cout) = (3, 512, 32, 80);
     let x = rng.vec_normal(bn * cin * hh * hh, 1.0);
     let w = rng.vec_normal(cin * cout * 4, 0.05);
-    let (xt, wt) = (ctx.upload_f32(&x, &[bn, cin, hh, hh])?, ctx.upload_f32(&w, &[cin, cout, 2, 2])?);
+    let (xt, wt) = (
+        ctx.upload_f32(&x, &[bn, cin, hh, hh])?,
+        ctx.upload_f32(&w, &[cin, cout, 2, 2])?,
+    );
     rows.push(gpu_cpu_row(
         ctx,
         "conv_transpose2d k2s2",
@@ -288,7 +401,11 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         "GFLOP/s",
         reps,
         |st| conv::conv_transpose2d(st, &xt, conv::Layout::Nchw, hh, hh, &wt, None, 2, 0).map(drop),
-        Some(&|| drop(std::hint::black_box(conv::conv_transpose2d_cpu(&x, bn, cin, hh, hh, &w, cout, 2, 2, None, 2, 0)))),
+        Some(&|| {
+            drop(std::hint::black_box(conv::conv_transpose2d_cpu(
+                &x, bn, cin, hh, hh, &w, cout, 2, 2, None, 2, 0,
+            )))
+        }),
     )?);
     // Resampling: the position-embedding bicubic (768 × 37×37 → 18×18 by scale factor) and a bilinear upsampling
     // of 768 × 18×18 patch features to 252×252 (bytes written dominate).
@@ -302,8 +419,27 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         4.0 * (768 * (37 * 37 + 18 * 18)) as f64,
         "GB/s",
         reps,
-        |st| resample::resample(st, &xt, resample::ImageLayout::Planes, 37, 37, resample::Size::Factor(f, f), resample::Filter::Bicubic).map(drop),
-        Some(&|| drop(std::hint::black_box(resample::resample_cpu(&x, 37, 37, resample::Size::Factor(f, f), resample::Filter::Bicubic)))),
+        |st| {
+            resample::resample(
+                st,
+                &xt,
+                resample::ImageLayout::Planes,
+                37,
+                37,
+                resample::Size::Factor(f, f),
+                resample::Filter::Bicubic,
+            )
+            .map(drop)
+        },
+        Some(&|| {
+            drop(std::hint::black_box(resample::resample_cpu(
+                &x,
+                37,
+                37,
+                resample::Size::Factor(f, f),
+                resample::Filter::Bicubic,
+            )))
+        }),
     )?);
     let x = rng.vec_normal(768 * 18 * 18, 1.0);
     let xt = ctx.upload_f32(&x, &[768, 18, 18])?;
@@ -314,8 +450,27 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         4.0 * (768 * (18 * 18 + 252 * 252)) as f64,
         "GB/s",
         reps,
-        |st| resample::resample(st, &xt, resample::ImageLayout::Planes, 18, 18, resample::Size::To(252, 252), resample::Filter::Bilinear).map(drop),
-        Some(&|| drop(std::hint::black_box(resample::resample_cpu(&x, 18, 18, resample::Size::To(252, 252), resample::Filter::Bilinear)))),
+        |st| {
+            resample::resample(
+                st,
+                &xt,
+                resample::ImageLayout::Planes,
+                18,
+                18,
+                resample::Size::To(252, 252),
+                resample::Filter::Bilinear,
+            )
+            .map(drop)
+        },
+        Some(&|| {
+            drop(std::hint::black_box(resample::resample_cpu(
+                &x,
+                18,
+                18,
+                resample::Size::To(252, 252),
+                resample::Filter::Bilinear,
+            )))
+        }),
     )?);
     Ok(rows)
 }

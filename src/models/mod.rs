@@ -1,7 +1,8 @@
-//! The networks: TGS's image input and cameras (`tgs`), the camera embedder MLP, camera-modulated DINOv2 and the
-//! point generator.
+//! The networks: Contact-GraspNet (`contact_graspnet`); TGS's image input, cameras and coarse reconstruction
+//! (`tgs`), the camera embedder MLP, camera-modulated DINOv2 and the point generator.
 
 pub mod camera_embedder;
+pub mod contact_graspnet;
 pub mod dinov2;
 pub mod point_generator;
 pub mod tgs;

@@ -4,17 +4,30 @@
 use crate::gpu::ShaderSpec;
 
 pub mod attention;
+pub mod ball_query;
+pub mod build_grasps;
 pub mod conv;
 pub mod elementwise;
+pub mod fps;
+pub mod grasp_heads;
 pub mod layernorm;
 pub mod matmul;
 pub mod resample;
+pub mod sa_mlp;
 pub mod softmax;
+pub mod three_nn;
 
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
 pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &matmul::MATMUL,
     &elementwise::ELEMENTWISE,
+    &fps::FPS,
+    &ball_query::BALL_QUERY,
+    &sa_mlp::SA_MLP,
+    &sa_mlp::SA_GROUP,
+    &three_nn::THREE_NN,
+    &grasp_heads::GRASP_HEADS,
+    &build_grasps::BUILD_GRASPS,
     &layernorm::LAYERNORM,
     &softmax::SOFTMAX,
     &attention::ATTENTION,
