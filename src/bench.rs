@@ -408,7 +408,8 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         }),
     )?);
     // Resampling: the position-embedding bicubic (768 × 37×37 → 18×18 by scale factor) and a bilinear upsampling
-    // of 768 × 18×18 patch features to 252×252 (bytes written dominate).
+    // of 256 × 18×18 patch features to 252×252 (bytes written dominate; 768 channels at 252² exceed lavapipe's
+    // 128 MiB binding limit).
     let f = 18.1 / 37.0;
     let x = rng.vec_normal(768 * 37 * 37, 1.0);
     let xt = ctx.upload_f32(&x, &[768, 37, 37])?;
@@ -441,13 +442,13 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
             )))
         }),
     )?);
-    let x = rng.vec_normal(768 * 18 * 18, 1.0);
-    let xt = ctx.upload_f32(&x, &[768, 18, 18])?;
+    let x = rng.vec_normal(256 * 18 * 18, 1.0);
+    let xt = ctx.upload_f32(&x, &[256, 18, 18])?;
     rows.push(gpu_cpu_row(
         ctx,
         "bilinear",
-        "768x18x18->252x252".into(),
-        4.0 * (768 * (18 * 18 + 252 * 252)) as f64,
+        "256x18x18->252x252".into(),
+        4.0 * (256 * (18 * 18 + 252 * 252)) as f64,
         "GB/s",
         reps,
         |st| {
