@@ -74,19 +74,19 @@ fn conv_transpose2d(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
     let bi = i / (p.wo * p.ho * p.cout);
     var acc = 0.0;
     if (p.has_bias != 0u) { acc = bias[o]; }
-    for (var ky = 0u; ky < p.kh; ky++) {
-        let ty = i32(oy + p.pad) - i32(ky);
-        if (ty < 0 || ty % i32(p.stride) != 0) { continue; }
-        let iy = u32(ty) / p.stride;
+    // Only taps with ky ≡ oy + pad (mod stride) contribute: start at that phase and step by the stride, so every
+    // invocation runs the same short loop (no per-tap divergent skips; k = s gives exactly one tap per axis).
+    let ty0 = oy + p.pad;
+    let tx0 = ox + p.pad;
+    let wcs = p.cout * p.kh * p.kw;
+    for (var ky = ty0 % p.stride; ky < p.kh && ky <= ty0; ky += p.stride) {
+        let iy = (ty0 - ky) / p.stride;
         if (iy >= p.h) { continue; }
-        for (var kx = 0u; kx < p.kw; kx++) {
-            let tx = i32(ox + p.pad) - i32(kx);
-            if (tx < 0 || tx % i32(p.stride) != 0) { continue; }
-            let ix = u32(tx) / p.stride;
+        for (var kx = tx0 % p.stride; kx < p.kw && kx <= tx0; kx += p.stride) {
+            let ix = (tx0 - kx) / p.stride;
             if (ix >= p.w) { continue; }
             let xb = bi * p.x_bs + (iy * p.w + ix) * p.x_ps;
             let wb = (o * p.kh + ky) * p.kw + kx;
-            let wcs = p.cout * p.kh * p.kw;
             for (var c = 0u; c < p.cin; c++) {
                 acc = fma(x[xb + c * p.x_cs], wt[c * wcs + wb], acc);
             }

@@ -30,16 +30,12 @@ const A: f32 = -0.75;
 fn cc1(t: f32) -> f32 { return ((A + 2.0) * t - (A + 3.0)) * t * t + 1.0; }
 fn cc2(t: f32) -> f32 { return ((A * t - 5.0 * A) * t + 8.0 * A) * t - 4.0 * A; }
 
-// Element (plane, iy, ix) of the input.
-fn at(pl: u32, iy: i32, ix: i32) -> f32 {
+// Input element at (iy, ix) of the plane starting at `base` (row stride rs, column stride cs), indices clamped to
+// the image as PyTorch does. Offsets are computed once per output so this has no division and no layout branch.
+fn at(base: u32, rs: u32, cs: u32, iy: i32, ix: i32) -> f32 {
     let yy = u32(clamp(iy, 0, i32(p.h) - 1));
     let xx = u32(clamp(ix, 0, i32(p.w) - 1));
-    if (p.chlast == 0u) {
-        return x[(pl * p.h + yy) * p.w + xx];
-    }
-    let b = pl / p.channels;
-    let c = pl % p.channels;
-    return x[((b * p.h + yy) * p.w + xx) * p.channels + c];
+    return x[base + yy * rs + xx * cs];
 }
 
 fn cubic_w(t: f32) -> vec4<f32> {
@@ -53,19 +49,25 @@ fn resample(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
     let total = p.planes * p.ho * p.wo;
     if (i >= total) { return; }
     // Output index in the chosen layout.
-    var pl: u32;
     var oy: u32;
     var ox: u32;
+    var base: u32;
+    var rs: u32;
+    var cs: u32;
     if (p.chlast == 0u) {
         ox = i % p.wo;
         oy = (i / p.wo) % p.ho;
-        pl = i / (p.wo * p.ho);
+        base = (i / (p.wo * p.ho)) * p.h * p.w;
+        rs = p.w;
+        cs = 1u;
     } else {
         let c = i % p.channels;
         let pix = i / p.channels;
         ox = pix % p.wo;
         oy = (pix / p.wo) % p.ho;
-        pl = (pix / (p.wo * p.ho)) * p.channels + c;
+        base = (pix / (p.wo * p.ho)) * p.h * p.w * p.channels + c;
+        rs = p.w * p.channels;
+        cs = p.channels;
     }
     var fy = (f32(oy) + 0.5) * p.sy - 0.5;
     var fx = (f32(ox) + 0.5) * p.sx - 0.5;
@@ -78,16 +80,16 @@ fn resample(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         let ly = fy - f32(y0);
         let lx = fx - f32(x0);
         // at() clamps y0 + 1 / x0 + 1 to the last row/column, as PyTorch does.
-        v = (1.0 - ly) * ((1.0 - lx) * at(pl, y0, x0) + lx * at(pl, y0, x0 + 1))
-            + ly * ((1.0 - lx) * at(pl, y0 + 1, x0) + lx * at(pl, y0 + 1, x0 + 1));
+        v = (1.0 - ly) * ((1.0 - lx) * at(base, rs, cs, y0, x0) + lx * at(base, rs, cs, y0, x0 + 1))
+            + ly * ((1.0 - lx) * at(base, rs, cs, y0 + 1, x0) + lx * at(base, rs, cs, y0 + 1, x0 + 1));
     } else {
         let y0 = i32(floor(fy));
         let x0 = i32(floor(fx));
         let wy = cubic_w(fy - f32(y0));
         let wx = cubic_w(fx - f32(x0));
         for (var a = 0; a < 4; a++) {
-            let r = wx.x * at(pl, y0 - 1 + a, x0 - 1) + wx.y * at(pl, y0 - 1 + a, x0)
-                + wx.z * at(pl, y0 - 1 + a, x0 + 1) + wx.w * at(pl, y0 - 1 + a, x0 + 2);
+            let r = wx.x * at(base, rs, cs, y0 - 1 + a, x0 - 1) + wx.y * at(base, rs, cs, y0 - 1 + a, x0)
+                + wx.z * at(base, rs, cs, y0 - 1 + a, x0 + 1) + wx.w * at(base, rs, cs, y0 - 1 + a, x0 + 2);
             v += wy[a] * r;
         }
     }
