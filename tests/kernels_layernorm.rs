@@ -5,7 +5,9 @@
 //! values by a tree reduction (error ~ log2(n)·ε ≈ 1e-6 relative); the inputs carry a mean offset of up to 10 so a
 //! one-pass E[x²] − E[x]² variance (error ~ offset²/var · ε ≈ 1e-5) would sit at the bound.
 
-use tg_gpu::ops::layernorm::{groupnorm, groupnorm_cpu, layernorm, layernorm_cpu, Affine};
+use tg_gpu::ops::layernorm::{
+    groupnorm, groupnorm_cpu, layernorm, layernorm_cpu, layernorm_into_wg, Affine,
+};
 use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 const TOL: f64 = 1e-5;
@@ -84,6 +86,34 @@ fn layernorm_modulation_follows_tgs_formula() {
     assert!((y[0] as f64 - want0).abs() < 1e-6, "{} vs {want0}", y[0]);
     let ln2 = (3.0 - 2.5) / 1.25f64.sqrt();
     assert!((y[2] as f64 - ((2.0 * ln2 + 1.0) * 0.0 + 10.0)).abs() < 1e-6);
+}
+
+#[test]
+fn layernorm_workgroup_sizes_agree() {
+    // The adapter picks 64 (software) or 256 (GPU) invocations per row; every power of two must give the same rows.
+    let ctx = test_context();
+    let mut rng = Rng::fresh("layernorm wg");
+    let (rows, dim) = (9, 777);
+    let x = rng.vec_normal(rows * dim, 1.0);
+    let m = rng.vec_normal(3 * 2 * dim, 0.5);
+    let xt = ctx.upload_f32(&x, &[rows, dim]).unwrap();
+    let mt = ctx.upload_f32(&m, &[3, 2 * dim]).unwrap();
+    let want = layernorm_cpu(&x, dim, 1e-5, None, Some(&m));
+    for wg in [1, 32, 64, 256] {
+        let y = ctx
+            .run("ln wg", |st| {
+                let y = st.alloc_f32(&[rows, dim])?;
+                layernorm_into_wg(st, &xt, 1e-5, None, Some(&mt), &y, wg)?;
+                Ok(y)
+            })
+            .unwrap();
+        let e = rel_l2(&ctx.download_f32(&y).unwrap(), &want);
+        assert!(e < TOL, "wg {wg}: rel L2 {e}");
+    }
+    let e = ctx.run("ln bad wg", |st| {
+        layernorm_into_wg(st, &xt, 1e-5, None, None, &xt, 48)
+    });
+    assert!(e.is_err());
 }
 
 #[test]

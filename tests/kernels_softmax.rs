@@ -4,7 +4,7 @@
 //! Tolerance: rel L2 ≤ 2e-6 — one exp per element (a few ULP on lavapipe/GPUs for arguments ≤ ~30 after the max
 //! shift) and an f32 tree sum over ≤ 1000 terms (≈ log2(n)·ε).
 
-use tg_gpu::ops::softmax::{softmax, softmax_cpu};
+use tg_gpu::ops::softmax::{softmax, softmax_cpu, softmax_wg};
 use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 #[test]
@@ -34,4 +34,20 @@ fn softmax_matches_cpu_and_is_stable() {
             assert!((s - 1.0).abs() < 1e-5, "row sums to {s}");
         }
     }
+}
+
+#[test]
+fn softmax_workgroup_sizes_agree() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("softmax wg");
+    let (rows, dim) = (6, 301);
+    let x = rng.vec_normal(rows * dim, 3.0);
+    let xt = ctx.upload_f32(&x, &[rows, dim]).unwrap();
+    let want = softmax_cpu(&x, dim);
+    for wg in [1, 64, 256] {
+        let y = ctx.run("softmax wg", |st| softmax_wg(st, &xt, wg)).unwrap();
+        let e = rel_l2(&ctx.download_f32(&y).unwrap(), &want);
+        assert!(e < 2e-6, "wg {wg}: rel L2 {e}");
+    }
+    assert!(ctx.run("bad", |st| softmax_wg(st, &xt, 3)).is_err());
 }

@@ -16,6 +16,16 @@ pub static LAYERNORM: ShaderSpec = ShaderSpec {
 
 const WG: u32 = 256;
 
+/// Workgroup size for one-row-per-workgroup reductions on this adapter: 256 on GPUs; 64 on software adapters, which
+/// run a workgroup as SIMD-8 chunks and pay for every barrier in every chunk (the 70 001-row test runs ~3× faster).
+pub fn row_workgroup(ctx: &crate::gpu::Context) -> u32 {
+    if ctx.is_software() {
+        64
+    } else {
+        WG
+    }
+}
+
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
@@ -73,6 +83,26 @@ pub fn layernorm_into(
     modulation: Option<&Tensor>,
     y: &Tensor,
 ) -> Result<()> {
+    let wg = row_workgroup(st.ctx());
+    layernorm_into_wg(st, x, eps, affine, modulation, y, wg)
+}
+
+/// As `layernorm_into` with an explicit workgroup size (a power of two).
+pub fn layernorm_into_wg(
+    st: &mut Stage,
+    x: &Tensor,
+    eps: f32,
+    affine: Option<Affine>,
+    modulation: Option<&Tensor>,
+    y: &Tensor,
+    wg: u32,
+) -> Result<()> {
+    if !wg.is_power_of_two() {
+        return Err(Error::shape(
+            "layernorm",
+            format!("workgroup size {wg} is not a power of two"),
+        ));
+    }
     let dim = x.dim_back(0);
     if x.shape.is_empty() || dim == 0 {
         return Err(Error::shape(
@@ -111,7 +141,7 @@ pub fn layernorm_into(
         groups: 1,
         _p: [0; 2],
     };
-    let k = st.ctx().kernel(&LAYERNORM, "layernorm", &[("WG", WG)])?;
+    let k = st.ctx().kernel(&LAYERNORM, "layernorm", &[("WG", wg)])?;
     let (w, b) = affine.map(|a| (a.weight, a.bias)).unwrap_or((x, x));
     st.dispatch_linear(&k, &p, &[x, w, b, modulation.unwrap_or(x), y], rows as u32)
 }

@@ -9,8 +9,6 @@ pub static SOFTMAX: ShaderSpec = ShaderSpec {
     consts: &[("WG", 256)],
 };
 
-const WG: u32 = 256;
-
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct Params {
@@ -21,6 +19,18 @@ struct Params {
 
 /// Softmax of x over its last dim into a new pooled tensor.
 pub fn softmax(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
+    let wg = crate::ops::layernorm::row_workgroup(st.ctx());
+    softmax_wg(st, x, wg)
+}
+
+/// As `softmax` with an explicit workgroup size (a power of two).
+pub fn softmax_wg(st: &mut Stage, x: &Tensor, wg: u32) -> Result<Tensor> {
+    if !wg.is_power_of_two() {
+        return Err(Error::shape(
+            "softmax",
+            format!("workgroup size {wg} is not a power of two"),
+        ));
+    }
     let dim = x.dim_back(0);
     if x.shape.is_empty() || dim == 0 {
         return Err(Error::shape(
@@ -30,7 +40,7 @@ pub fn softmax(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
     }
     let rows = x.numel() / dim;
     let y = st.alloc_f32(&x.shape)?;
-    let k = st.ctx().kernel(&SOFTMAX, "softmax", &[("WG", WG)])?;
+    let k = st.ctx().kernel(&SOFTMAX, "softmax", &[("WG", wg)])?;
     st.dispatch_linear(
         &k,
         &Params {
