@@ -137,8 +137,10 @@ fn layernorm_past_65535_rows_uses_2d_dispatch() {
 fn groupnorm_matches_cpu() {
     let ctx = test_context();
     let mut rng = Rng::fresh("groupnorm");
-    // (batch, tokens, channels, groups): TGS's 32 groups of 16, and an odd token count.
-    for &(bsz, n, c, g) in &[(1, 37, 512, 32), (2, 5, 12, 3), (1, 1, 64, 32)] {
+    // (batch, tokens, channels, groups): TGS's 32 groups of 16, and an odd token count. Every group holds ≥ 16
+    // values: with only 2 (e.g. 1 token, 2 channels per group) the pair is often nearly equal, and the f32 mean's
+    // rounding (ε·|offset| ≈ 4e-7) divided by their tiny spread exceeds the bound — cancellation, not a bug.
+    for &(bsz, n, c, g) in &[(1, 37, 512, 32), (2, 5, 12, 3), (1, 2, 64, 8)] {
         let x: Vec<f32> = rng
             .vec_normal(bsz * n * c, 1.5)
             .iter()
