@@ -3,14 +3,19 @@
 
 use crate::gpu::ShaderSpec;
 
+pub mod attention;
 pub mod ball_query;
 pub mod build_grasps;
+pub mod conv;
 pub mod elementwise;
 pub mod fps;
 pub mod grasp_heads;
+pub mod layernorm;
 pub mod matmul;
 pub mod radix_sort;
+pub mod resample;
 pub mod sa_mlp;
+pub mod softmax;
 pub mod three_nn;
 
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
@@ -31,4 +36,9 @@ pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &crate::render::gpu::SPLAT_EMIT,
     &crate::render::gpu::SPLAT_TILE_RANGES,
     &crate::render::gpu::SPLAT_RASTERIZE,
+    &layernorm::LAYERNORM,
+    &softmax::SOFTMAX,
+    &attention::ATTENTION,
+    &conv::CONV,
+    &resample::RESAMPLE,
 ];
