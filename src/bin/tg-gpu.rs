@@ -33,6 +33,25 @@ enum Cmd {
     },
     /// Contact-GraspNet on a point cloud / depth image / cgn-pytorch scene → ranked 6-DoF grasps.
     GraspCloud(tg_gpu::grasp::cli::GraspCloudArgs),
+    /// TGS reconstruction, part 1: one RGBA/RGB image → the 2048-point coarse cloud as a PLY.
+    Reconstruct {
+        /// PNG, JPEG or WebP; RGBA (object on transparent) or RGB (taken as opaque).
+        image: std::path::PathBuf,
+        /// Converted TGS checkpoint (`tg-gpu convert model_lvis_rel.ckpt ...`).
+        #[arg(long, default_value = tg_gpu::models::tgs::reconstruct::DEFAULT_TGS_WEIGHTS)]
+        weights: std::path::PathBuf,
+        /// facebook/dinov2-base `model.safetensors` (Hugging Face names, used as is).
+        #[arg(long, default_value = tg_gpu::models::tgs::reconstruct::DEFAULT_DINOV2_WEIGHTS)]
+        dinov2: std::path::PathBuf,
+        /// Output PLY of the coarse points.
+        #[arg(long)]
+        points: std::path::PathBuf,
+        #[arg(long, default_value_t = tg_gpu::models::tgs::camera::DEFAULT_DISTANCE)]
+        camera_distance: f32,
+        /// Condition camera vertical field of view, degrees.
+        #[arg(long, default_value_t = tg_gpu::models::tgs::camera::DEFAULT_FOV_DEG)]
+        fov: f32,
+    },
     /// Render a Gaussian-splat PLY to PNG (headless), from an orbit camera around the origin.
     Render {
         /// 3DGS-layout PLY (x y z, f_dc_*, f_rest_*, opacity, scale_*, rot_*).
@@ -226,6 +245,35 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
             Ok(())
         }
         Cmd::GraspCloud(a) => tg_gpu::grasp::cli::run_grasp_cloud(cli.adapter.as_deref(), a),
+        Cmd::Reconstruct {
+            image,
+            weights,
+            dinov2,
+            points,
+            camera_distance,
+            fov,
+        } => {
+            let ctx = context(&cli)?;
+            let r = tg_gpu::models::tgs::reconstruct::reconstruct_points(
+                &ctx,
+                image,
+                weights,
+                dinov2,
+                *camera_distance,
+                *fov,
+                points,
+            )?;
+            println!("adapter: {}", ctx.describe());
+            println!(
+                "{}: {} points → {} (load + upload {:.1} ms, network {:.1} ms)",
+                image.display(),
+                r.points.len() / 3,
+                points.display(),
+                r.ms_load,
+                r.ms_gpu
+            );
+            Ok(())
+        }
         Cmd::Bench { what } => {
             let ctx = context(&cli)?;
             match what {

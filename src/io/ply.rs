@@ -11,7 +11,7 @@
 
 use crate::{Error, Result};
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// The encoding of the data section.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -617,28 +617,7 @@ impl Ply {
     }
 }
 
-/// Writes `bytes` to `path` through a temporary sibling file and a rename, so readers never see a partial file and a
-/// failure leaves nothing behind.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let fname = path
-        .file_name()
-        .ok_or_else(|| Error::file(path, "output path has no file name"))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        fname.to_string_lossy(),
-        std::process::id()
-    ));
-    let res = std::fs::write(&tmp, bytes).and_then(|_| std::fs::rename(&tmp, path));
-    if let Err(e) = res {
-        let _ = std::fs::remove_file(&tmp);
-        return Err(Error::file(path, format!("cannot write: {e}")));
-    }
-    Ok(())
-}
+pub use crate::weights::write_atomic;
 
 fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
     hay.windows(needle.len()).position(|w| w == needle)

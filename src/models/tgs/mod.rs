@@ -5,3 +5,4 @@ pub mod bench;
 pub mod camera;
 pub mod coarse;
 pub mod image;
+pub mod reconstruct;
