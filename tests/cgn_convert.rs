@@ -351,3 +351,57 @@ fn cgn_convert_real_checkpoint_matches_committed_weights() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// A parameter shared under two names (as TGS's aliased modulation layers are) is stored once and loads under both.
+#[test]
+fn convert_stores_shared_parameters_once() {
+    let mut p = P::new();
+    p.op(b'}').op(b'(');
+    p.s("state_dict")
+        .global("collections", "OrderedDict")
+        .op(b')')
+        .op(b'R')
+        .op(b'q')
+        .op(1)
+        .op(b'(');
+    p.s("image_tokenizer.modulations.0.linear2.weight").tensor(
+        "FloatStorage",
+        "0",
+        6,
+        0,
+        &[2, 3],
+        &[3, 1],
+    );
+    p.s("image_tokenizer.model.encoder.layer.0.norm1_modulation.linear2.weight")
+        .tensor("FloatStorage", "0", 6, 0, &[2, 3], &[3, 1]);
+    // Same storage, another view: not an alias.
+    p.s("other.view")
+        .tensor("FloatStorage", "0", 6, 3, &[3], &[1]);
+    p.op(b'u').op(b'.');
+    let ck = make_zip(&[
+        ("archive/data.pkl", p.0),
+        ("archive/version", b"3\n".to_vec()),
+        ("archive/data/0", f32_bytes(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0])),
+    ]);
+    let dir = tmpdir("alias");
+    let inp = dir.join("alias.ckpt");
+    std::fs::write(&inp, ck).unwrap();
+    let out = dir.join("alias.safetensors");
+    let r = convert_pth(&inp, &out, None).unwrap();
+    assert_eq!(r.tensors, 2, "the alias must not be stored twice");
+    let w = tg_gpu::weights::SafeTensors::open(&out).unwrap();
+    assert_eq!(w.len(), 2);
+    let a = w
+        .get_f32("image_tokenizer.modulations.0.linear2.weight", &[2, 3])
+        .unwrap();
+    let b = w
+        .get_f32(
+            "image_tokenizer.model.encoder.layer.0.norm1_modulation.linear2.weight",
+            &[2, 3],
+        )
+        .unwrap();
+    assert_eq!(a, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+    assert_eq!(a, b);
+    assert_eq!(w.get_f32("other.view", &[3]).unwrap(), vec![4.0, 5.0, 6.0]);
+    std::fs::remove_dir_all(dir).ok();
+}

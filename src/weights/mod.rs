@@ -132,12 +132,18 @@ pub fn f16_to_f32(h: u16) -> f32 {
     f32::from_bits(bits)
 }
 
+/// Metadata key holding `{alias: stored name}` for tensors a checkpoint shared under several names (written by
+/// `tg-gpu convert`, which stores shared data once).
+pub const ALIASES_KEY: &str = "aliases";
+
 /// A memory-mapped safetensors file.
 pub struct SafeTensors {
     path: PathBuf,
     mmap: memmap2::Mmap,
     /// name → (dtype, shape, byte range in the mapping)
     index: BTreeMap<String, (WDType, Vec<usize>, std::ops::Range<usize>)>,
+    /// alias → stored name (from the `aliases` metadata).
+    aliases: BTreeMap<String, String>,
     pub metadata: BTreeMap<String, String>,
 }
 
@@ -162,15 +168,35 @@ impl SafeTensors {
             let (a, b) = info.data_offsets;
             index.insert(name.clone(), (dt, info.shape.clone(), base + a..base + b));
         }
-        let metadata = meta
+        let metadata: BTreeMap<String, String> = meta
             .metadata()
             .clone()
             .map(|m| m.into_iter().collect())
             .unwrap_or_default();
+        let mut aliases = BTreeMap::new();
+        if let Some(js) = metadata.get(ALIASES_KEY) {
+            let map: BTreeMap<String, String> = serde_json::from_str(js).map_err(|e| {
+                Error::file(
+                    &path,
+                    format!("metadata `{ALIASES_KEY}` is not a name map: {e}"),
+                )
+            })?;
+            for (a, c) in map {
+                if !index.contains_key(&c) {
+                    return Err(Error::Weight {
+                        file: path.display().to_string(),
+                        name: a,
+                        msg: format!("alias of `{c}`, which the file does not hold"),
+                    });
+                }
+                aliases.insert(a, c);
+            }
+        }
         Ok(SafeTensors {
             path,
             mmap,
             index,
+            aliases,
             metadata,
         })
     }
@@ -182,7 +208,7 @@ impl SafeTensors {
         self.index.keys().map(|s| s.as_str())
     }
     pub fn contains(&self, name: &str) -> bool {
-        self.index.contains_key(name)
+        self.index.contains_key(name) || self.aliases.contains_key(name)
     }
     pub fn len(&self) -> usize {
         self.index.len()
@@ -200,9 +226,10 @@ impl SafeTensors {
     }
 
     pub fn raw(&self, name: &str) -> Result<RawTensor<'_>> {
+        let stored = self.aliases.get(name).map(|s| s.as_str()).unwrap_or(name);
         let (dt, shape, range) = self
             .index
-            .get(name)
+            .get(stored)
             .ok_or_else(|| self.err(name, "missing"))?;
         Ok(RawTensor {
             dtype: *dt,

@@ -858,6 +858,38 @@ impl Checkpoint {
         }
     }
 
+    /// As `tensors`, but a name that views exactly the same storage bytes as an earlier one (same storage, offset,
+    /// shape and stride: PyTorch's shared parameters, e.g. TGS's aliased modulation layers) is stored once; the
+    /// second list maps each such alias to the name that holds the data.
+    pub fn tensors_dedup(&self, root: usize) -> Result<(Vec<PthTensor>, Vec<(String, String)>)> {
+        let refs = self.pickle.tensors(root);
+        if refs.is_empty() {
+            return Err(Error::file(
+                &self.path,
+                "checkpoint holds no tensors under the chosen key",
+            ));
+        }
+        let mut seen: std::collections::HashMap<(String, usize, Vec<usize>, Vec<usize>), String> =
+            std::collections::HashMap::new();
+        let mut out = Vec::new();
+        let mut aliases = Vec::new();
+        for (name, t) in refs {
+            let key = (
+                t.storage_key.clone(),
+                t.offset,
+                t.shape.clone(),
+                t.stride.clone(),
+            );
+            if let Some(first) = seen.get(&key) {
+                aliases.push((name, first.clone()));
+                continue;
+            }
+            seen.insert(key, name.clone());
+            out.push(self.materialise(name, &t)?);
+        }
+        Ok((out, aliases))
+    }
+
     /// Materialise the tensors under `root` (see `weights_root`), contiguous, in checkpoint order.
     pub fn tensors(&self, root: usize) -> Result<Vec<PthTensor>> {
         let refs = self.pickle.tensors(root);
@@ -936,7 +968,7 @@ pub fn safetensors_bytes(tensors: &[PthTensor], metadata: &[(&str, String)]) -> 
     crate::weights::safetensors_bytes(&views, metadata)
 }
 
-pub use crate::weights::write_atomic;
+pub use crate::weights::{write_atomic, ALIASES_KEY};
 
 /// Summary of a conversion.
 #[derive(Debug)]
@@ -956,17 +988,25 @@ pub fn convert_pth(input: &Path, output: &Path, key: Option<&str>) -> Result<Con
         None if root != ck.pickle.root => "state_dict".to_string(),
         None => String::new(),
     };
-    let tensors = ck.tensors(root)?;
+    let (tensors, aliases) = ck.tensors_dedup(root)?;
     let source = input
         .file_name()
         .map(|s| s.to_string_lossy().to_string())
         .unwrap_or_default();
-    let meta = vec![
+    let mut meta = vec![
         ("format", "pt".to_string()),
         ("source", source),
         ("source_key", source_key.clone()),
         ("torch_zip_version", ck.version.clone().unwrap_or_default()),
     ];
+    if !aliases.is_empty() {
+        // `SafeTensors` resolves these names, so either spelling of a shared parameter loads.
+        let map: serde_json::Map<String, serde_json::Value> = aliases
+            .into_iter()
+            .map(|(a, c)| (a, serde_json::Value::String(c)))
+            .collect();
+        meta.push((ALIASES_KEY, serde_json::Value::Object(map).to_string()));
+    }
     let bytes = safetensors_bytes(&tensors, &meta)?;
     write_atomic(output, &bytes)?;
     Ok(ConvertReport {
