@@ -67,6 +67,9 @@ pub enum Global {
     Refused(String),
 }
 
+/// (alias, name that holds the data) for a parameter shared under several names.
+pub type Alias = (String, String);
+
 /// A tensor as the pickle describes it: a view into a storage.
 #[derive(Clone, Debug)]
 pub struct TensorRef {
@@ -861,7 +864,7 @@ impl Checkpoint {
     /// As `tensors`, but a name that views exactly the same storage bytes as an earlier one (same storage, offset,
     /// shape and stride: PyTorch's shared parameters, e.g. TGS's aliased modulation layers) is stored once; the
     /// second list maps each such alias to the name that holds the data.
-    pub fn tensors_dedup(&self, root: usize) -> Result<(Vec<PthTensor>, Vec<(String, String)>)> {
+    pub fn tensors_dedup(&self, root: usize) -> Result<(Vec<PthTensor>, Vec<Alias>)> {
         let refs = self.pickle.tensors(root);
         if refs.is_empty() {
             return Err(Error::file(
