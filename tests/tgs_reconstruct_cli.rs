@@ -16,9 +16,17 @@ fn tmp(tag: &str) -> PathBuf {
     d
 }
 
-fn run(args: &[&std::ffi::OsStr]) -> std::process::Output {
+/// `tg-gpu reconstruct IMAGE --weights W --dinov2 D --points OUT`.
+fn reconstruct(image: &Path, weights: &Path, dinov2: &Path, out: &Path) -> std::process::Output {
     Command::new(env!("CARGO_BIN_EXE_tg-gpu"))
-        .args(args)
+        .arg("reconstruct")
+        .arg(image)
+        .arg("--weights")
+        .arg(weights)
+        .arg("--dinov2")
+        .arg(dinov2)
+        .arg("--points")
+        .arg(out)
         .output()
         .unwrap()
 }
@@ -27,16 +35,12 @@ fn run(args: &[&std::ffi::OsStr]) -> std::process::Output {
 fn reconstruct_writes_the_golden_coarse_points() {
     let d = tmp("ok");
     let out = d.join("coarse.ply");
-    let o = run(&[
-        "reconstruct".as_ref(),
-        data("input.png").as_os_str(),
-        "--weights".as_ref(),
-        data("tiny_tgs_coarse.safetensors").as_os_str(),
-        "--dinov2".as_ref(),
-        data("tiny_dinov2_pg.safetensors").as_os_str(),
-        "--points".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = reconstruct(
+        &data("input.png"),
+        &data("tiny_tgs_coarse.safetensors"),
+        &data("tiny_dinov2_pg.safetensors"),
+        &out,
+    );
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let ply = tg_gpu::io::ply::Ply::read(&out).unwrap();
     let v = ply.require("vertex").unwrap();
@@ -65,16 +69,12 @@ fn reconstruct_bad_input_fails_cleanly() {
     let d = tmp("bad");
     let out = d.join("never.ply");
     // Missing weights: the message says how to get them, no output file.
-    let o = run(&[
-        "reconstruct".as_ref(),
-        data("input.png").as_os_str(),
-        "--weights".as_ref(),
-        d.join("nope.safetensors").as_os_str(),
-        "--dinov2".as_ref(),
-        data("tiny_dinov2_pg.safetensors").as_os_str(),
-        "--points".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = reconstruct(
+        &data("input.png"),
+        &d.join("nope.safetensors"),
+        &data("tiny_dinov2_pg.safetensors"),
+        &out,
+    );
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -84,30 +84,22 @@ fn reconstruct_bad_input_fails_cleanly() {
     // Unreadable image.
     let bad = d.join("bad.png");
     std::fs::write(&bad, b"not a png").unwrap();
-    let o = run(&[
-        "reconstruct".as_ref(),
-        bad.as_os_str(),
-        "--weights".as_ref(),
-        data("tiny_tgs_coarse.safetensors").as_os_str(),
-        "--dinov2".as_ref(),
-        data("tiny_dinov2_pg.safetensors").as_os_str(),
-        "--points".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = reconstruct(
+        &bad,
+        &data("tiny_tgs_coarse.safetensors"),
+        &data("tiny_dinov2_pg.safetensors"),
+        &out,
+    );
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("bad.png") && !e.contains("panicked"), "{e}");
     // Weights of the wrong model: a tensor is named.
-    let o = run(&[
-        "reconstruct".as_ref(),
-        data("input.png").as_os_str(),
-        "--weights".as_ref(),
-        data("tiny_dinov2_pg.safetensors").as_os_str(),
-        "--dinov2".as_ref(),
-        data("tiny_dinov2_pg.safetensors").as_os_str(),
-        "--points".as_ref(),
-        out.as_os_str(),
-    ]);
+    let o = reconstruct(
+        &data("input.png"),
+        &data("tiny_dinov2_pg.safetensors"),
+        &data("tiny_dinov2_pg.safetensors"),
+        &out,
+    );
     assert!(!o.status.success());
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(e.contains("tensor") && !e.contains("panicked"), "{e}");
