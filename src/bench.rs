@@ -115,38 +115,38 @@ fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
     let b = rng.vec_normal(n, 1.0);
     let at = ctx.upload_f32(&a, &[n])?;
     let bt = ctx.upload_f32(&b, &[n])?;
-    let mut rows = Vec::new();
-    let gpu_ms = time_ms(reps, || {
-        ctx.run("bench add", |st| elementwise::add(st, &at, &bt).map(drop))?;
-        ctx.wait()
-    })?;
-    let s = Instant::now();
-    std::hint::black_box(elementwise::add_act_cpu(&a, &b, Act::None));
-    let cpu = s.elapsed().as_secs_f64() * 1e3;
-    rows.push(Row {
-        kernel: "add".into(),
-        size: format!("{n}"),
-        gpu_ms,
-        work: 12.0 * n as f64,
-        unit: "GB/s",
-        cpu_ms: Some(cpu),
-    });
-    let gpu_ms = time_ms(reps, || {
-        ctx.run("bench gelu", |st| elementwise::gelu(st, &at).map(drop))?;
-        ctx.wait()
-    })?;
-    let s = Instant::now();
-    std::hint::black_box(a.iter().map(|&v| Act::Gelu.apply(v)).collect::<Vec<_>>());
-    let cpu = s.elapsed().as_secs_f64() * 1e3;
-    rows.push(Row {
-        kernel: "gelu".into(),
-        size: format!("{n}"),
-        gpu_ms,
-        work: 8.0 * n as f64,
-        unit: "GB/s",
-        cpu_ms: Some(cpu),
-    });
-    Ok(rows)
+    Ok(vec![
+        gpu_cpu_row(
+            ctx,
+            "add",
+            format!("{n}"),
+            12.0 * n as f64,
+            "GB/s",
+            reps,
+            |st| elementwise::add(st, &at, &bt).map(drop),
+            Some(&|| {
+                drop(std::hint::black_box(elementwise::add_act_cpu(
+                    &a,
+                    &b,
+                    Act::None,
+                )))
+            }),
+        )?,
+        gpu_cpu_row(
+            ctx,
+            "gelu",
+            format!("{n}"),
+            8.0 * n as f64,
+            "GB/s",
+            reps,
+            |st| elementwise::gelu(st, &at).map(drop),
+            Some(&|| {
+                drop(std::hint::black_box(
+                    a.iter().map(|&v| Act::Gelu.apply(v)).collect::<Vec<_>>(),
+                ))
+            }),
+        )?,
+    ])
 }
 
 /// The whole kernel bench; `quick` uses smaller sizes and fewer repetitions.

@@ -7,6 +7,7 @@ use std::sync::OnceLock;
 use tg_gpu::io::npy::{read_npy, read_npz_array, read_npz_member, Npy};
 use tg_gpu::models::contact_graspnet::{forward_cpu, CgnOutput, CgnWeights};
 use tg_gpu::ops::build_grasps::{GripperParams, GRASP_STRIDE};
+use tg_gpu::testutil::rel_l2;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -65,18 +66,6 @@ impl Fixture {
             .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
             .collect()
     }
-}
-
-/// ‖a − b‖ / ‖b‖ in f64.
-fn rel_l2(a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len());
-    let num: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (*x as f64 - *y as f64).powi(2))
-        .sum();
-    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
-    (num / den.max(1e-30)).sqrt()
 }
 
 #[test]

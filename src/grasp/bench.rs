@@ -49,14 +49,7 @@ pub struct BenchGraspReport {
     pub cpu_ms: Option<f64>,
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    if v.is_empty() {
-        0.0
-    } else {
-        v[v.len() / 2]
-    }
-}
+use crate::bench::median;
 
 fn stage_of(kernel_tag: &str) -> &'static str {
     match kernel_tag {
