@@ -3,16 +3,7 @@
 // of x and w through workgroup memory; each invocation owns a TM x TN block of accumulators.
 // Host constants: BM, BN, BK, TM, TN (workgroup = (BN/TN) x (BM/TM) invocations).
 
-struct Params {
-    m: u32,
-    n: u32,
-    k: u32,
-    act: u32,      // 0 none, 1 GELU (exact erf), 2 SiLU, 3 ReLU
-    has_bias: u32,
-    ldx: u32,      // row stride of x (elements)
-    ldy: u32,      // row stride of y (elements)
-    _pad: u32,
-}
+#include "matmul_params.wgsl"
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use crate::gpu::Context;
 use crate::ops::elementwise;
-use crate::ops::matmul::{matmul_cpu, matmul_into, Act, MatmulTiles};
+use crate::ops::matmul::{matmul_cpu, matmul_into, Act, MatmulKernel, MatmulTiles};
 use crate::testutil::Rng;
 use crate::Result;
 
@@ -49,8 +49,16 @@ pub fn time_ms(reps: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
 pub fn print_table(ctx: &Context, title: &str, rows: &[Row]) {
     println!("# {title}");
     println!("# adapter: {}", ctx.describe());
+    // Columns as wide as their longest entry, so long kernel names keep the table aligned.
+    let kw = rows
+        .iter()
+        .map(|r| r.kernel.len())
+        .max()
+        .unwrap_or(0)
+        .max(6);
+    let sw = rows.iter().map(|r| r.size.len()).max().unwrap_or(0).max(4);
     println!(
-        "{:<22} {:<26} {:>10} {:>12} {:>12} {:>12}",
+        "{:<kw$}  {:<sw$} {:>10} {:>15} {:>12} {:>15}",
         "kernel", "size", "gpu ms", "gpu rate", "cpu ms", "cpu rate"
     );
     for r in rows {
@@ -59,7 +67,7 @@ pub fn print_table(ctx: &Context, title: &str, rows: &[Row]) {
             None => ("-".into(), "-".into()),
         };
         println!(
-            "{:<22} {:<26} {:>10.3} {:>12} {:>12} {:>12}",
+            "{:<kw$}  {:<sw$} {:>10.3} {:>15} {:>12} {:>15}",
             r.kernel,
             r.size,
             r.gpu_ms,
@@ -70,13 +78,13 @@ pub fn print_table(ctx: &Context, title: &str, rows: &[Row]) {
     }
 }
 
-/// Bench the matmul at `m×n×k` with tiles `tiles`; the CPU reference is timed once when `cpu` is set.
+/// Bench the matmul at `m×n×k` with `kernel`; the CPU reference is timed once when `cpu` is set.
 pub fn bench_matmul(
     ctx: &Context,
     m: usize,
     n: usize,
     k: usize,
-    tiles: MatmulTiles,
+    kernel: MatmulKernel,
     reps: usize,
     cpu: bool,
 ) -> Result<Row> {
@@ -88,7 +96,7 @@ pub fn bench_matmul(
     let yt = ctx.run("alloc", |st| st.alloc_f32(&[m, n]))?;
     let gpu_ms = time_ms(reps, || {
         ctx.run("bench matmul", |st| {
-            matmul_into(st, &xt, &wt, None, Act::None, &yt, tiles)
+            matmul_into(st, &xt, &wt, None, Act::None, &yt, kernel)
         })?;
         ctx.wait()
     })?;
@@ -100,7 +108,7 @@ pub fn bench_matmul(
         None
     };
     Ok(Row {
-        kernel: format!("matmul {}x{}x{}", tiles.bm, tiles.bn, tiles.bk),
+        kernel: format!("matmul {}", kernel.describe()),
         size: format!("{m}x{n}x{k}"),
         gpu_ms,
         work: 2.0 * (m * n * k) as f64,
@@ -154,31 +162,21 @@ pub fn bench_kernels(ctx: &Context, quick: bool) -> Result<Vec<Row>> {
     let reps = if quick { 3 } else { 10 };
     let mut rows = Vec::new();
     let sizes: &[usize] = if quick {
-        &[256, 512]
+        &[256, 1024]
     } else {
         &[256, 1024, 2048]
     };
-    for &s in sizes {
+    for (m, n, k) in sizes.iter().map(|&s| (s, s, s)).chain([(325, 2304, 768)]) {
         // The CPU reference is f64-accumulated and single-threaded: time it only where it takes seconds at most.
-        rows.push(bench_matmul(
-            ctx,
-            s,
-            s,
-            s,
-            MatmulTiles::default(),
-            reps,
-            s <= 1024,
-        )?);
+        let cpu = m * n * k <= 1 << 30;
+        let auto = MatmulKernel::auto(ctx, m, n, k);
+        rows.push(bench_matmul(ctx, m, n, k, auto, reps, cpu)?);
+        // Where the adapter gets the blocked kernel, the tiled one runs beside it as the peer it replaced.
+        if matches!(auto, MatmulKernel::Blocked(_)) {
+            let tiled = MatmulKernel::Tiled(MatmulTiles::default());
+            rows.push(bench_matmul(ctx, m, n, k, tiled, reps, false)?);
+        }
     }
-    rows.push(bench_matmul(
-        ctx,
-        325,
-        2304,
-        768,
-        MatmulTiles::default(),
-        reps,
-        true,
-    )?);
     rows.extend(bench_elementwise(
         ctx,
         if quick { 1 << 20 } else { 1 << 24 },

@@ -7,18 +7,32 @@
 
 use tg_gpu::gpu::{DType, Tensor};
 use tg_gpu::ops::elementwise;
-use tg_gpu::ops::matmul::{matmul, matmul_cpu, matmul_into, Act, MatmulTiles};
+use tg_gpu::ops::matmul::{
+    matmul, matmul_cpu, matmul_into, Act, MatmulBlock, MatmulKernel, MatmulTiles,
+};
 use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 #[test]
 fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
+    // Each size runs through `matmul` (the adapter's own choice) and through both kernels explicitly; the
+    // blocked kernel needs k % 4 == 0 and gets its fitted block and an odd 3×5 block.
     let ctx = test_context();
     let mut rng = Rng::fresh("matmul");
-    for (i, &(m, n, k)) in [(1, 1, 1), (37, 53, 29), (65, 130, 67), (128, 96, 300)]
-        .iter()
-        .enumerate()
-    {
+    let sizes = [
+        (1, 1, 1),
+        (1, 1, 4),
+        (37, 53, 29),
+        (37, 53, 28),
+        (65, 130, 68),
+        (128, 96, 300),
+    ];
+    for (i, &(m, n, k)) in sizes.iter().enumerate() {
         let act = [Act::None, Act::Gelu, Act::Silu, Act::Relu][i % 4];
+        let mut kernels = vec![None, Some(MatmulKernel::Tiled(MatmulTiles::default()))];
+        if k % 4 == 0 {
+            kernels.push(Some(MatmulBlock::fit(m, n).into()));
+            kernels.push(Some(MatmulBlock { rm: 3, rn: 5 }.into()));
+        }
         for bias in [true, false] {
             let x = rng.vec_normal(m * k, 1.0);
             let w = rng.vec_normal(n * k, 0.3);
@@ -26,17 +40,65 @@ fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
             let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
             let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
             let bt = ctx.upload_f32(&b, &[n]).unwrap();
-            let y = ctx
-                .run("matmul", |st| {
-                    matmul(st, &xt, &wt, bias.then_some(&bt), act)
-                })
-                .unwrap();
-            let got = ctx.download_f32(&y).unwrap();
             let want = matmul_cpu(&x, &w, bias.then_some(&b[..]), m, n, k, act);
-            let e = rel_l2(&got, &want);
-            assert!(e < 1e-5, "{m}x{n}x{k} {act:?} bias={bias}: rel L2 {e}");
+            for kernel in &kernels {
+                let y = ctx
+                    .run("matmul", |st| match kernel {
+                        None => matmul(st, &xt, &wt, bias.then_some(&bt), act),
+                        Some(kn) => {
+                            let y = st.alloc_f32(&[m, n])?;
+                            matmul_into(st, &xt, &wt, bias.then_some(&bt), act, &y, *kn)?;
+                            Ok(y)
+                        }
+                    })
+                    .unwrap();
+                let got = ctx.download_f32(&y).unwrap();
+                let e = rel_l2(&got, &want);
+                assert!(
+                    e < 1e-5,
+                    "{m}x{n}x{k} {act:?} bias={bias} {kernel:?}: rel L2 {e}"
+                );
+            }
         }
     }
+}
+
+#[test]
+fn matmul_blocked_refuses_what_it_cannot_run() {
+    let ctx = test_context();
+    let x = ctx.upload_f32(&[1.0; 6], &[2, 3]).unwrap();
+    let w = ctx.upload_f32(&[1.0; 6], &[2, 3]).unwrap();
+    let e = ctx
+        .run("blocked k=3", |st| {
+            let y = st.alloc_f32(&[2, 2])?;
+            matmul_into(
+                st,
+                &x,
+                &w,
+                None,
+                Act::None,
+                &y,
+                MatmulBlock { rm: 2, rn: 2 },
+            )
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("multiple of 4"), "{e}");
+    let x = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
+    let w = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
+    for block in [MatmulBlock { rm: 0, rn: 4 }, MatmulBlock { rm: 32, rn: 16 }] {
+        let e = ctx
+            .run("blocked block", |st| {
+                let y = st.alloc_f32(&[2, 2])?;
+                matmul_into(st, &x, &w, None, Act::None, &y, block)
+            })
+            .unwrap_err();
+        assert!(e.to_string().contains("register block"), "{e}");
+    }
+    // `auto` never hands the blocked kernel a k it cannot read.
+    assert!(matches!(
+        MatmulKernel::auto(&ctx, 2, 2, 3),
+        MatmulKernel::Tiled(_)
+    ));
 }
 
 #[test]
@@ -86,40 +148,37 @@ fn matmul_other_tile_shapes_agree() {
 
 #[test]
 fn matmul_row_tiles_past_65535_use_the_z_dimension() {
-    // BM = 1 makes one workgroup row per matrix row, so 70 000 rows need 65535 × 2 row groups.
+    // One row per row tile (tiled BM = 1, blocked RM = 1): 70 000 rows need 65535 × 2 row groups.
     let ctx = test_context();
     let mut rng = Rng::fresh("matmul 2d");
-    let (m, n, k) = (70_000, 4, 3);
-    let x = rng.vec_normal(m * k, 1.0);
-    let w = rng.vec_normal(n * k, 1.0);
-    let b = rng.vec_normal(n, 1.0);
-    let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
-    let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
-    let bt = ctx.upload_f32(&b, &[n]).unwrap();
-    let y = ctx
-        .run("matmul z", |st| {
-            let y = st.alloc_f32(&[m, n])?;
-            matmul_into(
-                st,
-                &xt,
-                &wt,
-                Some(&bt),
-                Act::Relu,
-                &y,
-                MatmulTiles {
-                    bm: 1,
-                    bn: 4,
-                    bk: 4,
-                    tm: 1,
-                    tn: 1,
-                },
-            )?;
-            Ok(y)
-        })
-        .unwrap();
-    let got = ctx.download_f32(&y).unwrap();
-    let want = matmul_cpu(&x, &w, Some(&b), m, n, k, Act::Relu);
-    assert!(rel_l2(&got, &want) < 1e-5);
+    let tiled = MatmulTiles {
+        bm: 1,
+        bn: 4,
+        bk: 4,
+        tm: 1,
+        tn: 1,
+    };
+    let blocked = MatmulBlock { rm: 1, rn: 2 };
+    for (k, kernel) in [(3, MatmulKernel::from(tiled)), (8, blocked.into())] {
+        let (m, n) = (70_000, 5);
+        let x = rng.vec_normal(m * k, 1.0);
+        let w = rng.vec_normal(n * k, 1.0);
+        let b = rng.vec_normal(n, 1.0);
+        let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
+        let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
+        let bt = ctx.upload_f32(&b, &[n]).unwrap();
+        let y = ctx
+            .run("matmul z", |st| {
+                let y = st.alloc_f32(&[m, n])?;
+                matmul_into(st, &xt, &wt, Some(&bt), Act::Relu, &y, kernel)?;
+                Ok(y)
+            })
+            .unwrap();
+        let got = ctx.download_f32(&y).unwrap();
+        let want = matmul_cpu(&x, &w, Some(&b), m, n, k, Act::Relu);
+        let e = rel_l2(&got, &want);
+        assert!(e < 1e-5, "{kernel:?}: rel L2 {e}");
+    }
 }
 
 #[test]

@@ -101,3 +101,23 @@ fn every_include_snippet_is_registered_and_act_codes_match() {
         );
     }
 }
+
+#[test]
+fn unroll_blocks_expand_nested_with_host_constants() {
+    use tg_gpu::gpu::ShaderSpec;
+    static SPEC: ShaderSpec = ShaderSpec {
+        name: "unroll test",
+        source:
+            "#unroll i R\n#unroll j 2\nlet v{i}_{j} = {i}u + {j}u;\n#end\n#end\n#unroll k\nbad\n",
+        consts: &[("R", 3)],
+    };
+    let src = SPEC.compose(&SPEC.resolve(&[]).unwrap());
+    let body: Vec<&str> = src.lines().skip(1).collect();
+    assert_eq!(src.lines().next(), Some("const R: u32 = 3u;"));
+    let want: Vec<String> = (0..3)
+        .flat_map(|i| (0..2).map(move |j| format!("let v{i}_{j} = {i}u + {j}u;")))
+        .collect();
+    assert_eq!(&body[..6], &want[..]);
+    // A block without a count or an #end is left as written, for naga to report with its line.
+    assert_eq!(&body[6..], &["#unroll k", "bad"]);
+}

@@ -126,7 +126,8 @@ enum BenchWhat {
         #[arg(long)]
         full: bool,
     },
-    /// One matmul shape and tile configuration (for tuning tile sizes on an adapter).
+    /// One matmul shape and kernel configuration (for tuning on an adapter). Without --tiles or --blocked it
+    /// runs the kernel `matmul` picks for this adapter.
     Matmul {
         #[arg(long, default_value_t = 1024)]
         m: usize,
@@ -134,9 +135,12 @@ enum BenchWhat {
         n: usize,
         #[arg(long, default_value_t = 1024)]
         k: usize,
-        /// Tile as BM,BN,BK,TM,TN
-        #[arg(long, default_value = "64,64,16,4,4")]
-        tiles: String,
+        /// Tiled kernel (GPUs) with tile BM,BN,BK,TM,TN, e.g. 64,64,16,4,4
+        #[arg(long, conflicts_with = "blocked")]
+        tiles: Option<String>,
+        /// Register-blocked kernel (software adapters) with block RM,RN per lane, e.g. 16,16
+        #[arg(long)]
+        blocked: Option<String>,
         #[arg(long, default_value_t = 5)]
         reps: usize,
         /// Also time the CPU reference.
@@ -307,37 +311,50 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
                     n,
                     k,
                     tiles,
+                    blocked,
                     reps,
                     cpu,
                 } => {
-                    let t: Vec<u32> = tiles
-                        .split(',')
-                        .map(|v| v.trim().parse::<u32>())
-                        .collect::<Result<_, _>>()
-                        .map_err(|_| {
-                            tg_gpu::Error::input(format!(
-                                "--tiles `{tiles}`: expected BM,BN,BK,TM,TN"
-                            ))
-                        })?;
-                    if t.len() != 5 {
-                        return Err(tg_gpu::Error::input(format!(
-                            "--tiles `{tiles}`: expected 5 numbers"
-                        )));
-                    }
-                    let tiles = tg_gpu::ops::matmul::MatmulTiles {
-                        bm: t[0],
-                        bn: t[1],
-                        bk: t[2],
-                        tm: t[3],
-                        tn: t[4],
+                    use tg_gpu::ops::matmul::{MatmulBlock, MatmulKernel, MatmulTiles};
+                    let kernel = match (tiles, blocked) {
+                        (Some(t), _) => {
+                            let t = parse_u32s(t, 5, "--tiles", "BM,BN,BK,TM,TN")?;
+                            MatmulKernel::Tiled(MatmulTiles {
+                                bm: t[0],
+                                bn: t[1],
+                                bk: t[2],
+                                tm: t[3],
+                                tn: t[4],
+                            })
+                        }
+                        (None, Some(b)) => {
+                            let b = parse_u32s(b, 2, "--blocked", "RM,RN")?;
+                            MatmulKernel::Blocked(MatmulBlock { rm: b[0], rn: b[1] })
+                        }
+                        (None, None) => MatmulKernel::auto(&ctx, *m, *n, *k),
                     };
-                    let row = tg_gpu::bench::bench_matmul(&ctx, *m, *n, *k, tiles, *reps, *cpu)?;
+                    let row = tg_gpu::bench::bench_matmul(&ctx, *m, *n, *k, kernel, *reps, *cpu)?;
                     tg_gpu::bench::print_table(&ctx, "tg-gpu bench matmul", &[row]);
                     Ok(())
                 }
             }
         }
     }
+}
+
+/// `count` comma-separated unsigned integers for option `opt` (shaped like `form`).
+fn parse_u32s(s: &str, count: usize, opt: &str, form: &str) -> tg_gpu::Result<Vec<u32>> {
+    let v: Vec<u32> = s
+        .split(',')
+        .map(|v| v.trim().parse::<u32>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| tg_gpu::Error::input(format!("{opt} `{s}`: expected {form}")))?;
+    if v.len() != count {
+        return Err(tg_gpu::Error::input(format!(
+            "{opt} `{s}`: expected {count} numbers ({form})"
+        )));
+    }
+    Ok(v)
 }
 
 /// `r,g,b` with components in [0, 1], or `white` / `black`.

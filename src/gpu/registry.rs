@@ -10,10 +10,16 @@ use crate::gpu::Context;
 use crate::{Error, Result};
 
 /// WGSL snippets in `shaders/lib/` that kernels pull in with a line `#include "name.wgsl"`.
-pub static INCLUDES: &[(&str, &str)] = &[(
-    "activation.wgsl",
-    include_str!("../../shaders/lib/activation.wgsl"),
-)];
+pub static INCLUDES: &[(&str, &str)] = &[
+    (
+        "activation.wgsl",
+        include_str!("../../shaders/lib/activation.wgsl"),
+    ),
+    (
+        "matmul_params.wgsl",
+        include_str!("../../shaders/lib/matmul_params.wgsl"),
+    ),
+];
 
 /// One WGSL source file and the `u32` constants it expects the host to define (with their defaults).
 pub struct ShaderSpec {
@@ -49,11 +55,14 @@ impl ShaderSpec {
             .collect())
     }
 
-    /// The WGSL actually compiled: `enable` directives first, then one `const` per host constant, then the file.
+    /// The WGSL actually compiled: `enable` directives first, then one `const` per host constant, then the file
+    /// with `#include`s pasted and `#unroll` blocks expanded.
     pub fn compose(&self, consts: &[(&str, u32)]) -> String {
         let mut head = String::new();
         let mut body = String::with_capacity(self.source.len() + 256);
-        for line in self.source.lines() {
+        let lines: Vec<&str> = self.source.lines().collect();
+        for line in unroll(&lines, consts) {
+            let line = line.as_str();
             if let Some(name) = line.trim().strip_prefix("#include ") {
                 let name = name.trim().trim_matches('"');
                 match INCLUDES.iter().find(|(n, _)| *n == name) {
@@ -95,6 +104,60 @@ impl ShaderSpec {
         })?;
         Ok(module)
     }
+}
+
+/// Expand `#unroll i N` … `#end` blocks (nestable): the body is repeated for i = 0 .. N-1 with every `{i}`
+/// replaced by the number. N is a host constant or a literal. Software adapters (lavapipe) keep only fully
+/// unrolled, named registers out of memory; WGSL has no unroll attribute, and NIR declines to unroll large loops.
+/// A malformed block is left as written, so naga reports it with its line.
+fn unroll(lines: &[&str], consts: &[(&str, u32)]) -> Vec<String> {
+    let mut out = Vec::with_capacity(lines.len());
+    let mut i = 0;
+    while i < lines.len() {
+        let t = lines[i].trim();
+        let Some(rest) = t.strip_prefix("#unroll ") else {
+            out.push(lines[i].to_string());
+            i += 1;
+            continue;
+        };
+        // Find the matching #end.
+        let mut depth = 1;
+        let mut j = i + 1;
+        while j < lines.len() {
+            let tj = lines[j].trim();
+            if tj.starts_with("#unroll ") {
+                depth += 1;
+            } else if tj == "#end" {
+                depth -= 1;
+                if depth == 0 {
+                    break;
+                }
+            }
+            j += 1;
+        }
+        let mut parts = rest.split_whitespace();
+        let (var, count) = (parts.next(), parts.next());
+        let n = count.and_then(|c| {
+            consts
+                .iter()
+                .find(|(k, _)| *k == c)
+                .map(|(_, v)| *v)
+                .or_else(|| c.parse().ok())
+        });
+        let (Some(var), Some(n), true) = (var, n, j < lines.len()) else {
+            out.push(lines[i].to_string());
+            i += 1;
+            continue;
+        };
+        let inner = unroll(&lines[i + 1..j], consts);
+        let pat = format!("{{{var}}}");
+        for v in 0..n {
+            let vs = v.to_string();
+            out.extend(inner.iter().map(|l| l.replace(&pat, &vs)));
+        }
+        i = j + 1;
+    }
+    out
 }
 
 /// What a binding slot holds, from reflection.

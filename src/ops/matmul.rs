@@ -1,8 +1,12 @@
-//! Matmul with bias and fused activation (`shaders/matmul.wgsl`): y = act(x · Wᵀ + b), W in PyTorch's
-//! `[out, in]` layout, x of shape `[..., k]` flattened to rows. Tile sizes are host constants (a parameter per
-//! call) so real GPUs and lavapipe can each get theirs; the CPU reference sits beside the host op.
+//! Matmul with bias and fused activation: y = act(x · Wᵀ + b), W in PyTorch's `[out, in]` layout, x of shape
+//! `[..., k]` flattened to rows. Two kernels, chosen per adapter by `MatmulKernel::auto`:
+//! - `shaders/matmul.wgsl`, tiled through workgroup memory, for GPUs (tile sizes are a parameter per call);
+//! - `shaders/matmul_blocked.wgsl`, register-blocked without workgroup memory, for software adapters, where
+//!   every load is a gather and the tiled kernel is load-bound.
+//!
+//! The CPU reference sits beside the host op.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, ShaderSpec, Stage, Tensor};
 use crate::{Error, Result};
 
 pub static MATMUL: ShaderSpec = ShaderSpec {
@@ -10,6 +14,18 @@ pub static MATMUL: ShaderSpec = ShaderSpec {
     source: include_str!("../../shaders/matmul.wgsl"),
     consts: &[("BM", 64), ("BN", 64), ("BK", 16), ("TM", 4), ("TN", 4)],
 };
+
+pub static MATMUL_BLOCKED: ShaderSpec = ShaderSpec {
+    name: "matmul_blocked",
+    source: include_str!("../../shaders/matmul_blocked.wgsl"),
+    consts: &[("RM", 16), ("RN", 16), ("LANES", BLOCKED_LANES)],
+};
+
+/// Workgroup size of the blocked kernel: one 256-bit SIMD vector of f32 on lavapipe.
+pub const BLOCKED_LANES: u32 = 8;
+/// Largest register block (RM·RN accumulators) accepted: beyond 256, lavapipe's compile time passes 5 s and the
+/// speed stops growing (measured: 16×16 9.9, 32×16 11.4 GFLOP/s at 1024³, but 16 s to compile).
+pub const BLOCKED_MAX_REGS: u32 = 256;
 
 /// Activation fused into the matmul epilogue (and used by the elementwise kernels).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -116,6 +132,66 @@ impl Default for MatmulTiles {
     }
 }
 
+/// Register block of the software-adapter kernel: each invocation owns `rm` rows × `rn` columns of y.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MatmulBlock {
+    pub rm: u32,
+    pub rn: u32,
+}
+
+impl MatmulBlock {
+    /// 16 × 16 for large products, shrunk (by powers of two, to keep the number of compiled variants small) when
+    /// m or n is too small to fill it, so little work is spent on clamped edge rows.
+    pub fn fit(m: usize, n: usize) -> MatmulBlock {
+        let pow2 = |v: usize| (v.max(1).next_power_of_two() as u32).min(16);
+        MatmulBlock {
+            rm: pow2(m),
+            rn: pow2(n.div_ceil(BLOCKED_LANES as usize)),
+        }
+    }
+}
+
+/// Which matmul kernel a call runs.
+#[derive(Clone, Copy, Debug)]
+pub enum MatmulKernel {
+    Tiled(MatmulTiles),
+    Blocked(MatmulBlock),
+}
+
+impl From<MatmulTiles> for MatmulKernel {
+    fn from(t: MatmulTiles) -> Self {
+        MatmulKernel::Tiled(t)
+    }
+}
+
+impl From<MatmulBlock> for MatmulKernel {
+    fn from(b: MatmulBlock) -> Self {
+        MatmulKernel::Blocked(b)
+    }
+}
+
+impl MatmulKernel {
+    /// The kernel `matmul` runs on `ctx` for an m×n×k product: register-blocked on software adapters when k is a
+    /// multiple of 4 (it reads vec4 along k), tiled otherwise.
+    pub fn auto(ctx: &Context, m: usize, n: usize, k: usize) -> MatmulKernel {
+        if ctx.is_software() && k.is_multiple_of(4) {
+            MatmulKernel::Blocked(MatmulBlock::fit(m, n))
+        } else {
+            MatmulKernel::Tiled(MatmulTiles::default())
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            MatmulKernel::Tiled(t) => format!(
+                "tiled {}x{}x{} ({}x{}/thread)",
+                t.bm, t.bn, t.bk, t.tm, t.tn
+            ),
+            MatmulKernel::Blocked(b) => format!("blocked {}x{}/lane", b.rm, b.rn),
+        }
+    }
+}
+
 /// y = act(x · Wᵀ + b) into a new pooled tensor of shape `[..x.shape[..-1], n]`.
 pub fn matmul(
     st: &mut Stage,
@@ -130,11 +206,13 @@ pub fn matmul(
         *last = n;
     }
     let y = st.alloc_f32(&shape)?;
-    matmul_into(st, x, w, b, act, &y, MatmulTiles::default())?;
+    let k = x.dim_back(0);
+    let kernel = MatmulKernel::auto(st.ctx(), x.numel() / k.max(1), n, k);
+    matmul_into(st, x, w, b, act, &y, kernel)?;
     Ok(y)
 }
 
-/// As `matmul`, writing into `y` with an explicit tile shape.
+/// As `matmul`, writing into `y` with an explicit kernel (`MatmulTiles` or `MatmulBlock`).
 pub fn matmul_into(
     st: &mut Stage,
     x: &Tensor,
@@ -142,7 +220,7 @@ pub fn matmul_into(
     b: Option<&Tensor>,
     act: Act,
     y: &Tensor,
-    tiles: MatmulTiles,
+    kernel: impl Into<MatmulKernel>,
 ) -> Result<()> {
     if w.shape.len() != 2 || x.shape.is_empty() {
         return Err(Error::shape(
@@ -177,32 +255,6 @@ pub fn matmul_into(
             ));
         }
     }
-    if !tiles.bm.is_multiple_of(tiles.tm) || !tiles.bn.is_multiple_of(tiles.tn) {
-        return Err(Error::shape(
-            "matmul",
-            format!("tiles {tiles:?}: BM must divide by TM and BN by TN"),
-        ));
-    }
-    let ctx = st.ctx();
-    // TM = TN = 4 runs the vec4-register variant; other micro-tiles the generic one. On lavapipe (AVX2, 8 lanes)
-    // 8x4 named-register and array-of-vec4 variants measured 1.8-4x slower than 4x4: a vec4 per lane is four ymm
-    // registers, so more accumulators spill.
-    let entry = if tiles.tm == 4 && tiles.tn == 4 {
-        "main_v4"
-    } else {
-        "main"
-    };
-    let k_ = ctx.kernel(
-        &MATMUL,
-        entry,
-        &[
-            ("BM", tiles.bm),
-            ("BN", tiles.bn),
-            ("BK", tiles.bk),
-            ("TM", tiles.tm),
-            ("TN", tiles.tn),
-        ],
-    )?;
     let p = Params {
         m: m as u32,
         n: n as u32,
@@ -213,13 +265,82 @@ pub fn matmul_into(
         ldy: n as u32,
         _pad: 0,
     };
-    let gx = (n as u32).div_ceil(tiles.bn);
-    let rows = (m as u32).div_ceil(tiles.bm);
-    let gy = rows.min(crate::gpu::MAX_GROUPS_PER_DIM);
-    let gz = rows.div_ceil(gy.max(1));
-    // The shader maps (y, z) to row tile y + z·gy; tiles past the last row are skipped by its bounds checks.
     let bias = b.unwrap_or(w);
-    st.dispatch(&k_, &p, &[x, w, bias, y], [gx, gy, gz])
+    match kernel.into() {
+        MatmulKernel::Tiled(tiles) => dispatch_tiled(st, &p, [x, w, bias, y], tiles),
+        MatmulKernel::Blocked(block) => dispatch_blocked(st, &p, [x, w, bias, y], block),
+    }
+}
+
+/// Row tiles `rows` as (y, z) workgroups: the shaders map (y, z) to row tile y + z·gy, and skip tiles past the
+/// last row.
+fn row_groups(rows: u32) -> (u32, u32) {
+    let gy = rows.clamp(1, crate::gpu::MAX_GROUPS_PER_DIM);
+    (gy, rows.div_ceil(gy))
+}
+
+fn dispatch_tiled(st: &mut Stage, p: &Params, t: [&Tensor; 4], tiles: MatmulTiles) -> Result<()> {
+    if tiles.tm == 0
+        || tiles.tn == 0
+        || tiles.bk == 0
+        || !tiles.bm.is_multiple_of(tiles.tm)
+        || !tiles.bn.is_multiple_of(tiles.tn)
+    {
+        return Err(Error::shape(
+            "matmul",
+            format!("tiles {tiles:?}: BM must divide by TM and BN by TN, all non-zero"),
+        ));
+    }
+    // TM = TN = 4 runs the vec4-register variant; other micro-tiles the generic one. On lavapipe (AVX2, 8 lanes)
+    // 8x4 named-register and array-of-vec4 variants measured 1.8-4x slower than 4x4: a vec4 per lane is four ymm
+    // registers, so more accumulators spill.
+    let entry = if tiles.tm == 4 && tiles.tn == 4 {
+        "main_v4"
+    } else {
+        "main"
+    };
+    let k_ = st.ctx().kernel(
+        &MATMUL,
+        entry,
+        &[
+            ("BM", tiles.bm),
+            ("BN", tiles.bn),
+            ("BK", tiles.bk),
+            ("TM", tiles.tm),
+            ("TN", tiles.tn),
+        ],
+    )?;
+    let gx = p.n.div_ceil(tiles.bn);
+    let (gy, gz) = row_groups(p.m.div_ceil(tiles.bm));
+    st.dispatch(&k_, p, &t, [gx, gy, gz])
+}
+
+fn dispatch_blocked(st: &mut Stage, p: &Params, t: [&Tensor; 4], block: MatmulBlock) -> Result<()> {
+    if block.rm == 0 || block.rn == 0 || block.rm * block.rn > BLOCKED_MAX_REGS {
+        return Err(Error::shape(
+            "matmul",
+            format!("register block {block:?}: need 1 ≤ rm·rn ≤ {BLOCKED_MAX_REGS}"),
+        ));
+    }
+    // vec4 loads along k: k (the row stride of x and w) must be a multiple of 4 and both views 16-byte aligned.
+    if !p.k.is_multiple_of(4) || !t[0].offset.is_multiple_of(16) || !t[1].offset.is_multiple_of(16)
+    {
+        return Err(Error::shape(
+            "matmul",
+            format!(
+                "the blocked kernel reads vec4 along k: k = {} must be a multiple of 4 (use the tiled kernel)",
+                p.k
+            ),
+        ));
+    }
+    let k_ = st.ctx().kernel(
+        &MATMUL_BLOCKED,
+        "main",
+        &[("RM", block.rm), ("RN", block.rn)],
+    )?;
+    let gx = p.n.div_ceil(block.rn * BLOCKED_LANES);
+    let (gy, gz) = row_groups(p.m.div_ceil(block.rm));
+    st.dispatch(&k_, p, &t, [gx, gy, gz])
 }
 
 /// CPU reference: y[m, n] = act(Σ_k x[m, k]·w[n, k] + b[n]), accumulated in f64.

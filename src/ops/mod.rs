@@ -21,6 +21,7 @@ pub mod three_nn;
 /// Every shader in `shaders/`; a device-free test validates each with naga and checks none is missing.
 pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &matmul::MATMUL,
+    &matmul::MATMUL_BLOCKED,
     &elementwise::ELEMENTWISE,
     &fps::FPS,
     &ball_query::BALL_QUERY,
