@@ -15,23 +15,30 @@ use tg_gpu::testutil::{rel_l2, test_context, Rng};
 #[test]
 fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
     // Each size runs through `matmul` (the adapter's own choice) and through both kernels explicitly; the
-    // blocked kernel needs k % 4 == 0 and gets its fitted block and an odd 3×5 block.
+    // blocked kernel needs k and n multiples of 4 and gets its fitted block and an odd 3×12 block.
     let ctx = test_context();
     let mut rng = Rng::fresh("matmul");
     let sizes = [
         (1, 1, 1),
-        (1, 1, 4),
+        (1, 4, 4),
         (37, 53, 29),
-        (37, 53, 28),
+        (37, 52, 28),
         (65, 130, 68),
         (128, 96, 300),
     ];
     for (i, &(m, n, k)) in sizes.iter().enumerate() {
         let act = [Act::None, Act::Gelu, Act::Silu, Act::Relu][i % 4];
         let mut kernels = vec![None, Some(MatmulKernel::Tiled(MatmulTiles::default()))];
-        if k % 4 == 0 {
+        if k % 4 == 0 && n % 4 == 0 {
             kernels.push(Some(MatmulBlock::fit(m, n).into()));
-            kernels.push(Some(MatmulBlock { rm: 3, rn: 5 }.into()));
+            kernels.push(Some(
+                MatmulBlock {
+                    rm: 3,
+                    rn: 12,
+                    lc: 2,
+                }
+                .into(),
+            ));
         }
         for bias in [true, false] {
             let x = rng.vec_normal(m * k, 1.0);
@@ -71,21 +78,22 @@ fn matmul_blocked_refuses_what_it_cannot_run() {
     let e = ctx
         .run("blocked k=3", |st| {
             let y = st.alloc_f32(&[2, 2])?;
-            matmul_into(
-                st,
-                &x,
-                &w,
-                None,
-                Act::None,
-                &y,
-                MatmulBlock { rm: 2, rn: 2 },
-            )
+            matmul_into(st, &x, &w, None, Act::None, &y, MatmulBlock::new(4, 4))
         })
         .unwrap_err();
-    assert!(e.to_string().contains("multiple of 4"), "{e}");
+    assert!(e.to_string().contains("multiples of 4"), "{e}");
     let x = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
     let w = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
-    for block in [MatmulBlock { rm: 0, rn: 4 }, MatmulBlock { rm: 32, rn: 16 }] {
+    for block in [
+        MatmulBlock::new(0, 4),
+        MatmulBlock::new(32, 16),
+        MatmulBlock::new(4, 6),
+        MatmulBlock {
+            rm: 2,
+            rn: 2,
+            lc: 3,
+        },
+    ] {
         let e = ctx
             .run("blocked block", |st| {
                 let y = st.alloc_f32(&[2, 2])?;
@@ -94,11 +102,13 @@ fn matmul_blocked_refuses_what_it_cannot_run() {
             .unwrap_err();
         assert!(e.to_string().contains("register block"), "{e}");
     }
-    // `auto` never hands the blocked kernel a k it cannot read.
-    assert!(matches!(
-        MatmulKernel::auto(&ctx, 2, 2, 3),
-        MatmulKernel::Tiled(_)
-    ));
+    // `auto` never hands the blocked kernel a k or n it cannot take.
+    for (m, n, k) in [(2, 4, 3), (2, 3, 4)] {
+        assert!(matches!(
+            MatmulKernel::auto(&ctx, m, n, k),
+            MatmulKernel::Tiled(_)
+        ));
+    }
 }
 
 #[test]
@@ -158,9 +168,9 @@ fn matmul_row_tiles_past_65535_use_the_z_dimension() {
         tm: 1,
         tn: 1,
     };
-    let blocked = MatmulBlock { rm: 1, rn: 2 };
-    for (k, kernel) in [(3, MatmulKernel::from(tiled)), (8, blocked.into())] {
-        let (m, n) = (70_000, 5);
+    let blocked = MatmulBlock::new(1, 4);
+    for (k, n, kernel) in [(3, 5, MatmulKernel::from(tiled)), (8, 4, blocked.into())] {
+        let m = 70_000;
         let x = rng.vec_normal(m * k, 1.0);
         let w = rng.vec_normal(n * k, 1.0);
         let b = rng.vec_normal(n, 1.0);

@@ -138,7 +138,7 @@ enum BenchWhat {
         /// Tiled kernel (GPUs) with tile BM,BN,BK,TM,TN, e.g. 64,64,16,4,4
         #[arg(long, conflicts_with = "blocked")]
         tiles: Option<String>,
-        /// Register-blocked kernel (software adapters) with block RM,RN per lane, e.g. 16,16
+        /// Register-blocked kernel (software adapters): block RM,RN per lane and LC lanes along n, e.g. 16,16,8
         #[arg(long)]
         blocked: Option<String>,
         #[arg(long, default_value_t = 5)]
@@ -328,8 +328,12 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
                             })
                         }
                         (None, Some(b)) => {
-                            let b = parse_u32s(b, 2, "--blocked", "RM,RN")?;
-                            MatmulKernel::Blocked(MatmulBlock { rm: b[0], rn: b[1] })
+                            let b = parse_u32s(b, 3, "--blocked", "RM,RN,LC")?;
+                            MatmulKernel::Blocked(MatmulBlock {
+                                rm: b[0],
+                                rn: b[1],
+                                lc: b[2],
+                            })
                         }
                         (None, None) => MatmulKernel::auto(&ctx, *m, *n, *k),
                     };

@@ -34,6 +34,9 @@ pub struct BenchGraspArgs {
     pub no_cpu: bool,
     #[arg(long)]
     pub weights: Option<PathBuf>,
+    /// Also list GPU time per kernel (summed over its dispatches), largest first.
+    #[arg(long)]
+    pub kernels: bool,
 }
 
 /// Results of `bench_grasp`.
@@ -44,6 +47,8 @@ pub struct BenchGraspReport {
     pub reps: usize,
     /// (stage, median GPU ms) from timestamps; empty when the adapter has none.
     pub stages: Vec<(String, f64)>,
+    /// (kernel, median GPU ms summed over its dispatches, dispatches per forward), largest first.
+    pub kernels: Vec<(String, f64, usize)>,
     pub forward_wall_ms: f64,
     pub post_ms: f64,
     pub cpu_ms: Option<f64>,
@@ -82,6 +87,7 @@ pub fn bench_grasp(ctx: &Context, a: &BenchGraspArgs) -> Result<BenchGraspReport
     let reps = a.reps.max(1);
     let mut walls = Vec::new();
     let mut per_stage: Vec<Vec<(String, f64)>> = Vec::new();
+    let mut per_kernel: Vec<Vec<(String, f64, usize)>> = Vec::new();
     for _ in 0..reps {
         let t = Instant::now();
         engine.forward(ctx, &prep.points, false)?;
@@ -93,7 +99,15 @@ pub fn bench_grasp(ctx: &Context, a: &BenchGraspArgs) -> Result<BenchGraspReport
             engine.record_tagged(&mut st, n, &mut tags)?;
             let times = st.submit_profiled()?;
             let mut acc: Vec<(String, f64)> = Vec::new();
-            for (i, (_, ms)) in times.iter().enumerate() {
+            let mut kacc: Vec<(String, f64, usize)> = Vec::new();
+            for (i, (kname, ms)) in times.iter().enumerate() {
+                match kacc.iter_mut().find(|(k, _, _)| k == kname) {
+                    Some(e) => {
+                        e.1 += ms;
+                        e.2 += 1;
+                    }
+                    None => kacc.push((kname.clone(), *ms, 1)),
+                }
                 let s = stage_of(tags.get(i).copied().unwrap_or("heads"));
                 match acc.iter_mut().find(|(k, _)| k == s) {
                     Some(e) => e.1 += ms,
@@ -101,8 +115,25 @@ pub fn bench_grasp(ctx: &Context, a: &BenchGraspArgs) -> Result<BenchGraspReport
                 }
             }
             per_stage.push(acc);
+            per_kernel.push(kacc);
         }
     }
+    let mut kernels: Vec<(String, f64, usize)> = per_kernel
+        .first()
+        .map(|first| {
+            first
+                .iter()
+                .map(|(name, _, count)| {
+                    let v = per_kernel
+                        .iter()
+                        .map(|r| r.iter().find(|k| &k.0 == name).map_or(0.0, |k| k.1))
+                        .collect();
+                    (name.clone(), median(v), *count)
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    kernels.sort_by(|a, b| b.1.total_cmp(&a.1));
     let mut stages = Vec::new();
     if let Some(first) = per_stage.first() {
         for (name, _) in first {
@@ -136,13 +167,14 @@ pub fn bench_grasp(ctx: &Context, a: &BenchGraspArgs) -> Result<BenchGraspReport
         n_points: n,
         reps,
         stages,
+        kernels,
         forward_wall_ms: median(walls),
         post_ms: median(posts),
         cpu_ms,
     })
 }
 
-pub fn print_report(r: &BenchGraspReport) {
+pub fn print_report(r: &BenchGraspReport, kernels: bool) {
     println!("tg-gpu bench grasp — adapter: {}", r.adapter);
     println!(
         "Contact-GraspNet, {} points, median of {} runs",
@@ -175,6 +207,12 @@ pub fn print_report(r: &BenchGraspReport) {
         gf(r.forward_wall_ms),
         if gpu_total > 0.0 { format!(", {:.1} (GPU stages)", gf(gpu_total)) } else { String::new() }
     );
+    if kernels && !r.kernels.is_empty() {
+        println!("  GPU time per kernel:");
+        for (k, ms, count) in &r.kernels {
+            println!("    {k:<32} {ms:>10.2} ms ({count} dispatches)");
+        }
+    }
     if let Some(c) = r.cpu_ms {
         println!("  CPU reference forward (same run, 1 thread): {c:.1} ms = {:.2} GFLOP/s; GPU speed-up {:.1}×", gf(c), c / r.forward_wall_ms);
     }
@@ -182,6 +220,6 @@ pub fn print_report(r: &BenchGraspReport) {
 
 pub fn run_bench_grasp(ctx: &Context, a: &BenchGraspArgs) -> Result<()> {
     let r = bench_grasp(ctx, a)?;
-    print_report(&r);
+    print_report(&r, a.kernels);
     Ok(())
 }

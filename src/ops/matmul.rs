@@ -18,7 +18,12 @@ pub static MATMUL: ShaderSpec = ShaderSpec {
 pub static MATMUL_BLOCKED: ShaderSpec = ShaderSpec {
     name: "matmul_blocked",
     source: include_str!("../../shaders/matmul_blocked.wgsl"),
-    consts: &[("RM", 16), ("RN", 16), ("LANES", BLOCKED_LANES)],
+    consts: &[
+        ("RM", 16),
+        ("RN4", 4),
+        ("LANES", BLOCKED_LANES),
+        ("LC", BLOCKED_LANES),
+    ],
 };
 
 /// Workgroup size of the blocked kernel: one 256-bit SIMD vector of f32 on lavapipe.
@@ -132,21 +137,37 @@ impl Default for MatmulTiles {
     }
 }
 
-/// Register block of the software-adapter kernel: each invocation owns `rm` rows × `rn` columns of y.
+/// Register block of the software-adapter kernel: each invocation owns `rm` rows × `rn` columns of y (`rn` a
+/// multiple of 4); `lc` of a workgroup's `BLOCKED_LANES` lanes sit side by side along n and the rest stack along m.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct MatmulBlock {
     pub rm: u32,
     pub rn: u32,
+    pub lc: u32,
 }
 
 impl MatmulBlock {
-    /// 16 × 16 for large products, shrunk (by powers of two, to keep the number of compiled variants small) when
-    /// m or n is too small to fill it, so little work is spent on clamped edge rows.
-    pub fn fit(m: usize, n: usize) -> MatmulBlock {
-        let pow2 = |v: usize| (v.max(1).next_power_of_two() as u32).min(16);
+    /// Lanes side by side along n, the rest stacked along m.
+    pub fn new(rm: u32, rn: u32) -> MatmulBlock {
         MatmulBlock {
-            rm: pow2(m),
-            rn: pow2(n.div_ceil(BLOCKED_LANES as usize)),
+            rm,
+            rn,
+            lc: BLOCKED_LANES,
+        }
+    }
+
+    /// 16 × 16 per lane where the product is big enough; a narrow y (n < 128) stacks lanes along m instead of
+    /// shrinking the block, and small m or n shrink it by powers of two (few compiled variants), so little work
+    /// goes to clamped edge rows. Measured at 1024³: 16×16 9.9, 16×8 7.5, 16×4 5.7 GFLOP/s.
+    pub fn fit(m: usize, n: usize) -> MatmulBlock {
+        let pow2 = |v: usize, cap: u32| (v.max(1).next_power_of_two() as u32).min(cap);
+        let rn = pow2(n, 16).max(4);
+        let lc = pow2(n.div_ceil(rn as usize), BLOCKED_LANES);
+        let lr = (BLOCKED_LANES / lc) as usize;
+        MatmulBlock {
+            rm: pow2(m.div_ceil(lr), 16),
+            rn,
+            lc,
         }
     }
 }
@@ -171,10 +192,10 @@ impl From<MatmulBlock> for MatmulKernel {
 }
 
 impl MatmulKernel {
-    /// The kernel `matmul` runs on `ctx` for an m×n×k product: register-blocked on software adapters when k is a
-    /// multiple of 4 (it reads vec4 along k), tiled otherwise.
+    /// The kernel `matmul` runs on `ctx` for an m×n×k product: register-blocked on software adapters when k and
+    /// n are multiples of 4 (it reads vec4 along k and writes vec4 along n), tiled otherwise.
     pub fn auto(ctx: &Context, m: usize, n: usize, k: usize) -> MatmulKernel {
-        if ctx.is_software() && k.is_multiple_of(4) {
+        if ctx.is_software() && k.is_multiple_of(4) && n.is_multiple_of(4) {
             MatmulKernel::Blocked(MatmulBlock::fit(m, n))
         } else {
             MatmulKernel::Tiled(MatmulTiles::default())
@@ -187,7 +208,13 @@ impl MatmulKernel {
                 "tiled {}x{}x{} ({}x{}/thread)",
                 t.bm, t.bn, t.bk, t.tm, t.tn
             ),
-            MatmulKernel::Blocked(b) => format!("blocked {}x{}/lane", b.rm, b.rn),
+            MatmulKernel::Blocked(b) => format!(
+                "blocked {}x{}/lane, {}x{} lanes",
+                b.rm,
+                b.rn,
+                BLOCKED_LANES / b.lc.max(1),
+                b.lc
+            ),
         }
     }
 }
@@ -316,30 +343,40 @@ fn dispatch_tiled(st: &mut Stage, p: &Params, t: [&Tensor; 4], tiles: MatmulTile
 }
 
 fn dispatch_blocked(st: &mut Stage, p: &Params, t: [&Tensor; 4], block: MatmulBlock) -> Result<()> {
-    if block.rm == 0 || block.rn == 0 || block.rm * block.rn > BLOCKED_MAX_REGS {
-        return Err(Error::shape(
-            "matmul",
-            format!("register block {block:?}: need 1 ≤ rm·rn ≤ {BLOCKED_MAX_REGS}"),
-        ));
-    }
-    // vec4 loads along k: k (the row stride of x and w) must be a multiple of 4 and both views 16-byte aligned.
-    if !p.k.is_multiple_of(4) || !t[0].offset.is_multiple_of(16) || !t[1].offset.is_multiple_of(16)
+    if block.rm == 0
+        || block.rn == 0
+        || !block.rn.is_multiple_of(4)
+        || block.rm * block.rn > BLOCKED_MAX_REGS
+        || block.lc == 0
+        || !BLOCKED_LANES.is_multiple_of(block.lc)
     {
         return Err(Error::shape(
             "matmul",
             format!(
-                "the blocked kernel reads vec4 along k: k = {} must be a multiple of 4 (use the tiled kernel)",
-                p.k
+                "register block {block:?}: need rn a multiple of 4, 1 ≤ rm·rn ≤ {BLOCKED_MAX_REGS}, lc dividing {BLOCKED_LANES}"
+            ),
+        ));
+    }
+    // vec4 loads along k and stores along n: k (the row stride of x and w) and n (that of y) must be multiples of
+    // 4 and the views 16-byte aligned.
+    let aligned = t.iter().all(|v| v.offset.is_multiple_of(16));
+    if !p.k.is_multiple_of(4) || !p.n.is_multiple_of(4) || !aligned {
+        return Err(Error::shape(
+            "matmul",
+            format!(
+                "the blocked kernel reads and writes vec4: k = {} and n = {} must be multiples of 4 and views \
+                 16-byte aligned (use the tiled kernel)",
+                p.k, p.n
             ),
         ));
     }
     let k_ = st.ctx().kernel(
         &MATMUL_BLOCKED,
         "main",
-        &[("RM", block.rm), ("RN", block.rn)],
+        &[("RM", block.rm), ("RN4", block.rn / 4), ("LC", block.lc)],
     )?;
-    let gx = p.n.div_ceil(block.rn * BLOCKED_LANES);
-    let (gy, gz) = row_groups(p.m.div_ceil(block.rm));
+    let gx = p.n.div_ceil(block.rn * block.lc);
+    let (gy, gz) = row_groups(p.m.div_ceil(block.rm * (BLOCKED_LANES / block.lc)));
     st.dispatch(&k_, p, &t, [gx, gy, gz])
 }
 
