@@ -15,7 +15,7 @@ use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
 use tg_gpu::models::contact_graspnet::{forward_cpu, CgnOutput, CgnWeights};
 use tg_gpu::ops::ball_query::{ball_query3, ball_query_cpu};
 use tg_gpu::ops::build_grasps::{build_grasps, build_grasps_cpu, GripperParams};
-use tg_gpu::ops::fps::{fps, fps_cpu};
+use tg_gpu::ops::fps::{fps, fps_cpu, fps_with, FpsConfig};
 use tg_gpu::ops::grasp_heads::{point_mlp_cpu, MatmulMlp, PackedMlp, PointMlp};
 use tg_gpu::ops::sa_mlp::{
     sa_branch, sa_branch_cpu, sa_branch_gemm, Dense, SaBranch, SaBranchGpu, SaBranchMatmul,
@@ -78,6 +78,34 @@ fn branch(rng: &mut Rng, c_in: usize, widths: [usize; 3], radius: f32) -> SaBran
         rest,
         scale,
         shift,
+    }
+}
+
+#[test]
+fn fps_every_kernel_configuration_matches_cpu() {
+    // Registers only (16 per thread cover 3000 points), registers + streamed tail (8 per thread cover 2048),
+    // streamed only; tree and subgroup argmax. 200 picks cross the 64-pick dispatch boundary thrice. Picks must be
+    // identical: the same f32 formula, and ties go to the lowest index on both sides.
+    let c = &ctx();
+    let mut rng = Rng::fresh("fps configs");
+    let n = 3000;
+    let mut pts = cloud(&mut rng, n);
+    // Exact duplicates make ties: within one thread (2048 = 8 threads' strides of 256 apart) and across threads.
+    pts.copy_within(0..300, 3 * 2048);
+    pts.copy_within(300..600, 3 * 1500);
+    let want = fps_cpu(&pts, 200, 7);
+    let t = c.upload_f32(&pts, &[n, 3]).unwrap();
+    for cached in [16, 8, 0] {
+        for subgroups in [false, true] {
+            if subgroups && !c.has_subgroups() {
+                continue;
+            }
+            let cfg = FpsConfig { cached, subgroups };
+            let idx = c
+                .run("fps config", |st| Ok(fps_with(st, &t, n, 200, 7, cfg)?.0))
+                .unwrap();
+            assert_eq!(c.download_u32(&idx).unwrap(), want, "{cfg:?}");
+        }
     }
 }
 

@@ -15,6 +15,14 @@ fn every_shader_validates_with_naga() {
 }
 
 #[test]
+fn optional_feature_paths_validate_too() {
+    // `#if` paths that the default constants leave out (subgroup code needs the device feature).
+    use tg_gpu::ops::fps::FPS;
+    let consts = FPS.resolve(&[("SUBGROUPS", 1), ("R", 3)]).unwrap();
+    FPS.validate(&consts).unwrap_or_else(|e| panic!("{e}"));
+}
+
+#[test]
 fn every_shader_file_is_registered_once() {
     let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/shaders");
     let mut files: Vec<String> = std::fs::read_dir(dir)
@@ -103,21 +111,30 @@ fn every_include_snippet_is_registered_and_act_codes_match() {
 }
 
 #[test]
-fn unroll_blocks_expand_nested_with_host_constants() {
-    use tg_gpu::gpu::ShaderSpec;
-    static SPEC: ShaderSpec = ShaderSpec {
-        name: "unroll test",
-        source:
-            "#unroll i R\n#unroll j 2\nlet v{i}_{j} = {i}u + {j}u;\n#end\n#end\n#unroll k\nbad\n",
-        consts: &[("R", 3)],
-    };
-    let src = SPEC.compose(&SPEC.resolve(&[]).unwrap());
-    let body: Vec<&str> = src.lines().skip(1).collect();
-    assert_eq!(src.lines().next(), Some("const R: u32 = 3u;"));
-    let want: Vec<String> = (0..3)
-        .flat_map(|i| (0..2).map(move |j| format!("let v{i}_{j} = {i}u + {j}u;")))
-        .collect();
-    assert_eq!(&body[..6], &want[..]);
-    // A block without a count or an #end is left as written, for naga to report with its line.
-    assert_eq!(&body[6..], &["#unroll k", "bad"]);
+fn preprocessor_unrolls_and_selects_with_host_constants() {
+    use tg_gpu::gpu::registry::preprocess;
+    let src = "#unroll i R\n#unroll j 2\nlet v{i}_{j} = {i}u + {j}u;\n#end\n#end\n\
+               #if F\nyes{R}\n#else\n#unroll k R\nno{k}\n#end\n#end\n#if G\ng\n#end\n#unroll k\nbad\n";
+    for f in [0, 1] {
+        let got = preprocess(src, &[("R", 3), ("F", f), ("G", 0)]);
+        let mut want: Vec<String> = (0..3)
+            .flat_map(|i| (0..2).map(move |j| format!("let v{i}_{j} = {i}u + {j}u;")))
+            .collect();
+        if f == 1 {
+            want.push("yes{R}".into());
+        } else {
+            want.extend((0..3).map(|k| format!("no{k}")));
+        }
+        // A block without a count or an #end is left as written, for naga to report with its line.
+        want.extend(["#unroll k".to_string(), "bad".to_string()]);
+        assert_eq!(got, want, "F = {f}");
+    }
+    // Includes are pasted before blocks expand.
+    let got = preprocess("#unroll i 2\n#include \"matmul_params.wgsl\"\n#end\n", &[]);
+    assert_eq!(
+        got.iter()
+            .filter(|l| l.starts_with("struct Params"))
+            .count(),
+        2
+    );
 }

@@ -56,28 +56,18 @@ impl ShaderSpec {
     }
 
     /// The WGSL actually compiled: `enable` directives first, then one `const` per host constant, then the file
-    /// with `#include`s pasted and `#unroll` blocks expanded.
+    /// after the preprocessor (`preprocess`: `#include`, `#if`, `#unroll`).
     pub fn compose(&self, consts: &[(&str, u32)]) -> String {
         let mut head = String::new();
         let mut body = String::with_capacity(self.source.len() + 256);
-        let lines: Vec<&str> = self.source.lines().collect();
-        for line in unroll(&lines, consts) {
-            let line = line.as_str();
-            if let Some(name) = line.trim().strip_prefix("#include ") {
-                let name = name.trim().trim_matches('"');
-                match INCLUDES.iter().find(|(n, _)| *n == name) {
-                    Some((_, src)) => body.push_str(src),
-                    // Left in place: naga then reports the unknown include with its line.
-                    None => body.push_str(line),
-                }
-                body.push('\n');
-            } else if line.trim_start().starts_with("enable ") {
-                head.push_str(line);
-                head.push('\n');
+        for line in preprocess(self.source, consts) {
+            let dst = if line.trim_start().starts_with("enable ") {
+                &mut head
             } else {
-                body.push_str(line);
-                body.push('\n');
-            }
+                &mut body
+            };
+            dst.push_str(&line);
+            dst.push('\n');
         }
         for (n, v) in consts {
             head.push_str(&format!("const {n}: u32 = {v}u;\n"));
@@ -106,56 +96,94 @@ impl ShaderSpec {
     }
 }
 
-/// Expand `#unroll i N` … `#end` blocks (nestable): the body is repeated for i = 0 .. N-1 with every `{i}`
-/// replaced by the number. N is a host constant or a literal. Software adapters (lavapipe) keep only fully
-/// unrolled, named registers out of memory; WGSL has no unroll attribute, and NIR declines to unroll large loops.
-/// A malformed block is left as written, so naga reports it with its line.
-fn unroll(lines: &[&str], consts: &[(&str, u32)]) -> Vec<String> {
+/// The registry's preprocessor, line based, blocks nestable:
+/// - `#include "name.wgsl"` pastes a snippet from `INCLUDES` (which may hold directives itself);
+/// - `#if NAME` … [`#else` …] `#end` keeps the first part when host constant NAME is non-zero, else the second:
+///   an optional feature's code (subgroup builtins, say) never reaches a device that lacks the feature;
+/// - `#unroll i N` … `#end` repeats the body for i = 0 .. N-1 with every `{i}` replaced by the number (N a host
+///   constant or a literal). Software adapters (lavapipe) keep only fully unrolled, named registers out of
+///   memory; WGSL has no unroll attribute, and NIR declines to unroll large loops.
+///
+/// A malformed directive is left as written, so naga reports it with its line.
+pub fn preprocess(source: &str, consts: &[(&str, u32)]) -> Vec<String> {
+    let mut lines: Vec<String> = Vec::new();
+    for line in source.lines() {
+        match line.trim().strip_prefix("#include ") {
+            Some(name) => {
+                let name = name.trim().trim_matches('"');
+                match INCLUDES.iter().find(|(n, _)| *n == name) {
+                    Some((_, src)) => lines.extend(src.lines().map(str::to_string)),
+                    None => lines.push(line.to_string()),
+                }
+            }
+            None => lines.push(line.to_string()),
+        }
+    }
+    let refs: Vec<&str> = lines.iter().map(String::as_str).collect();
+    expand(&refs, consts)
+}
+
+fn lookup(consts: &[(&str, u32)], word: &str) -> Option<u32> {
+    consts
+        .iter()
+        .find(|(k, _)| *k == word)
+        .map(|(_, v)| *v)
+        .or_else(|| word.parse().ok())
+}
+
+/// Index of the `#end` closing the block opened at `lines[open]`, and of its `#else` if any (same depth).
+fn block_end(lines: &[&str], open: usize) -> Option<(usize, Option<usize>)> {
+    let mut depth = 1;
+    let mut els = None;
+    for (j, l) in lines.iter().enumerate().skip(open + 1) {
+        let t = l.trim();
+        if t.starts_with("#unroll ") || t.starts_with("#if ") {
+            depth += 1;
+        } else if t == "#else" && depth == 1 {
+            els = Some(j);
+        } else if t == "#end" {
+            depth -= 1;
+            if depth == 0 {
+                return Some((j, els));
+            }
+        }
+    }
+    None
+}
+
+fn expand(lines: &[&str], consts: &[(&str, u32)]) -> Vec<String> {
     let mut out = Vec::with_capacity(lines.len());
     let mut i = 0;
     while i < lines.len() {
         let t = lines[i].trim();
-        let Some(rest) = t.strip_prefix("#unroll ") else {
-            out.push(lines[i].to_string());
-            i += 1;
-            continue;
-        };
-        // Find the matching #end.
-        let mut depth = 1;
-        let mut j = i + 1;
-        while j < lines.len() {
-            let tj = lines[j].trim();
-            if tj.starts_with("#unroll ") {
-                depth += 1;
-            } else if tj == "#end" {
-                depth -= 1;
-                if depth == 0 {
-                    break;
+        if let (Some(rest), Some((end, None))) = (t.strip_prefix("#unroll "), block_end(lines, i)) {
+            let mut parts = rest.split_whitespace();
+            if let (Some(var), Some(n)) =
+                (parts.next(), parts.next().and_then(|c| lookup(consts, c)))
+            {
+                let inner = expand(&lines[i + 1..end], consts);
+                let pat = format!("{{{var}}}");
+                for v in 0..n {
+                    let vs = v.to_string();
+                    out.extend(inner.iter().map(|l| l.replace(&pat, &vs)));
                 }
+                i = end + 1;
+                continue;
             }
-            j += 1;
         }
-        let mut parts = rest.split_whitespace();
-        let (var, count) = (parts.next(), parts.next());
-        let n = count.and_then(|c| {
-            consts
-                .iter()
-                .find(|(k, _)| *k == c)
-                .map(|(_, v)| *v)
-                .or_else(|| c.parse().ok())
-        });
-        let (Some(var), Some(n), true) = (var, n, j < lines.len()) else {
-            out.push(lines[i].to_string());
-            i += 1;
-            continue;
-        };
-        let inner = unroll(&lines[i + 1..j], consts);
-        let pat = format!("{{{var}}}");
-        for v in 0..n {
-            let vs = v.to_string();
-            out.extend(inner.iter().map(|l| l.replace(&pat, &vs)));
+        if let (Some(name), Some((end, els))) = (t.strip_prefix("#if "), block_end(lines, i)) {
+            if let Some(v) = lookup(consts, name.trim()) {
+                let (yes, no) = match els {
+                    Some(e) => (&lines[i + 1..e], &lines[e + 1..end]),
+                    None => (&lines[i + 1..end], &lines[end..end]),
+                };
+                out.extend(expand(if v != 0 { yes } else { no }, consts));
+                i = end + 1;
+                continue;
+            }
         }
-        i = j + 1;
+        out.push(lines[i].to_string());
+        i += 1;
     }
     out
 }

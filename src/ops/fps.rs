@@ -57,8 +57,33 @@ use crate::{Error, Result};
 pub static FPS: ShaderSpec = ShaderSpec {
     name: "fps",
     source: include_str!("../../shaders/fps.wgsl"),
-    consts: &[("WG", 256)],
+    consts: &[("WG", FPS_WG), ("R", 8), ("SUBGROUPS", 0)],
 };
+
+/// Threads of the one FPS workgroup (the default per-workgroup invocation limit).
+pub const FPS_WG: u32 = 256;
+
+/// How the FPS kernel runs: points cached in registers per thread, and whether the argmax uses subgroup ops.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FpsConfig {
+    pub cached: u32,
+    pub subgroups: bool,
+}
+
+impl FpsConfig {
+    /// Cache every point when that takes at most 128 per thread on a software adapter (measured on lavapipe at
+    /// 20000 points: 5x faster than gathering them every pick; compile ≈ 4 s), at most 16 on a GPU (registers
+    /// there are shared by the resident threads); rounded up to a multiple of 8 so few variants compile.
+    /// Subgroup argmax wherever the device has subgroups (another 2.5x on lavapipe: 2 barriers per pick, not 9).
+    pub fn auto(ctx: &crate::gpu::Context, n: usize) -> FpsConfig {
+        let cap = if ctx.is_software() { 128 } else { 16 };
+        let need = n.div_ceil(FPS_WG as usize).div_ceil(8) * 8;
+        FpsConfig {
+            cached: need.min(cap) as u32,
+            subgroups: ctx.has_subgroups(),
+        }
+    }
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -84,6 +109,19 @@ pub fn fps(
     m: usize,
     start: usize,
 ) -> Result<(Tensor, Tensor)> {
+    let cfg = FpsConfig::auto(st.ctx(), n);
+    fps_with(st, pts, n, m, start, cfg)
+}
+
+/// As `fps` with an explicit kernel configuration (tests run every one).
+pub fn fps_with(
+    st: &mut Stage,
+    pts: &Tensor,
+    n: usize,
+    m: usize,
+    start: usize,
+    cfg: FpsConfig,
+) -> Result<(Tensor, Tensor)> {
     if m == 0 || m > n || start >= n || pts.numel() < 3 * n {
         return Err(Error::shape(
             "fps",
@@ -93,7 +131,17 @@ pub fn fps(
             ),
         ));
     }
-    let k = st.ctx().kernel(&FPS, "fps", &[])?;
+    if cfg.subgroups && !st.ctx().has_subgroups() {
+        return Err(Error::kernel(
+            "fps",
+            "subgroup argmax asked for, but the device has no subgroups",
+        ));
+    }
+    let k = st.ctx().kernel(
+        &FPS,
+        "fps",
+        &[("R", cfg.cached), ("SUBGROUPS", cfg.subgroups as u32)],
+    )?;
     let dist = st.alloc(&[n], DType::F32)?;
     let idx = st.alloc(&[m], DType::U32)?;
     let pos = st.alloc(&[m, 3], DType::F32)?;
