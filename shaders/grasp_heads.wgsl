@@ -41,19 +41,22 @@ fn point_layer(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     y[g] = acc;
 }
 
-// concat: y[r, :] = [x1[r, 0..c1], x2[r, 0..c2]] (rows x (c1 + c2)), the input of a matmul-path layer.
+// concat: y[r, :] = [x1[r, 0..c1], x2[r, 0..c2], 0 ...] (rows x out, out >= c1 + c2: zero columns pad the row to
+// a multiple of 4 for the vec4 matmul), the input of a matmul-path layer.
 @compute @workgroup_size(WG)
 fn concat(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
           @builtin(local_invocation_id) lid: vec3<u32>) {
     let g = (wid.x + wid.y * nwg.x) * WG + lid.x;
-    let w = p.c1 + p.c2;
+    let w = p.out;
     if (g >= p.rows * w) { return; }
     let r = g / w;
     let k = g % w;
     if (k < p.c1) {
         y[g] = x1[r * p.c1 + k];
-    } else {
+    } else if (k < p.c1 + p.c2) {
         y[g] = x2[r * p.c2 + (k - p.c1)];
+    } else {
+        y[g] = 0.0;
     }
 }
 

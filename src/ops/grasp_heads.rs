@@ -259,7 +259,13 @@ fn pl_params(rows: usize, c1: usize, c2: usize, out: usize, s: u32, t: u32) -> P
     }
 }
 
-/// GPU row concatenation [x1 (c1), x2 (c2)] → rows × (c1 + c2).
+/// Row width `c` rounded up to a multiple of 4: matmul inputs are padded with zero columns (and their weights
+/// with zero input columns) so the vec4 matmul takes them; zeros add nothing to the sums.
+pub fn pad4(c: usize) -> usize {
+    c.div_ceil(4) * 4
+}
+
+/// GPU row concatenation [x1 (c1), x2 (c2), zeros] → rows × pad4(c1 + c2).
 pub fn concat_gpu(
     st: &mut Stage,
     x1: &Tensor,
@@ -275,14 +281,10 @@ pub fn concat_gpu(
         ));
     }
     let k = st.ctx().kernel(&GRASP_HEADS, "concat", &[])?;
-    let y = st.alloc(&[rows, c1 + c2], DType::F32)?;
-    let p = pl_params(rows, c1, c2, 0, NONE, NONE);
-    st.dispatch_linear(
-        &k,
-        &p,
-        &[x1, x2, x1, &y],
-        ((rows * (c1 + c2)) as u32).div_ceil(256),
-    )?;
+    let w = pad4(c1 + c2);
+    let y = st.alloc(&[rows, w], DType::F32)?;
+    let p = pl_params(rows, c1, c2, w, NONE, NONE);
+    st.dispatch_linear(&k, &p, &[x1, x2, x1, &y], ((rows * w) as u32).div_ceil(256))?;
     Ok(y)
 }
 
@@ -295,22 +297,26 @@ pub struct MatmulMlp {
     pub out: usize,
 }
 
-fn out_in(d: &Dense) -> Vec<f32> {
-    let mut w = vec![0f32; d.out * d.inp];
+/// `d`'s weights in [out, in] layout with the input padded by zero columns to `inp` ≥ d.inp.
+pub fn out_in_padded(d: &Dense, inp: usize) -> Vec<f32> {
+    let mut w = vec![0f32; d.out * inp];
     for o in 0..d.out {
         for k in 0..d.inp {
-            w[o * d.inp + k] = d.wt[k * d.out + o];
+            w[o * inp + k] = d.wt[k * d.out + o];
         }
     }
     w
 }
 
 impl MatmulMlp {
+    /// The first layer takes the zero-padded row `run` builds (pad4 of its input width).
     fn upload_layers(ctx: &Context, ls: &[Dense]) -> Result<Vec<(Tensor, Tensor)>> {
         ls.iter()
-            .map(|d| {
+            .enumerate()
+            .map(|(i, d)| {
+                let inp = if i == 0 { pad4(d.inp) } else { d.inp };
                 Ok((
-                    ctx.upload(&out_in(d), &[d.out, d.inp], DType::F32)?,
+                    ctx.upload(&out_in_padded(d, inp), &[d.out, inp], DType::F32)?,
                     ctx.upload(&d.b, &[d.out], DType::F32)?,
                 ))
             })
@@ -359,6 +365,10 @@ impl MatmulMlp {
             Some((t, c)) if c > 0 => {
                 disp += 1;
                 concat_gpu(st, x1, c1, t, c)?
+            }
+            _ if c1 != pad4(c1) => {
+                disp += 1;
+                concat_gpu(st, x1, c1, x1, 0)?
             }
             _ => x1.clone(),
         };

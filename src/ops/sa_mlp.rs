@@ -185,6 +185,7 @@ pub fn sa_branch_cpu(
 }
 
 use crate::gpu::{Context, DType, ShaderSpec, Stage, Tensor};
+use crate::ops::grasp_heads::{out_in_padded, pad4};
 use crate::{Error, Result};
 
 /// Threads per workgroup; each thread owns up to two final-layer channels, so branches may be ≤ 2·WG wide.
@@ -385,30 +386,23 @@ pub struct SaBranchMatmul {
     pub wp: Option<Tensor>,
 }
 
-fn out_in(d: &Dense) -> Vec<f32> {
-    let mut w = vec![0f32; d.out * d.inp];
-    for o in 0..d.out {
-        for k in 0..d.inp {
-            w[o * d.inp + k] = d.wt[k * d.out + o];
-        }
-    }
-    w
-}
-
 impl SaBranchMatmul {
     pub fn upload(ctx: &Context, br: &SaBranch) -> Result<SaBranchMatmul> {
         let ls = [&br.first, &br.rest[0], &br.rest[1]];
         let up = |d: &Dense| -> Result<(Tensor, Tensor)> {
             Ok((
-                ctx.upload(&out_in(d), &[d.out, d.inp], DType::F32)?,
+                ctx.upload(&out_in_padded(d, d.inp), &[d.out, d.inp], DType::F32)?,
                 ctx.upload(&d.b, &[d.out], DType::F32)?,
             ))
         };
-        let (w0, b0) = up(ls[0])?;
+        // The first layer's matmul (levels with features) takes [x_j, p_j] zero-padded to a multiple of 4.
+        let inp0 = pad4(ls[0].inp);
+        let w0 = ctx.upload(&out_in_padded(ls[0], inp0), &[ls[0].out, inp0], DType::F32)?;
+        let b0 = ctx.upload(&ls[0].b, &[ls[0].out], DType::F32)?;
         let (w1, b1) = up(ls[1])?;
         let (w2, b2) = up(ls[2])?;
         let wp = if br.c_in > 0 {
-            let full = out_in(&br.first);
+            let full = out_in_padded(&br.first, br.first.inp);
             let k = br.c_in + 3;
             let v: Vec<f32> = (0..br.first.out)
                 .flat_map(|o| full[o * k + br.c_in..o * k + k].to_vec())
