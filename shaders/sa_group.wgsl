@@ -22,64 +22,73 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> src: array<f32>;      // sources x 3
-@group(0) @binding(2) var<storage, read> centres: array<f32>;  // m x 3
-@group(0) @binding(3) var<storage, read> edges: array<u32>;    // 3 x m x ne
-@group(0) @binding(4) var<storage, read> u: array<f32>;        // sources x c
-@group(0) @binding(5) var<storage, read> v: array<f32>;        // m x c
+@group(0) @binding(1) var<storage, read> src: array<f32>;          // sources x 3
+@group(0) @binding(2) var<storage, read> centres: array<f32>;      // m x 3
+@group(0) @binding(3) var<storage, read> edges: array<u32>;        // 3 x m x ne
+@group(0) @binding(4) var<storage, read> u: array<vec4<f32>>;      // sources x c/4
+@group(0) @binding(5) var<storage, read> v: array<vec4<f32>>;      // m x c/4
 @group(0) @binding(6) var<storage, read> wts: array<f32>;
-@group(0) @binding(7) var<storage, read> h: array<f32>;        // edge_max input: (m * ne) x c
-@group(0) @binding(8) var<storage, read_write> out: array<f32>;
+@group(0) @binding(7) var<storage, read> h: array<vec4<f32>>;      // edge_max input: (m * ne) x c/4
+@group(0) @binding(8) var<storage, read_write> out: array<vec4<f32>>;
 
 fn gid(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
     return (wid.x + wid.y * nwg.x) * WG + lid.x;
 }
 
+fn w4(at: u32) -> vec4<f32> {
+    return vec4<f32>(wts[at], wts[at + 1u], wts[at + 2u], wts[at + 3u]);
+}
+
+// One thread per (edge row, 4 channels): channels are vec4 groups (c, ystride and col are multiples of 4, checked
+// by the host), a quarter of the gathers of a thread per element on software adapters.
 @compute @workgroup_size(WG)
 fn edge_l0(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_id) lid: vec3<u32>) {
     let g = gid(wid, nwg, lid);
-    if (g >= p.m * p.ne * p.c) { return; }
-    let r = g / p.c;
-    let o = g % p.c;
+    let c4 = p.c / 4u;
+    if (g >= p.m * p.ne * c4) { return; }
+    let r = g / c4;
+    let o = (g % c4) * 4u;
     let i = r / p.ne;
     let j = edges[p.branch * p.m * p.ne + r];
     let rx = src[3u * j] - centres[3u * i];
     let ry = src[3u * j + 1u] - centres[3u * i + 1u];
     let rz = src[3u * j + 2u] - centres[3u * i + 2u];
-    var acc = wts[p.b0 + o];
-    acc = acc + wts[p.w0 + o] * rx;
-    acc = acc + wts[p.w0 + p.c + o] * ry;
-    acc = acc + wts[p.w0 + 2u * p.c + o] * rz;
-    out[g] = max(acc, 0.0);
+    var acc = w4(p.b0 + o);
+    acc = acc + w4(p.w0 + o) * rx;
+    acc = acc + w4(p.w0 + p.c + o) * ry;
+    acc = acc + w4(p.w0 + 2u * p.c + o) * rz;
+    out[g] = max(acc, vec4<f32>(0.0));
 }
 
 @compute @workgroup_size(WG)
 fn edge_uv(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_id) lid: vec3<u32>) {
     let g = gid(wid, nwg, lid);
-    if (g >= p.m * p.ne * p.c) { return; }
-    let r = g / p.c;
-    let o = g % p.c;
+    let c4 = p.c / 4u;
+    if (g >= p.m * p.ne * c4) { return; }
+    let r = g / c4;
+    let o4 = g % c4;
     let i = r / p.ne;
     let j = edges[p.branch * p.m * p.ne + r];
-    out[g] = max((u[j * p.c + o] - v[i * p.c + o]) + wts[p.b0 + o], 0.0);
+    out[g] = max((u[j * c4 + o4] - v[i * c4 + o4]) + w4(p.b0 + o4 * 4u), vec4<f32>(0.0));
 }
 
 @compute @workgroup_size(WG)
 fn edge_max(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
             @builtin(local_invocation_id) lid: vec3<u32>) {
     let g = gid(wid, nwg, lid);
-    if (g >= p.m * p.c) { return; }
-    let i = g / p.c;
-    let o = g % p.c;
-    var mx = -3.4e38;
-    var mn = 3.4e38;
+    let c4 = p.c / 4u;
+    if (g >= p.m * c4) { return; }
+    let i = g / c4;
+    let o4 = g % c4;
+    var mx = vec4<f32>(-3.4e38);
+    var mn = vec4<f32>(3.4e38);
     for (var q = 0u; q < p.ne; q = q + 1u) {
-        let x = h[(i * p.ne + q) * p.c + o];
+        let x = h[(i * p.ne + q) * c4 + o4];
         mx = max(mx, x);
         mn = min(mn, x);
     }
-    let s = wts[p.sc + o];
-    out[i * p.ystride + p.col + o] = s * select(mx, mn, s < 0.0) + wts[p.sh + o];
+    let s = w4(p.sc + o4 * 4u);
+    out[(i * p.ystride + p.col) / 4u + o4] = s * select(mx, mn, s < vec4<f32>(0.0)) + w4(p.sh + o4 * 4u);
 }

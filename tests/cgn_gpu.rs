@@ -181,7 +181,8 @@ fn cgn_gpu_sa_branch_matches_cpu() {
         .collect();
     let ct = c.upload_f32(&cen, &[m, 3]).unwrap();
     // Level-0 form (no features) and level-1 form (features, factorised first layer), odd widths; both the fused
-    // kernel and the GEMM path.
+    // kernel and the GEMM path. The GEMM path moves vec4 channel groups (CGN's widths are all multiples of 4):
+    // odd widths must be refused with a message, not mis-computed.
     for (c_in, widths) in [
         (0usize, [32usize, 48, 80]),
         (37, [64, 128, 256]),
@@ -209,44 +210,50 @@ fn cgn_gpu_sa_branch_matches_cpu() {
             radii[2] * radii[2],
         ];
         for gemm in [false, true] {
-            let y = c
-                .run("sa", |st| {
-                    let (nbr, cnt, edges) = ball_query3(st, &pt, n, &ct, m, r2, 64)?;
-                    let y = st.alloc(&[m, 3 * out], DType::F32)?;
-                    for (b, g) in gpu.iter().enumerate() {
-                        let uv = if c_in == 0 {
-                            None
-                        } else {
-                            use tg_gpu::ops::grasp_heads::{point_layer, LayerSpec};
-                            let lu = LayerSpec {
-                                out: g.o[0],
-                                w: g.off[0],
-                                b: None,
-                                affine: None,
-                                relu: false,
-                            };
-                            let u = point_layer(st, &g.wts, &lu, &ft, c_in, Some((&pt, 3)))?;
-                            let lv = LayerSpec {
-                                out: g.o[0],
-                                w: g.off[0] + c_in * g.o[0],
-                                b: None,
-                                affine: None,
-                                relu: false,
-                            };
-                            let v = point_layer(st, &g.wts, &lv, &ct, 3, None)?;
-                            Some((u, v))
+            let odd = widths.iter().any(|w| w % 4 != 0);
+            let y = c.run("sa", |st| {
+                let (nbr, cnt, edges) = ball_query3(st, &pt, n, &ct, m, r2, 64)?;
+                let y = st.alloc(&[m, 3 * out], DType::F32)?;
+                for (b, g) in gpu.iter().enumerate() {
+                    let uv = if c_in == 0 {
+                        None
+                    } else {
+                        use tg_gpu::ops::grasp_heads::{point_layer, LayerSpec};
+                        let lu = LayerSpec {
+                            out: g.o[0],
+                            w: g.off[0],
+                            b: None,
+                            affine: None,
+                            relu: false,
                         };
-                        let uvr = uv.as_ref().map(|(u, v)| (u, v));
-                        if gemm {
-                            sa_branch_gemm(st, g, &mms[b], b, &pt, &ct, &edges, uvr, &y, b * out)?;
-                        } else {
-                            sa_branch(st, g, b, &pt, &ct, &nbr, &cnt, uvr, &y, b * out)?;
-                        }
+                        let u = point_layer(st, &g.wts, &lu, &ft, c_in, Some((&pt, 3)))?;
+                        let lv = LayerSpec {
+                            out: g.o[0],
+                            w: g.off[0] + c_in * g.o[0],
+                            b: None,
+                            affine: None,
+                            relu: false,
+                        };
+                        let v = point_layer(st, &g.wts, &lv, &ct, 3, None)?;
+                        Some((u, v))
+                    };
+                    let uvr = uv.as_ref().map(|(u, v)| (u, v));
+                    if gemm {
+                        sa_branch_gemm(st, g, &mms[b], b, &pt, &ct, &edges, uvr, &y, b * out)?;
+                    } else {
+                        sa_branch(st, g, b, &pt, &ct, &nbr, &cnt, uvr, &y, b * out)?;
                     }
-                    Ok(y)
-                })
-                .unwrap();
-            let got = c.download_f32(&y).unwrap();
+                }
+                Ok(y)
+            });
+            if gemm && odd {
+                let e = y
+                    .err()
+                    .expect("odd widths on the GEMM path must be an error");
+                assert!(e.to_string().contains("multiples of 4"), "{e}");
+                continue;
+            }
+            let got = c.download_f32(&y.unwrap()).unwrap();
             assert!(
                 got.iter().all(|v| v.is_finite()),
                 "poisoned output left unwritten"

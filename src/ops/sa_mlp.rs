@@ -439,6 +439,16 @@ pub fn sa_branch_gemm(
     let ne = edges.numel() / (3 * m);
     let rows = m * ne;
     let ystride = y.numel() / m;
+    // The grouping kernels move vec4 channel groups.
+    if br.o.iter().any(|o| o % 4 != 0) || col % 4 != 0 || ystride % 4 != 0 {
+        return Err(Error::shape(
+            "sa_group",
+            format!(
+                "layer widths {:?}, output column {col} and row stride {ystride} must be multiples of 4",
+                br.o
+            ),
+        ));
+    }
     if col + br.o[2] > ystride || (uv.is_none() != (br.c_in == 0)) {
         return Err(Error::shape(
             "sa_group",
@@ -466,7 +476,7 @@ pub fn sa_branch_gemm(
                 ..base
             };
             let tensors = [src, centres, edges, src, src, &br.wts, src, &h];
-            let groups = ((rows * br.o[0]) as u32).div_ceil(256);
+            let groups = ((rows * br.o[0] / 4) as u32).div_ceil(256);
             st.dispatch_linear(&k, &p, &tensors, groups)?;
             h
         }
@@ -482,7 +492,7 @@ pub fn sa_branch_gemm(
                 &k,
                 &p,
                 &[src, centres, edges, u, v, &br.wts, src, &h],
-                ((rows * br.o[0]) as u32).div_ceil(256),
+                ((rows * br.o[0] / 4) as u32).div_ceil(256),
             )?;
             h
         }
@@ -503,6 +513,6 @@ pub fn sa_branch_gemm(
         &k,
         &p,
         &[src, centres, edges, src, src, &br.wts, &h2, y],
-        ((m * br.o[2]) as u32).div_ceil(256),
+        ((m * br.o[2] / 4) as u32).div_ceil(256),
     )
 }
