@@ -1,10 +1,15 @@
-//! Fused multi-head scaled dot-product attention (`shaders/attention.wgsl`), flash-attention style: online softmax
-//! over key tiles, so memory stays O(N·d) up to 4096 queries × 4096 keys and beyond. Self- and cross-attention take
-//! q `[Nq, heads·D]` and k, v `[Nk, heads·D]` (separate tensors, or strided views of one fused buffer through
-//! `AttnInput`). Tile sizes are host constants (`AttnTiles`). No subgroup path: the kernel only needs workgroup
-//! memory, so it runs unchanged on every adapter. CPU reference beside it.
+//! Fused multi-head scaled dot-product attention, flash-attention style: online softmax over key chunks, so memory
+//! stays O(N·d) up to 4096 queries × 4096 keys and beyond. Self- and cross-attention take q `[Nq, heads·D]` and
+//! k, v `[Nk, heads·D]` (separate tensors, or strided views of one fused buffer through `AttnInput`). Two kernels,
+//! chosen per adapter by `AttnKernel::auto`:
+//! - `shaders/attention.wgsl`, keys staged through workgroup memory, one query per invocation, for GPUs
+//!   (tile sizes `AttnTiles`);
+//! - `shaders/attention_blocked.wgsl`, several queries per invocation in named registers, k and v read straight
+//!   from the buffers as vec4, for software adapters, where every load is a gather (`AttnBlock`).
+//!
+//! CPU reference beside them.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, ShaderSpec, Stage, Tensor};
 use crate::{Error, Result};
 
 pub static ATTENTION: ShaderSpec = ShaderSpec {
@@ -12,6 +17,20 @@ pub static ATTENTION: ShaderSpec = ShaderSpec {
     source: include_str!("../../shaders/attention.wgsl"),
     consts: &[("BQ", 64), ("BK", 32), ("D", 64)],
 };
+
+pub static ATTENTION_BLOCKED: ShaderSpec = ShaderSpec {
+    name: "attention_blocked",
+    source: include_str!("../../shaders/attention_blocked.wgsl"),
+    consts: &[
+        ("RQ", 4),
+        ("BK", 8),
+        ("D4", (HEAD_DIM / 4) as u32),
+        ("LANES", BLOCKED_LANES),
+    ],
+};
+
+/// Workgroup size of the blocked kernel: one 256-bit SIMD vector of f32 on lavapipe.
+pub const BLOCKED_LANES: u32 = 8;
 
 /// Head dim of every attention in TGS / DINOv2.
 pub const HEAD_DIM: usize = 64;
@@ -34,7 +53,7 @@ struct Params {
 }
 
 /// Queries per workgroup and keys per tile.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct AttnTiles {
     pub bq: u32,
     pub bk: u32,
@@ -43,6 +62,61 @@ pub struct AttnTiles {
 impl Default for AttnTiles {
     fn default() -> Self {
         AttnTiles { bq: 64, bk: 32 }
+    }
+}
+
+/// Register block of the software-adapter kernel: each invocation owns `rq` queries and walks the keys in chunks of
+/// `bk` (one softmax rescale per chunk).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AttnBlock {
+    pub rq: u32,
+    pub bk: u32,
+}
+
+impl Default for AttnBlock {
+    fn default() -> Self {
+        AttnBlock { rq: 4, bk: 8 }
+    }
+}
+
+/// Largest `rq · bk` accepted: the unrolled body (and lavapipe's compile time) grows with it.
+pub const BLOCKED_MAX_UNROLL: u32 = 64;
+
+/// Which attention kernel a call runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AttnKernel {
+    Tiled(AttnTiles),
+    Blocked(AttnBlock),
+}
+
+impl From<AttnTiles> for AttnKernel {
+    fn from(t: AttnTiles) -> Self {
+        AttnKernel::Tiled(t)
+    }
+}
+
+impl From<AttnBlock> for AttnKernel {
+    fn from(b: AttnBlock) -> Self {
+        AttnKernel::Blocked(b)
+    }
+}
+
+impl AttnKernel {
+    /// The kernel `attention` runs on `ctx` for these operands: register-blocked on software adapters when every
+    /// operand can be read as vec4 (`AttnInput::vec4_ok`), tiled otherwise.
+    pub fn auto(ctx: &Context, q: &AttnInput, k: &AttnInput, v: &AttnInput) -> AttnKernel {
+        if ctx.is_software() && [q, k, v].iter().all(|a| a.vec4_ok()) {
+            AttnKernel::Blocked(AttnBlock::default())
+        } else {
+            AttnKernel::Tiled(AttnTiles::default())
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            AttnKernel::Tiled(t) => format!("tiled {}x{}", t.bq, t.bk),
+            AttnKernel::Blocked(b) => format!("blocked {}q/lane x{}", b.rq, b.bk),
+        }
     }
 }
 
@@ -66,6 +140,12 @@ impl<'a> AttnInput<'a> {
             offset: 0,
         }
     }
+
+    /// Whether the view can be read as vec4 rows: row stride and offset multiples of 4 elements, tensor 16-byte
+    /// aligned in its buffer.
+    pub fn vec4_ok(&self) -> bool {
+        self.ld.is_multiple_of(4) && self.offset.is_multiple_of(4) && self.t.offset.is_multiple_of(16)
+    }
 }
 
 /// out `[Nq, heads·64]` = MHA(q, k, v) with scale 1/√64.
@@ -78,15 +158,17 @@ pub fn attention(
 ) -> Result<Tensor> {
     let nq = q.numel() / q.dim_back(0).max(1);
     let out = st.alloc_f32(&[nq, heads * HEAD_DIM])?;
+    let (q, k, v) = (AttnInput::whole(q), AttnInput::whole(k), AttnInput::whole(v));
+    let kernel = AttnKernel::auto(st.ctx(), &q, &k, &v);
     attention_into(
         st,
-        AttnInput::whole(q),
-        AttnInput::whole(k),
-        AttnInput::whole(v),
+        q,
+        k,
+        v,
         heads,
         1.0 / (HEAD_DIM as f32).sqrt(),
         &out,
-        AttnTiles::default(),
+        kernel,
     )?;
     Ok(out)
 }
@@ -105,7 +187,8 @@ fn check(op: &str, a: &AttnInput, width: usize) -> Result<()> {
     Ok(())
 }
 
-/// General form: explicit views, scale, tiles; writes `out` (`[Nq, heads·64]`, contiguous).
+/// General form: explicit views, scale and kernel (`AttnTiles`, `AttnBlock`, or `AttnKernel::auto`); writes `out`
+/// (`[Nq, heads·64]`, contiguous).
 #[allow(clippy::too_many_arguments)]
 pub fn attention_into(
     st: &mut Stage,
@@ -115,7 +198,7 @@ pub fn attention_into(
     heads: usize,
     scale: f32,
     out: &Tensor,
-    tiles: AttnTiles,
+    kernel: impl Into<AttnKernel>,
 ) -> Result<()> {
     let width = heads * HEAD_DIM;
     check("q", &q, width)?;
@@ -136,11 +219,6 @@ pub fn attention_into(
     if heads == 0 || heads > crate::gpu::MAX_GROUPS_PER_DIM as usize {
         return Err(Error::shape("attention", format!("{heads} heads")));
     }
-    let kern = st.ctx().kernel(
-        &ATTENTION,
-        "attention",
-        &[("BQ", tiles.bq), ("BK", tiles.bk), ("D", HEAD_DIM as u32)],
-    )?;
     let p = Params {
         nq: q.rows as u32,
         nk: k.rows as u32,
@@ -155,8 +233,49 @@ pub fn attention_into(
         voff: v.offset as u32,
         ooff: 0,
     };
-    let gx = (q.rows as u32).div_ceil(tiles.bq);
-    st.dispatch(&kern, &p, &[q.t, k.t, v.t, out], [gx, heads as u32, 1])
+    let t = [q.t, k.t, v.t, out];
+    match kernel.into() {
+        AttnKernel::Tiled(tiles) => {
+            if tiles.bq == 0 || tiles.bk == 0 {
+                return Err(Error::shape("attention", format!("tiles {tiles:?}")));
+            }
+            let kern = st.ctx().kernel(
+                &ATTENTION,
+                "attention",
+                &[("BQ", tiles.bq), ("BK", tiles.bk), ("D", HEAD_DIM as u32)],
+            )?;
+            let gx = p.nq.div_ceil(tiles.bq);
+            st.dispatch(&kern, &p, &t, [gx, p.heads, 1])
+        }
+        AttnKernel::Blocked(b) => {
+            if b.rq == 0 || b.bk == 0 || b.rq * b.bk > BLOCKED_MAX_UNROLL {
+                return Err(Error::shape(
+                    "attention",
+                    format!("register block {b:?}: need 1 ≤ rq·bk ≤ {BLOCKED_MAX_UNROLL}"),
+                ));
+            }
+            if let Some((name, a)) = [("q", &q), ("k", &k), ("v", &v)]
+                .into_iter()
+                .find(|(_, a)| !a.vec4_ok())
+            {
+                return Err(Error::shape(
+                    "attention",
+                    format!(
+                        "the blocked kernel reads vec4 rows: {name} has stride {} and offset {} (need multiples of \
+                         4) at byte {} of its buffer (use the tiled kernel)",
+                        a.ld, a.offset, a.t.offset
+                    ),
+                ));
+            }
+            let kern = st.ctx().kernel(
+                &ATTENTION_BLOCKED,
+                "main",
+                &[("RQ", b.rq), ("BK", b.bk)],
+            )?;
+            let gx = p.nq.div_ceil(b.rq * BLOCKED_LANES);
+            st.dispatch(&kern, &p, &t, [gx, p.heads, 1])
+        }
+    }
 }
 
 /// CPU reference on contiguous q `[nq, heads·64]`, k/v `[nk, heads·64]` (f64 scores and sums).

@@ -40,6 +40,7 @@ pub static ALL_SHADERS: &[&ShaderSpec] = &[
     &layernorm::LAYERNORM,
     &softmax::SOFTMAX,
     &attention::ATTENTION,
+    &attention::ATTENTION_BLOCKED,
     &conv::CONV,
     &resample::RESAMPLE,
 ];
