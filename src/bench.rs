@@ -313,39 +313,40 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
             ctx.upload_f32(&v, &[nk, wd])?,
         );
         let ot = ctx.run("alloc", |st| st.alloc_f32(&[nq, wd]))?;
-        let tiles = attention::AttnTiles::default();
-        // The f64 CPU reference runs at well under 1 GFLOP/s: time it up to 2048 × 2048 × 8 (≈ 4.3 GFLOP).
+        let (qa, ka, va) = (
+            attention::AttnInput::whole(&qt),
+            attention::AttnInput::whole(&kt),
+            attention::AttnInput::whole(&vt),
+        );
+        let auto = attention::AttnKernel::auto(ctx, &qa, &ka, &va);
+        // Where the adapter gets the blocked kernel, the tiled one runs beside it as the peer it replaced.
+        let mut kernels = vec![auto];
+        if matches!(auto, attention::AttnKernel::Blocked(_)) {
+            kernels.push(attention::AttnTiles::default().into());
+        }
+        // The f64 CPU reference runs at well under 1 GFLOP/s: time it up to 2048 × 2048 × 8 (≈ 4.3 GFLOP), once.
         let cpu_fn = || {
             drop(std::hint::black_box(attention::attention_cpu(
                 &q, &k, &v, nq, nk, heads, 0.125,
             )))
         };
-        let cpu: Option<&dyn Fn()> = if nq * nk <= 2048 * 2048 {
-            Some(&cpu_fn)
-        } else {
-            None
-        };
-        rows.push(gpu_cpu_row(
-            ctx,
-            &format!("attention {}x{}", tiles.bq, tiles.bk),
-            format!("{nq}x{nk}x{heads}x{hd}"),
-            4.0 * (nq * nk * hd * heads) as f64,
-            "GFLOP/s",
-            reps,
-            |st| {
-                attention::attention_into(
-                    st,
-                    attention::AttnInput::whole(&qt),
-                    attention::AttnInput::whole(&kt),
-                    attention::AttnInput::whole(&vt),
-                    heads,
-                    0.125,
-                    &ot,
-                    tiles,
-                )
-            },
-            cpu,
-        )?);
+        for (i, kern) in kernels.into_iter().enumerate() {
+            let cpu: Option<&dyn Fn()> = if i == 0 && nq * nk <= 2048 * 2048 {
+                Some(&cpu_fn)
+            } else {
+                None
+            };
+            rows.push(gpu_cpu_row(
+                ctx,
+                &format!("attention {}", kern.describe()),
+                format!("{nq}x{nk}x{heads}x{hd}"),
+                4.0 * (nq * nk * hd * heads) as f64,
+                "GFLOP/s",
+                reps,
+                |st| attention::attention_into(st, qa, ka, va, heads, 0.125, &ot, kern),
+                cpu,
+            )?);
+        }
     }
     // Patch embedding: 3×252×252 → 324 tokens × 768 (14×14 stride 14), FLOPs of the matmul.
     let (c, h, o, k) = (3, 252, 768, 14);

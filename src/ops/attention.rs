@@ -22,9 +22,9 @@ pub static ATTENTION_BLOCKED: ShaderSpec = ShaderSpec {
     name: "attention_blocked",
     source: include_str!("../../shaders/attention_blocked.wgsl"),
     consts: &[
-        ("RQ", 4),
-        ("BK", 8),
-        ("D4", (HEAD_DIM / 4) as u32),
+        ("RQ", 12),
+        ("DL", (HEAD_DIM / 8) as u32),
+        ("SPLIT_LOG2", 1),
         ("LANES", BLOCKED_LANES),
     ],
 };
@@ -65,22 +65,39 @@ impl Default for AttnTiles {
     }
 }
 
-/// Register block of the software-adapter kernel: each invocation owns `rq` queries and walks the keys in chunks of
-/// `bk` (one softmax rescale per chunk).
+/// Register block of the software-adapter kernel: `lanes` adjacent invocations (1 or 2) own `rq` queries
+/// together, each holding q and the accumulator for its `64 / lanes` columns in named registers; with 2 lanes the
+/// partial scores are summed with one subgroup shuffle per query and key (needs subgroups of at least 2).
+///
+/// Measured on lavapipe (llvmpipe, 2 cores, 2048 × 2048 × 8 heads, CPU-time based so that load from other jobs
+/// cancels): rq 8 / 1 lane 8.2 GFLOP/s, rq 12 / 2 lanes 9.0, rq 16 / 2 lanes 9.9 but ≈ 10 s to compile; chunking
+/// keys (one rescale per 4 or 8 keys) was slower than one key at a time with the rescale skipped.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct AttnBlock {
     pub rq: u32,
-    pub bk: u32,
+    pub lanes: u32,
 }
 
-impl Default for AttnBlock {
-    fn default() -> Self {
-        AttnBlock { rq: 4, bk: 8 }
+impl AttnBlock {
+    /// 12 queries per lane pair where the adapter has subgroups, else 8 per lane: both unroll to the same body size
+    /// (≈ 4 s to compile on lavapipe, cached on disk afterwards).
+    pub fn for_ctx(ctx: &Context) -> AttnBlock {
+        if ctx.has_subgroups() && ctx.info.subgroup_min_size >= 2 {
+            AttnBlock { rq: 12, lanes: 2 }
+        } else {
+            AttnBlock { rq: 8, lanes: 1 }
+        }
+    }
+
+    /// Queries per workgroup.
+    pub fn queries_per_group(&self) -> u32 {
+        BLOCKED_LANES / self.lanes * self.rq
     }
 }
 
-/// Largest `rq · bk` accepted: the unrolled body (and lavapipe's compile time) grows with it.
-pub const BLOCKED_MAX_UNROLL: u32 = 64;
+/// Largest unrolled body (`rq` × vec4 columns per lane) accepted: lavapipe's compile time grows with it (128 ≈ 4 s,
+/// 16 × 8 ≈ 10 s on the loaded 2-core machine).
+pub const BLOCKED_MAX_UNROLL: u32 = 128;
 
 /// Which attention kernel a call runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -106,7 +123,7 @@ impl AttnKernel {
     /// operand can be read as vec4 (`AttnInput::vec4_ok`), tiled otherwise.
     pub fn auto(ctx: &Context, q: &AttnInput, k: &AttnInput, v: &AttnInput) -> AttnKernel {
         if ctx.is_software() && [q, k, v].iter().all(|a| a.vec4_ok()) {
-            AttnKernel::Blocked(AttnBlock::default())
+            AttnKernel::Blocked(AttnBlock::for_ctx(ctx))
         } else {
             AttnKernel::Tiled(AttnTiles::default())
         }
@@ -115,7 +132,7 @@ impl AttnKernel {
     pub fn describe(&self) -> String {
         match self {
             AttnKernel::Tiled(t) => format!("tiled {}x{}", t.bq, t.bk),
-            AttnKernel::Blocked(b) => format!("blocked {}q/lane x{}", b.rq, b.bk),
+            AttnKernel::Blocked(b) => format!("blocked {}q/{}lane", b.rq, b.lanes),
         }
     }
 }
@@ -144,7 +161,9 @@ impl<'a> AttnInput<'a> {
     /// Whether the view can be read as vec4 rows: row stride and offset multiples of 4 elements, tensor 16-byte
     /// aligned in its buffer.
     pub fn vec4_ok(&self) -> bool {
-        self.ld.is_multiple_of(4) && self.offset.is_multiple_of(4) && self.t.offset.is_multiple_of(16)
+        self.ld.is_multiple_of(4)
+            && self.offset.is_multiple_of(4)
+            && self.t.offset.is_multiple_of(16)
     }
 }
 
@@ -158,7 +177,11 @@ pub fn attention(
 ) -> Result<Tensor> {
     let nq = q.numel() / q.dim_back(0).max(1);
     let out = st.alloc_f32(&[nq, heads * HEAD_DIM])?;
-    let (q, k, v) = (AttnInput::whole(q), AttnInput::whole(k), AttnInput::whole(v));
+    let (q, k, v) = (
+        AttnInput::whole(q),
+        AttnInput::whole(k),
+        AttnInput::whole(v),
+    );
     let kernel = AttnKernel::auto(st.ctx(), &q, &k, &v);
     attention_into(
         st,
@@ -248,10 +271,24 @@ pub fn attention_into(
             st.dispatch(&kern, &p, &t, [gx, p.heads, 1])
         }
         AttnKernel::Blocked(b) => {
-            if b.rq == 0 || b.bk == 0 || b.rq * b.bk > BLOCKED_MAX_UNROLL {
+            let ctx = st.ctx();
+            let split_log2 = match b.lanes {
+                1 => 0,
+                2 if ctx.has_subgroups() && ctx.info.subgroup_min_size >= 2 => 1,
+                _ => {
+                    return Err(Error::shape(
+                        "attention",
+                        format!(
+                            "register block {b:?}: lanes must be 1, or 2 on an adapter with subgroups of at least 2"
+                        ),
+                    ))
+                }
+            };
+            let dl = (HEAD_DIM / 4) as u32 >> split_log2;
+            if b.rq == 0 || b.rq * dl > BLOCKED_MAX_UNROLL {
                 return Err(Error::shape(
                     "attention",
-                    format!("register block {b:?}: need 1 ≤ rq·bk ≤ {BLOCKED_MAX_UNROLL}"),
+                    format!("register block {b:?}: need 1 ≤ rq·{dl} ≤ {BLOCKED_MAX_UNROLL}"),
                 ));
             }
             if let Some((name, a)) = [("q", &q), ("k", &k), ("v", &v)]
@@ -270,9 +307,9 @@ pub fn attention_into(
             let kern = st.ctx().kernel(
                 &ATTENTION_BLOCKED,
                 "main",
-                &[("RQ", b.rq), ("BK", b.bk)],
+                &[("RQ", b.rq), ("DL", dl), ("SPLIT_LOG2", split_log2)],
             )?;
-            let gx = p.nq.div_ceil(b.rq * BLOCKED_LANES);
+            let gx = p.nq.div_ceil(b.queries_per_group());
             st.dispatch(&kern, &p, &t, [gx, p.heads, 1])
         }
     }
