@@ -12,7 +12,7 @@
 //! Observed errors are ≈ 5e-7, so a wrong rescale, a dropped key or a mis-addressed column fails by orders of
 //! magnitude.
 
-use tg_gpu::gpu::Context;
+use tg_gpu::gpu::{Context, Tensor};
 use tg_gpu::ops::attention::{
     attention, attention_cpu, attention_into, AttnBlock, AttnInput, AttnKernel, AttnTiles, HEAD_DIM,
 };
@@ -30,6 +30,28 @@ fn kernels(ctx: &Context) -> Vec<AttnKernel> {
     ];
     v.dedup();
     v
+}
+
+/// out = attention of whole tensors q `[nq, ·]`, k, v through `kernel`.
+fn run_whole(
+    ctx: &Context,
+    [q, k, v]: [&Tensor; 3],
+    heads: usize,
+    scale: f32,
+    kernel: AttnKernel,
+) -> Tensor {
+    let nq = q.shape[0];
+    ctx.run("attn", |st| {
+        let out = st.alloc_f32(&[nq, heads * HEAD_DIM])?;
+        let (q, k, v) = (
+            AttnInput::whole(q),
+            AttnInput::whole(k),
+            AttnInput::whole(v),
+        );
+        attention_into(st, q, k, v, heads, scale, &out, kernel)?;
+        Ok(out)
+    })
+    .unwrap()
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -50,22 +72,7 @@ fn run_case(
     let kt = ctx.upload_f32(&k, &[nk, w]).unwrap();
     let vt = ctx.upload_f32(&v, &[nk, w]).unwrap();
     let scale = 1.0 / (HEAD_DIM as f32).sqrt();
-    let out = ctx
-        .run("attn", |st| {
-            let out = st.alloc_f32(&[nq, w])?;
-            attention_into(
-                st,
-                AttnInput::whole(&qt),
-                AttnInput::whole(&kt),
-                AttnInput::whole(&vt),
-                heads,
-                scale,
-                &out,
-                kernel,
-            )?;
-            Ok(out)
-        })
-        .unwrap();
+    let out = run_whole(ctx, [&qt, &kt, &vt], heads, scale, kernel);
     let got = ctx.download_f32(&out).unwrap();
     let want = attention_cpu(&q, &k, &v, nq, nk, heads, scale);
     let e = rel_l2(&got, &want);
@@ -227,26 +234,13 @@ fn attention_4096_by_4093_sampled_rows() {
         .flat_map(|&r| q[r * w..(r + 1) * w].to_vec())
         .collect();
     let want = attention_cpu(&qs, &k, &v, rows.len(), nk, heads, 0.125);
-    let mut outs: Vec<(String, tg_gpu::gpu::Tensor)> = Vec::new();
-    for kern in kernels(&ctx) {
-        let out = ctx
-            .run("attn big", |st| {
-                let out = st.alloc_f32(&[nq, w])?;
-                attention_into(
-                    st,
-                    AttnInput::whole(&qt),
-                    AttnInput::whole(&kt),
-                    AttnInput::whole(&vt),
-                    heads,
-                    0.125,
-                    &out,
-                    kern,
-                )?;
-                Ok(out)
-            })
-            .unwrap();
-        outs.push((kern.describe(), out));
-    }
+    let mut outs: Vec<(String, Tensor)> = kernels(&ctx)
+        .into_iter()
+        .map(|kern| {
+            let out = run_whole(&ctx, [&qt, &kt, &vt], heads, 0.125, kern);
+            (kern.describe(), out)
+        })
+        .collect();
     // And the plain entry point (auto kernel).
     let out = ctx
         .run("attn big auto", |st| attention(st, &qt, &kt, &vt, heads))
