@@ -79,8 +79,8 @@ pub struct AttnBlock {
 }
 
 impl AttnBlock {
-    /// 12 queries per lane pair where the adapter has subgroups, else 8 per lane: both unroll to the same body size
-    /// (≈ 4 s to compile on lavapipe, cached on disk afterwards).
+    /// 12 queries per lane pair where the adapter has subgroups (12 × 8 unrolled vec4 columns, ≈ 4 s to compile on
+    /// the loaded 2-core lavapipe machine, cached on disk afterwards), else 8 per lane (8 × 16, 5–8 s there).
     pub fn for_ctx(ctx: &Context) -> AttnBlock {
         if ctx.has_subgroups() && ctx.info.subgroup_min_size >= 2 {
             AttnBlock { rq: 12, lanes: 2 }
@@ -95,8 +95,8 @@ impl AttnBlock {
     }
 }
 
-/// Largest unrolled body (`rq` × vec4 columns per lane) accepted: lavapipe's compile time grows with it (128 ≈ 4 s,
-/// 16 × 8 ≈ 10 s on the loaded 2-core machine).
+/// Largest unrolled body (`rq` × vec4 columns per lane) accepted: lavapipe's compile time grows with it (measured
+/// on the loaded 2-core machine: 12 × 8 ≈ 4 s, 8 × 16 5–8 s, 16 × 8 ≈ 10 s, 12 × 16 ≈ 16 s).
 pub const BLOCKED_MAX_UNROLL: u32 = 128;
 
 /// Which attention kernel a call runs.
