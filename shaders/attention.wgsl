@@ -7,20 +7,7 @@
 // all keys in tiles of BK, staging k and v through workgroup memory. Grid: (ceil(Nq / BQ), heads).
 // Host constants: BQ (queries per workgroup), BK (keys per tile), D (head dim, a multiple of 4).
 
-struct Params {
-    nq: u32,
-    nk: u32,
-    heads: u32,
-    scale: f32,
-    ldq: u32,
-    ldk: u32,
-    ldv: u32,
-    ldo: u32,
-    qoff: u32,
-    koff: u32,
-    voff: u32,
-    ooff: u32,
-}
+#include "attention_params.wgsl"
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> qb: array<f32>;

@@ -15,12 +15,7 @@
 // head dim is DL << SPLIT_LOG2 vec4s), LANES (workgroup size; one SIMD vector on lavapipe, within one subgroup).
 // Lane group g of workgroup (gx, h) owns queries (gx·LANES / 2^SPLIT_LOG2 + g)·RQ .. +RQ.
 
-// Same layout as attention.wgsl's Params (one Rust struct fills both).
-struct Params {
-    nq: u32, nk: u32, heads: u32, scale: f32,
-    ldq: u32, ldk: u32, ldv: u32, ldo: u32,
-    qoff: u32, koff: u32, voff: u32, ooff: u32,
-}
+#include "attention_params.wgsl"
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> qb: array<vec4<f32>>;

@@ -247,9 +247,9 @@ fn cgn_gpu_sa_branch_matches_cpu() {
                 Ok(y)
             });
             if gemm && odd {
-                let e = y
-                    .err()
-                    .expect("odd widths on the GEMM path must be an error");
+                let Err(e) = y else {
+                    panic!("odd widths on the GEMM path must be an error");
+                };
                 assert!(e.to_string().contains("multiples of 4"), "{e}");
                 continue;
             }

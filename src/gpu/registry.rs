@@ -19,6 +19,10 @@ pub static INCLUDES: &[(&str, &str)] = &[
         "matmul_params.wgsl",
         include_str!("../../shaders/lib/matmul_params.wgsl"),
     ),
+    (
+        "attention_params.wgsl",
+        include_str!("../../shaders/lib/attention_params.wgsl"),
+    ),
 ];
 
 /// One WGSL source file and the `u32` constants it expects the host to define (with their defaults).

@@ -10,7 +10,7 @@
 //! into one projection, LayerScale folded into the output projections: λ⊙(xWᵀ + b) = x(λ⊙W)ᵀ + λ⊙b).
 
 use crate::gpu::{Context, DType, Stage, Tensor};
-use crate::ops::attention::{attention_cpu, attention_into, AttnInput, AttnTiles, HEAD_DIM};
+use crate::ops::attention::{attention_cpu, attention_into, AttnInput, AttnKernel, HEAD_DIM};
 use crate::ops::conv::{conv2d, conv2d_cpu};
 use crate::ops::elementwise::{activation, add};
 use crate::ops::layernorm::{layernorm, layernorm_cpu, Affine};
@@ -550,6 +550,7 @@ impl Dinov2 {
             ld: 3 * d,
             offset: j * d,
         };
+        let kernel = AttnKernel::auto(st.ctx(), &view(0), &view(1), &view(2));
         attention_into(
             st,
             view(0),
@@ -558,7 +559,7 @@ impl Dinov2 {
             self.cfg.heads,
             1.0 / (HEAD_DIM as f32).sqrt(),
             &att,
-            AttnTiles::default(),
+            kernel,
         )?;
         drop(qkv);
         let o = matmul(st, &att, &l.o_w, Some(&l.o_b), Act::None)?;

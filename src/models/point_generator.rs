@@ -7,7 +7,7 @@
 
 use crate::gpu::{Context, Stage, Tensor};
 use crate::models::camera_embedder::shape2;
-use crate::ops::attention::{attention_cpu, attention_into, AttnInput, AttnTiles, HEAD_DIM};
+use crate::ops::attention::{attention_cpu, attention_into, AttnInput, AttnKernel, HEAD_DIM};
 use crate::ops::elementwise::{add, geglu, geglu_cpu};
 use crate::ops::layernorm::{groupnorm, groupnorm_cpu, layernorm, layernorm_cpu, Affine};
 use crate::ops::matmul::{matmul, matmul_cpu, Act};
@@ -291,7 +291,6 @@ impl Transformer1D {
             Some(&self.proj_in.1),
             Act::None,
         )?;
-        let tiles = AttnTiles::default();
         for b in &self.blocks {
             let a = layernorm(st, &h, LN_EPS, aff(&b.norm1), None)?;
             let qkv = matmul(st, &a, &b.qkv1, None, Act::None)?;
@@ -302,7 +301,8 @@ impl Transformer1D {
                 ld: 3 * i,
                 offset: j * i,
             };
-            attention_into(st, v(0), v(1), v(2), c.heads, SCALE, &att, tiles)?;
+            let kernel = AttnKernel::auto(st.ctx(), &v(0), &v(1), &v(2));
+            attention_into(st, v(0), v(1), v(2), c.heads, SCALE, &att, kernel)?;
             let o = matmul(st, &att, &b.out1.0, Some(&b.out1.1), Act::None)?;
             h = add(st, &h, &o)?;
             let a = layernorm(st, &h, LN_EPS, aff(&b.norm2), None)?;
@@ -315,6 +315,7 @@ impl Transformer1D {
                 ld: 2 * i,
                 offset: j * i,
             };
+            let kernel = AttnKernel::auto(st.ctx(), &AttnInput::whole(&q), &kvv(0), &kvv(1));
             attention_into(
                 st,
                 AttnInput::whole(&q),
@@ -323,7 +324,7 @@ impl Transformer1D {
                 c.heads,
                 SCALE,
                 &att,
-                tiles,
+                kernel,
             )?;
             let o = matmul(st, &att, &b.out2.0, Some(&b.out2.1), Act::None)?;
             h = add(st, &h, &o)?;

@@ -440,7 +440,7 @@ pub fn sa_branch_gemm(
     let rows = m * ne;
     let ystride = y.numel() / m;
     // The grouping kernels move vec4 channel groups.
-    if br.o.iter().any(|o| o % 4 != 0) || col % 4 != 0 || ystride % 4 != 0 {
+    if br.o.iter().any(|o| o % 4 != 0) || !col.is_multiple_of(4) || !ystride.is_multiple_of(4) {
         return Err(Error::shape(
             "sa_group",
             format!(
