@@ -94,3 +94,23 @@ fn conv_transpose2d(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
     }
     y[i] = acc;
 }
+
+// pixel_shuffle: the scatter half of ConvTranspose2d with kernel = stride and no padding, after the matmul
+// cols [B·H·W, Cin] · W'ᵀ gave every input pixel its own kh×kw output patch: binds x = that product
+// [B·H·W, Cout·kh·kw] (column (o·kh + dy)·kw + dx) and writes y[b, o, iy·kh + dy, ix·kw + dx] (+ bias[o]).
+@compute @workgroup_size(WG)
+fn pixel_shuffle(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+                 @builtin(local_invocation_id) lid: vec3<u32>) {
+    let i = linear_id(wid, nwg, lid);
+    let total = p.b * p.cout * p.ho * p.wo;
+    if (i >= total) { return; }
+    let ox = i % p.wo;
+    let oy = (i / p.wo) % p.ho;
+    let o = (i / (p.wo * p.ho)) % p.cout;
+    let bi = i / (p.wo * p.ho * p.cout);
+    let row = (bi * p.h + oy / p.kh) * p.w + ox / p.kw;
+    let col = (o * p.kh + oy % p.kh) * p.kw + ox % p.kw;
+    var v = x[row * (p.cout * p.kh * p.kw) + col];
+    if (p.has_bias != 0u) { v += bias[o]; }
+    y[i] = v;
+}

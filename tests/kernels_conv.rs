@@ -5,7 +5,8 @@
 //! Tolerance: rel L2 ≤ 1e-5 — sums of ≤ 3·14·14 = 588 f32 products (f32 accumulation error ≈ √k·ε ≈ 3e-6).
 
 use tg_gpu::ops::conv::{
-    conv1x1, conv2d, conv2d_cpu, conv_transpose2d, conv_transpose2d_cpu, Layout,
+    conv1x1, conv2d, conv2d_cpu, conv_transpose2d, conv_transpose2d_cpu, conv_transpose2d_with,
+    ConvTransposeKernel, Layout,
 };
 use tg_gpu::ops::matmul::{matmul_cpu, Act};
 use tg_gpu::testutil::{rel_l2, test_context, Rng};
@@ -78,9 +79,11 @@ fn conv1x1_is_a_matmul_on_tokens() {
 fn conv_transpose2d_matches_cpu() {
     let ctx = test_context();
     let mut rng = Rng::fresh("convT");
-    // (B, Cin, H, W, Cout, k, stride, pad)
+    // (B, Cin, H, W, Cout, k, stride, pad). Where kernel = stride and no padding both forms run (the matmul form
+    // is what `conv_transpose2d` picks there); the other cases only gather.
     for &(b, cin, h, w, cout, k, s, pad) in &[
         (3, 13, 5, 6, 7, 2, 2, 0),
+        (2, 8, 3, 5, 4, 3, 3, 0),
         (1, 4, 7, 3, 5, 3, 2, 1),
         (2, 3, 4, 4, 2, 4, 3, 0),
     ] {
@@ -100,25 +103,47 @@ fn conv_transpose2d_matches_cpu() {
             }
         }
         let tt = ctx.upload_f32(&tok, &[b, h * w, cin]).unwrap();
-        let (y1, y2) = ctx
-            .run("convT", |st| {
-                Ok((
-                    conv_transpose2d(st, &xt, Layout::Nchw, h, w, &wtt, Some(&bt), s, pad)?,
-                    conv_transpose2d(st, &tt, Layout::Tokens, h, w, &wtt, None, s, pad)?,
-                ))
-            })
-            .unwrap();
-        let ho = (h - 1) * s + k - 2 * pad;
-        let wo = (w - 1) * s + k - 2 * pad;
-        assert_eq!(y1.shape, vec![b, cout, ho, wo]);
-        let want1 = conv_transpose2d_cpu(&x, b, cin, h, w, &wt, cout, k, k, Some(&bias), s, pad);
-        let want2 = conv_transpose2d_cpu(&x, b, cin, h, w, &wt, cout, k, k, None, s, pad);
-        let e1 = rel_l2(&ctx.download_f32(&y1).unwrap(), &want1);
-        let e2 = rel_l2(&ctx.download_f32(&y2).unwrap(), &want2);
-        assert!(
-            e1 < TOL && e2 < TOL,
-            "convT {b}×{cin}×{h}×{w} → {cout} k{k} s{s} p{pad}: {e1} {e2}"
-        );
+        let mut kernels = vec![None, Some(ConvTransposeKernel::Gather)];
+        if k == s && pad == 0 {
+            kernels.push(Some(ConvTransposeKernel::Matmul));
+        }
+        for kernel in kernels {
+            let (y1, y2) = ctx
+                .run("convT", |st| {
+                    let run = |st: &mut _, x, layout, bias| match kernel {
+                        None => conv_transpose2d(st, x, layout, h, w, &wtt, bias, s, pad),
+                        Some(kn) => {
+                            conv_transpose2d_with(st, x, layout, h, w, &wtt, bias, s, pad, kn)
+                        }
+                    };
+                    Ok((
+                        run(st, &xt, Layout::Nchw, Some(&bt))?,
+                        run(st, &tt, Layout::Tokens, None)?,
+                    ))
+                })
+                .unwrap();
+            let ho = (h - 1) * s + k - 2 * pad;
+            let wo = (w - 1) * s + k - 2 * pad;
+            assert_eq!(y1.shape, vec![b, cout, ho, wo]);
+            let want1 =
+                conv_transpose2d_cpu(&x, b, cin, h, w, &wt, cout, k, k, Some(&bias), s, pad);
+            let want2 = conv_transpose2d_cpu(&x, b, cin, h, w, &wt, cout, k, k, None, s, pad);
+            let e1 = rel_l2(&ctx.download_f32(&y1).unwrap(), &want1);
+            let e2 = rel_l2(&ctx.download_f32(&y2).unwrap(), &want2);
+            assert!(
+                e1 < TOL && e2 < TOL,
+                "convT {b}×{cin}×{h}×{w} → {cout} k{k} s{s} p{pad} {kernel:?}: {e1} {e2}"
+            );
+        }
+        if k != s || pad != 0 {
+            let e = ctx
+                .run("convT matmul", |st| {
+                    let kn = ConvTransposeKernel::Matmul;
+                    conv_transpose2d_with(st, &xt, Layout::Nchw, h, w, &wtt, None, s, pad, kn)
+                })
+                .unwrap_err();
+            assert!(e.to_string().contains("kernel = stride"), "{e}");
+        }
     }
 }
 

@@ -155,6 +155,27 @@ pub fn conv1x1(st: &mut Stage, x: &Tensor, w: &Tensor, bias: Option<&Tensor>) ->
     matmul(st, x, &wm, bias, Act::None)
 }
 
+/// How `conv_transpose2d` runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvTransposeKernel {
+    /// One invocation per output element gathering its taps (any kernel, stride and padding).
+    Gather,
+    /// Kernel = stride and no padding (the TGS triplane upsampler): every input pixel owns its own kh×kw output
+    /// patch, so the whole op is one matmul [B·H·W, Cin] · [Cin, Cout·kh·kw] and a pixel shuffle, and runs at the
+    /// matmul's speed (measured on lavapipe, 3×512×32×32 → 80: 0.44 GFLOP/s gathering).
+    Matmul,
+}
+
+impl ConvTransposeKernel {
+    pub fn auto(kh: usize, kw: usize, stride: usize, pad: usize) -> ConvTransposeKernel {
+        if kh == stride && kw == stride && pad == 0 {
+            ConvTransposeKernel::Matmul
+        } else {
+            ConvTransposeKernel::Gather
+        }
+    }
+}
+
 /// ConvTranspose2d; x is `[B, Cin, H, W]` (`Layout::Nchw`) or `[B, H·W, Cin]` (`Layout::Tokens`, with `h`, `w`
 /// giving the grid); weight `[Cin, Cout, kh, kw]` → `[B, Cout, Ho, Wo]`, Ho = (H − 1)·stride − 2·pad + kh.
 #[allow(clippy::too_many_arguments)]
@@ -168,6 +189,25 @@ pub fn conv_transpose2d(
     bias: Option<&Tensor>,
     stride: usize,
     pad: usize,
+) -> Result<Tensor> {
+    let (kh, kw) = (wt.dim_back(1), wt.dim_back(0));
+    let kernel = ConvTransposeKernel::auto(kh, kw, stride, pad);
+    conv_transpose2d_with(st, x, layout, h, w, wt, bias, stride, pad, kernel)
+}
+
+/// As `conv_transpose2d` with an explicit kernel.
+#[allow(clippy::too_many_arguments)]
+pub fn conv_transpose2d_with(
+    st: &mut Stage,
+    x: &Tensor,
+    layout: Layout,
+    h: usize,
+    w: usize,
+    wt: &Tensor,
+    bias: Option<&Tensor>,
+    stride: usize,
+    pad: usize,
+    kernel: ConvTransposeKernel,
 ) -> Result<Tensor> {
     if wt.shape.len() != 4 || stride == 0 {
         return Err(Error::shape(
@@ -193,8 +233,7 @@ pub fn conv_transpose2d(
     }
     let ho = (h - 1) * stride + kh - 2 * pad;
     let wo = (w - 1) * stride + kw - 2 * pad;
-    let y = st.alloc_f32(&[b, cout, ho, wo])?;
-    let p = Params {
+    let mut p = Params {
         b: b as u32,
         cin: cin as u32,
         h: h as u32,
@@ -212,13 +251,64 @@ pub fn conv_transpose2d(
         x_ps: xs[2],
         _p0: 0,
     };
-    let k = st.ctx().kernel(&CONV, "conv_transpose2d", &[("WG", WG)])?;
+    let y = st.alloc_f32(&[b, cout, ho, wo])?;
+    let bias_or = bias.unwrap_or(wt);
+    if kernel == ConvTransposeKernel::Gather {
+        let k = st.ctx().kernel(&CONV, "conv_transpose2d", &[("WG", WG)])?;
+        let groups = (y.numel() as u32).div_ceil(WG);
+        st.dispatch_linear(&k, &p, &[x, wt, bias_or, &y], groups)?;
+        return Ok(y);
+    }
+    if kh != stride || kw != stride || pad != 0 {
+        return Err(Error::shape(
+            "conv_transpose2d",
+            format!("the matmul form needs kernel = stride and no padding (k {kh}×{kw}, s {stride}, p {pad})"),
+        ));
+    }
+    // Rows [B·H·W, Cin] from either layout, and W' = [Cout·kh·kw, Cin] (the weight as a 1×(Cout·kh·kw) image
+    // with Cin channels), both through im2col with a 1×1 window.
+    let unit = |p: &Params| Params {
+        kh: 1,
+        kw: 1,
+        stride: 1,
+        pad: 0,
+        ho: p.h,
+        wo: p.w,
+        ..*p
+    };
+    let k_cols = st.ctx().kernel(&CONV, "im2col", &[("WG", WG)])?;
+    let cols = st.alloc_f32(&[b * h * w, cin])?;
+    let pc = unit(&p);
     st.dispatch_linear(
-        &k,
-        &p,
-        &[x, wt, bias.unwrap_or(wt), &y],
-        (y.numel() as u32).div_ceil(WG),
+        &k_cols,
+        &pc,
+        &[x, x, x, &cols],
+        (cols.numel() as u32).div_ceil(WG),
     )?;
+    let n = cout * kh * kw;
+    let wtt = st.alloc_f32(&[n, cin])?;
+    let pw = unit(&Params {
+        b: 1,
+        h: 1,
+        w: n as u32,
+        x_bs: (cin * n) as u32,
+        x_cs: n as u32,
+        x_ps: 1,
+        ..p
+    });
+    st.dispatch_linear(
+        &k_cols,
+        &pw,
+        &[wt, wt, wt, &wtt],
+        (wtt.numel() as u32).div_ceil(WG),
+    )?;
+    let patches = matmul(st, &cols, &wtt, None, Act::None)?;
+    drop(cols);
+    drop(wtt);
+    p.x_bs = 0;
+    let k_ps = st.ctx().kernel(&CONV, "pixel_shuffle", &[("WG", WG)])?;
+    let groups = (y.numel() as u32).div_ceil(WG);
+    st.dispatch_linear(&k_ps, &p, &[&patches, wt, bias_or, &y], groups)?;
     Ok(y)
 }
 
