@@ -35,6 +35,11 @@ fn linear_id(wid: vec3<u32>, nwg: vec3<u32>, lid: vec3<u32>) -> u32 {
     return (wid.x + wid.y * nwg.x) * WG + lid.x;
 }
 
+// (ox, oy, o, b) of element i of an NCHW output [B, Cout, Ho, Wo].
+fn out_coords(i: u32) -> vec4<u32> {
+    return vec4<u32>(i % p.wo, (i / p.wo) % p.ho, (i / (p.wo * p.ho)) % p.cout, i / (p.wo * p.ho * p.cout));
+}
+
 // im2col: binds x, wt and bias (unused by this entry; the host binds x there), y = cols.
 @compute @workgroup_size(WG)
 fn im2col(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -66,12 +71,12 @@ fn im2col(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
 fn conv_transpose2d(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                     @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = linear_id(wid, nwg, lid);
-    let total = p.b * p.cout * p.ho * p.wo;
-    if (i >= total) { return; }
-    let ox = i % p.wo;
-    let oy = (i / p.wo) % p.ho;
-    let o = (i / (p.wo * p.ho)) % p.cout;
-    let bi = i / (p.wo * p.ho * p.cout);
+    if (i >= p.b * p.cout * p.ho * p.wo) { return; }
+    let at = out_coords(i);
+    let ox = at.x;
+    let oy = at.y;
+    let o = at.z;
+    let bi = at.w;
     var acc = 0.0;
     if (p.has_bias != 0u) { acc = bias[o]; }
     // Only taps with ky ≡ oy + pad (mod stride) contribute: start at that phase and step by the stride, so every
@@ -102,12 +107,12 @@ fn conv_transpose2d(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
 fn pixel_shuffle(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                  @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = linear_id(wid, nwg, lid);
-    let total = p.b * p.cout * p.ho * p.wo;
-    if (i >= total) { return; }
-    let ox = i % p.wo;
-    let oy = (i / p.wo) % p.ho;
-    let o = (i / (p.wo * p.ho)) % p.cout;
-    let bi = i / (p.wo * p.ho * p.cout);
+    if (i >= p.b * p.cout * p.ho * p.wo) { return; }
+    let at = out_coords(i);
+    let ox = at.x;
+    let oy = at.y;
+    let o = at.z;
+    let bi = at.w;
     let row = (bi * p.h + oy / p.kh) * p.w + ox / p.kw;
     let col = (o * p.kh + oy % p.kh) * p.kw + ox % p.kw;
     var v = x[row * (p.cout * p.kh * p.kw) + col];
