@@ -103,7 +103,7 @@ pub fn ball_query3(
     st.dispatch_linear(
         &k,
         &p,
-        &[src, centres, &nbr, &cnt, &edges],
+        &[src, centres, &nbr, &cnt, &edges, src],
         (m as u32).div_ceil(64),
     )?;
     Ok((nbr, cnt, edges))
