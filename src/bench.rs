@@ -117,44 +117,71 @@ pub fn bench_matmul(
     })
 }
 
+/// Add, GELU and GEGLU over `n` elements: the adapter's kernel with the CPU reference, and where that is a vec4
+/// form, the scalar kernel beside it as the peer it replaced.
 fn bench_elementwise(ctx: &Context, n: usize, reps: usize) -> Result<Vec<Row>> {
+    use elementwise::EwKernel;
     let mut rng = Rng::new(9);
     let a = rng.vec_normal(n, 1.0);
     let b = rng.vec_normal(n, 1.0);
     let at = ctx.upload_f32(&a, &[n])?;
     let bt = ctx.upload_f32(&b, &[n])?;
-    Ok(vec![
-        gpu_cpu_row(
+    // GEGLU on rows of 2·1024 (the TGS feed-forward width is 2·4·768; any multiple of 8 fits vec4).
+    let gt = at.reshape(&[n / 2048, 2048])?;
+    let auto = EwKernel::auto(ctx, n.is_multiple_of(8));
+    let mut kernels = vec![auto];
+    if auto != EwKernel::Scalar {
+        kernels.push(EwKernel::Scalar);
+    }
+    let add_cpu = || {
+        drop(std::hint::black_box(elementwise::add_act_cpu(
+            &a,
+            &b,
+            Act::None,
+        )))
+    };
+    let gelu_cpu = || {
+        drop(std::hint::black_box(
+            a.iter().map(|&v| Act::Gelu.apply(v)).collect::<Vec<_>>(),
+        ))
+    };
+    let geglu_cpu = || drop(std::hint::black_box(elementwise::geglu_cpu(&a, 1024)));
+    let mut rows = Vec::new();
+    for (i, k) in kernels.into_iter().enumerate() {
+        let first = i == 0;
+        let d = k.describe();
+        rows.push(gpu_cpu_row(
             ctx,
-            "add",
+            &format!("add {d}"),
             format!("{n}"),
             12.0 * n as f64,
             "GB/s",
             reps,
-            |st| elementwise::add(st, &at, &bt).map(drop),
-            Some(&|| {
-                drop(std::hint::black_box(elementwise::add_act_cpu(
-                    &a,
-                    &b,
-                    Act::None,
-                )))
-            }),
-        )?,
-        gpu_cpu_row(
+            |st| elementwise::add_act_with(st, &at, &bt, Act::None, k).map(drop),
+            first.then_some(&add_cpu as &dyn Fn()),
+        )?);
+        rows.push(gpu_cpu_row(
             ctx,
-            "gelu",
+            &format!("gelu {d}"),
             format!("{n}"),
             8.0 * n as f64,
             "GB/s",
             reps,
-            |st| elementwise::gelu(st, &at).map(drop),
-            Some(&|| {
-                drop(std::hint::black_box(
-                    a.iter().map(|&v| Act::Gelu.apply(v)).collect::<Vec<_>>(),
-                ))
-            }),
-        )?,
-    ])
+            |st| elementwise::activation_with(st, &at, Act::Gelu, k).map(drop),
+            first.then_some(&gelu_cpu as &dyn Fn()),
+        )?);
+        rows.push(gpu_cpu_row(
+            ctx,
+            &format!("geglu {d}"),
+            format!("{}x2048", n / 2048),
+            6.0 * n as f64,
+            "GB/s",
+            reps,
+            |st| elementwise::geglu_with(st, &gt, k).map(drop),
+            first.then_some(&geglu_cpu as &dyn Fn()),
+        )?);
+    }
+    Ok(rows)
 }
 
 /// The whole kernel bench; `quick` uses smaller sizes and fewer repetitions.

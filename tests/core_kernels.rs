@@ -6,7 +6,7 @@
 //! √k·ε ≈ 1e-6 at k = 300; the CPU side accumulates in f64), 2e-6 for elementwise ops (erf fit error 1.2e-7).
 
 use tg_gpu::gpu::{DType, Tensor};
-use tg_gpu::ops::elementwise;
+use tg_gpu::ops::elementwise::{self, EwKernel};
 use tg_gpu::ops::matmul::{
     matmul, matmul_cpu, matmul_into, Act, MatmulBlock, MatmulKernel, MatmulTiles,
 };
@@ -191,63 +191,114 @@ fn matmul_row_tiles_past_65535_use_the_z_dimension() {
     }
 }
 
+/// The kernels to compare on sizes that fit vec4 (`fits`), else the scalar one alone: the adapter's pick and
+/// both forms explicitly, so lavapipe runs the fast and the fallback path alike.
+fn ew_kernels(ctx: &tg_gpu::gpu::Context, fits: bool) -> Vec<EwKernel> {
+    let mut k = vec![EwKernel::auto(ctx, fits), EwKernel::Scalar];
+    if fits {
+        k.extend([
+            EwKernel::Vec4 { per_invocation: 1 },
+            EwKernel::Vec4 { per_invocation: 4 },
+        ]);
+    }
+    k
+}
+
 #[test]
 fn elementwise_ops_match_cpu() {
     let ctx = test_context();
     let mut rng = Rng::fresh("elementwise");
-    let (r, c) = (33, 70);
-    let a = rng.vec_normal(r * c, 2.0);
-    let b = rng.vec_normal(r * c, 2.0);
-    let row = rng.vec_normal(c, 2.0);
-    let at = ctx.upload_f32(&a, &[r, c]).unwrap();
-    let bt = ctx.upload_f32(&b, &[r, c]).unwrap();
-    let rowt = ctx.upload_f32(&row, &[c]).unwrap();
-    for act in [Act::None, Act::Gelu, Act::Silu, Act::Relu] {
-        let (y1, y2, y3) = ctx
-            .run("ew", |st| {
-                Ok((
-                    elementwise::activation(st, &at, act)?,
-                    elementwise::add_act(st, &at, &bt, act)?,
-                    elementwise::add_act(st, &at, &rowt, act)?,
+    // 33×70: no size a multiple of 4 (scalar only; the vec4 kernel must refuse). 37×72: every size fits vec4,
+    // GEGLU's half-width 36 too, and the 666 vec4 end mid-workgroup.
+    for &(r, c) in &[(33, 70), (37, 72)] {
+        let fits = c % 8 == 0;
+        let a = rng.vec_normal(r * c, 2.0);
+        let b = rng.vec_normal(r * c, 2.0);
+        let row = rng.vec_normal(c, 2.0);
+        let at = ctx.upload_f32(&a, &[r, c]).unwrap();
+        let bt = ctx.upload_f32(&b, &[r, c]).unwrap();
+        let rowt = ctx.upload_f32(&row, &[c]).unwrap();
+        let geglu_want = elementwise::geglu_cpu(&a, c / 2);
+        for kern in ew_kernels(&ctx, fits) {
+            for act in [Act::None, Act::Gelu, Act::Silu, Act::Relu] {
+                let (y1, y2, y3) = ctx
+                    .run("ew", |st| {
+                        Ok((
+                            elementwise::activation_with(st, &at, act, kern)?,
+                            elementwise::add_act_with(st, &at, &bt, act, kern)?,
+                            elementwise::add_act_with(st, &at, &rowt, act, kern)?,
+                        ))
+                    })
+                    .unwrap();
+                let want1: Vec<f32> = a.iter().map(|&v| act.apply(v)).collect();
+                let want2 = elementwise::add_act_cpu(&a, &b, act);
+                let want3 = elementwise::add_act_cpu(&a, &row, act);
+                for (got, want, what) in [
+                    (y1, want1, "act"),
+                    (y2, want2, "add"),
+                    (y3, want3, "add row"),
+                ] {
+                    let e = rel_l2(&ctx.download_f32(&got).unwrap(), &want);
+                    assert!(e < 2e-6, "{r}×{c} {kern:?} {act:?} {what}: rel L2 {e}");
+                }
+            }
+            let g = ctx
+                .run("geglu", |st| elementwise::geglu_with(st, &at, kern))
+                .unwrap();
+            assert_eq!(g.shape, vec![r, c / 2]);
+            let e = rel_l2(&ctx.download_f32(&g).unwrap(), &geglu_want);
+            assert!(e < 2e-6, "{r}×{c} {kern:?} geglu: rel L2 {e}");
+        }
+        if !fits {
+            let v4 = EwKernel::Vec4 { per_invocation: 4 };
+            assert!(ctx
+                .run("ew", |st| elementwise::activation_with(
+                    st,
+                    &at,
+                    Act::Relu,
+                    v4
                 ))
-            })
-            .unwrap();
-        let want1: Vec<f32> = a.iter().map(|&v| act.apply(v)).collect();
-        assert!(
-            rel_l2(&ctx.download_f32(&y1).unwrap(), &want1) < 2e-6,
-            "{act:?}"
-        );
-        let want2 = elementwise::add_act_cpu(&a, &b, act);
-        assert!(
-            rel_l2(&ctx.download_f32(&y2).unwrap(), &want2) < 2e-6,
-            "{act:?} add"
-        );
-        let want3 = elementwise::add_act_cpu(&a, &row, act);
-        assert!(
-            rel_l2(&ctx.download_f32(&y3).unwrap(), &want3) < 2e-6,
-            "{act:?} add row"
-        );
+                .is_err());
+            assert!(ctx
+                .run("ew", |st| elementwise::add_act_with(
+                    st,
+                    &at,
+                    &rowt,
+                    Act::None,
+                    v4
+                ))
+                .is_err());
+            assert!(ctx
+                .run("ew", |st| elementwise::geglu_with(st, &at, v4))
+                .is_err());
+        }
     }
-    let g = ctx.run("geglu", |st| elementwise::geglu(st, &at)).unwrap();
-    assert_eq!(g.shape, vec![r, c / 2]);
-    let want = elementwise::geglu_cpu(&a, c / 2);
-    assert!(rel_l2(&ctx.download_f32(&g).unwrap(), &want) < 2e-6);
 }
 
 #[test]
 fn elementwise_dispatch_past_65535_workgroups() {
-    // 65535 × 256 + 1000 elements need a second row of workgroups.
+    // Scalar: 65535 × 256 + 1000 elements need a second row of workgroups; vec4 one per invocation (64-wide
+    // workgroups): 65535 × 64 + 1000 vec4 do too.
     let ctx = test_context();
     let mut rng = Rng::fresh("ew 2d");
-    let n = 65_535 * 256 + 1000;
-    let a: Vec<f32> = (0..n).map(|_| rng.range(-3.0, 3.0)).collect();
-    let at = ctx.upload_f32(&a, &[n]).unwrap();
-    let y = ctx
-        .run("relu big", |st| elementwise::activation(st, &at, Act::Relu))
-        .unwrap();
-    let got = ctx.download_f32(&y).unwrap();
-    for i in (0..n).step_by(997).chain(n - 1000..n) {
-        assert_eq!(got[i], a[i].max(0.0), "element {i}");
+    for (kern, n) in [
+        (EwKernel::Scalar, 65_535 * 256 + 1000),
+        (
+            EwKernel::Vec4 { per_invocation: 1 },
+            4 * (65_535 * 64 + 1000),
+        ),
+    ] {
+        let a: Vec<f32> = (0..n).map(|_| rng.range(-3.0, 3.0)).collect();
+        let at = ctx.upload_f32(&a, &[n]).unwrap();
+        let y = ctx
+            .run("relu big", |st| {
+                elementwise::activation_with(st, &at, Act::Relu, kern)
+            })
+            .unwrap();
+        let got = ctx.download_f32(&y).unwrap();
+        for i in (0..n).step_by(997).chain(n - 1000..n) {
+            assert_eq!(got[i], a[i].max(0.0), "{kern:?} element {i}");
+        }
     }
 }
 
@@ -332,7 +383,8 @@ fn profiled_stage_reports_every_dispatch() {
     let times = st.submit_profiled().unwrap();
     if ctx.has_timestamps() {
         assert_eq!(times.len(), 2);
-        assert_eq!(times[0].0, "elementwise::unary");
+        // 300 elements fit vec4: the adapter's pick is `elementwise_blocked` (any adapter), `elementwise` if not.
+        assert_eq!(times[0].0, "elementwise_blocked::unary");
         assert!(
             times.iter().all(|(_, ms)| ms.is_finite() && *ms >= 0.0),
             "{times:?}"

@@ -1,7 +1,9 @@
 //! Elementwise kernels (`shaders/elementwise.wgsl`): activations, residual add with optional row broadcast, and
 //! GEGLU (diffusers' `GEGLU`: the projection's output is split [value | gate], out = value · GELU(gate)).
+//! Two kernels, picked by `EwKernel::auto`: the vec4 form (`shaders/elementwise_blocked.wgsl`, V vec4 per
+//! invocation) wherever the sizes are multiples of 4, and the scalar form (`shaders/elementwise.wgsl`) otherwise.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, ShaderSpec, Stage, Tensor};
 use crate::ops::matmul::Act;
 use crate::{Error, Result};
 
@@ -11,7 +13,47 @@ pub static ELEMENTWISE: ShaderSpec = ShaderSpec {
     consts: &[("WG", 256)],
 };
 
+pub static ELEMENTWISE_BLOCKED: ShaderSpec = ShaderSpec {
+    name: "elementwise_blocked",
+    source: include_str!("../../shaders/elementwise_blocked.wgsl"),
+    consts: &[("WG", 64), ("V", 4)],
+};
+
 const WG: u32 = 256;
+
+/// Which elementwise kernel runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EwKernel {
+    /// One f32 per invocation.
+    Scalar,
+    /// `per_invocation` vec4 per invocation (sizes must be multiples of 4).
+    Vec4 { per_invocation: u32 },
+}
+
+impl EwKernel {
+    /// The vec4 form where the sizes allow it (`vec4_ok`): 4 vec4 per invocation on software adapters, where every
+    /// invocation is a SIMD lane whose loads are gathers (add 16M: 1.1 → see `tg-gpu bench kernels`), one on GPUs
+    /// (plain 128-bit accesses, same thread count ÷ 4).
+    pub fn auto(ctx: &Context, vec4_ok: bool) -> EwKernel {
+        match (vec4_ok, ctx.is_software()) {
+            (false, _) => EwKernel::Scalar,
+            (true, true) => EwKernel::Vec4 { per_invocation: 4 },
+            (true, false) => EwKernel::Vec4 { per_invocation: 1 },
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            EwKernel::Scalar => "scalar".into(),
+            EwKernel::Vec4 { per_invocation } => format!("vec4x{per_invocation}"),
+        }
+    }
+}
+
+/// Vec4 kernels need whole vec4 everywhere: element counts and the tensors' byte offsets.
+fn vec4_fits(counts: &[usize], tensors: &[&Tensor]) -> bool {
+    counts.iter().all(|c| c.is_multiple_of(4)) && tensors.iter().all(|t| t.offset % 16 == 0)
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -22,20 +64,55 @@ struct Params {
     h: u32,
 }
 
+/// Dispatch `entry` with `p` in elements; the vec4 kernel gets the counts in vec4 (`fits` says they divide).
+#[allow(clippy::too_many_arguments)]
 fn launch(
     st: &mut Stage,
+    op: &str,
     entry: &str,
-    p: Params,
+    mut p: Params,
     a: &Tensor,
     b: &Tensor,
     y: &Tensor,
+    kernel: EwKernel,
+    fits: bool,
 ) -> Result<()> {
-    let k = st.ctx().kernel(&ELEMENTWISE, entry, &[("WG", WG)])?;
-    st.dispatch_linear(&k, &p, &[a, b, y], p.n.div_ceil(WG))
+    match kernel {
+        EwKernel::Scalar => {
+            let k = st.ctx().kernel(&ELEMENTWISE, entry, &[("WG", WG)])?;
+            st.dispatch_linear(&k, &p, &[a, b, y], p.n.div_ceil(WG))
+        }
+        EwKernel::Vec4 { per_invocation: v } => {
+            if !fits || v == 0 {
+                return Err(Error::shape(
+                    op,
+                    format!(
+                        "{} kernel needs sizes and offsets in whole vec4 (input {:?})",
+                        kernel.describe(),
+                        a.shape
+                    ),
+                ));
+            }
+            p.n /= 4;
+            p.bmod /= 4;
+            p.h /= 4;
+            let wg = ELEMENTWISE_BLOCKED.consts[0].1;
+            let k = st
+                .ctx()
+                .kernel(&ELEMENTWISE_BLOCKED, entry, &[("WG", wg), ("V", v)])?;
+            st.dispatch_linear(&k, &p, &[a, b, y], p.n.div_ceil(wg * v))
+        }
+    }
 }
 
 /// y = act(x).
 pub fn activation(st: &mut Stage, x: &Tensor, act: Act) -> Result<Tensor> {
+    let kernel = EwKernel::auto(st.ctx(), vec4_fits(&[x.numel()], &[x]));
+    activation_with(st, x, act, kernel)
+}
+
+/// As `activation` with an explicit kernel (the vec4 one refuses sizes it cannot run).
+pub fn activation_with(st: &mut Stage, x: &Tensor, act: Act, kernel: EwKernel) -> Result<Tensor> {
     let y = st.alloc_f32(&x.shape)?;
     let p = Params {
         n: x.numel() as u32,
@@ -43,7 +120,8 @@ pub fn activation(st: &mut Stage, x: &Tensor, act: Act) -> Result<Tensor> {
         bmod: 1,
         h: 1,
     };
-    launch(st, "unary", p, x, x, &y)?;
+    let fits = vec4_fits(&[x.numel()], &[x, &y]);
+    launch(st, "activation", "unary", p, x, x, &y, kernel, fits)?;
     Ok(y)
 }
 
@@ -58,6 +136,18 @@ pub fn add(st: &mut Stage, a: &Tensor, b: &Tensor) -> Result<Tensor> {
 
 /// y = act(a + b) (b same shape, or broadcast as in `add`).
 pub fn add_act(st: &mut Stage, a: &Tensor, b: &Tensor, act: Act) -> Result<Tensor> {
+    let kernel = EwKernel::auto(st.ctx(), vec4_fits(&[a.numel(), b.numel()], &[a, b]));
+    add_act_with(st, a, b, act, kernel)
+}
+
+/// As `add_act` with an explicit kernel.
+pub fn add_act_with(
+    st: &mut Stage,
+    a: &Tensor,
+    b: &Tensor,
+    act: Act,
+    kernel: EwKernel,
+) -> Result<Tensor> {
     let n = a.numel();
     if b.numel() == 0 || !n.is_multiple_of(b.numel()) {
         return Err(Error::shape(
@@ -72,12 +162,20 @@ pub fn add_act(st: &mut Stage, a: &Tensor, b: &Tensor, act: Act) -> Result<Tenso
         bmod: b.numel() as u32,
         h: 1,
     };
-    launch(st, "add", p, a, b, &y)?;
+    let fits = vec4_fits(&[n, b.numel()], &[a, b, &y]);
+    launch(st, "add", "add", p, a, b, &y, kernel, fits)?;
     Ok(y)
 }
 
 /// GEGLU: x [..., 2h] → [..., h] = x[..., :h] · GELU(x[..., h:]).
 pub fn geglu(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
+    let h = x.dim_back(0) / 2;
+    let kernel = EwKernel::auto(st.ctx(), vec4_fits(&[h], &[x]));
+    geglu_with(st, x, kernel)
+}
+
+/// As `geglu` with an explicit kernel.
+pub fn geglu_with(st: &mut Stage, x: &Tensor, kernel: EwKernel) -> Result<Tensor> {
     let w = x.dim_back(0);
     if !w.is_multiple_of(2) || w == 0 {
         return Err(Error::shape(
@@ -95,7 +193,8 @@ pub fn geglu(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
         bmod: 1,
         h: h as u32,
     };
-    launch(st, "geglu", p, x, x, &y)?;
+    let fits = vec4_fits(&[h], &[x, &y]);
+    launch(st, "geglu", "geglu", p, x, x, &y, kernel, fits)?;
     Ok(y)
 }
 

@@ -3,7 +3,10 @@
 //! modulation tensor is the `Modulation` module's raw output `[samples, 2·dim]` (scale first, shift second) and each
 //! sample covers `rows / samples` consecutive rows. Also GroupNorm over channels-last tokens `[B, N, C]` (PyTorch's
 //! GroupNorm on the channel-first transpose: groups of C/G consecutive channels, statistics over N·C/G values).
-//! CPU references (f64 statistics) beside the host ops.
+//! Two kernels per op, picked by `RowKernel::auto`: the workgroup tree reduction (`shaders/layernorm.wgsl`, any
+//! adapter, any width) and, on software adapters with subgroups, one subgroup per row reading vec4
+//! (`shaders/layernorm_blocked.wgsl`; widths that are multiples of 4). CPU references (f64 statistics) beside the
+//! host ops.
 
 use crate::gpu::{ShaderSpec, Stage, Tensor};
 use crate::{Error, Result};
@@ -14,7 +17,85 @@ pub static LAYERNORM: ShaderSpec = ShaderSpec {
     consts: &[("WG", 256)],
 };
 
+pub static LAYERNORM_BLOCKED: ShaderSpec = ShaderSpec {
+    name: "layernorm_blocked",
+    source: include_str!("../../shaders/layernorm_blocked.wgsl"),
+    consts: &[("WG", 8)],
+};
+
 const WG: u32 = 256;
+
+/// Which row-reduction kernel runs (LayerNorm, GroupNorm, softmax).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RowKernel {
+    /// `wg` invocations per row, reduced through workgroup memory (a power of two).
+    Tree { wg: u32 },
+    /// One subgroup of exactly `wg` lanes per row, vec4 loads, subgroup reductions.
+    Subgroup { wg: u32 },
+}
+
+impl RowKernel {
+    /// The subgroup width a `Subgroup` kernel can rely on: the adapter's, when it has subgroups of one fixed
+    /// power-of-two size (lavapipe: 8).
+    pub fn subgroup_width(ctx: &crate::gpu::Context) -> Option<u32> {
+        let (lo, hi) = (ctx.info.subgroup_min_size, ctx.info.subgroup_max_size);
+        (ctx.has_subgroups() && lo == hi && lo.is_power_of_two() && lo <= 128).then_some(lo)
+    }
+
+    /// Subgroup rows on software adapters where the width is a multiple of 4 (`vec4_ok`): there every barrier of
+    /// the tree is a coroutine switch per SIMD vector. Elsewhere the tree with `tree_wg` invocations per row.
+    pub fn auto(ctx: &crate::gpu::Context, vec4_ok: bool, tree_wg: u32) -> RowKernel {
+        match Self::subgroup_width(ctx) {
+            Some(wg) if ctx.is_software() && vec4_ok => RowKernel::Subgroup { wg },
+            _ => RowKernel::Tree { wg: tree_wg },
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            RowKernel::Tree { wg } => format!("tree/{wg}"),
+            RowKernel::Subgroup { wg } => format!("subgroup/{wg}"),
+        }
+    }
+
+    /// Refuse what this kernel cannot run: a tree size that is not a power of two, a subgroup width the adapter
+    /// does not guarantee, or (subgroup) a width `vec4_ok` says is not whole vec4.
+    pub fn check(&self, ctx: &crate::gpu::Context, op: &str, vec4_ok: bool) -> Result<()> {
+        let ok = match *self {
+            RowKernel::Tree { wg } => wg.is_power_of_two(),
+            RowKernel::Subgroup { wg } => vec4_ok && Self::subgroup_width(ctx) == Some(wg),
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::shape(
+                op,
+                format!(
+                    "{} kernel cannot run here (tree sizes are powers of two; subgroup kernels need the \
+                     adapter's fixed subgroup width and rows in whole vec4)",
+                    self.describe()
+                ),
+            ))
+        }
+    }
+
+    /// The shader and its WG constant for this kernel.
+    pub(crate) fn spec(
+        &self,
+        tree: &'static ShaderSpec,
+        blocked: &'static ShaderSpec,
+    ) -> (&'static ShaderSpec, u32) {
+        match *self {
+            RowKernel::Tree { wg } => (tree, wg),
+            RowKernel::Subgroup { wg } => (blocked, wg),
+        }
+    }
+}
+
+/// Tensors bound as vec4 must start on 16-byte boundaries.
+pub(crate) fn aligned16(ts: &[&Tensor]) -> bool {
+    ts.iter().all(|t| t.offset % 16 == 0)
+}
 
 /// Workgroup size for one-row-per-workgroup reductions on this adapter: 256 on GPUs; 64 on software adapters, which
 /// run a workgroup as SIMD-8 chunks and pay for every barrier in every chunk (the 70 001-row test runs ~3× faster).
@@ -83,11 +164,19 @@ pub fn layernorm_into(
     modulation: Option<&Tensor>,
     y: &Tensor,
 ) -> Result<()> {
-    let wg = row_workgroup(st.ctx());
-    layernorm_into_wg(st, x, eps, affine, modulation, y, wg)
+    let ok = ln_vec4_ok(x, affine, modulation, y);
+    let kernel = RowKernel::auto(st.ctx(), ok, row_workgroup(st.ctx()));
+    layernorm_into_with(st, x, eps, affine, modulation, y, kernel)
 }
 
-/// As `layernorm_into` with an explicit workgroup size (a power of two).
+fn ln_vec4_ok(x: &Tensor, affine: Option<Affine>, modulation: Option<&Tensor>, y: &Tensor) -> bool {
+    let mut ts = vec![x, y];
+    ts.extend(affine.iter().flat_map(|a| [a.weight, a.bias]));
+    ts.extend(modulation);
+    x.dim_back(0).is_multiple_of(4) && aligned16(&ts)
+}
+
+/// As `layernorm_into` with the tree kernel of an explicit workgroup size (a power of two).
 pub fn layernorm_into_wg(
     st: &mut Stage,
     x: &Tensor,
@@ -97,12 +186,20 @@ pub fn layernorm_into_wg(
     y: &Tensor,
     wg: u32,
 ) -> Result<()> {
-    if !wg.is_power_of_two() {
-        return Err(Error::shape(
-            "layernorm",
-            format!("workgroup size {wg} is not a power of two"),
-        ));
-    }
+    layernorm_into_with(st, x, eps, affine, modulation, y, RowKernel::Tree { wg })
+}
+
+/// As `layernorm_into` with an explicit kernel (refused where it cannot run).
+pub fn layernorm_into_with(
+    st: &mut Stage,
+    x: &Tensor,
+    eps: f32,
+    affine: Option<Affine>,
+    modulation: Option<&Tensor>,
+    y: &Tensor,
+    kernel: RowKernel,
+) -> Result<()> {
+    kernel.check(st.ctx(), "layernorm", ln_vec4_ok(x, affine, modulation, y))?;
     let dim = x.dim_back(0);
     if x.shape.is_empty() || dim == 0 {
         return Err(Error::shape(
@@ -141,7 +238,8 @@ pub fn layernorm_into_wg(
         groups: 1,
         _p: [0; 2],
     };
-    let k = st.ctx().kernel(&LAYERNORM, "layernorm", &[("WG", wg)])?;
+    let (spec, wg) = kernel.spec(&LAYERNORM, &LAYERNORM_BLOCKED);
+    let k = st.ctx().kernel(spec, "layernorm", &[("WG", wg)])?;
     let (w, b) = affine.map(|a| (a.weight, a.bias)).unwrap_or((x, x));
     st.dispatch_linear(&k, &p, &[x, w, b, modulation.unwrap_or(x), y], rows as u32)
 }
@@ -155,6 +253,33 @@ pub fn groupnorm(
     eps: f32,
     affine: Option<Affine>,
 ) -> Result<Tensor> {
+    let ok = gn_vec4_ok(x, groups, affine);
+    groupnorm_with(
+        st,
+        x,
+        groups,
+        eps,
+        affine,
+        RowKernel::auto(st.ctx(), ok, WG),
+    )
+}
+
+/// The subgroup GroupNorm reads whole vec4 of one group: C / groups must be a multiple of 4.
+fn gn_vec4_ok(x: &Tensor, groups: usize, affine: Option<Affine>) -> bool {
+    let mut ts = vec![x];
+    ts.extend(affine.iter().flat_map(|a| [a.weight, a.bias]));
+    groups > 0 && (x.dim_back(0) / groups).is_multiple_of(4) && aligned16(&ts)
+}
+
+/// As `groupnorm` with an explicit kernel (refused where it cannot run).
+pub fn groupnorm_with(
+    st: &mut Stage,
+    x: &Tensor,
+    groups: usize,
+    eps: f32,
+    affine: Option<Affine>,
+    kernel: RowKernel,
+) -> Result<Tensor> {
     let c = x.dim_back(0);
     let n = x.dim_back(1);
     if x.shape.len() < 2 || groups == 0 || !c.is_multiple_of(groups) || x.numel() == 0 {
@@ -167,6 +292,7 @@ pub fn groupnorm(
         ));
     }
     check_affine("groupnorm", affine, c)?;
+    kernel.check(st.ctx(), "groupnorm", gn_vec4_ok(x, groups, affine))?;
     let samples = x.numel() / (n * c);
     let y = st.alloc_f32(&x.shape)?;
     let p = Params {
@@ -178,7 +304,8 @@ pub fn groupnorm(
         groups: groups as u32,
         _p: [0; 2],
     };
-    let k = st.ctx().kernel(&LAYERNORM, "groupnorm", &[("WG", WG)])?;
+    let (spec, wg) = kernel.spec(&LAYERNORM, &LAYERNORM_BLOCKED);
+    let k = st.ctx().kernel(spec, "groupnorm", &[("WG", wg)])?;
     let (w, b) = affine.map(|a| (a.weight, a.bias)).unwrap_or((x, x));
     st.dispatch_linear(&k, &p, &[x, w, b, x, &y], (samples * groups) as u32)?;
     Ok(y)

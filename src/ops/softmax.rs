@@ -1,12 +1,21 @@
-//! Numerically stable softmax over the last dim (`shaders/softmax.wgsl`), with its CPU reference.
+//! Numerically stable softmax over the last dim, with its CPU reference. Kernels as for LayerNorm
+//! (`layernorm::RowKernel`): the workgroup tree (`shaders/softmax.wgsl`) anywhere, one subgroup per row with vec4
+//! loads (`shaders/softmax_blocked.wgsl`) on software adapters with subgroups for widths that are multiples of 4.
 
 use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::ops::layernorm::{aligned16, row_workgroup, RowKernel};
 use crate::{Error, Result};
 
 pub static SOFTMAX: ShaderSpec = ShaderSpec {
     name: "softmax",
     source: include_str!("../../shaders/softmax.wgsl"),
     consts: &[("WG", 256)],
+};
+
+pub static SOFTMAX_BLOCKED: ShaderSpec = ShaderSpec {
+    name: "softmax_blocked",
+    source: include_str!("../../shaders/softmax_blocked.wgsl"),
+    consts: &[("WG", 8)],
 };
 
 #[repr(C)]
@@ -19,18 +28,22 @@ struct Params {
 
 /// Softmax of x over its last dim into a new pooled tensor.
 pub fn softmax(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
-    let wg = crate::ops::layernorm::row_workgroup(st.ctx());
-    softmax_wg(st, x, wg)
+    let kernel = RowKernel::auto(st.ctx(), vec4_ok(x), row_workgroup(st.ctx()));
+    softmax_with(st, x, kernel)
 }
 
-/// As `softmax` with an explicit workgroup size (a power of two).
+fn vec4_ok(x: &Tensor) -> bool {
+    x.dim_back(0).is_multiple_of(4) && aligned16(&[x])
+}
+
+/// As `softmax` with the tree kernel of an explicit workgroup size (a power of two).
 pub fn softmax_wg(st: &mut Stage, x: &Tensor, wg: u32) -> Result<Tensor> {
-    if !wg.is_power_of_two() {
-        return Err(Error::shape(
-            "softmax",
-            format!("workgroup size {wg} is not a power of two"),
-        ));
-    }
+    softmax_with(st, x, RowKernel::Tree { wg })
+}
+
+/// As `softmax` with an explicit kernel (refused where it cannot run).
+pub fn softmax_with(st: &mut Stage, x: &Tensor, kernel: RowKernel) -> Result<Tensor> {
+    kernel.check(st.ctx(), "softmax", vec4_ok(x))?;
     let dim = x.dim_back(0);
     if x.shape.is_empty() || dim == 0 {
         return Err(Error::shape(
@@ -40,7 +53,8 @@ pub fn softmax_wg(st: &mut Stage, x: &Tensor, wg: u32) -> Result<Tensor> {
     }
     let rows = x.numel() / dim;
     let y = st.alloc_f32(&x.shape)?;
-    let k = st.ctx().kernel(&SOFTMAX, "softmax", &[("WG", wg)])?;
+    let (spec, wg) = kernel.spec(&SOFTMAX, &SOFTMAX_BLOCKED);
+    let k = st.ctx().kernel(spec, "softmax", &[("WG", wg)])?;
     st.dispatch_linear(
         &k,
         &Params {
