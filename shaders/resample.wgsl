@@ -4,7 +4,8 @@
 // Bilinear clamps src at 0 and uses taps floor(src), floor(src)+1 (clamped to the last index); bicubic
 // (upsample_bicubic2d, A = −0.75) uses taps floor(src)−1 .. floor(src)+2 clamped to [0, n − 1], no src clamp.
 // Layout: planes [P, H, W] or channels-last [B, H, W, C] (P = B·C), the output in the input's layout.
-// One invocation per output element; linear workgroup index wid.x + wid.y·nwg.x. Host constant: WG.
+// Entry `resample`: one invocation per output element; linear workgroup index wid.x + wid.y·nwg.x. Host
+// constant: WG (and R, rows per invocation, for `resample_rows` at the end of the file).
 
 struct Params {
     planes: u32,
@@ -94,4 +95,90 @@ fn resample(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         }
     }
     y[i] = v;
+}
+
+// ---- Row form for software adapters (entry `resample_rows`) ----
+// Dispatch [ceil(wo·C / WG), ceil(ho / R), images]: the output row and the image are uniform per workgroup, so the
+// y taps and weights are computed once per row for the whole SIMD vector and no lane divides by the output size;
+// each lane owns one column (x·C + c) for R consecutive rows, with its x taps and weights computed once. The
+// horizontally filtered input rows are kept in named registers and shifted as the y window slides (2 rows for
+// bilinear, 4 for bicubic): upsampling rereads nothing while y0 stays put, 2× downsampling reads half the rows.
+// Host constants: WG, R.
+
+// Horizontal filter of input row iy at this lane's taps (xa..xd, weights wx; bilinear uses xa, xb and wx.xy).
+fn hrow(base: u32, rs: u32, iy: i32, xa: u32, xb: u32, xc: u32, xd: u32, wx: vec4<f32>) -> f32 {
+    let r = base + u32(clamp(iy, 0, i32(p.h) - 1)) * rs;
+    if (p.mode == 0u) { return wx.x * x[r + xa] + wx.y * x[r + xb]; }
+    return wx.x * x[r + xa] + wx.y * x[r + xb] + wx.z * x[r + xc] + wx.w * x[r + xd];
+}
+
+@compute @workgroup_size(WG)
+fn resample_rows(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid: vec3<u32>) {
+    let q = wid.x * WG + lid.x;
+    if (q >= p.wo * p.channels) { return; }
+    let ox = q / p.channels;
+    let c = q - ox * p.channels;
+    let cs = p.channels;
+    let rs = p.w * cs;
+    let base = wid.z * p.h * rs + c;
+    var fx = (f32(ox) + 0.5) * p.sx - 0.5;
+    var wx: vec4<f32>;
+    var x0: i32;
+    if (p.mode == 0u) {
+        fx = max(fx, 0.0);
+        x0 = i32(floor(fx));
+        let lx = fx - f32(x0);
+        wx = vec4<f32>(1.0 - lx, lx, 0.0, 0.0);
+    } else {
+        x0 = i32(floor(fx)) - 1;
+        wx = cubic_w(fx - f32(x0 + 1));
+    }
+    let last = i32(p.w) - 1;
+    let xa = u32(clamp(x0, 0, last)) * cs;
+    let xb = u32(clamp(x0 + 1, 0, last)) * cs;
+    let xc = u32(clamp(x0 + 2, 0, last)) * cs;
+    let xd = u32(clamp(x0 + 3, 0, last)) * cs;
+    // h0..h3: filtered input rows cy, cy + 1, ... (clamped when read); cy far below any row at first.
+    var cy = -1000000;
+    var h0 = 0.0;
+    var h1 = 0.0;
+    var h2 = 0.0;
+    var h3 = 0.0;
+    let ostride = p.wo * cs;
+    let obase = wid.z * p.ho * ostride + q;
+    for (var r = 0u; r < R; r++) {
+        let oy = wid.y * R + r;
+        if (oy >= p.ho) { break; }
+        var fy = (f32(oy) + 0.5) * p.sy - 0.5;
+        var y0: i32;
+        var wy: vec4<f32>;
+        if (p.mode == 0u) {
+            fy = max(fy, 0.0);
+            y0 = i32(floor(fy));
+            let ly = fy - f32(y0);
+            wy = vec4<f32>(1.0 - ly, ly, 0.0, 0.0);
+        } else {
+            y0 = i32(floor(fy)) - 1;
+            wy = cubic_w(fy - f32(y0 + 1));
+        }
+        // Uniform across the workgroup: slide the window by d rows, filtering only the rows that enter it.
+        let d = y0 - cy;
+        let taps = select(4, 2, p.mode == 0u);
+        if (d != 0) {
+            if (d == 1) {
+                h0 = h1; h1 = h2; h2 = h3;
+            } else if (d == 2) {
+                h0 = h2; h1 = h3;
+            } else if (d == 3) {
+                h0 = h3;
+            }
+            let keep = select(max(taps - d, 0), 0, d < 0);
+            if (keep <= 0) { h0 = hrow(base, rs, y0, xa, xb, xc, xd, wx); }
+            if (keep <= 1) { h1 = hrow(base, rs, y0 + 1, xa, xb, xc, xd, wx); }
+            if (keep <= 2 && taps == 4) { h2 = hrow(base, rs, y0 + 2, xa, xb, xc, xd, wx); }
+            if (keep <= 3 && taps == 4) { h3 = hrow(base, rs, y0 + 3, xa, xb, xc, xd, wx); }
+            cy = y0;
+        }
+        y[obase + oy * ostride] = wy.x * h0 + wy.y * h1 + wy.z * h2 + wy.w * h3;
+    }
 }

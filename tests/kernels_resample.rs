@@ -1,15 +1,44 @@
 //! Bilinear and bicubic resampling (PyTorch align_corners=False semantics): GPU vs the separable f64 CPU reference,
 //! up- and downsampling at sizes that do not divide, both layouts, and the scale-factor mapping of the DINOv2
 //! position-embedding interpolation (37×37 → 18×18 with source scale 37/18.1, spec §3.2), poisoned outputs.
+//! Every case runs both kernels (per element; row form with 16 rows per lane, and 3 so row blocks end mid-image
+//! and restart the sliding row window) on every adapter, plus the adapter's pick.
 //!
 //! Tolerance: rel L2 ≤ 1e-5. Each output is ≤ 16 f32 products (a few ε), but the source coordinate is computed in
 //! f32 as PyTorch does for float tensors, against f64 in the reference: an error of up to n·ε ≈ 37 · 1.2e-7 ≈ 4e-6
 //! pixels, times the local slope of unit-variance random data (≈ 1–2 per pixel).
 
-use tg_gpu::ops::resample::{plan, resample, resample_cpu, Filter, ImageLayout, Size};
+use tg_gpu::ops::resample::{
+    plan, resample, resample_cpu, resample_with, Filter, ImageLayout, ResampleKernel, Size,
+};
 use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 const TOL: f64 = 1e-5;
+
+const KERNELS: [Option<ResampleKernel>; 4] = [
+    None,
+    Some(ResampleKernel::PerElement),
+    Some(ResampleKernel::Rows { rows: 16 }),
+    Some(ResampleKernel::Rows { rows: 3 }),
+];
+
+#[allow(clippy::too_many_arguments)]
+fn run(
+    ctx: &tg_gpu::gpu::Context,
+    xt: &tg_gpu::gpu::Tensor,
+    layout: ImageLayout,
+    h: usize,
+    w: usize,
+    size: Size,
+    filter: Filter,
+    kern: Option<ResampleKernel>,
+) -> tg_gpu::gpu::Tensor {
+    ctx.run("resample", |st| match kern {
+        None => resample(st, xt, layout, h, w, size, filter),
+        Some(k) => resample_with(st, xt, layout, h, w, size, filter, k),
+    })
+    .unwrap()
+}
 
 #[test]
 fn resample_planes_match_cpu() {
@@ -25,15 +54,16 @@ fn resample_planes_match_cpu() {
         ] {
             let x = rng.vec_normal(planes * h * w, 1.0);
             let xt = ctx.upload_f32(&x, &[planes, h, w]).unwrap();
-            let y = ctx
-                .run("resample", |st| {
-                    resample(st, &xt, ImageLayout::Planes, h, w, size, filter)
-                })
-                .unwrap();
             let (want, ho, wo) = resample_cpu(&x, h, w, size, filter).unwrap();
-            assert_eq!(y.shape, vec![planes, ho, wo]);
-            let e = rel_l2(&ctx.download_f32(&y).unwrap(), &want);
-            assert!(e < TOL, "{filter:?} {planes}×{h}×{w} {size:?}: rel L2 {e}");
+            for kern in KERNELS {
+                let y = run(&ctx, &xt, ImageLayout::Planes, h, w, size, filter, kern);
+                assert_eq!(y.shape, vec![planes, ho, wo]);
+                let e = rel_l2(&ctx.download_f32(&y).unwrap(), &want);
+                assert!(
+                    e < TOL,
+                    "{filter:?} {planes}×{h}×{w} {size:?} {kern:?}: rel L2 {e}"
+                );
+            }
         }
     }
 }
@@ -43,39 +73,39 @@ fn resample_channels_last_matches_planes() {
     // The position-embedding grid is stored [37·37, C] (tokens): resample it in place of a transpose.
     let ctx = test_context();
     let mut rng = Rng::fresh("resample tokens");
-    let (h, w, c) = (37, 37, 24);
     let f = 18.1 / 37.0;
-    let x = rng.vec_normal(h * w * c, 1.0);
-    let xt = ctx.upload_f32(&x, &[1, h, w, c]).unwrap();
-    let y = ctx
-        .run("resample cl", |st| {
-            resample(
-                st,
-                &xt,
-                ImageLayout::ChannelsLast { channels: c },
-                h,
-                w,
-                Size::Factor(f, f),
-                Filter::Bicubic,
-            )
-        })
-        .unwrap();
-    assert_eq!(y.shape, vec![1, 18, 18, c]);
-    let mut planes = vec![0f32; x.len()];
-    for p in 0..h * w {
-        for ch in 0..c {
-            planes[ch * h * w + p] = x[p * c + ch];
+    // The DINOv2 case (bicubic by factor), and a bilinear upsampling of 2 images with 3 channels.
+    for (bsz, h, w, c, size, filter) in [
+        (1, 37, 37, 24, Size::Factor(f, f), Filter::Bicubic),
+        (2, 9, 7, 3, Size::To(40, 31), Filter::Bilinear),
+    ] {
+        let x = rng.vec_normal(bsz * h * w * c, 1.0);
+        let xt = ctx.upload_f32(&x, &[bsz, h, w, c]).unwrap();
+        let mut planes = vec![0f32; x.len()];
+        for b in 0..bsz {
+            for p in 0..h * w {
+                for ch in 0..c {
+                    planes[(b * c + ch) * h * w + p] = x[(b * h * w + p) * c + ch];
+                }
+            }
+        }
+        let (wp, ho, wo) = resample_cpu(&planes, h, w, size, filter).unwrap();
+        let mut want = vec![0f32; wp.len()];
+        for b in 0..bsz {
+            for ch in 0..c {
+                for p in 0..ho * wo {
+                    want[(b * ho * wo + p) * c + ch] = wp[(b * c + ch) * ho * wo + p];
+                }
+            }
+        }
+        for kern in KERNELS {
+            let layout = ImageLayout::ChannelsLast { channels: c };
+            let y = run(&ctx, &xt, layout, h, w, size, filter, kern);
+            assert_eq!(y.shape, vec![bsz, ho, wo, c]);
+            let e = rel_l2(&ctx.download_f32(&y).unwrap(), &want);
+            assert!(e < TOL, "{filter:?} {bsz}×{h}×{w}×{c} {kern:?}: rel L2 {e}");
         }
     }
-    let (wp, ho, wo) = resample_cpu(&planes, h, w, Size::Factor(f, f), Filter::Bicubic).unwrap();
-    let mut want = vec![0f32; wp.len()];
-    for ch in 0..c {
-        for p in 0..ho * wo {
-            want[p * c + ch] = wp[ch * ho * wo + p];
-        }
-    }
-    let e = rel_l2(&ctx.download_f32(&y).unwrap(), &want);
-    assert!(e < TOL, "rel L2 {e}");
 }
 
 #[test]

@@ -2,7 +2,9 @@
 //! align_corners=False, no antialias; bicubic is `upsample_bicubic2d` with A = −0.75). `Size::To` resizes to an
 //! output size (source scale in/out); `Size::Factor` is PyTorch given `scale_factor`: output floor(in·f) and source
 //! scale 1/f — the DINOv2 position-embedding interpolation (spec §3.2: factor 18.1/37 maps 37→18 with scale 37/18.1,
-//! not 37/18). Planes `[P, H, W]` or channels-last `[B, H, W, C]`. CPU reference beside it.
+//! not 37/18). Planes `[P, H, W]` or channels-last `[B, H, W, C]`. CPU reference beside it. Two kernels
+//! (`ResampleKernel::auto`): one invocation per output element anywhere, and on software adapters the row form
+//! (`resample_rows`: uniform output row per workgroup, x taps hoisted, filtered input rows reused down R rows).
 
 use crate::gpu::{ShaderSpec, Stage, Tensor};
 use crate::{Error, Result};
@@ -10,10 +12,41 @@ use crate::{Error, Result};
 pub static RESAMPLE: ShaderSpec = ShaderSpec {
     name: "resample",
     source: include_str!("../../shaders/resample.wgsl"),
-    consts: &[("WG", 256)],
+    consts: &[("WG", 256), ("R", 16)],
 };
 
 const WG: u32 = 256;
+/// Lanes per workgroup of the row form: wide enough for a 252-wide row in 8 groups, narrow enough that an 18-wide
+/// one wastes only one SIMD vector of four.
+const ROWS_WG: u32 = 32;
+
+/// Which resampling kernel runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResampleKernel {
+    /// One invocation per output element.
+    PerElement,
+    /// Each lane one output column for `rows` consecutive output rows (3-D dispatch).
+    Rows { rows: u32 },
+}
+
+impl ResampleKernel {
+    /// The row form (16 rows per lane) on software adapters, where each lane is a SIMD lane that pays for every
+    /// gather and for each integer division of the per-element index; per element elsewhere.
+    pub fn auto(ctx: &crate::gpu::Context) -> ResampleKernel {
+        if ctx.is_software() {
+            ResampleKernel::Rows { rows: 16 }
+        } else {
+            ResampleKernel::PerElement
+        }
+    }
+
+    pub fn describe(&self) -> String {
+        match self {
+            ResampleKernel::PerElement => "per-element".into(),
+            ResampleKernel::Rows { rows } => format!("rows/{rows}"),
+        }
+    }
+}
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -99,6 +132,23 @@ pub fn resample(
     size: Size,
     filter: Filter,
 ) -> Result<Tensor> {
+    let kernel = ResampleKernel::auto(st.ctx());
+    resample_with(st, x, layout, h, w, size, filter, kernel)
+}
+
+/// As `resample` with an explicit kernel. The row form falls back to the per-element kernel when its 3-D
+/// dispatch would exceed the per-dimension workgroup limit.
+#[allow(clippy::too_many_arguments)]
+pub fn resample_with(
+    st: &mut Stage,
+    x: &Tensor,
+    layout: ImageLayout,
+    h: usize,
+    w: usize,
+    size: Size,
+    filter: Filter,
+    kernel: ResampleKernel,
+) -> Result<Tensor> {
     let (ho, wo, sy, sx) = plan(h, w, size)?;
     let c = match layout {
         ImageLayout::Planes => 1,
@@ -136,6 +186,28 @@ pub fn resample(
         chlast: matches!(layout, ImageLayout::ChannelsLast { .. }) as u32,
         _p: [0; 2],
     };
+    if let ResampleKernel::Rows { rows } = kernel {
+        if rows == 0 {
+            return Err(Error::shape("resample", "row form with 0 rows per lane"));
+        }
+        let groups = [
+            ((wo * c) as u32).div_ceil(ROWS_WG),
+            (ho as u32).div_ceil(rows),
+            (planes / c) as u32,
+        ];
+        if groups
+            .iter()
+            .all(|&g| g <= st.ctx().limits.max_compute_workgroups_per_dimension)
+        {
+            let k = st.ctx().kernel(
+                &RESAMPLE,
+                "resample_rows",
+                &[("WG", ROWS_WG), ("R", rows)],
+            )?;
+            st.dispatch(&k, &p, &[x, &y], groups)?;
+            return Ok(y);
+        }
+    }
     let k = st.ctx().kernel(&RESAMPLE, "resample", &[("WG", WG)])?;
     st.dispatch_linear(&k, &p, &[x, &y], (y.numel() as u32).div_ceil(WG))?;
     Ok(y)
