@@ -244,6 +244,41 @@ fn gpu_cpu_row(
     })
 }
 
+/// Rows for one row-reduction op: the adapter's pick (with the CPU reference) and, where that is the subgroup
+/// kernel, the tree with `tree_wg` it replaced beside it (no CPU time). `elems` elements, ≈ 8 B each.
+#[allow(clippy::too_many_arguments)]
+fn row_kernel_rows(
+    ctx: &Context,
+    name: &str,
+    size: String,
+    elems: usize,
+    tree_wg: u32,
+    reps: usize,
+    f: impl Fn(&mut crate::gpu::Stage, crate::ops::layernorm::RowKernel) -> Result<()>,
+    cpu: &dyn Fn(),
+) -> Result<Vec<Row>> {
+    use crate::ops::layernorm::RowKernel;
+    let auto = RowKernel::auto(ctx, true, tree_wg);
+    let mut kernels = vec![auto];
+    if matches!(auto, RowKernel::Subgroup { .. }) {
+        kernels.push(RowKernel::Tree { wg: tree_wg });
+    }
+    let mut rows = Vec::new();
+    for (i, k) in kernels.into_iter().enumerate() {
+        rows.push(gpu_cpu_row(
+            ctx,
+            &format!("{name} {}", k.describe()),
+            size.clone(),
+            8.0 * elems as f64,
+            "GB/s",
+            reps,
+            |st| f(st, k),
+            (i == 0).then_some(cpu),
+        )?);
+    }
+    Ok(rows)
+}
+
 /// LayerNorm, GroupNorm, softmax, attention, convolutions and resampling at the sizes TGS runs them.
 fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<Vec<Row>> {
     use crate::ops::{attention, conv, layernorm, resample, softmax};
@@ -264,15 +299,17 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         weight: &wt,
         bias: &wt,
     };
-    rows.push(gpu_cpu_row(
+    let row_wg = layernorm::row_workgroup(ctx);
+    let yt = ctx.run("alloc", |st| st.alloc_f32(&[n, d]))?;
+    rows.extend(row_kernel_rows(
         ctx,
         "layernorm+mod",
         format!("{n}x{d}"),
-        8.0 * (n * d) as f64,
-        "GB/s",
+        n * d,
+        row_wg,
         reps,
-        |st| layernorm::layernorm(st, &xt, 1e-6, Some(aff), Some(&mt)).map(drop),
-        Some(&|| {
+        |st, k| layernorm::layernorm_into_with(st, &xt, 1e-6, Some(aff), Some(&mt), &yt, k),
+        &|| {
             drop(std::hint::black_box(layernorm::layernorm_cpu(
                 &x,
                 d,
@@ -280,39 +317,39 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
                 Some((&w, &w)),
                 Some(&m),
             )))
-        }),
+        },
     )?);
     // GroupNorm of the 2048 point tokens × 512, 32 groups.
     let (n, d) = (2048, 512);
     let x = rng.vec_normal(n * d, 1.0);
     let xt = ctx.upload_f32(&x, &[1, n, d])?;
-    rows.push(gpu_cpu_row(
+    rows.extend(row_kernel_rows(
         ctx,
         "groupnorm/32",
         format!("{n}x{d}"),
-        8.0 * (n * d) as f64,
-        "GB/s",
+        n * d,
+        256,
         reps,
-        |st| layernorm::groupnorm(st, &xt, 32, 1e-6, None).map(drop),
-        Some(&|| {
+        |st, k| layernorm::groupnorm_with(st, &xt, 32, 1e-6, None, k).map(drop),
+        &|| {
             drop(std::hint::black_box(layernorm::groupnorm_cpu(
                 &x, n, d, 32, 1e-6, None,
             )))
-        }),
+        },
     )?);
     // Softmax rows of 2048.
     let (r, d) = (2048, 2048);
     let x = rng.vec_normal(r * d, 2.0);
     let xt = ctx.upload_f32(&x, &[r, d])?;
-    rows.push(gpu_cpu_row(
+    rows.extend(row_kernel_rows(
         ctx,
         "softmax",
         format!("{r}x{d}"),
-        8.0 * (r * d) as f64,
-        "GB/s",
+        r * d,
+        row_wg,
         reps,
-        |st| softmax::softmax(st, &xt).map(drop),
-        Some(&|| drop(std::hint::black_box(softmax::softmax_cpu(&x, d)))),
+        |st, k| softmax::softmax_with(st, &xt, k).map(drop),
+        &|| drop(std::hint::black_box(softmax::softmax_cpu(&x, d))),
     )?);
     // Attention: FLOPs = 4·Nq·Nk·d·heads (q·kᵀ and p·v).
     let hd = attention::HEAD_DIM;
@@ -437,67 +474,61 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
     // of 256 × 18×18 patch features to 252×252 (bytes written dominate; 768 channels at 252² exceed lavapipe's
     // 128 MiB binding limit).
     let f = 18.1 / 37.0;
-    let x = rng.vec_normal(768 * 37 * 37, 1.0);
-    let xt = ctx.upload_f32(&x, &[768, 37, 37])?;
-    rows.push(gpu_cpu_row(
-        ctx,
-        "bicubic (factor)",
-        "768x37x37->18x18".into(),
-        4.0 * (768 * (37 * 37 + 18 * 18)) as f64,
-        "GB/s",
-        reps,
-        |st| {
-            resample::resample(
-                st,
-                &xt,
-                resample::ImageLayout::Planes,
-                37,
-                37,
-                resample::Size::Factor(f, f),
-                resample::Filter::Bicubic,
-            )
-            .map(drop)
-        },
-        Some(&|| {
+    let auto = resample::ResampleKernel::auto(ctx);
+    let mut rk = vec![auto];
+    if auto != resample::ResampleKernel::PerElement {
+        rk.push(resample::ResampleKernel::PerElement);
+    }
+    let cases = [
+        (
+            "bicubic (factor)",
+            768,
+            37,
+            resample::Size::Factor(f, f),
+            (18, 18),
+            resample::Filter::Bicubic,
+        ),
+        (
+            "bilinear",
+            256,
+            18,
+            resample::Size::To(252, 252),
+            (252, 252),
+            resample::Filter::Bilinear,
+        ),
+    ];
+    for (name, planes, hw, size, (ho, wo), filter) in cases {
+        let x = rng.vec_normal(planes * hw * hw, 1.0);
+        let xt = ctx.upload_f32(&x, &[planes, hw, hw])?;
+        let cpu = || {
             drop(std::hint::black_box(resample::resample_cpu(
-                &x,
-                37,
-                37,
-                resample::Size::Factor(f, f),
-                resample::Filter::Bicubic,
+                &x, hw, hw, size, filter,
             )))
-        }),
-    )?);
-    let x = rng.vec_normal(256 * 18 * 18, 1.0);
-    let xt = ctx.upload_f32(&x, &[256, 18, 18])?;
-    rows.push(gpu_cpu_row(
-        ctx,
-        "bilinear",
-        "256x18x18->252x252".into(),
-        4.0 * (256 * (18 * 18 + 252 * 252)) as f64,
-        "GB/s",
-        reps,
-        |st| {
-            resample::resample(
-                st,
-                &xt,
-                resample::ImageLayout::Planes,
-                18,
-                18,
-                resample::Size::To(252, 252),
-                resample::Filter::Bilinear,
-            )
-            .map(drop)
-        },
-        Some(&|| {
-            drop(std::hint::black_box(resample::resample_cpu(
-                &x,
-                18,
-                18,
-                resample::Size::To(252, 252),
-                resample::Filter::Bilinear,
-            )))
-        }),
-    )?);
+        };
+        for (i, &k) in rk.iter().enumerate() {
+            rows.push(gpu_cpu_row(
+                ctx,
+                &format!("{name} {}", k.describe()),
+                format!("{planes}x{hw}x{hw}->{ho}x{wo}"),
+                4.0 * (planes * (hw * hw + ho * wo)) as f64,
+                "GB/s",
+                reps,
+                |st| {
+                    resample::resample_with(
+                        st,
+                        &xt,
+                        resample::ImageLayout::Planes,
+                        hw,
+                        hw,
+                        size,
+                        filter,
+                        k,
+                    )
+                    .map(drop)
+                },
+                (i == 0).then_some(&cpu as &dyn Fn()),
+            )?);
+        }
+    }
     Ok(rows)
 }

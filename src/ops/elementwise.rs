@@ -32,8 +32,9 @@ pub enum EwKernel {
 
 impl EwKernel {
     /// The vec4 form where the sizes allow it (`vec4_ok`): 4 vec4 per invocation on software adapters, where every
-    /// invocation is a SIMD lane whose loads are gathers (add 16M: 1.1 → see `tg-gpu bench kernels`), one on GPUs
-    /// (plain 128-bit accesses, same thread count ÷ 4).
+    /// invocation is a SIMD lane whose loads are gathers (llvmpipe, loaded machine, process CPU time for add 16M:
+    /// scalar 410 ms, vec4×1 180, vec4×4 180, vec4×8 188); one on GPUs (plain 128-bit accesses, a quarter of the
+    /// threads). Not measured on a GPU.
     pub fn auto(ctx: &Context, vec4_ok: bool) -> EwKernel {
         match (vec4_ok, ctx.is_software()) {
             (false, _) => EwKernel::Scalar,
