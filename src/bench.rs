@@ -474,11 +474,6 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
     // of 256 × 18×18 patch features to 252×252 (bytes written dominate; 768 channels at 252² exceed lavapipe's
     // 128 MiB binding limit).
     let f = 18.1 / 37.0;
-    let auto = resample::ResampleKernel::auto(ctx);
-    let mut rk = vec![auto];
-    if auto != resample::ResampleKernel::PerElement {
-        rk.push(resample::ResampleKernel::PerElement);
-    }
     let cases = [
         (
             "bicubic (factor)",
@@ -505,7 +500,13 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
                 &x, hw, hw, size, filter,
             )))
         };
-        for (i, &k) in rk.iter().enumerate() {
+        // The adapter's pick, and the other form beside it as a peer.
+        let auto = resample::ResampleKernel::auto(ctx, filter);
+        let peer = match auto {
+            resample::ResampleKernel::PerElement => resample::ResampleKernel::Rows { rows: 16 },
+            resample::ResampleKernel::Rows { .. } => resample::ResampleKernel::PerElement,
+        };
+        for (i, k) in [auto, peer].into_iter().enumerate() {
             rows.push(gpu_cpu_row(
                 ctx,
                 &format!("{name} {}", k.describe()),

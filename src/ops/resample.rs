@@ -30,10 +30,12 @@ pub enum ResampleKernel {
 }
 
 impl ResampleKernel {
-    /// The row form (16 rows per lane) on software adapters, where each lane is a SIMD lane that pays for every
-    /// gather and for each integer division of the per-element index; per element elsewhere.
-    pub fn auto(ctx: &crate::gpu::Context) -> ResampleKernel {
-        if ctx.is_software() {
+    /// The row form (16 rows per lane) for bilinear on software adapters, where each lane is a SIMD lane that pays
+    /// for every gather and each integer division of the per-element index (llvmpipe, 256×18² → 252²: 400 → 275
+    /// ms); per element elsewhere, and for bicubic, where the row form measured no faster (768×37² → 18²: 12.0 vs
+    /// 12.0 ms, then 12.5 vs 7.3 ms on a loaded machine: 18-wide rows leave most of each 32-lane workgroup idle).
+    pub fn auto(ctx: &crate::gpu::Context, filter: Filter) -> ResampleKernel {
+        if ctx.is_software() && filter == Filter::Bilinear {
             ResampleKernel::Rows { rows: 16 }
         } else {
             ResampleKernel::PerElement
@@ -132,7 +134,7 @@ pub fn resample(
     size: Size,
     filter: Filter,
 ) -> Result<Tensor> {
-    let kernel = ResampleKernel::auto(st.ctx());
+    let kernel = ResampleKernel::auto(st.ctx(), filter);
     resample_with(st, x, layout, h, w, size, filter, kernel)
 }
 
@@ -199,11 +201,9 @@ pub fn resample_with(
             .iter()
             .all(|&g| g <= st.ctx().limits.max_compute_workgroups_per_dimension)
         {
-            let k = st.ctx().kernel(
-                &RESAMPLE,
-                "resample_rows",
-                &[("WG", ROWS_WG), ("R", rows)],
-            )?;
+            let k = st
+                .ctx()
+                .kernel(&RESAMPLE, "resample_rows", &[("WG", ROWS_WG), ("R", rows)])?;
             st.dispatch(&k, &p, &[x, &y], groups)?;
             return Ok(y);
         }
