@@ -3,16 +3,7 @@
 // GroupNorm over channels-last tokens [B, N, C] (one workgroup per (sample, group)).
 // Statistics are two-pass (mean, then Σ(x − mean)²) so large means do not cancel. Host constant: WG (a power of 2).
 
-struct Params {
-    rows: u32,          // layernorm: number of rows; groupnorm: samples
-    dim: u32,           // layernorm: row width; groupnorm: channels C
-    eps: f32,
-    flags: u32,         // bit 0: affine weight/bias, bit 1: modulation (layernorm only)
-    rows_per_sample: u32, // layernorm: modulation row = row / rows_per_sample; groupnorm: tokens N
-    groups: u32,        // groupnorm: number of groups (C / groups consecutive channels each)
-    _p0: u32,
-    _p1: u32,
-}
+#include "layernorm_params.wgsl"
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;

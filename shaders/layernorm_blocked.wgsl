@@ -7,16 +7,7 @@
 // only when the row width (the group width for GroupNorm) is a multiple of 4 and the adapter has subgroups of
 // exactly WG. Linear workgroup index wid.x + wid.y * nwg.x. Host constant: WG (= the subgroup size).
 
-struct Params {
-    rows: u32,            // layernorm: number of rows; groupnorm: samples
-    dim: u32,             // layernorm: row width; groupnorm: channels C (elements)
-    eps: f32,
-    flags: u32,           // bit 0: affine weight/bias, bit 1: modulation (layernorm only)
-    rows_per_sample: u32, // layernorm: modulation row = row / rows_per_sample; groupnorm: tokens N
-    groups: u32,          // groupnorm: number of groups
-    _p0: u32,
-    _p1: u32,
-}
+#include "layernorm_params.wgsl"
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;

@@ -1,12 +1,7 @@
 // Numerically stable softmax over the last dim: y = exp(x − max) / Σ exp(x − max), one workgroup per row.
 // Host constant: WG (a power of 2).
 
-struct Params {
-    rows: u32,
-    dim: u32,
-    _p0: u32,
-    _p1: u32,
-}
+#include "softmax_params.wgsl"
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;

@@ -4,12 +4,7 @@
 // per vec4, so the row is read twice instead of three times. Row width in vec4: the host picks this kernel only
 // for widths that are multiples of 4, on adapters whose subgroups are exactly WG wide. Host constant: WG.
 
-struct Params {
-    rows: u32,
-    dim: u32,
-    _p0: u32,
-    _p1: u32,
-}
+#include "softmax_params.wgsl"
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<vec4<f32>>;

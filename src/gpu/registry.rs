@@ -23,6 +23,14 @@ pub static INCLUDES: &[(&str, &str)] = &[
         "attention_params.wgsl",
         include_str!("../../shaders/lib/attention_params.wgsl"),
     ),
+    (
+        "softmax_params.wgsl",
+        include_str!("../../shaders/lib/softmax_params.wgsl"),
+    ),
+    (
+        "layernorm_params.wgsl",
+        include_str!("../../shaders/lib/layernorm_params.wgsl"),
+    ),
 ];
 
 /// One WGSL source file and the `u32` constants it expects the host to define (with their defaults).
