@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use tg_gpu::grasp::pipeline::{load_input, prepare, InputOptions, Scene};
+use tg_gpu::grasp::pipeline::{load_input, prepare, InputOptions, Region, Scene};
 use tg_gpu::grasp::postprocess::{collides, postprocess, rotation_angle_deg, PostOptions};
 use tg_gpu::io::depth::Intrinsics;
 use tg_gpu::io::npy::{npy_bytes, read_npy, write_npy_f32};
@@ -288,9 +288,9 @@ fn cgn_subsampling_as_reference() {
         source: "t".into(),
         world_offset: None,
     };
-    let a = prepare(&scene, Some(7)).unwrap();
-    let b = prepare(&scene, Some(7)).unwrap();
-    let c = prepare(&scene, Some(8)).unwrap();
+    let a = prepare(&scene, Some(7), Region::Full).unwrap();
+    let b = prepare(&scene, Some(7), Region::Full).unwrap();
+    let c = prepare(&scene, Some(8), Region::Full).unwrap();
     assert_eq!(a.rows.len(), 20000);
     assert_eq!(a.rows, b.rows, "same seed, same choice");
     assert_ne!(a.rows, c.rows, "another seed, another choice");
@@ -316,7 +316,7 @@ fn cgn_subsampling_as_reference() {
         source: "t".into(),
         world_offset: None,
     };
-    let p = prepare(&small, None).unwrap();
+    let p = prepare(&small, None, Region::Full).unwrap();
     assert_eq!(
         p.points, base,
         "an already-centred cloud is used bit for bit"
@@ -640,4 +640,83 @@ fn cgn_ply_input_with_mask_property() {
     )
     .is_err());
     std::fs::remove_dir_all(&d).ok();
+}
+
+/// A 1.2 m × 1.2 m table (30k points) with a 6 cm box on it (mask), plus one far-away mask outlier.
+fn table_scene() -> Scene {
+    let mut r = tg_gpu::rng::Rng::new(11);
+    let mut pts = Vec::new();
+    let mut mask = Vec::new();
+    for _ in 0..30000 {
+        pts.extend([r.range(-0.6, 0.6), r.range(-0.6, 0.6), 0.0]);
+        mask.push(false);
+    }
+    for _ in 0..3000 {
+        pts.extend([
+            0.2 + r.range(-0.03, 0.03),
+            -0.1 + r.range(-0.03, 0.03),
+            r.range(0.0, 0.06),
+        ]);
+        mask.push(true);
+    }
+    pts.extend([-0.5, 0.5, 0.0]); // a mislabelled point far from the object
+    mask.push(true);
+    Scene {
+        points: pts,
+        mask: Some(mask),
+        source: "table".into(),
+        world_offset: None,
+    }
+}
+
+#[test]
+fn cgn_local_region_around_the_target() {
+    let scene = table_scene();
+    let p = prepare(&scene, None, Region::Local).unwrap();
+    let pts = &scene.points;
+    let m = scene.mask.as_ref().unwrap();
+    // The box extent is 0.06 → 2× = 0.12, clamped up to the 0.3 m minimum: the cube is centre ± 0.15.
+    let c = [0.2f32, -0.1, 0.03];
+    for &row in &p.rows {
+        for k in 0..3 {
+            assert!(
+                (pts[3 * row + k] - c[k]).abs() < 0.15 + 2e-3,
+                "row {row} outside the local cube"
+            );
+        }
+    }
+    let in_cube = (0..pts.len() / 3)
+        .filter(|&i| (0..3).all(|k| (pts[3 * i + k] - c[k]).abs() < 0.145))
+        .count();
+    assert!(
+        p.rows.len() >= in_cube && p.rows.len() < 20000,
+        "every point well inside the cube is kept ({} of {in_cube}), no subsampling",
+        p.rows.len()
+    );
+    let on_target = p.rows.iter().filter(|&&r| m[r]).count();
+    assert_eq!(on_target, 3000, "every box point kept, the outlier not");
+    assert!(p.seed.is_none(), "no subsampling, no seed");
+    // Full: the whole cloud, subsampled; the target keeps only its share.
+    let f = prepare(&scene, None, Region::Full).unwrap();
+    assert_eq!(f.rows.len(), 20000);
+    assert!(f.rows.iter().filter(|&&r| m[r]).count() < 2500);
+    // Without a mask, Local is Full.
+    let mut bare = scene.clone();
+    bare.mask = None;
+    assert_eq!(
+        prepare(&bare, Some(3), Region::Local).unwrap().rows,
+        prepare(&bare, Some(3), Region::Full).unwrap().rows
+    );
+}
+
+#[test]
+fn cgn_default_seed_follows_the_content() {
+    let mut scene = table_scene();
+    scene.mask = None;
+    let a = prepare(&scene, None, Region::Full).unwrap();
+    let b = prepare(&scene, None, Region::Full).unwrap();
+    assert_eq!(a.rows, b.rows, "one input, one answer");
+    scene.points[0] += 1e-3;
+    let c = prepare(&scene, None, Region::Full).unwrap();
+    assert_ne!(a.seed, c.seed, "another cloud draws another subset");
 }

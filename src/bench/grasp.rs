@@ -10,7 +10,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use crate::gpu::Context;
-use crate::grasp::pipeline::{load_input, prepare, InputOptions};
+use crate::grasp::pipeline::{load_input, prepare, InputOptions, Region};
 use crate::grasp::postprocess::{postprocess, PostOptions};
 use crate::models::contact_graspnet::gpu::CgnEngine;
 use crate::models::contact_graspnet::{forward_cpu, level_sizes, CgnWeights, NSAMPLE};
@@ -109,7 +109,7 @@ pub fn bench_grasp(ctx: &Context, a: &BenchGraspOptions) -> Result<BenchGraspRep
     crate::bench::check_reps(a.reps)?;
     let input = crate::paths::resolve(a.input.as_deref(), crate::paths::BENCH_CLOUD);
     let scene = load_input(&input, &InputOptions::default())?;
-    let prep = prepare(&scene, Some(0))?;
+    let prep = prepare(&scene, Some(0), Region::Full)?;
     let n = prep.points.len() / 3;
     let weights = CgnWeights::from_safetensors(&SafeTensors::open(crate::paths::resolve(
         a.weights.as_deref(),

@@ -10,7 +10,7 @@ use std::time::Instant;
 use crate::gpu::Context;
 use crate::grasp::draw::{render_png, View};
 use crate::grasp::output::{dump_bytes, graspnet_npy_bytes, json_bytes};
-use crate::grasp::pipeline::{load_input, run, Backend, InputOptions};
+use crate::grasp::pipeline::{load_input, run, Backend, InputOptions, Region};
 use crate::grasp::postprocess::PostOptions;
 use crate::io::depth::Intrinsics;
 use crate::models::contact_graspnet::gpu::CgnEngine;
@@ -50,10 +50,12 @@ pub struct GraspCloudOptions {
     /// NMS translation radius (m) and rotation angle (degrees).
     pub nms_dist: f32,
     pub nms_angle: f32,
+    /// Run the network on the whole cloud instead of the local region around the target mask (`Region`).
+    pub whole_cloud: bool,
     /// Fix the subsampling seed (0) for clouds larger than 20000 points, and leave the wall-clock timings out of the
     /// JSON: the same input then gives byte-identical files on the same adapter.
     pub deterministic: bool,
-    /// Explicit subsampling seed.
+    /// Explicit subsampling seed (default: a hash of the input points, so one input gives one answer).
     pub seed: Option<u64>,
     /// JSON output.
     pub out: PathBuf,
@@ -181,7 +183,12 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
             engine: &engine,
         }
     };
-    let mut r = run(&scene, &backend, seed, &post)?;
+    let region = if a.whole_cloud {
+        Region::Full
+    } else {
+        Region::Local
+    };
+    let mut r = run(&scene, &backend, seed, region, &post)?;
     let mut timings = setup;
     timings.append(&mut r.timings_ms);
     let t = Instant::now();

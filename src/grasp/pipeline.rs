@@ -13,9 +13,11 @@
 //!   Pose convention: 4×4 [R t], R = [baseline | approach × baseline | approach] (columns), origin at the gripper
 //!   base, contact at depth 0.1034 along the approach.
 //!
-//! Subsampling: a cloud with more than 20000 points keeps 20000 drawn without replacement from rows 0…N−2 (the
-//! reference's `random.sample(range(N-1), 20000)`, last row never picked, kept in draw order), with a seeded RNG;
-//! `deterministic` fixes the seed to 0.
+//! Region: with a target mask the network sees Contact-GraspNet's local region around the target (`Region`), else
+//! the whole cloud. Subsampling: a region with more than 20000 points keeps 20000 drawn without replacement from
+//! all its rows but the last (the reference's `random.sample(range(N-1), 20000)`, kept in draw order), with a
+//! seeded RNG; the default seed is a hash of the points (the same input gives the same grasps), `deterministic`
+//! fixes it to 0.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -361,20 +363,96 @@ pub struct Prepared {
     pub seed: Option<u64>,
 }
 
-/// Subsample (if needed) and centre. `seed`: None = time-based.
-pub fn prepare(scene: &Scene, seed: Option<u64>) -> Result<Prepared> {
+/// Which part of the input the network sees.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Region {
+    /// Contact-GraspNet's `local_regions` for a segmented target (its `extract_3d_cam_boxes`): the axis-aligned
+    /// cube around the target mask (mask points farther than `MEDIAN_OUTLIER` (L1) from the mask's median ignored),
+    /// of side 2 × the target's largest extent clamped to [`REGION_MIN`, `REGION_MAX`]. The network then spends its
+    /// 20000 points on the target and its surroundings instead of the whole table. Without a mask (or with an
+    /// empty one) this is `Full`.
+    #[default]
+    Local,
+    /// The whole cloud (cgn-pytorch's inference).
+    Full,
+}
+
+/// Side bounds of the local region cube (m), and the median outlier bound, as Contact-GraspNet's inference uses.
+pub const REGION_MIN: f32 = 0.3;
+pub const REGION_MAX: f32 = 0.6;
+pub const MEDIAN_OUTLIER: f32 = 0.4;
+
+/// Input rows inside the local region around the masked points; None when there is no mask or it is empty.
+pub fn local_region_rows(points: &[f32], mask: &[bool]) -> Option<Vec<usize>> {
+    let target: Vec<[f32; 3]> = points
+        .chunks_exact(3)
+        .zip(mask)
+        .filter(|(_, &m)| m)
+        .map(|(p, _)| [p[0], p[1], p[2]])
+        .collect();
+    if target.is_empty() {
+        return None;
+    }
+    let median = |k: usize| {
+        let mut v: Vec<f32> = target.iter().map(|p| p[k]).collect();
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    let med = [median(0), median(1), median(2)];
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for p in &target {
+        let l1: f32 = (0..3).map(|k| (p[k] - med[k]).abs()).sum();
+        if l1 < MEDIAN_OUTLIER {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+    }
+    if lo[0] > hi[0] {
+        return None; // every mask point is an outlier of its own median: nothing to centre a region on
+    }
+    let extent = (0..3).map(|k| hi[k] - lo[k]).fold(0f32, f32::max);
+    let side = (2.0 * extent).clamp(REGION_MIN, REGION_MAX);
+    let c = [0, 1, 2].map(|k| lo[k] + 0.5 * (hi[k] - lo[k]));
+    let rows: Vec<usize> = points
+        .chunks_exact(3)
+        .enumerate()
+        .filter(|(_, p)| (0..3).all(|k| (p[k] - c[k]).abs() < 0.5 * side))
+        .map(|(i, _)| i)
+        .collect();
+    (!rows.is_empty()).then_some(rows)
+}
+
+/// FNV-1a over the bytes of the kept points: the default subsampling seed, so one input always gives the same
+/// grasps (a robot replaying a frame gets the same answer) while different inputs draw differently.
+fn content_seed(points: &[f32], rows: &[usize]) -> u64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for &r in rows {
+        for v in &points[3 * r..3 * r + 3] {
+            for b in v.to_le_bytes() {
+                h = (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+            }
+        }
+    }
+    h
+}
+
+/// Crop to the region, subsample (if needed) and centre. `seed`: None = derived from the cloud's content.
+pub fn prepare(scene: &Scene, seed: Option<u64>, region: Region) -> Result<Prepared> {
     let n = validate_cloud(&scene.points)?;
     check_physical(&scene.points)?;
-    let (rows, used_seed) = if n > MAX_POINTS {
-        let s = seed.unwrap_or_else(|| {
-            std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map(|d| d.as_nanos() as u64)
-                .unwrap_or(1)
-        });
+    let candidates: Vec<usize> = match (region, scene.mask.as_deref()) {
+        (Region::Local, Some(m)) => {
+            local_region_rows(&scene.points, m).unwrap_or_else(|| (0..n).collect())
+        }
+        _ => (0..n).collect(),
+    };
+    let (rows, used_seed) = if candidates.len() > MAX_POINTS {
+        let s = seed.unwrap_or_else(|| content_seed(&scene.points, &candidates));
         let mut rng = crate::rng::Rng::new(s);
-        // Partial Fisher–Yates over 0..n−1 (the reference never draws the last row).
-        let mut pool: Vec<usize> = (0..n - 1).collect();
+        // Partial Fisher–Yates over all candidates but the last (the reference never draws the last row).
+        let mut pool: Vec<usize> = candidates[..candidates.len() - 1].to_vec();
         for i in 0..MAX_POINTS {
             let j = i + rng.below(pool.len() - i);
             pool.swap(i, j);
@@ -382,7 +460,7 @@ pub fn prepare(scene: &Scene, seed: Option<u64>) -> Result<Prepared> {
         pool.truncate(MAX_POINTS);
         (pool, Some(s))
     } else {
-        ((0..n).collect(), None)
+        (candidates, None)
     };
     let mut mean = [0f64; 3];
     for &r in &rows {
@@ -519,11 +597,12 @@ pub fn run(
     scene: &Scene,
     backend: &Backend,
     seed: Option<u64>,
+    region: Region,
     post: &PostOptions,
 ) -> Result<GraspResult> {
     let mut timings = Vec::new();
     let t = Instant::now();
-    let prepared = prepare(scene, seed)?;
+    let prepared = prepare(scene, seed, region)?;
     timings.push((
         "subsample+centre".to_string(),
         t.elapsed().as_secs_f64() * 1e3,

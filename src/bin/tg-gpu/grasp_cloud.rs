@@ -47,11 +47,15 @@ pub struct GraspCloudArgs {
     pub nms_dist: f32,
     #[arg(long, default_value_t = 20.0)]
     pub nms_angle: f32,
+    /// Run the network on the whole cloud (cgn-pytorch's inference) instead of Contact-GraspNet's local region
+    /// around the target mask.
+    #[arg(long)]
+    pub whole_cloud: bool,
     /// Fix the subsampling seed (0) for clouds larger than 20000 points, and leave the wall-clock timings out of the
     /// JSON: the same input then gives byte-identical files on the same adapter.
     #[arg(long)]
     pub deterministic: bool,
-    /// Explicit subsampling seed.
+    /// Explicit subsampling seed (default: a hash of the input points, so one input gives one answer).
     #[arg(long)]
     pub seed: Option<u64>,
     /// JSON output.
@@ -92,6 +96,7 @@ impl GraspCloudArgs {
             no_nms: self.no_nms,
             nms_dist: self.nms_dist,
             nms_angle: self.nms_angle,
+            whole_cloud: self.whole_cloud,
             deterministic: self.deterministic,
             seed: self.seed,
             out: self.out,
