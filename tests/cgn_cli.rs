@@ -228,7 +228,8 @@ fn cgn_cli_grasp_cloud_on_bundled_scene() {
             mask[g["input_row"].as_u64().unwrap() as usize] != 0.0,
             "contact on the target mask"
         );
-        // contact = t + d·a − (w_c/2)·b, R orthonormal with columns b, a×b, a.
+        // contact = t + d·a ± (w/2)·b (the near one of the two measured surfaces on the closing line), R
+        // orthonormal with columns b, a×b, a.
         let p: Vec<Vec<f64>> = g["pose"]
             .as_array()
             .unwrap()
@@ -244,10 +245,14 @@ fn cgn_cli_grasp_cloud_on_bundled_scene() {
         let a: Vec<f64> = (0..3).map(|r| p[r][2]).collect();
         let b: Vec<f64> = (0..3).map(|r| p[r][0]).collect();
         let w = g["signed_width"].as_f64().unwrap();
-        for r in 0..3 {
-            let c = p[r][3] + 0.1034 * a[r] - w / 2.0 * b[r];
-            assert!((c - g["contact"][r].as_f64().unwrap()).abs() < 1e-5);
-        }
+        let off = |sign: f64| {
+            (0..3)
+                .map(|r| p[r][3] + 0.1034 * a[r] + sign * w / 2.0 * b[r])
+                .zip(0..3)
+                .map(|(c, r)| (c - g["contact"][r].as_f64().unwrap()).abs())
+                .fold(0.0, f64::max)
+        };
+        assert!(off(-1.0).min(off(1.0)) < 1e-5, "contact on the closing line");
         let dot: f64 = (0..3).map(|r| a[r] * b[r]).sum();
         assert!(dot.abs() < 1e-5);
     }
@@ -649,16 +654,16 @@ fn table_scene() -> Scene {
     let mut mask = Vec::new();
     for _ in 0..30000 {
         pts.extend([r.range(-0.6, 0.6), r.range(-0.6, 0.6), 0.0]);
-        mask.push(false);
     }
+    mask.resize(30000, false);
     for _ in 0..3000 {
         pts.extend([
             0.2 + r.range(-0.03, 0.03),
             -0.1 + r.range(-0.03, 0.03),
             r.range(0.0, 0.06),
         ]);
-        mask.push(true);
     }
+    mask.resize(33000, true);
     pts.extend([-0.5, 0.5, 0.0]); // a mislabelled point far from the object
     mask.push(true);
     Scene {

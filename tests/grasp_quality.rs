@@ -109,7 +109,8 @@ fn antipodal_grasp_is_centred_and_accepted() {
     // (as cgn-pytorch predicts): the network's centre sits 1 mm off the contact.
     let grasps = synth(&[([-0.02, 0.01, 0.05], X, DOWN, 2.0, 0.002)]);
     let o = GeoOptions::default();
-    let (f, w, t) = evaluate_grasp(&grasps, 0, &g, &o).expect("accepted");
+    let fit = evaluate_grasp(&grasps, 0, &g, &o).expect("accepted");
+    let (f, w, t) = (fit.frame, fit.opening.width(), fit.terms);
     let tcp = f.tcp();
     // Centred between the faces x = ±0.02 (2 mm grid: the faces are sampled exactly), TCP kept at the contact
     // line's height and y.
@@ -120,6 +121,14 @@ fn antipodal_grasp_is_centred_and_accepted() {
     assert!(t.antipodal > 0.9, "{t:?}");
     assert!(t.support > 0.99, "{t:?}");
     assert!(t.centroid > 0.5, "{t:?}");
+    // Straight down onto the fitted table.
+    assert!(t.upright > 0.999, "{t:?}");
+    // The contact, re-derived from the cloud: the −x face (the network's contact side) on the closing line.
+    let c = fit.contact();
+    assert!(
+        (c[0] + 0.02).abs() < 1e-5 && (c[1] - 0.01).abs() < 1e-5 && (c[2] - 0.05).abs() < 1e-5,
+        "{c:?}"
+    );
     // Without centring the far finger (at +0.04 from the near contact) would sit inside the box: refused.
     let no_centre = GeoOptions {
         centre: false,
@@ -207,6 +216,17 @@ fn opening_measurement_and_terms() {
         ta.antipodal > 0.9 && ts.antipodal < ta.antipodal - 0.05,
         "{ta:?} {ts:?}"
     );
+    // Upright term: (1 − a·n)/2 with the table normal +z — straight down 1, from the side 1/2, 45° down
+    // (1 + cos 45°)/2; no support plane known: 1 (neutral).
+    assert!((ta.upright - 1.0).abs() < 1e-5, "{ta:?}");
+    let side = Frame::from_axes(Y, X, [-0.05, 0.0, 0.03]).unwrap();
+    assert!((terms(&side, &g, &ops).upright - 0.5).abs() < 1e-4);
+    let d45 = Frame::from_axes(Y, [1.0, 0.0, -1.0], [-0.05, 0.0, 0.05]).unwrap();
+    let want45 = 0.5 * (1.0 + 0.5f32.sqrt());
+    assert!((terms(&d45, &g, &ops).upright - want45).abs() < 1e-4);
+    let mut no_plane = g.clone();
+    no_plane.plane = None;
+    assert_eq!(terms(&side, &no_plane, &ops).upright, 1.0);
     // Centroid term: the same grasp 4 cm along y from the centroid line keeps e^-1 of it (σ = 0.04).
     let far = Frame::from_axes(X, DOWN, [0.0, 0.04, 0.03]).unwrap();
     let opf = measure_opening(&far, &g.target, 0.0, 0.08).unwrap();
@@ -347,8 +367,10 @@ fn variants_keep_the_tcp_and_prefer_deeper_support() {
     let g = scene();
     let grasps = synth(&[([-0.02, 0.0, 0.058], X, DOWN, 2.0, 0.0)]);
     let o = GeoOptions::default();
-    let (f0, _, t0) = evaluate_grasp(&grasps, 0, &g, &o).unwrap();
-    let (fb, w, tb, s) = best_variant(&grasps, 0, &g, &o).unwrap();
+    let e0 = evaluate_grasp(&grasps, 0, &g, &o).unwrap();
+    let (f0, t0) = (e0.frame, e0.terms);
+    let (b, s) = best_variant(&grasps, 0, &g, &o).unwrap();
+    let (fb, w, tb) = (b.frame, b.opening.width(), b.terms);
     assert!(t0.support < 0.9 && tb.support > t0.support, "{t0:?} {tb:?}");
     assert!(
         (fb.tcp()[2] - (0.058 - 0.02)).abs() < 1e-4,

@@ -584,10 +584,8 @@ pub fn grasp_from_kept(net: &CgnOutput, prepared: &Prepared, k: &Kept) -> Grasp 
     g.score = k.score;
     g.width = k.width;
     g.signed_width = k.width;
-    // Contact of the −x finger on the re-centred contact line: t + d·a − (w/2)·b.
-    for r in 0..3 {
-        g.contact[r] = g.pose[r][3] + GripperParams::default().depth as f64 * g.pose[r][2]
-            - k.width as f64 / 2.0 * g.pose[r][0];
+    if let Some(c) = k.contact {
+        g.contact = [0, 1, 2].map(|r| c[r] as f64 + prepared.mean[r]);
     }
     g
 }

@@ -564,6 +564,9 @@ pub struct Terms {
     pub support: f32,
     /// exp(−(d/σ)²) of the distance d of the closing line from the target's centroid, σ = `CENTROID_SIGMA`.
     pub centroid: f32,
+    /// (1 − a·n)/2 for the approach a and the support plane's normal n: 1 straight down onto the support, 0 from
+    /// below it; 1 when no support plane is known.
+    pub upright: f32,
 }
 
 /// Depth of the surface layer (m) a pad touches on closing.
@@ -598,9 +601,11 @@ pub fn terms(f: &Frame, g: &SceneGeometry, op: &Opening) -> Terms {
     let c = f.to_local(g.centroid);
     let d2 = (c[1] * c[1]) + (c[2] - hand::TCP_DEPTH).powi(2);
     let centroid = (-d2 / (CENTROID_SIGMA * CENTROID_SIGMA)).exp();
+    let upright = g.plane.map_or(1.0, |pl| 0.5 * (1.0 - dot(f.axis(2), pl.n)));
     Terms {
         antipodal,
         support,
         centroid,
+        upright,
     }
 }
