@@ -8,3 +8,4 @@ pub mod output;
 pub mod pipeline;
 pub mod postprocess;
 pub mod quality;
+pub mod score_gpu;

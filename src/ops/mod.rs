@@ -11,7 +11,9 @@ pub mod conv;
 pub mod elementwise;
 pub mod fps;
 pub mod gaussian_mlp;
+pub mod grasp_candidates;
 pub mod grasp_heads;
+pub mod grasp_score;
 pub mod knn;
 pub mod layernorm;
 pub mod matmul;
@@ -62,4 +64,6 @@ pub static SHADERS: &[&ShaderSpec] = &[
     &batchnorm::BATCHNORM,
     &skip_attention::SKIP_ATTENTION,
     &spd_ops::SPD_OPS,
+    &grasp_candidates::GRASP_CANDIDATES,
+    &grasp_score::GRASP_SCORE,
 ];

@@ -1,0 +1,183 @@
+//! The geometric grasp checks on the GPU: `GraspScorer` holds the scene geometry on the device and records,
+//! into the caller's `Stage` and with no readback, the candidate frames of every network grasp × variant
+//! (`ops::grasp_candidates`) and their scoring (`ops::grasp_score`, `evaluate_frame` per candidate), so the
+//! whole check can ride in the network's own submission. `download` brings the per-candidate results back and
+//! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does.
+
+use crate::gpu::{Context, Stage, Tensor};
+use crate::grasp::postprocess::{combined_score, GeoOptions};
+use crate::grasp::quality::{Frame, Plane, SceneGeometry, Terms};
+use crate::ops::build_grasps::GRASP_STRIDE;
+use crate::ops::grasp_candidates::{
+    grasp_candidates, grasp_candidates_cpu, Variant, GRASP_CANDIDATES,
+};
+use crate::ops::grasp_score::{
+    grasp_score, grasp_score_cpu, unpack_scores, CandidateScore, ScoreScene, Status, GRASP_SCORE,
+};
+use crate::{Error, Result};
+
+/// Least point capacity of the scene buffers (they grow by powers of two, never shrink).
+const MIN_POINTS: usize = 1024;
+
+/// What `GraspScorer::record` leaves on the GPU, candidate-major (grasp-major, then variant).
+#[derive(Clone, Debug)]
+pub struct ScoredTensors {
+    /// [n, CAND_STRIDE] candidate frames (rotation, uncentred t, x_seed).
+    pub candidates: Tensor,
+    /// [n] u32 `Status`.
+    pub status: Tensor,
+    /// [n, SCORE_STRIDE] t (centred), width, x_min, x_max, antipodal, support, centroid.
+    pub values: Tensor,
+    pub n_grasps: usize,
+    pub n_variants: usize,
+}
+
+/// Scene geometry on the device and the two kernels, for scoring grasps frame after frame.
+pub struct GraspScorer {
+    target: Tensor,
+    normals: Tensor,
+    obstacles: Tensor,
+    n_target: usize,
+    n_obst: usize,
+    plane: Option<Plane>,
+    centroid: [f32; 3],
+}
+
+fn points_buffer(ctx: &Context, cap: usize) -> Result<Tensor> {
+    ctx.upload_f32(&vec![0.0; cap * 3], &[cap, 3])
+}
+
+/// `src` flattened into `cap` × 3 floats (zeros after), for a whole-buffer write.
+fn flat(src: &[[f32; 3]], cap: usize) -> Vec<f32> {
+    let mut v: Vec<f32> = src.iter().flatten().copied().collect();
+    v.resize(cap * 3, 0.0);
+    v
+}
+
+impl GraspScorer {
+    /// Builds both pipelines and empty scene buffers.
+    pub fn new(ctx: &Context) -> Result<GraspScorer> {
+        ctx.kernel(&GRASP_CANDIDATES, "grasp_candidates", &[])?;
+        ctx.kernel(&GRASP_SCORE, "grasp_score", &[])?;
+        Ok(GraspScorer {
+            target: points_buffer(ctx, MIN_POINTS)?,
+            normals: points_buffer(ctx, MIN_POINTS)?,
+            obstacles: points_buffer(ctx, MIN_POINTS)?,
+            n_target: 0,
+            n_obst: 0,
+            plane: None,
+            centroid: [0.0; 3],
+        })
+    }
+
+    /// Write the scene (same frame as the grasps). The buffers grow only when a scene needs more points than any
+    /// before it. Queue writes land before the next submission: set the scene before submitting the stage that
+    /// `record`s with it.
+    pub fn set_scene(&mut self, ctx: &Context, g: &SceneGeometry) -> Result<()> {
+        if g.normals.len() != g.target.len() {
+            return Err(Error::shape(
+                "GraspScorer::set_scene",
+                format!(
+                    "{} normals for {} target points",
+                    g.normals.len(),
+                    g.target.len()
+                ),
+            ));
+        }
+        let grow = |t: &mut Tensor, n: usize| -> Result<()> {
+            if t.shape[0] < n {
+                *t = points_buffer(ctx, n.next_power_of_two())?;
+            }
+            Ok(())
+        };
+        grow(&mut self.target, g.target.len())?;
+        grow(&mut self.normals, g.target.len())?;
+        grow(&mut self.obstacles, g.obstacles.len())?;
+        ctx.write(&self.target, &flat(&g.target, self.target.shape[0]))?;
+        ctx.write(&self.normals, &flat(&g.normals, self.normals.shape[0]))?;
+        ctx.write(
+            &self.obstacles,
+            &flat(&g.obstacles, self.obstacles.shape[0]),
+        )?;
+        self.n_target = g.target.len();
+        self.n_obst = g.obstacles.len();
+        self.plane = g.plane;
+        self.centroid = g.centroid;
+        Ok(())
+    }
+
+    /// Record candidates and scoring of the first `n_grasps` rows of `grasps` [≥ n_grasps, GRASP_STRIDE] (the
+    /// network's grasp array, e.g. `GpuForward::grasps`) × `variants` into `st`; nothing is read back.
+    pub fn record(
+        &self,
+        st: &mut Stage,
+        grasps: &Tensor,
+        n_grasps: usize,
+        variants: &[Variant],
+        o: &GeoOptions,
+    ) -> Result<ScoredTensors> {
+        let candidates = grasp_candidates(st, grasps, n_grasps, variants)?;
+        let scene = ScoreScene {
+            target: &self.target,
+            normals: &self.normals,
+            obstacles: &self.obstacles,
+            n_target: self.n_target,
+            n_obst: self.n_obst,
+            plane: self.plane,
+            centroid: self.centroid,
+        };
+        let (status, values) = grasp_score(st, &candidates, &scene, o)?;
+        Ok(ScoredTensors {
+            candidates,
+            status,
+            values,
+            n_grasps,
+            n_variants: variants.len(),
+        })
+    }
+
+    /// The per-candidate results of a submitted `record` (three readbacks; waits for the GPU).
+    pub fn download(ctx: &Context, s: &ScoredTensors) -> Result<Vec<CandidateScore>> {
+        let cand = ctx.download_f32(&s.candidates)?;
+        let status = ctx.download_u32(&s.status)?;
+        let values = ctx.download_f32(&s.values)?;
+        unpack_scores(&cand, &status, &values)
+    }
+}
+
+/// CPU reference of `record` + `download`: the same candidates and results from the CPU functions.
+pub fn score_cpu(
+    grasps: &[f32],
+    n_grasps: usize,
+    variants: &[Variant],
+    g: &SceneGeometry,
+    o: &GeoOptions,
+) -> Vec<CandidateScore> {
+    grasp_score_cpu(&grasp_candidates_cpu(grasps, n_grasps, variants), g, o)
+}
+
+/// Per grasp, the best-scoring variant that passed (`combined_score` with the grasp's confidence; ties keep the
+/// earlier variant, so the network's own pose wins ties) as `postprocess::best_variant` returns it: (frame,
+/// width, terms, score). `scores` are `n_variants` per grasp, grasp-major, for the first rows of `grasps`.
+pub fn best_variants(
+    scores: &[CandidateScore],
+    n_variants: usize,
+    grasps: &[f32],
+    o: &GeoOptions,
+) -> Vec<Option<(Frame, f32, Terms, f32)>> {
+    scores
+        .chunks(n_variants.max(1))
+        .enumerate()
+        .map(|(i, vs)| {
+            let conf = grasps[i * GRASP_STRIDE + 1];
+            let mut best: Option<(Frame, f32, Terms, f32)> = None;
+            for c in vs.iter().filter(|c| c.status == Status::Ok) {
+                let s = combined_score(conf, &c.terms, o);
+                if best.as_ref().is_none_or(|b| s > b.3) {
+                    best = Some((c.frame, c.width, c.terms, s));
+                }
+            }
+            best
+        })
+        .collect()
+}

@@ -1,0 +1,309 @@
+//! Geometric scoring of candidate grasp frames (`grasp_candidates` rows): per candidate the whole of
+//! `grasp::postprocess::evaluate_frame` — the opening measured in the pads' slab (`quality::measure_opening`),
+//! the refusal of an opening wider than the open hand, the re-centring, the open-hand collision test
+//! (`quality::hand_collides`) and the terms (`quality::terms`) — with the failing step named.
+//!
+//! Output: `status` [n] u32 (`Status`), `values` [n, SCORE_STRIDE] f32 = t (3), width, x_min, x_max, antipodal,
+//! support, centroid. What each status fills: `NoOpening` the candidate's own t and zeros; `TooWide` its own t,
+//! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
+//! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
+//!
+//! Every geometric constant comes from `grasp::quality` (f32 ones as bit patterns through `ShaderSpec::consts`,
+//! the hand boxes from `hand::boxes` in the params), none is written in the WGSL.
+
+use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::grasp::postprocess::{panda, GeoOptions};
+use crate::grasp::quality::{
+    hand, hand_collides, measure_opening, terms, Frame, SceneGeometry, Terms, CENTROID_SIGMA,
+    CONTACT_BAND, PIECE_GAP,
+};
+use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
+use crate::params_layout;
+use crate::{Error, Result};
+
+/// Floats per row of `values`.
+pub const SCORE_STRIDE: usize = 9;
+/// The pads' support cells across (y) and along (z) the finger, as `quality::terms` lays them out.
+pub const CELLS_Y: u32 = 3;
+pub const CELLS_Z: u32 = 6;
+/// Bin width of the opening search along x: below PIECE_GAP, so all points of one bin lie in one connected run
+/// and the run walk over bins equals the CPU's walk over the sorted points.
+pub const BIN_W: f32 = PIECE_GAP / 2.0;
+/// Bins over the search window ±MAX_OPENING (+1: the window's far edge and rounding).
+pub const BINS: u32 = (4.0 * panda::MAX_OPENING / PIECE_GAP) as u32 + 1;
+/// Threads per candidate.
+pub const WG: u32 = 64;
+
+/// Why a candidate failed, or that it passed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[repr(u32)]
+pub enum Status {
+    NoOpening = 0,
+    TooWide = 1,
+    Collides = 2,
+    Ok = 3,
+}
+
+impl Status {
+    pub fn from_u32(v: u32) -> Option<Status> {
+        Some(match v {
+            0 => Status::NoOpening,
+            1 => Status::TooWide,
+            2 => Status::Collides,
+            3 => Status::Ok,
+            _ => return None,
+        })
+    }
+}
+
+/// One scored candidate: its frame after centring (rotation unchanged), the opening and the terms.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CandidateScore {
+    pub status: Status,
+    pub frame: Frame,
+    pub width: f32,
+    pub x_min: f32,
+    pub x_max: f32,
+    pub terms: Terms,
+}
+
+impl CandidateScore {
+    /// What `evaluate_frame` returns for this candidate.
+    pub fn evaluated(&self) -> Option<(Frame, f32, Terms)> {
+        (self.status == Status::Ok).then_some((self.frame, self.width, self.terms))
+    }
+}
+
+/// CPU reference for one candidate: `evaluate_frame`'s steps through the public `quality` functions, keeping
+/// which step refused it.
+pub fn score_candidate_cpu(
+    f: Frame,
+    x_seed: f32,
+    g: &SceneGeometry,
+    o: &GeoOptions,
+) -> CandidateScore {
+    let mut out = CandidateScore {
+        status: Status::NoOpening,
+        frame: f,
+        width: 0.0,
+        x_min: 0.0,
+        x_max: 0.0,
+        terms: Terms::default(),
+    };
+    let Some(mut op) = measure_opening(&f, &g.target, x_seed, panda::MAX_OPENING) else {
+        return out;
+    };
+    out.width = op.width();
+    out.x_min = op.x_min;
+    out.x_max = op.x_max;
+    if o.refuse_wide && op.width() > panda::MAX_OPENING - 2.0 * o.clearance {
+        out.status = Status::TooWide;
+        return out;
+    }
+    let mut f = f;
+    if o.centre {
+        let m = op.mid();
+        f.t = f.to_world([m, 0.0, 0.0]);
+        op.x_min -= m;
+        op.x_max -= m;
+    }
+    out.frame = f;
+    out.width = op.width();
+    out.x_min = op.x_min;
+    out.x_max = op.x_max;
+    if hand_collides(
+        &f,
+        &g.obstacles,
+        g.plane.as_ref(),
+        o.clearance,
+        o.plane_clearance,
+    ) {
+        out.status = Status::Collides;
+        return out;
+    }
+    out.status = Status::Ok;
+    out.terms = terms(&f, g, &op);
+    out
+}
+
+/// CPU reference over a candidate array (`CAND_STRIDE` rows).
+pub fn grasp_score_cpu(cand: &[f32], g: &SceneGeometry, o: &GeoOptions) -> Vec<CandidateScore> {
+    (0..cand.len() / CAND_STRIDE)
+        .map(|k| {
+            let (f, x_seed) = candidate(cand, k);
+            score_candidate_cpu(f, x_seed, g, o)
+        })
+        .collect()
+}
+
+/// Results from the downloaded `status` / `values` and the candidate rows (for the rotation).
+pub fn unpack_scores(cand: &[f32], status: &[u32], values: &[f32]) -> Result<Vec<CandidateScore>> {
+    let n = status.len();
+    if cand.len() != n * CAND_STRIDE || values.len() != n * SCORE_STRIDE {
+        return Err(Error::shape(
+            "grasp_score",
+            format!(
+                "{} candidate floats, {n} statuses, {} values: expected rows of {CAND_STRIDE} and {SCORE_STRIDE}",
+                cand.len(),
+                values.len()
+            ),
+        ));
+    }
+    (0..n)
+        .map(|k| {
+            let status = Status::from_u32(status[k]).ok_or_else(|| {
+                Error::kernel(
+                    "grasp_score",
+                    format!("candidate {k}: status {:#x}", status[k]),
+                )
+            })?;
+            let (mut frame, _) = candidate(cand, k);
+            let v = &values[k * SCORE_STRIDE..(k + 1) * SCORE_STRIDE];
+            frame.t = [v[0], v[1], v[2]];
+            Ok(CandidateScore {
+                status,
+                frame,
+                width: v[3],
+                x_min: v[4],
+                x_max: v[5],
+                terms: Terms {
+                    antipodal: v[6],
+                    support: v[7],
+                    centroid: v[8],
+                },
+            })
+        })
+        .collect()
+}
+
+pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
+    name: "grasp_score",
+    source: include_str!("../../shaders/grasp_score.wgsl"),
+    consts: &[
+        ("WG", WG),
+        ("BINS", BINS),
+        ("CAND_STRIDE", CAND_STRIDE as u32),
+        ("SCORE_STRIDE", SCORE_STRIDE as u32),
+        ("CELLS_Y", CELLS_Y),
+        ("CELLS_Z", CELLS_Z),
+        // f32 constants as bit patterns (host constants are u32); the kernel bitcasts them back.
+        ("BIN_W_BITS", BIN_W.to_bits()),
+        ("PIECE_GAP_BITS", PIECE_GAP.to_bits()),
+        ("MAX_OPENING_BITS", panda::MAX_OPENING.to_bits()),
+        ("FINGER_Z0_BITS", hand::FINGER_Z0.to_bits()),
+        ("FINGER_Z1_BITS", hand::FINGER_Z1.to_bits()),
+        ("FINGER_HALF_W_BITS", hand::FINGER_HALF_W.to_bits()),
+        ("TCP_DEPTH_BITS", hand::TCP_DEPTH.to_bits()),
+        ("REACH_BITS", hand::REACH.to_bits()),
+        ("CONTACT_BAND_BITS", CONTACT_BAND.to_bits()),
+        ("CENTROID_SIGMA_BITS", CENTROID_SIGMA.to_bits()),
+    ],
+    params: params_layout!(ScoreParams {
+        n,
+        n_target,
+        n_obst,
+        has_plane,
+        plane,
+        centroid,
+        clearance,
+        plane_clearance,
+        centre,
+        refuse_wide,
+        boxes
+    }),
+};
+
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct ScoreParams {
+    n: u32,
+    n_target: u32,
+    n_obst: u32,
+    has_plane: u32,
+    plane: [f32; 4],
+    centroid: [f32; 4],
+    clearance: f32,
+    plane_clearance: f32,
+    centre: u32,
+    refuse_wide: u32,
+    boxes: [[f32; 4]; 14],
+}
+
+/// The scene as the kernel reads it: GPU tensors and the counts / plane / centroid that go in the params.
+pub struct ScoreScene<'a> {
+    /// [≥ n_target, 3], [≥ n_target, 3], [≥ n_obst, 3]
+    pub target: &'a Tensor,
+    pub normals: &'a Tensor,
+    pub obstacles: &'a Tensor,
+    pub n_target: usize,
+    pub n_obst: usize,
+    pub plane: Option<crate::grasp::quality::Plane>,
+    pub centroid: [f32; 3],
+}
+
+/// GPU scoring of `cand` [n, CAND_STRIDE] → (status [n] u32, values [n, SCORE_STRIDE] f32).
+pub fn grasp_score(
+    st: &mut Stage,
+    cand: &Tensor,
+    scene: &ScoreScene,
+    o: &GeoOptions,
+) -> Result<(Tensor, Tensor)> {
+    let n = cand.numel() / CAND_STRIDE;
+    if cand.numel() != n * CAND_STRIDE {
+        return Err(Error::shape(
+            "grasp_score",
+            format!("candidates {:?} are not rows of {CAND_STRIDE}", cand.shape),
+        ));
+    }
+    for (name, t, k) in [
+        ("target", scene.target, scene.n_target),
+        ("normals", scene.normals, scene.n_target),
+        ("obstacles", scene.obstacles, scene.n_obst),
+    ] {
+        if t.numel() < 3 * k {
+            return Err(Error::shape(
+                "grasp_score",
+                format!("{name} {:?} hold fewer than {k} points [{k}, 3]", t.shape),
+            ));
+        }
+    }
+    let k = st.ctx().kernel(&GRASP_SCORE, "grasp_score", &[])?;
+    let status = st.alloc(&[n], DType::U32)?;
+    let values = st.alloc(&[n, SCORE_STRIDE], DType::F32)?;
+    let mut boxes = [[0f32; 4]; 14];
+    for (i, (lo, hi)) in hand::boxes(hand::MAX_OPENING).iter().enumerate() {
+        boxes[2 * i] = [lo[0], lo[1], lo[2], 0.0];
+        boxes[2 * i + 1] = [hi[0], hi[1], hi[2], 0.0];
+    }
+    let pl = scene
+        .plane
+        .map_or([0.0; 4], |p| [p.n[0], p.n[1], p.n[2], p.d]);
+    let c = scene.centroid;
+    let p = ScoreParams {
+        n: n as u32,
+        n_target: scene.n_target as u32,
+        n_obst: scene.n_obst as u32,
+        has_plane: scene.plane.is_some() as u32,
+        plane: pl,
+        centroid: [c[0], c[1], c[2], 0.0],
+        clearance: o.clearance,
+        plane_clearance: o.plane_clearance,
+        centre: o.centre as u32,
+        refuse_wide: o.refuse_wide as u32,
+        boxes,
+    };
+    st.dispatch_linear(
+        &k,
+        &p,
+        &[
+            cand,
+            scene.target,
+            scene.normals,
+            scene.obstacles,
+            &status,
+            &values,
+        ],
+        n as u32,
+    )?;
+    Ok((status, values))
+}
