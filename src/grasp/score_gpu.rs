@@ -12,7 +12,8 @@ use crate::ops::grasp_candidates::{
     grasp_candidates, grasp_candidates_cpu, Variant, GRASP_CANDIDATES,
 };
 use crate::ops::grasp_score::{
-    grasp_score, grasp_score_cpu, unpack_scores, CandidateScore, ScoreScene, Status, GRASP_SCORE,
+    auto_wg, grasp_score, grasp_score_cpu, unpack_scores, CandidateScore, ScoreScene, Status,
+    GRASP_SCORE,
 };
 use crate::{Error, Result};
 
@@ -58,7 +59,7 @@ impl GraspScorer {
     /// Builds both pipelines and empty scene buffers.
     pub fn new(ctx: &Context) -> Result<GraspScorer> {
         ctx.kernel(&GRASP_CANDIDATES, "grasp_candidates", &[])?;
-        ctx.kernel(&GRASP_SCORE, "grasp_score", &[])?;
+        ctx.kernel(&GRASP_SCORE, "grasp_score", &[("WG", auto_wg(ctx))])?;
         Ok(GraspScorer {
             target: points_buffer(ctx, MIN_POINTS)?,
             normals: points_buffer(ctx, MIN_POINTS)?,

@@ -31,7 +31,7 @@ pub const CELLS_Z: u32 = 6;
 pub const BIN_W: f32 = PIECE_GAP / 2.0;
 /// Bins over the search window ±MAX_OPENING (+1: the window's far edge and rounding).
 pub const BINS: u32 = (4.0 * panda::MAX_OPENING / PIECE_GAP) as u32 + 1;
-/// Threads per candidate.
+/// Threads per candidate (default; `auto_wg` picks per adapter).
 pub const WG: u32 = 64;
 
 /// Why a candidate failed, or that it passed.
@@ -241,12 +241,35 @@ pub struct ScoreScene<'a> {
     pub centroid: [f32; 3],
 }
 
-/// GPU scoring of `cand` [n, CAND_STRIDE] → (status [n] u32, values [n, SCORE_STRIDE] f32).
+/// Threads per candidate for this adapter: `WG` on a GPU; fewer on a software adapter, where every workgroup
+/// barrier is costly (llvmpipe, the shipped scene: about 0.35 s at 16 against 0.55 s at 64).
+pub fn auto_wg(ctx: &crate::gpu::Context) -> u32 {
+    if ctx.is_software() {
+        16
+    } else {
+        WG
+    }
+}
+
+/// GPU scoring of `cand` [n, CAND_STRIDE] → (status [n] u32, values [n, SCORE_STRIDE] f32), `auto_wg` threads
+/// per candidate.
 pub fn grasp_score(
     st: &mut Stage,
     cand: &Tensor,
     scene: &ScoreScene,
     o: &GeoOptions,
+) -> Result<(Tensor, Tensor)> {
+    let wg = auto_wg(st.ctx());
+    grasp_score_wg(st, cand, scene, o, wg)
+}
+
+/// `grasp_score` with `wg` threads per candidate (a power of two ≤ 256).
+pub fn grasp_score_wg(
+    st: &mut Stage,
+    cand: &Tensor,
+    scene: &ScoreScene,
+    o: &GeoOptions,
+    wg: u32,
 ) -> Result<(Tensor, Tensor)> {
     let n = cand.numel() / CAND_STRIDE;
     if cand.numel() != n * CAND_STRIDE {
@@ -267,7 +290,15 @@ pub fn grasp_score(
             ));
         }
     }
-    let k = st.ctx().kernel(&GRASP_SCORE, "grasp_score", &[])?;
+    if !wg.is_power_of_two() || !(1..=256).contains(&wg) {
+        return Err(Error::kernel(
+            "grasp_score",
+            format!("{wg} threads per candidate: need a power of two up to 256 (tree reduction)"),
+        ));
+    }
+    let k = st
+        .ctx()
+        .kernel(&GRASP_SCORE, "grasp_score", &[("WG", wg)])?;
     let status = st.alloc(&[n], DType::U32)?;
     let values = st.alloc(&[n, SCORE_STRIDE], DType::F32)?;
     let mut boxes = [[0f32; 4]; 14];
