@@ -582,6 +582,8 @@ fn score_matches_cpu_on_a_box_scene() {
                 &sc.geo,
                 &o,
             );
+            // Each configuration scores some candidates (the terms on its own, centred or not, frame).
+            assert!(h[Status::Ok as usize] > 0, "no candidate passed: {h:?}");
             for k in 0..4 {
                 total[k] += h[k];
             }
