@@ -776,3 +776,50 @@ fn real_scene_matches_cpu() {
         .count();
     eprintln!("[real scene] best variant the same (frame within 1e-6, score within 1e-4) for {same} of {n} grasps");
 }
+
+/// Bad inputs are errors naming what is wrong, not panics; nothing to score gives nothing.
+#[test]
+fn errors_and_empty_inputs() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("grasp_scorer errors");
+    let o = GeoOptions::default();
+    let variants = variants_of(&o);
+    let sc = box_scene(&mut rng, 101, 3, true);
+    let mut scorer = GraspScorer::new(&ctx).unwrap();
+    let mut bad = sc.geo.clone();
+    bad.normals.pop();
+    let e = scorer.set_scene(&ctx, &bad).unwrap_err().to_string();
+    assert!(e.contains("normals"), "{e}");
+    scorer.set_scene(&ctx, &sc.geo).unwrap();
+    let gt = ctx.upload_f32(&sc.grasps, &[sc.n, GRASP_STRIDE]).unwrap();
+    let mut st = ctx.stage("errors");
+    let e = scorer
+        .record(&mut st, &gt, sc.n + 1, &variants, &o)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("grasps"), "{e}");
+    let many = vec![variants[0]; 40];
+    let e = scorer
+        .record(&mut st, &gt, sc.n, &many, &o)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("variants"), "{e}");
+    let empty = scorer.record(&mut st, &gt, 0, &variants, &o).unwrap();
+    st.submit().unwrap();
+    assert!(GraspScorer::download(&ctx, &empty).unwrap().is_empty());
+    // An empty scene: no candidate finds an opening.
+    let none = SceneGeometry {
+        target: vec![],
+        normals: vec![],
+        obstacles: vec![],
+        plane: None,
+        centroid: [0.0; 3],
+    };
+    scorer.set_scene(&ctx, &none).unwrap();
+    let mut st = ctx.stage("empty scene");
+    let t = scorer.record(&mut st, &gt, sc.n, &variants, &o).unwrap();
+    st.submit().unwrap();
+    let got = GraspScorer::download(&ctx, &t).unwrap();
+    assert_eq!(got.len(), sc.n * variants.len());
+    assert!(got.iter().all(|c| c.status == Status::NoOpening));
+}
