@@ -420,6 +420,21 @@ fn compare(
     (hist, skipped)
 }
 
+/// GPU results with the CPU's candidate rotations (which differ by rounding only, checked separately), so
+/// `compare` can ask for equal rotations.
+fn with_rotation_of(gpu: &[CandidateScore], cpu: &[CandidateScore]) -> Vec<CandidateScore> {
+    gpu.iter()
+        .zip(cpu)
+        .map(|(a, b)| CandidateScore {
+            frame: Frame {
+                r: b.frame.r,
+                ..a.frame
+            },
+            ..*a
+        })
+        .collect()
+}
+
 fn run_score(
     ctx: &tg_gpu::gpu::Context,
     cand: &[f32],
@@ -644,17 +659,7 @@ fn scorer_end_to_end_and_no_new_allocations() {
     let gpu_r: Vec<f32> = gpu.iter().flat_map(|c| c.frame.r).collect();
     let cpu_r: Vec<f32> = cpu.iter().flat_map(|c| c.frame.r).collect();
     assert!(max_abs(&gpu_r, &cpu_r) <= 1e-6);
-    let gpu_same_r: Vec<CandidateScore> = gpu
-        .iter()
-        .zip(&cpu)
-        .map(|(a, b)| CandidateScore {
-            frame: Frame {
-                r: b.frame.r,
-                ..a.frame
-            },
-            ..*a
-        })
-        .collect();
+    let gpu_same_r = with_rotation_of(&gpu, &cpu);
     let (h, skipped) = compare("GraspScorer", &gpu_same_r, &cpu, &cand, &sc.geo, &o);
     assert!(
         h[Status::Ok as usize] > 0 && skipped * 4 <= cpu.len(),
@@ -689,7 +694,9 @@ fn scorer_end_to_end_and_no_new_allocations() {
 }
 
 /// The shipped tabletop scene through the real network (CPU reference forward): GPU scoring against the CPU on
-/// every candidate (2048 grasps × 9 variants, the full obstacle cloud), with timings. Slow on a software
+/// every candidate (2048 grasps × 9 variants, the full obstacle cloud), with timings; then the GPU network and
+/// the scorer recorded into one stage (one submission, results read back within it) against the CPU scoring of
+/// the network's own grasps. Slow on a software
 /// adapter (tens of seconds), hence ignored by default: `cargo test --release --test kernels_grasp_score --
 /// --ignored --nocapture`.
 #[test]
@@ -698,6 +705,7 @@ fn real_scene_matches_cpu() {
     use std::path::PathBuf;
     use std::time::Instant;
     use tg_gpu::grasp::pipeline::{load_input, prepare, InputOptions};
+    use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
     use tg_gpu::models::contact_graspnet::{forward_cpu, CgnWeights};
     use tg_gpu::ops::build_grasps::GripperParams;
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -740,6 +748,32 @@ fn real_scene_matches_cpu() {
         gpu = GraspScorer::download(&ctx, &s).unwrap();
         times.push(t.elapsed().as_secs_f64() * 1e3);
     }
+    // The GPU network and the scorer in one submission, the results read back within it.
+    let engine = CgnEngine::new(&ctx, &w, GripperParams::default()).unwrap();
+    let m = engine.set_input(&ctx, &prep.points).unwrap();
+    let before = ctx.counts();
+    let mut st = ctx.stage("network + scorer");
+    let fwd = engine.record(&mut st, m).unwrap();
+    let rows = fwd.grasps.shape[0];
+    let s = scorer
+        .record(&mut st, &fwd.grasps, rows, &variants, &o)
+        .unwrap();
+    let rb_grasps = st.read_back(&fwd.grasps);
+    let rb = GraspScorer::read_back(&mut st, &s);
+    st.submit().unwrap();
+    assert_eq!((ctx.counts() - before).submissions, 1);
+    let both = GraspScorer::finish(&ctx, rb).unwrap();
+    let net_grasps: Vec<f32> =
+        bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb_grasps).unwrap());
+    let cpu_both = score_cpu(&net_grasps, rows, &variants, &geo, &o);
+    compare(
+        "network + scorer, one submission",
+        &with_rotation_of(&both, &cpu_both),
+        &cpu_both,
+        &grasp_candidates_cpu(&net_grasps, rows, &variants),
+        &geo,
+        &o,
+    );
     let t = Instant::now();
     let cpu = score_cpu(&net.grasps, n, &variants, &geo, &o);
     let cpu_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -751,17 +785,7 @@ fn real_scene_matches_cpu() {
         ctx.describe()
     );
     let cand = grasp_candidates_cpu(&net.grasps, n, &variants);
-    let gpu_same_r: Vec<CandidateScore> = gpu
-        .iter()
-        .zip(&cpu)
-        .map(|(a, b)| CandidateScore {
-            frame: Frame {
-                r: b.frame.r,
-                ..a.frame
-            },
-            ..*a
-        })
-        .collect();
+    let gpu_same_r = with_rotation_of(&gpu, &cpu);
     compare("real scene", &gpu_same_r, &cpu, &cand, &geo, &o);
     let bg = best_variants(&gpu, variants.len(), &net.grasps, &o);
     let bc = best_variants(&cpu, variants.len(), &net.grasps, &o);

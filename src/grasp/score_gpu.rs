@@ -4,7 +4,7 @@
 //! whole check can ride in the network's own submission. `download` brings the per-candidate results back and
 //! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does.
 
-use crate::gpu::{Context, Stage, Tensor};
+use crate::gpu::{Context, Readback, Stage, Tensor};
 use crate::grasp::postprocess::{combined_score, GeoOptions};
 use crate::grasp::quality::{Frame, Plane, SceneGeometry, Terms};
 use crate::ops::build_grasps::GRASP_STRIDE;
@@ -137,13 +137,38 @@ impl GraspScorer {
         })
     }
 
-    /// The per-candidate results of a submitted `record` (three readbacks; waits for the GPU).
+    /// The per-candidate results of a submitted `record` (three transfers of their own; waits for the GPU).
     pub fn download(ctx: &Context, s: &ScoredTensors) -> Result<Vec<CandidateScore>> {
         let cand = ctx.download_f32(&s.candidates)?;
         let status = ctx.download_u32(&s.status)?;
         let values = ctx.download_f32(&s.values)?;
         unpack_scores(&cand, &status, &values)
     }
+
+    /// Record the copies of `record`'s results at the end of `st`, so they ride in its submission (the
+    /// network's, when the scorer was recorded after it); `finish` maps them after the submit.
+    pub fn read_back(st: &mut Stage, s: &ScoredTensors) -> ScoredReadback {
+        ScoredReadback {
+            candidates: st.read_back(&s.candidates),
+            status: st.read_back(&s.status),
+            values: st.read_back(&s.values),
+        }
+    }
+
+    /// The per-candidate results of a `read_back` whose stage was submitted (waits for the GPU).
+    pub fn finish(ctx: &Context, r: ScoredReadback) -> Result<Vec<CandidateScore>> {
+        let cand: Vec<f32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(r.candidates)?);
+        let status: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(r.status)?);
+        let values: Vec<f32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(r.values)?);
+        unpack_scores(&cand, &status, &values)
+    }
+}
+
+/// `GraspScorer::read_back`'s copies, waiting for their stage's submission.
+pub struct ScoredReadback {
+    candidates: Readback,
+    status: Readback,
+    values: Readback,
 }
 
 /// CPU reference of `record` + `download`: the same candidates and results from the CPU functions.
