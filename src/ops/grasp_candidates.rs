@@ -13,6 +13,8 @@ use crate::ops::build_grasps::GRASP_STRIDE;
 use crate::params_layout;
 use crate::{Error, Result};
 
+/// Threads per workgroup (one candidate each).
+const WG: u32 = 64;
 /// Floats per candidate row.
 pub const CAND_STRIDE: usize = 16;
 /// Most variants one dispatch takes (they ride in the uniform; the default options make 9).
@@ -82,7 +84,7 @@ pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
     name: "grasp_candidates",
     source: include_str!("../../shaders/grasp_candidates.wgsl"),
     consts: &[
-        ("WG", 64),
+        ("WG", WG),
         ("MAX_VARIANTS", MAX_VARIANTS as u32),
         ("GRASP_STRIDE", GRASP_STRIDE as u32),
         ("POSE_OFFSET", POSE_OFFSET as u32),
@@ -149,6 +151,6 @@ pub fn grasp_candidates(
         let (s, c) = v.tilt.sin_cos();
         *dst = [v.depth, s, c, if v.tilt != 0.0 { 1.0 } else { 0.0 }];
     }
-    st.dispatch_linear(&k, &p, &[grasps, &out], (m as u32).div_ceil(64))?;
+    st.dispatch_linear(&k, &p, &[grasps, &out], (m as u32).div_ceil(WG))?;
     Ok(out)
 }
