@@ -190,8 +190,19 @@ fn box_scene(rng: &mut Rng, n_target: usize, n_grasps: usize, with_plane: bool) 
         let conf = rng.range(0.05, 1.0);
         let w = rng.range(0.0, 0.08);
         let row = match i % 5 {
+            // A good grasp: straight down, closing across the narrow side, the contact on its edge and the
+            // width the box's, so that even the uncentred hand sits around the box.
+            0 => {
+                let (sy, cy) = yaw.sin_cos();
+                let (u, v) = (-h[0], rng.range(-0.4, 0.4) * h[1]);
+                let c = [cy * u - sy * v, sy * u + cy * v, 2.0 * h[2]];
+                let a = unit([0.05 * rng.normal(), 0.05 * rng.normal(), -1.0]);
+                let bx = 0.05 * rng.normal();
+                let w = 2.0 * h[0] + rng.range(-0.003, 0.003);
+                grasp_row(c, a, [cy - sy * bx, sy + cy * bx, 0.0], w, conf)
+            }
             // From above (tilted up to ~35°), contact on the top face or high on a side.
-            0..=2 => {
+            1 | 2 => {
                 let c = target[rng.below(target.len())];
                 let c = [c[0], c[1], c[2].max(1.5 * h[2])];
                 let a = unit([0.35 * rng.normal(), 0.35 * rng.normal(), -1.0]);
