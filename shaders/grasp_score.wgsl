@@ -10,7 +10,7 @@
 //  3. hand_collides: box corners against the plane, then obstacle points against the 7 boxes with clearance.
 //  4. terms: antipodal (mean |n.x| of pad-band points with a normal), support (CELLS_Y x CELLS_Z cells), centroid.
 // Status: 0 no opening, 1 too wide, 2 collides, 3 ok. Values row (SCORE_STRIDE): t (3), width, x_min, x_max,
-// antipodal, support, centroid; see ops::grasp_score for what each status fills.
+// antipodal, support, centroid, upright, contact_x (the near surface); see ops::grasp_score for what each status fills.
 // Host constants: WG, BINS, CAND_STRIDE, SCORE_STRIDE, CELLS_Y, CELLS_Z and f32 bit patterns *_BITS.
 
 struct Params {
@@ -46,6 +46,7 @@ var<workgroup> red_n: array<u32, WG>;
 var<workgroup> dec_stage: u32;
 var<workgroup> dec_t: vec3<f32>;
 var<workgroup> dec_x: vec2<f32>;
+var<workgroup> dec_near_min: u32;
 
 var<private> R: array<f32, 9>;
 
@@ -144,6 +145,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             if (atomicLoad(&bmin[b]) != 0xffffffffu && v < bd) { bd = v; best = b; }
         }
         var stage = 0u;
+        var near_min = 1u;
         var t = t0;
         var x_min = 0.0;
         var x_max = 0.0;
@@ -169,6 +171,8 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             }
             x_min = unkey(atomicLoad(&bmin[s]));
             x_max = unkey(atomicLoad(&bmax[e]));
+            // The near surface (the contact's side), decided before centring as the CPU does.
+            near_min = select(0u, 1u, abs(seed - x_min) <= abs(seed - x_max));
             stage = 3u;
             if (p.refuse_wide != 0u && x_max - x_min > cst(MAX_OPENING_BITS) - 2.0 * p.clearance) {
                 stage = 1u;
@@ -180,6 +184,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             }
         }
         dec_stage = stage;
+        dec_near_min = near_min;
         dec_t = t;
         dec_x = vec2<f32>(x_min, x_max);
         // Plane: any box corner below plane_clearance.
@@ -277,7 +282,12 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         var antipodal = 0.0;
         var support = 0.0;
         var centroid = 0.0;
+        var upright = 0.0;
         if (ok) {
+            upright = 1.0;
+            if (p.has_plane != 0u) {
+                upright = 0.5 * (1.0 - dot3(vec3<f32>(R[2], R[5], R[8]), p.plane.xyz));
+            }
             if (red_n[0] > 0u) { antipodal = red_sum[0] / f32(red_n[0]); }
             let filled = f32(countOneBits(atomicLoad(&cells))) / f32(CELLS_Y * CELLS_Z);
             support = min(filled / 0.5, 1.0);
@@ -298,6 +308,8 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         vals[o + 6u] = antipodal;
         vals[o + 7u] = support;
         vals[o + 8u] = centroid;
-        for (var k = 9u; k < SCORE_STRIDE; k = k + 1u) { vals[o + k] = 0.0; }
+        vals[o + 9u] = upright;
+        vals[o + 10u] = select(x_max, x_min, dec_near_min != 0u);
+        for (var k = 11u; k < SCORE_STRIDE; k = k + 1u) { vals[o + k] = 0.0; }
     }
 }

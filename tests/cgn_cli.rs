@@ -252,7 +252,10 @@ fn cgn_cli_grasp_cloud_on_bundled_scene() {
                 .map(|(c, r)| (c - g["contact"][r].as_f64().unwrap()).abs())
                 .fold(0.0, f64::max)
         };
-        assert!(off(-1.0).min(off(1.0)) < 1e-5, "contact on the closing line");
+        assert!(
+            off(-1.0).min(off(1.0)) < 1e-5,
+            "contact on the closing line"
+        );
         let dot: f64 = (0..3).map(|r| a[r] * b[r]).sum();
         assert!(dot.abs() < 1e-5);
     }

@@ -4,6 +4,7 @@
 //! renamed into place only when all were staged. Each file is replaced atomically; the set is not (a rename failing
 //! midway leaves the earlier files in place).
 
+use std::cell::RefCell;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -12,6 +13,7 @@ use crate::grasp::draw::{render_png, View};
 use crate::grasp::output::{dump_bytes, graspnet_npy_bytes, json_bytes};
 use crate::grasp::pipeline::{load_input, run, Backend, InputOptions, Region};
 use crate::grasp::postprocess::PostOptions;
+use crate::grasp::score_gpu::GraspScorer;
 use crate::io::depth::Intrinsics;
 use crate::models::contact_graspnet::gpu::CgnEngine;
 use crate::models::contact_graspnet::CgnWeights;
@@ -156,6 +158,7 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     let gripper = GripperParams::default();
     let ctx;
     let engine;
+    let scorer;
     let mut setup = vec![
         ("load input".to_string(), t_load),
         ("load + fold weights".to_string(), t_weights),
@@ -170,6 +173,7 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
         let t = Instant::now();
         ctx = Context::open(adapter)?;
         engine = CgnEngine::new(&ctx, &weights, gripper)?;
+        scorer = RefCell::new(GraspScorer::new(&ctx)?);
         setup.push((
             "GPU init + weight upload".to_string(),
             t.elapsed().as_secs_f64() * 1e3,
@@ -181,6 +185,7 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
         Backend::Gpu {
             ctx: &ctx,
             engine: &engine,
+            scorer: Some(&scorer),
         }
     };
     let region = if a.whole_cloud {

@@ -19,11 +19,15 @@
 //! seeded RNG; the default seed is a hash of the points (the same input gives the same grasps), `deterministic`
 //! fixes it to 0.
 
+use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use crate::gpu::Context;
-use crate::grasp::postprocess::{postprocess_cloud, Kept, PostOptions, PostStats};
+use crate::grasp::postprocess::{
+    postprocess_cloud, postprocess_geometry, scene_geometry, Kept, PostOptions, PostStats,
+};
+use crate::grasp::score_gpu::{postprocess_scored, GraspScorer};
 use crate::io::depth::{depth_to_cloud, read_depth, read_mask_image, Intrinsics};
 use crate::io::npy::{read_npy, read_npz_array, Array};
 use crate::models::contact_graspnet::gpu::CgnEngine;
@@ -31,6 +35,7 @@ use crate::models::contact_graspnet::{
     forward_cpu, validate_cloud, CgnOutput, CgnWeights, MAX_POINTS,
 };
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
+use crate::ops::grasp_candidates::variants_of;
 use crate::weights::pth::PtDType;
 use crate::{Error, Result};
 
@@ -495,6 +500,8 @@ pub enum Backend<'a> {
     Gpu {
         ctx: &'a Context,
         engine: &'a CgnEngine,
+        /// The geometric checks on the GPU, in the network's submission; None: on the CPU after it.
+        scorer: Option<&'a RefCell<GraspScorer>>,
     },
     Cpu {
         weights: &'a CgnWeights,
@@ -605,38 +612,89 @@ pub fn run(
         "subsample+centre".to_string(),
         t.elapsed().as_secs_f64() * 1e3,
     ));
+    // The geometric checks read the whole input cloud, in the network frame.
     let t = Instant::now();
-    let net = match backend {
-        Backend::Gpu { ctx, engine } => engine.forward(ctx, &prepared.points, false)?,
-        Backend::Cpu { weights, gripper } => forward_cpu(weights, &prepared.points, *gripper)?,
+    let geo = post
+        .geometric
+        .as_ref()
+        .map(|_| scene_geometry(&scene.points, scene.mask.as_deref(), prepared.mean));
+    let t_geo = t.elapsed().as_secs_f64() * 1e3;
+    let t = Instant::now();
+    let (net, scores) = match (backend, &geo, &post.geometric) {
+        (
+            Backend::Gpu {
+                ctx,
+                engine,
+                scorer: Some(scorer),
+            },
+            Some(geo),
+            Some(go),
+        ) => {
+            let variants = variants_of(go);
+            let mut scorer = scorer.borrow_mut();
+            scorer.set_scene(ctx, geo)?;
+            let (net, rb) = engine.forward_with(ctx, &prepared.points, |st, fwd| {
+                let s = scorer.record(st, &fwd.grasps, fwd.grasps.shape[0], &variants, go)?;
+                Ok(GraspScorer::read_back(st, &s))
+            })?;
+            timings.push((
+                "network + grasp scoring (GPU: upload, one submission)".to_string(),
+                t.elapsed().as_secs_f64() * 1e3,
+            ));
+            let scores = GraspScorer::finish(ctx, rb)?;
+            (net, Some((scores, variants.len())))
+        }
+        (Backend::Gpu { ctx, engine, .. }, _, _) => {
+            let net = engine.forward(ctx, &prepared.points, false)?;
+            timings.push((
+                "network (GPU: upload, one submission)".to_string(),
+                t.elapsed().as_secs_f64() * 1e3,
+            ));
+            (net, None)
+        }
+        (Backend::Cpu { weights, gripper }, _, _) => {
+            let net = forward_cpu(weights, &prepared.points, *gripper)?;
+            timings.push((
+                "network (CPU reference)".to_string(),
+                t.elapsed().as_secs_f64() * 1e3,
+            ));
+            (net, None)
+        }
     };
-    let label = match backend {
-        Backend::Gpu { .. } => "network (GPU: upload, one submission, 4 readbacks)",
-        Backend::Cpu { .. } => "network (CPU reference)",
-    };
-    timings.push((label.to_string(), t.elapsed().as_secs_f64() * 1e3));
     check_net_indices(&net, prepared.rows.len())?;
     let t = Instant::now();
     let sample_mask: Option<Vec<bool>> = prepared
         .mask
         .as_ref()
         .map(|m| net.fps_idx0.iter().map(|&i| m[i as usize]).collect());
-    let (keep, stats) = postprocess_cloud(
-        &net.grasps,
-        sample_mask.as_deref(),
-        &prepared.points,
-        &scene.points,
-        scene.mask.as_deref(),
-        prepared.mean,
-        post,
-    );
+    let sm = sample_mask.as_deref();
+    let (keep, stats) = match (&scores, &geo, &post.geometric) {
+        (Some((scores, nv)), _, Some(go)) => {
+            postprocess_scored(scores, *nv, &net.grasps, sm, post, go)
+        }
+        (None, Some(geo), Some(go)) => postprocess_geometry(&net.grasps, sm, geo, post, go),
+        _ => postprocess_cloud(
+            &net.grasps,
+            sm,
+            &prepared.points,
+            &scene.points,
+            scene.mask.as_deref(),
+            prepared.mean,
+            post,
+        ),
+    };
     let grasps = keep
         .iter()
         .map(|k| grasp_from_kept(&net, &prepared, k))
         .collect();
     timings.push((
-        "post-processing".to_string(),
-        t.elapsed().as_secs_f64() * 1e3,
+        if scores.is_some() {
+            "post-processing (ranking, NMS; CPU)"
+        } else {
+            "post-processing (CPU)"
+        }
+        .to_string(),
+        t_geo + t.elapsed().as_secs_f64() * 1e3,
     ));
     Ok(GraspResult {
         scene_source: scene.source.clone(),

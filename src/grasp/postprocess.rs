@@ -475,13 +475,22 @@ pub fn postprocess_cloud(
             st,
         );
     };
+    let geo = scene_geometry(points, points_mask, mean);
+    postprocess_geometry(grasps, sample_mask, &geo, o, go)
+}
+
+/// The scene geometry of the full input cloud moved into the network frame (minus `mean`).
+pub fn scene_geometry(
+    points: &[f32],
+    points_mask: Option<&[bool]>,
+    mean: [f64; 3],
+) -> SceneGeometry {
     let shifted: Vec<f32> = points
         .iter()
         .enumerate()
         .map(|(k, &v)| (v as f64 - mean[k % 3]) as f32)
         .collect();
-    let geo = SceneGeometry::new(&shifted, points_mask);
-    postprocess_geometry(grasps, sample_mask, &geo, o, go)
+    SceneGeometry::new(&shifted, points_mask)
 }
 
 /// `postprocess_cloud` on a prepared scene geometry (same frame as the grasps).
@@ -491,6 +500,20 @@ pub fn postprocess_geometry(
     geo: &SceneGeometry,
     o: &PostOptions,
     go: &GeoOptions,
+) -> (Vec<Kept>, PostStats) {
+    postprocess_ranked(grasps, sample_mask, o, go, |i| {
+        best_variant(grasps, i, geo, go)
+    })
+}
+
+/// `postprocess_geometry` with each grasp's best variant from `best` (`best_variant` on the CPU, or the GPU
+/// scorer's `score_gpu::best_variants`): the mask pool, the fallbacks, ranking, NMS and top-k.
+pub fn postprocess_ranked(
+    grasps: &[f32],
+    sample_mask: Option<&[bool]>,
+    o: &PostOptions,
+    go: &GeoOptions,
+    best: impl Fn(usize) -> Option<(Fitted, f32)>,
 ) -> (Vec<Kept>, PostStats) {
     let n = grasps.len() / GRASP_STRIDE;
     let conf = |i: usize| grasps[i * GRASP_STRIDE + 1];
@@ -519,7 +542,7 @@ pub fn postprocess_geometry(
     let mut valid: Vec<Kept> = pool
         .iter()
         .filter_map(|&i| {
-            let (fit, s) = best_variant(grasps, i, geo, go)?;
+            let (fit, s) = best(i)?;
             Some(Kept::from_fitted(i, &fit, s, conf(i)))
         })
         .collect();

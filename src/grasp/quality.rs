@@ -480,8 +480,6 @@ pub struct Opening {
     /// Extent along the grasp x axis (grasp frame, metres): the two surfaces the fingers close on.
     pub x_min: f32,
     pub x_max: f32,
-    /// Target points in the closing region of that extent.
-    pub points: usize,
 }
 
 impl Opening {
@@ -527,7 +525,6 @@ pub fn measure_opening(
     Some(Opening {
         x_min: xs[s],
         x_max: xs[e],
-        points: e - s + 1,
     })
 }
 

@@ -5,15 +5,16 @@
 //! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does.
 
 use crate::gpu::{Context, Readback, Stage, Tensor};
-use crate::grasp::postprocess::{combined_score, GeoOptions};
-use crate::grasp::quality::{Frame, Plane, SceneGeometry, Terms};
+use crate::grasp::postprocess::{
+    combined_score, postprocess_ranked, Fitted, GeoOptions, Kept, PostOptions, PostStats,
+};
+use crate::grasp::quality::{Plane, SceneGeometry};
 use crate::ops::build_grasps::GRASP_STRIDE;
 use crate::ops::grasp_candidates::{
     grasp_candidates, grasp_candidates_cpu, Variant, GRASP_CANDIDATES,
 };
 use crate::ops::grasp_score::{
-    auto_wg, grasp_score, grasp_score_cpu, unpack_scores, CandidateScore, ScoreScene, Status,
-    GRASP_SCORE,
+    auto_wg, grasp_score, grasp_score_cpu, unpack_scores, CandidateScore, ScoreScene, GRASP_SCORE,
 };
 use crate::{Error, Result};
 
@@ -190,20 +191,37 @@ pub fn best_variants(
     n_variants: usize,
     grasps: &[f32],
     o: &GeoOptions,
-) -> Vec<Option<(Frame, f32, Terms, f32)>> {
+) -> Vec<Option<(Fitted, f32)>> {
     scores
         .chunks(n_variants.max(1))
         .enumerate()
         .map(|(i, vs)| {
             let conf = grasps[i * GRASP_STRIDE + 1];
-            let mut best: Option<(Frame, f32, Terms, f32)> = None;
-            for c in vs.iter().filter(|c| c.status == Status::Ok) {
-                let s = combined_score(conf, &c.terms, o);
-                if best.as_ref().is_none_or(|b| s > b.3) {
-                    best = Some((c.frame, c.width, c.terms, s));
+            let mut best: Option<(Fitted, f32)> = None;
+            for fit in vs.iter().filter_map(CandidateScore::evaluated) {
+                let s = combined_score(conf, &fit.terms, o);
+                if best.as_ref().is_none_or(|b| s > b.1) {
+                    best = Some((fit, s));
                 }
             }
             best
         })
         .collect()
+}
+
+/// `postprocess::postprocess_geometry` from the GPU scorer's results (`download` of a `record` over the first
+/// rows of `grasps` with `n_variants` variants each): the best variant per grasp by `best_variants`, then the
+/// same mask pool, fallbacks, ranking, NMS and top-k. Rows past the scored ones count as failing every check.
+pub fn postprocess_scored(
+    scores: &[CandidateScore],
+    n_variants: usize,
+    grasps: &[f32],
+    sample_mask: Option<&[bool]>,
+    o: &PostOptions,
+    go: &GeoOptions,
+) -> (Vec<Kept>, PostStats) {
+    let best = best_variants(scores, n_variants, grasps, go);
+    postprocess_ranked(grasps, sample_mask, o, go, |i| {
+        best.get(i).copied().flatten()
+    })
 }

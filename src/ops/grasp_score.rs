@@ -4,7 +4,7 @@
 //! (`quality::hand_collides`) and the terms (`quality::terms`) — with the failing step named.
 //!
 //! Output: `status` [n] u32 (`Status`), `values` [n, SCORE_STRIDE] f32 = t (3), width, x_min, x_max, antipodal,
-//! support, centroid. What each status fills: `NoOpening` the candidate's own t and zeros; `TooWide` its own t,
+//! support, centroid, upright, contact_x (the near surface, as `Fitted::contact_x`). What each status fills: `NoOpening` the candidate's own t and zeros; `TooWide` its own t,
 //! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
 //! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
 //!
@@ -12,17 +12,18 @@
 //! the hand boxes from `hand::boxes` in the params), none is written in the WGSL.
 
 use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::grasp::postprocess::Fitted;
 use crate::grasp::postprocess::{panda, GeoOptions};
 use crate::grasp::quality::{
-    hand, hand_collides, measure_opening, terms, Frame, SceneGeometry, Terms, CENTROID_SIGMA,
-    CONTACT_BAND, PIECE_GAP,
+    hand, hand_collides, measure_opening, terms, Frame, Opening, SceneGeometry, Terms,
+    CENTROID_SIGMA, CONTACT_BAND, PIECE_GAP,
 };
 use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
 use crate::params_layout;
 use crate::{Error, Result};
 
 /// Floats per row of `values`.
-pub const SCORE_STRIDE: usize = 9;
+pub const SCORE_STRIDE: usize = 11;
 /// The pads' support cells across (y) and along (z) the finger, as `quality::terms` lays them out.
 pub const CELLS_Y: u32 = 3;
 pub const CELLS_Z: u32 = 6;
@@ -64,13 +65,23 @@ pub struct CandidateScore {
     pub width: f32,
     pub x_min: f32,
     pub x_max: f32,
+    /// Frame x of the surface nearest the contact (`Fitted::contact_x`); meaningful when `Ok`.
+    pub contact_x: f32,
     pub terms: Terms,
 }
 
 impl CandidateScore {
     /// What `evaluate_frame` returns for this candidate.
-    pub fn evaluated(&self) -> Option<(Frame, f32, Terms)> {
-        (self.status == Status::Ok).then_some((self.frame, self.width, self.terms))
+    pub fn evaluated(&self) -> Option<Fitted> {
+        (self.status == Status::Ok).then_some(Fitted {
+            frame: self.frame,
+            opening: Opening {
+                x_min: self.x_min,
+                x_max: self.x_max,
+            },
+            contact_x: self.contact_x,
+            terms: self.terms,
+        })
     }
 }
 
@@ -88,14 +99,19 @@ pub fn score_candidate_cpu(
         width: 0.0,
         x_min: 0.0,
         x_max: 0.0,
+        contact_x: 0.0,
         terms: Terms::default(),
     };
     let Some(mut op) = measure_opening(&f, &g.target, x_seed, panda::MAX_OPENING) else {
         return out;
     };
+    // The near surface (the contact's side), decided before centring as `evaluate_frame` does.
+    let near_min = (x_seed - op.x_min).abs() <= (x_seed - op.x_max).abs();
+    let near = |op: &Opening| if near_min { op.x_min } else { op.x_max };
     out.width = op.width();
     out.x_min = op.x_min;
     out.x_max = op.x_max;
+    out.contact_x = near(&op);
     if o.refuse_wide && op.width() > panda::MAX_OPENING - 2.0 * o.clearance {
         out.status = Status::TooWide;
         return out;
@@ -111,6 +127,7 @@ pub fn score_candidate_cpu(
     out.width = op.width();
     out.x_min = op.x_min;
     out.x_max = op.x_max;
+    out.contact_x = near(&op);
     if hand_collides(
         &f,
         &g.obstacles,
@@ -166,10 +183,12 @@ pub fn unpack_scores(cand: &[f32], status: &[u32], values: &[f32]) -> Result<Vec
                 width: v[3],
                 x_min: v[4],
                 x_max: v[5],
+                contact_x: v[10],
                 terms: Terms {
                     antipodal: v[6],
                     support: v[7],
                     centroid: v[8],
+                    upright: v[9],
                 },
             })
         })

@@ -369,13 +369,28 @@ impl CgnEngine {
     /// Without `full`, what the pipeline needs (sample rows, their points, heads, grasps) comes back packed in one
     /// transfer recorded into the forward's own submission; `full` also downloads every intermediate.
     pub fn forward(&self, ctx: &Context, points: &[f32], full: bool) -> Result<CgnOutput> {
-        let n = self.set_input(ctx, points)?;
-        let mut st = ctx.stage("contact-graspnet forward");
-        let g = self.record(&mut st, n)?;
         if full {
+            let n = self.set_input(ctx, points)?;
+            let mut st = ctx.stage("contact-graspnet forward");
+            let g = self.record(&mut st, n)?;
             st.submit()?;
             return download(ctx, &g, true);
         }
+        Ok(self.forward_with(ctx, points, |_, _| Ok(()))?.0)
+    }
+
+    /// `forward` (without `full`) with more work recorded after the network into the same submission: `then`
+    /// gets the stage and the recorded forward (e.g. to score the grasps where they lie and record its own
+    /// read-backs); its result comes back beside the network's once the submission is done.
+    pub fn forward_with<T>(
+        &self,
+        ctx: &Context,
+        points: &[f32],
+        then: impl FnOnce(&mut Stage, &GpuForward) -> Result<T>,
+    ) -> Result<(CgnOutput, T)> {
+        let n = self.set_input(ctx, points)?;
+        let mut st = ctx.stage("contact-graspnet forward");
+        let g = self.record(&mut st, n)?;
         let m = g.idx0.numel();
         let [i0, p0, h0, g0, end] = result_layout(m);
         if end > self.result.numel() {
@@ -401,16 +416,20 @@ impl CgnEngine {
             offset: 0,
         };
         let rb = st.read_back(&packed);
+        let extra = then(&mut st, &g)?;
         st.submit()?;
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
         let f = |a: usize, b: usize| -> Vec<f32> { bytemuck::cast_slice(&words[a..b]).to_vec() };
-        Ok(CgnOutput {
-            fps_idx0: words[i0..p0].to_vec(),
-            pos1: f(p0, h0),
-            heads: f(h0, g0),
-            grasps: f(g0, end),
-            ..Default::default()
-        })
+        Ok((
+            CgnOutput {
+                fps_idx0: words[i0..p0].to_vec(),
+                pos1: f(p0, h0),
+                heads: f(h0, g0),
+                grasps: f(g0, end),
+                ..Default::default()
+            },
+            extra,
+        ))
     }
 }
 
