@@ -7,5 +7,7 @@ pub mod draw;
 pub mod output;
 pub mod pipeline;
 pub mod postprocess;
-pub mod quality;
 pub mod score_gpu;
+/// The observed-cloud geometry the post-processing reads (it lives with the scoring kernels it is the CPU
+/// reference of, `ops::grasp_score`).
+pub use crate::ops::grasp_geometry as quality;

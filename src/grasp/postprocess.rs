@@ -18,10 +18,10 @@
 //! All geometry here is in the network's (centred) frame, metres. Grasp frame: origin at the hand base, x the
 //! closing (baseline) axis, z the approach; contacts at z = 0.1034.
 
-use crate::grasp::quality::{
-    hand_collides, measure_opening, terms, Frame, Opening, SceneGeometry, Terms,
-};
+use crate::grasp::quality::{hand_collides, measure_opening, terms, Frame, SceneGeometry, Terms};
+pub use crate::ops::build_grasps::pose;
 use crate::ops::build_grasps::GRASP_STRIDE;
+pub use crate::ops::grasp_geometry::{Fitted, GeoOptions};
 
 /// Panda hand as boxes in the grasp frame (from the bounding boxes of the wheel's `hand.stl` and `finger.stl`,
 /// fingers placed as `mesh_utils.PandaGripper` does: translated to z = depth/2, inner faces at x = ±q).
@@ -56,52 +56,6 @@ pub struct PostOptions {
     pub geometric: Option<GeoOptions>,
 }
 
-/// The geometric steps of `postprocess_cloud` (see `grasp::quality`).
-#[derive(Clone, Debug)]
-pub struct GeoOptions {
-    /// Clearance (m) the open hand must keep from every cloud point, and from the fitted support plane.
-    pub clearance: f32,
-    pub plane_clearance: f32,
-    /// Move each grasp along its baseline to the middle of the two surfaces it closes on.
-    pub centre: bool,
-    /// Refuse grasps whose measured opening does not fit the open hand (minus the clearance on both sides).
-    pub refuse_wide: bool,
-    /// Ranking score = conf^w_conf · antipodal^w_antipodal · support^w_support · centroid^w_centroid ·
-    /// upright^w_upright.
-    pub w_conf: f32,
-    pub w_antipodal: f32,
-    pub w_support: f32,
-    pub w_centroid: f32,
-    pub w_upright: f32,
-    /// Keep only grasps above `threshold` when there is at least one (else all valid ones, flagged).
-    pub hard_threshold: bool,
-    /// Variants tried per network grasp (best kept): tilts about the closing line through the TCP (degrees)
-    /// and moves deeper along the approach (m); the network's own pose is always tried.
-    pub tilts_deg: Vec<f32>,
-    pub depths: Vec<f32>,
-}
-
-impl Default for GeoOptions {
-    fn default() -> Self {
-        GeoOptions {
-            clearance: 0.003,
-            plane_clearance: 0.004,
-            centre: true,
-            refuse_wide: true,
-            w_conf: 1.0,
-            w_antipodal: 1.0,
-            w_support: 1.0,
-            w_centroid: 1.0,
-            // Prefer approaching down onto the support: a single view sees the tops, not the far sides, so
-            // a side grasp's far finger lands on unseen geometry (DEV: collisions 0.057 → 0.028).
-            w_upright: 2.0,
-            hard_threshold: false,
-            tilts_deg: vec![-20.0, 20.0],
-            depths: vec![0.01, 0.02],
-        }
-    }
-}
-
 impl Default for PostOptions {
     fn default() -> Self {
         PostOptions {
@@ -132,15 +86,6 @@ pub struct PostStats {
     pub none_above_threshold: bool,
     /// No grasp passed the geometric checks: the best by confidence are returned unchecked.
     pub none_collision_free: bool,
-}
-
-/// Rotation (row-major 3×3) and translation of grasp `i` from the per-point grasp array.
-pub fn pose(grasps: &[f32], i: usize) -> ([f32; 9], [f32; 3]) {
-    let g = &grasps[i * GRASP_STRIDE + 16..i * GRASP_STRIDE + 32];
-    (
-        [g[0], g[1], g[2], g[4], g[5], g[6], g[8], g[9], g[10]],
-        [g[3], g[7], g[11]],
-    )
 }
 
 fn in_box(p: [f32; 3], b: &[[f32; 2]; 3]) -> bool {
@@ -343,25 +288,6 @@ fn nms_top_k(mut kept: Vec<Kept>, o: &PostOptions) -> (Vec<Kept>, usize) {
         kept.truncate(o.top_k);
     }
     (kept, after)
-}
-
-/// A grasp that passed the geometric checks, re-centred.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Fitted {
-    pub frame: Frame,
-    /// The two surfaces the fingers close on, in the fitted frame's x.
-    pub opening: Opening,
-    /// Fitted-frame x of the surface nearest the network's contact (the contact re-derived from the cloud).
-    pub contact_x: f32,
-    pub terms: Terms,
-}
-
-impl Fitted {
-    /// The contact point: on the closing line, at the near surface.
-    pub fn contact(&self) -> [f32; 3] {
-        self.frame
-            .to_world([self.contact_x, 0.0, crate::grasp::quality::hand::TCP_DEPTH])
-    }
 }
 
 /// Check, re-centre and score grasp `i` as the network posed it; None when it fails a geometric check.

@@ -123,3 +123,12 @@ pub fn build_grasps(
     st.dispatch_linear(&k, &p, &[heads, pts, &out], (n as u32).div_ceil(64))?;
     Ok(out)
 }
+
+/// Rotation (row-major 3×3) and translation of grasp `i` from the per-point grasp array.
+pub fn pose(grasps: &[f32], i: usize) -> ([f32; 9], [f32; 3]) {
+    let g = &grasps[i * GRASP_STRIDE + 16..i * GRASP_STRIDE + 32];
+    (
+        [g[0], g[1], g[2], g[4], g[5], g[6], g[8], g[9], g[10]],
+        [g[3], g[7], g[11]],
+    )
+}

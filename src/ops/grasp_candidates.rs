@@ -7,9 +7,8 @@
 //! Output row (`CAND_STRIDE` floats): rotation row-major 0..9, gripper base t 9..12, x_seed 12, zeros 13..16.
 
 use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
-use crate::grasp::postprocess::{pose, GeoOptions};
-use crate::grasp::quality::{hand, Frame};
-use crate::ops::build_grasps::GRASP_STRIDE;
+use crate::ops::build_grasps::{pose, GRASP_STRIDE};
+use crate::ops::grasp_geometry::{hand, Frame, GeoOptions};
 use crate::params_layout;
 use crate::{Error, Result};
 

@@ -1,8 +1,11 @@
 //! Geometric grasp terms from the observed cloud, for the Franka Panda hand: the scene geometry the terms read
 //! (target points, obstacle points, an optional support plane), the open-hand collision test with a clearance
 //! margin, the opening measured along the baseline and the re-centring of a grasp between the two surfaces it
-//! closes on, and the quality terms (antipodality with local normals, pad support, distance of the closing line
-//! from the target's centroid).
+//! closes on, the quality terms (antipodality with local normals, pad support, distance of the closing line
+//! from the target's centroid, approach against the support plane), the options of these steps
+//! (`GeoOptions`) and what a passing grasp is (`Fitted`). Pure CPU: the CPU reference of the scoring kernels
+//! (`ops::grasp_score`) and what `grasp::postprocess` runs without them (re-exported there as
+//! `grasp::quality`).
 //!
 //! Frames: everything is in one frame chosen by the caller (the pipeline uses the network's centred frame),
 //! metres. A grasp frame is `Frame { r, t }`: r row-major with columns x = baseline (closing axis),
@@ -604,5 +607,69 @@ pub fn terms(f: &Frame, g: &SceneGeometry, op: &Opening) -> Terms {
         support,
         centroid,
         upright,
+    }
+}
+
+/// The geometric steps of `grasp::postprocess::postprocess_cloud`.
+#[derive(Clone, Debug)]
+pub struct GeoOptions {
+    /// Clearance (m) the open hand must keep from every cloud point, and from the fitted support plane.
+    pub clearance: f32,
+    pub plane_clearance: f32,
+    /// Move each grasp along its baseline to the middle of the two surfaces it closes on.
+    pub centre: bool,
+    /// Refuse grasps whose measured opening does not fit the open hand (minus the clearance on both sides).
+    pub refuse_wide: bool,
+    /// Ranking score = conf^w_conf · antipodal^w_antipodal · support^w_support · centroid^w_centroid ·
+    /// upright^w_upright.
+    pub w_conf: f32,
+    pub w_antipodal: f32,
+    pub w_support: f32,
+    pub w_centroid: f32,
+    pub w_upright: f32,
+    /// Keep only grasps above `threshold` when there is at least one (else all valid ones, flagged).
+    pub hard_threshold: bool,
+    /// Variants tried per network grasp (best kept): tilts about the closing line through the TCP (degrees)
+    /// and moves deeper along the approach (m); the network's own pose is always tried.
+    pub tilts_deg: Vec<f32>,
+    pub depths: Vec<f32>,
+}
+
+impl Default for GeoOptions {
+    fn default() -> Self {
+        GeoOptions {
+            clearance: 0.003,
+            plane_clearance: 0.004,
+            centre: true,
+            refuse_wide: true,
+            w_conf: 1.0,
+            w_antipodal: 1.0,
+            w_support: 1.0,
+            w_centroid: 1.0,
+            // Prefer approaching down onto the support: a single view sees the tops, not the far sides, so
+            // a side grasp's far finger lands on unseen geometry (DEV: collisions 0.057 → 0.028).
+            w_upright: 2.0,
+            hard_threshold: false,
+            tilts_deg: vec![-20.0, 20.0],
+            depths: vec![0.01, 0.02],
+        }
+    }
+}
+
+/// A grasp that passed the geometric checks, re-centred.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Fitted {
+    pub frame: Frame,
+    /// The two surfaces the fingers close on, in the fitted frame's x.
+    pub opening: Opening,
+    /// Fitted-frame x of the surface nearest the network's contact (the contact re-derived from the cloud).
+    pub contact_x: f32,
+    pub terms: Terms,
+}
+
+impl Fitted {
+    /// The contact point: on the closing line, at the near surface.
+    pub fn contact(&self) -> [f32; 3] {
+        self.frame.to_world([self.contact_x, 0.0, hand::TCP_DEPTH])
     }
 }
