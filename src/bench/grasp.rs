@@ -11,10 +11,13 @@ use std::time::Instant;
 
 use crate::gpu::Context;
 use crate::grasp::pipeline::{load_input, prepare, InputOptions, Region};
-use crate::grasp::postprocess::{postprocess, PostOptions};
+use crate::grasp::postprocess::{postprocess, scene_geometry, GeoOptions, PostOptions};
+use crate::grasp::score_gpu::{score_cpu, GraspScorer};
 use crate::models::contact_graspnet::gpu::CgnEngine;
 use crate::models::contact_graspnet::{forward_cpu, level_sizes, CgnWeights, NSAMPLE};
 use crate::ops::build_grasps::GripperParams;
+use crate::ops::build_grasps::GRASP_STRIDE;
+use crate::ops::grasp_candidates::variants_of;
 use crate::ops::sa_mlp::Dense;
 use crate::weights::SafeTensors;
 use crate::Result;
@@ -90,6 +93,12 @@ pub struct BenchGraspReport {
     pub gflop: f64,
     pub post_ms: f64,
     pub cpu_ms: Option<f64>,
+    /// Grasp scoring (`grasp::score_gpu`): candidates (grasps × variants), scene points read (target +
+    /// obstacles), median wall ms of the GPU scorer (record, submit, download) and of its CPU reference.
+    pub candidates: usize,
+    pub scene_points: usize,
+    pub score_gpu_ms: f64,
+    pub score_cpu_ms: f64,
 }
 
 use crate::bench::median;
@@ -190,6 +199,31 @@ pub fn bench_grasp(ctx: &Context, a: &BenchGraspOptions) -> Result<BenchGraspRep
         let _ = postprocess(&out.grasps, None, &prep.points, &PostOptions::default());
         posts.push(t.elapsed().as_secs_f64() * 1e3);
     }
+    // Geometric checks of every grasp × variant (the product path's), GPU scorer against its CPU reference.
+    let geo = scene_geometry(&scene.points, scene.mask.as_deref(), prep.mean);
+    let go = GeoOptions::default();
+    let variants = variants_of(&go);
+    let rows = out.grasps.len() / GRASP_STRIDE;
+    let mut scorer = GraspScorer::new(ctx)?;
+    scorer.set_scene(ctx, &geo)?;
+    let gt = ctx.upload_f32(&out.grasps, &[rows, GRASP_STRIDE])?;
+    let mut score_gpu = Vec::new();
+    for k in 0..=reps {
+        let t = Instant::now();
+        let mut st = ctx.stage("grasp scoring");
+        let s = scorer.record(&mut st, &gt, rows, &variants, &go)?;
+        st.submit()?;
+        GraspScorer::download(ctx, &s)?;
+        if k > 0 {
+            score_gpu.push(t.elapsed().as_secs_f64() * 1e3); // the first run builds the pool
+        }
+    }
+    let mut score_cpu_ms = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        score_cpu(&out.grasps, rows, &variants, &geo, &go);
+        score_cpu_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
     let cpu_ms = if a.no_cpu {
         None
     } else {
@@ -207,6 +241,10 @@ pub fn bench_grasp(ctx: &Context, a: &BenchGraspOptions) -> Result<BenchGraspRep
         gflop: forward_gflop(&weights, n),
         post_ms: median(posts),
         cpu_ms,
+        candidates: rows * variants.len(),
+        scene_points: geo.target.len() + geo.obstacles.len(),
+        score_gpu_ms: median(score_gpu),
+        score_cpu_ms: median(score_cpu_ms),
     })
 }
 
@@ -234,7 +272,7 @@ pub fn print_report(r: &BenchGraspReport, kernels: bool) {
         "post-processing", r.post_ms
     );
     println!(
-        "  {:<34} {:>10.2} ms (wall: upload, one submission, 4 readbacks)",
+        "  {:<34} {:>10.2} ms (wall: upload, one submission, one packed readback)",
         "forward", r.forward_wall_ms
     );
     let gf = |ms: f64| r.gflop / (ms * 1e-3);
@@ -247,6 +285,10 @@ pub fn print_report(r: &BenchGraspReport, kernels: bool) {
         } else {
             String::new()
         }
+    );
+    println!(
+        "  {:<34} {:>10.2} ms (wall: GPU scorer, one submission + download) vs {:.2} ms CPU reference (same run); {} candidates × {} scene points",
+        "grasp scoring", r.score_gpu_ms, r.score_cpu_ms, r.candidates, r.scene_points
     );
     if kernels && !r.kernels.is_empty() {
         println!("  GPU time per kernel:");

@@ -28,7 +28,7 @@ pub struct ScoredTensors {
     pub candidates: Tensor,
     /// [n] u32 `Status`.
     pub status: Tensor,
-    /// [n, SCORE_STRIDE] t (centred), width, x_min, x_max, antipodal, support, centroid.
+    /// [n, SCORE_STRIDE] t (centred), width, x_min, x_max, antipodal, support, centroid, upright, contact_x.
     pub values: Tensor,
     pub n_grasps: usize,
     pub n_variants: usize,
@@ -184,8 +184,8 @@ pub fn score_cpu(
 }
 
 /// Per grasp, the best-scoring variant that passed (`combined_score` with the grasp's confidence; ties keep the
-/// earlier variant, so the network's own pose wins ties) as `postprocess::best_variant` returns it: (frame,
-/// width, terms, score). `scores` are `n_variants` per grasp, grasp-major, for the first rows of `grasps`.
+/// earlier variant, so the network's own pose wins ties) as `postprocess::best_variant` returns it: (the fitted
+/// grasp, its score). `scores` are `n_variants` per grasp, grasp-major, for the first rows of `grasps`.
 pub fn best_variants(
     scores: &[CandidateScore],
     n_variants: usize,
