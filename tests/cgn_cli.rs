@@ -728,3 +728,63 @@ fn cgn_default_seed_follows_the_content() {
     let c = prepare(&scene, None, Region::Full).unwrap();
     assert_ne!(a.seed, c.seed, "another cloud draws another subset");
 }
+
+/// `grasp-cloud` on the GPU: the geometric checks in the network's submission (`--gpu-scoring`; on a software
+/// adapter the default runs them on the CPU after the network) give the same grasps — same samples and ranks,
+/// poses within 1e-6, scores within 1e-4 (the GPU's terms are within 2e-5 of the CPU's, `kernels_grasp_score`) —
+/// and the printout says which ran where.
+#[test]
+fn cgn_cli_gpu_scoring_equals_cpu_checks() {
+    let d = tmp("gpu_scoring");
+    let ex = root().join("examples/cgn_005274");
+    let (cloud, mask) = (ex.join("cloud.npy"), ex.join("mask.npy"));
+    let out = |name: &str| d.join(name).to_str().unwrap().to_string();
+    let base = [
+        "grasp-cloud",
+        cloud.to_str().unwrap(),
+        "--mask",
+        mask.to_str().unwrap(),
+        "--deterministic",
+    ];
+    let (a_out, b_out) = (out("a.json"), out("b.json"));
+    let mut a = base.to_vec();
+    a.extend(["--out", &a_out, "--gpu-scoring"]);
+    let (ok, msg) = tg(&a);
+    assert!(ok, "{msg}");
+    assert!(msg.contains("grasp checks: GPU"), "{msg}");
+    let mut b = base.to_vec();
+    b.extend(["--out", &b_out]);
+    let (ok, msg) = tg(&b);
+    assert!(ok, "{msg}");
+    let read = |p: &str| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()
+    };
+    let (ja, jb) = (read(&a_out), read(&b_out));
+    let (ga, gb) = (
+        ja["grasps"].as_array().unwrap(),
+        jb["grasps"].as_array().unwrap(),
+    );
+    assert!(!ga.is_empty());
+    assert_eq!(ga.len(), gb.len());
+    assert_eq!(ja["post"], jb["post"], "the same counts at every step");
+    let flat = |g: &serde_json::Value| -> Vec<f64> {
+        g["pose"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .flat_map(|r| r.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()))
+            .collect()
+    };
+    for (x, y) in ga.iter().zip(gb) {
+        assert_eq!(x["sample_index"], y["sample_index"]);
+        let d = flat(x)
+            .iter()
+            .zip(flat(y))
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(d <= 1e-6, "pose off by {d}");
+        let ds = (x["score"].as_f64().unwrap() - y["score"].as_f64().unwrap()).abs();
+        assert!(ds <= 1e-4, "score off by {ds}");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -71,6 +71,8 @@ pub struct GraspCloudOptions {
     pub weights: Option<PathBuf>,
     /// Run the CPU reference instead of the GPU.
     pub cpu: bool,
+    /// Run the geometric grasp checks on the GPU even on a software adapter (where the CPU is faster).
+    pub gpu_scoring: bool,
 }
 
 impl GraspCloudOptions {
@@ -179,13 +181,24 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
             t.elapsed().as_secs_f64() * 1e3,
         ));
         println!("backend: GPU, {}", ctx.describe());
+        // On a software adapter the scoring kernels are several times slower than the same checks on the CPU
+        // (`bench grasp`: 3.5 s against 0.7 s on llvmpipe), so they run there only on a GPU.
+        let gpu_scoring = !ctx.is_software() || a.gpu_scoring;
         if ctx.is_software() {
             println!("  (software adapter: the network runs far slower than on a GPU; --cpu runs the CPU reference)");
         }
+        println!(
+            "  grasp checks: {}",
+            if gpu_scoring {
+                "GPU, in the network's submission"
+            } else {
+                "CPU, after the network (software adapter; --gpu-scoring to force the kernels)"
+            }
+        );
         Backend::Gpu {
             ctx: &ctx,
             engine: &engine,
-            scorer: Some(&scorer),
+            scorer: gpu_scoring.then_some(&scorer),
         }
     };
     let region = if a.whole_cloud {

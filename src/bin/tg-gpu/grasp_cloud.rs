@@ -76,6 +76,9 @@ pub struct GraspCloudArgs {
     /// Run the CPU reference instead of the GPU.
     #[arg(long)]
     pub cpu: bool,
+    /// Run the geometric grasp checks on the GPU even on a software adapter (where the CPU is faster).
+    #[arg(long, conflicts_with = "cpu")]
+    pub gpu_scoring: bool,
 }
 
 impl GraspCloudArgs {
@@ -105,6 +108,7 @@ impl GraspCloudArgs {
             png: self.png,
             weights: self.weights,
             cpu: self.cpu,
+            gpu_scoring: self.gpu_scoring,
         }
     }
 }
