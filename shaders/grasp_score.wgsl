@@ -10,7 +10,7 @@
 //  3. hand_collides: box corners against the plane, then obstacle points against the 7 boxes with clearance.
 //  4. terms: antipodal (mean |n.x| of pad-band points with a normal), support (CELLS_Y x CELLS_Z cells), centroid.
 // Status: 0 no opening, 1 too wide, 2 collides, 3 ok. Values row (SCORE_STRIDE): t (3), width, x_min, x_max,
-// antipodal, support, centroid, upright, contact_x (the near surface); see ops::grasp_score for what each status fills.
+// antipodal, support, centroid, upright, contact_x (the near surface), level; see ops::grasp_score for what each status fills.
 // Host constants: WG, BINS, CAND_STRIDE, SCORE_STRIDE, CELLS_Y, CELLS_Z and f32 bit patterns *_BITS.
 
 struct Params {
@@ -283,10 +283,13 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         var support = 0.0;
         var centroid = 0.0;
         var upright = 0.0;
+        var level = 0.0;
         if (ok) {
             upright = 1.0;
+            level = 1.0;
             if (p.has_plane != 0u) {
                 upright = 0.5 * (1.0 - dot3(vec3<f32>(R[2], R[5], R[8]), p.plane.xyz));
+                level = 1.0 - abs(dot3(vec3<f32>(R[0], R[3], R[6]), p.plane.xyz));
             }
             if (red_n[0] > 0u) { antipodal = red_sum[0] / f32(red_n[0]); }
             let filled = f32(countOneBits(atomicLoad(&cells))) / f32(CELLS_Y * CELLS_Z);
@@ -310,6 +313,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         vals[o + 8u] = centroid;
         vals[o + 9u] = upright;
         vals[o + 10u] = select(x_max, x_min, dec_near_min != 0u);
-        for (var k = 11u; k < SCORE_STRIDE; k = k + 1u) { vals[o + k] = 0.0; }
+        vals[o + 11u] = level;
+        for (var k = 12u; k < SCORE_STRIDE; k = k + 1u) { vals[o + k] = 0.0; }
     }
 }

@@ -227,6 +227,13 @@ fn opening_measurement_and_terms() {
     let mut no_plane = g.clone();
     no_plane.plane = None;
     assert_eq!(terms(&side, &no_plane, &ops).upright, 1.0);
+    // Level term: 1 − |b·n| — a horizontal closing axis 1, one tilted 30° out of the table's plane 1 − sin 30°.
+    assert!((ta.level - 1.0).abs() < 1e-5, "{ta:?}");
+    let s30 = 30f32.to_radians().sin_cos();
+    let tilted =
+        Frame::from_axes([s30.1, 0.0, s30.0], [-s30.0, 0.0, s30.1], [0.0, 0.0, 0.05]).unwrap();
+    assert!((terms(&tilted, &g, &ops).level - 0.5).abs() < 1e-4);
+    assert_eq!(terms(&tilted, &no_plane, &ops).level, 1.0);
     // Centroid term: the same grasp 4 cm along y from the centroid line keeps e^-1 of it (σ = 0.04).
     let far = Frame::from_axes(X, DOWN, [0.0, 0.04, 0.03]).unwrap();
     let opf = measure_opening(&far, &g.target, 0.0, 0.08).unwrap();

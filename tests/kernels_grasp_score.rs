@@ -414,10 +414,20 @@ fn compare(
                 a.terms.support, b.terms.support,
                 "{what}: candidate {k} support"
             );
-            // upright is one dot product of unit vectors: a few ulp, inside the same bound.
+            // upright and level are one dot product of unit vectors each: a few ulp, inside the same bound.
             let et = max_abs(
-                &[a.terms.antipodal, a.terms.centroid, a.terms.upright],
-                &[b.terms.antipodal, b.terms.centroid, b.terms.upright],
+                &[
+                    a.terms.antipodal,
+                    a.terms.centroid,
+                    a.terms.upright,
+                    a.terms.level,
+                ],
+                &[
+                    b.terms.antipodal,
+                    b.terms.centroid,
+                    b.terms.upright,
+                    b.terms.level,
+                ],
             );
             assert!(
                 et <= 2e-5,

@@ -241,17 +241,35 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     let written: Vec<PathBuf> = files.iter().map(|(p, _)| p.clone()).collect();
     plan.commit(files)?;
 
+    let st = &r.stats;
+    let counts = if post.geometric.is_some() {
+        // The geometric path checks every grasp on the mask, ranks them all and keeps the threshold as a flag.
+        format!(
+            "above threshold {} (on the mask {}); passed the geometric checks {} ({} above threshold) → NMS {} → kept {}{}",
+            st.after_threshold,
+            st.after_mask,
+            st.geometric_ok,
+            st.after_collision,
+            st.after_nms,
+            st.kept,
+            match (st.none_collision_free, st.none_above_threshold) {
+                (true, _) => " (none passed the checks: the best unchecked ones)",
+                (false, true) => " (none above the threshold: the best below it)",
+                _ => "",
+            }
+        )
+    } else {
+        format!(
+            "threshold {} → mask {} → collision-free {} → NMS {} → kept {}",
+            st.after_threshold, st.after_mask, st.after_collision, st.after_nms, st.kept
+        )
+    };
     println!(
-        "{}: {} points → {} network points, {} sampled; threshold {} → mask {} → collision-free {} → NMS {} → kept {}",
+        "{}: {} points → {} network points, {} sampled; {counts}",
         r.scene_source,
         r.n_input,
         r.prepared.points.len() / 3,
-        r.stats.candidates,
-        r.stats.after_threshold,
-        r.stats.after_mask,
-        r.stats.after_collision,
-        r.stats.after_nms,
-        r.stats.kept
+        st.candidates,
     );
     println!("timings:");
     for (k, v) in &printed_timings {

@@ -6,10 +6,11 @@
 //! surfaces they close on, refused when that opening does not fit the open hand or when the open Franka hand
 //! (flange, palm, arm stub, pads and finger bases at 0.08 m) comes within the clearance of a cloud point or of
 //! the fitted support plane; the survivors are ranked by confidence × antipodality × pad support × centroid
-//! term × upright² (the approach against the support plane's normal), thinned by NMS on the TCP and the
-//! rotation, and cut to top-k. The contact is re-derived from the cloud: the near surface on the closing line.
-//! It never returns nothing while the network produced a finite grasp: `PostStats::none_above_threshold` / `none_collision_free` flag the
-//! fallbacks.
+//! term × upright² (the approach against the support plane's normal) × level² (the closing line parallel to
+//! it), thinned by NMS on the TCP and the rotation, and cut to top-k. The contact is re-derived from the cloud: the near surface on the closing line.
+//! It never returns nothing while the network produced a finite grasp: `PostStats::none_above_threshold` /
+//! `none_collision_free` flag the fallbacks. The per-candidate checks can also come from the GPU
+//! (`grasp::score_gpu`, the same steps in WGSL): `postprocess_ranked` is the tail both paths share.
 //!
 //! `postprocess` is the network-only path (confidence threshold, strict > as the reference; mask filter;
 //! collision with the Panda hand as STL bounding boxes against the network's cloud; sort; NMS; top-k), kept for
@@ -347,6 +348,7 @@ pub fn combined_score(conf: f32, t: &Terms, o: &GeoOptions) -> f32 {
         * weighted(t.support, o.w_support)
         * weighted(t.centroid, o.w_centroid)
         * weighted(t.upright, o.w_upright)
+        * weighted(t.level, o.w_level)
 }
 
 /// Grasp `i` and its variants (tilted about the closing line, moved deeper along the approach), each checked

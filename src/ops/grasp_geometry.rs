@@ -567,6 +567,9 @@ pub struct Terms {
     /// (1 − a·n)/2 for the approach a and the support plane's normal n: 1 straight down onto the support, 0 from
     /// below it; 1 when no support plane is known.
     pub upright: f32,
+    /// 1 − |b·n| for the closing axis b: 1 when both fingers close at one height over the support, 0 when one
+    /// closes straight above the other; 1 when no support plane is known.
+    pub level: f32,
 }
 
 /// Depth of the surface layer (m) a pad touches on closing.
@@ -602,11 +605,13 @@ pub fn terms(f: &Frame, g: &SceneGeometry, op: &Opening) -> Terms {
     let d2 = (c[1] * c[1]) + (c[2] - hand::TCP_DEPTH).powi(2);
     let centroid = (-d2 / (CENTROID_SIGMA * CENTROID_SIGMA)).exp();
     let upright = g.plane.map_or(1.0, |pl| 0.5 * (1.0 - dot(f.axis(2), pl.n)));
+    let level = g.plane.map_or(1.0, |pl| 1.0 - dot(f.axis(0), pl.n).abs());
     Terms {
         antipodal,
         support,
         centroid,
         upright,
+        level,
     }
 }
 
@@ -621,12 +626,13 @@ pub struct GeoOptions {
     /// Refuse grasps whose measured opening does not fit the open hand (minus the clearance on both sides).
     pub refuse_wide: bool,
     /// Ranking score = conf^w_conf · antipodal^w_antipodal · support^w_support · centroid^w_centroid ·
-    /// upright^w_upright.
+    /// upright^w_upright · level^w_level.
     pub w_conf: f32,
     pub w_antipodal: f32,
     pub w_support: f32,
     pub w_centroid: f32,
     pub w_upright: f32,
+    pub w_level: f32,
     /// Keep only grasps above `threshold` when there is at least one (else all valid ones, flagged).
     pub hard_threshold: bool,
     /// Variants tried per network grasp (best kept): tilts about the closing line through the TCP (degrees)
@@ -649,6 +655,9 @@ impl Default for GeoOptions {
             // Prefer approaching down onto the support: a single view sees the tops, not the far sides, so
             // a side grasp's far finger lands on unseen geometry (DEV: collisions 0.057 → 0.028).
             w_upright: 2.0,
+            // And a closing line level over it: a tilted one sends the lower finger down the unseen side
+            // (DEV objects 1-80: collisions 0.040 → 0.029, s@10 0.916 → 0.933).
+            w_level: 2.0,
             hard_threshold: false,
             tilts_deg: vec![-20.0, 20.0],
             depths: vec![0.01, 0.02],

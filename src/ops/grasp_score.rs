@@ -4,7 +4,7 @@
 //! (`grasp_geometry::hand_collides`) and the terms (`grasp_geometry::terms`) — with the failing step named.
 //!
 //! Output: `status` [n] u32 (`Status`), `values` [n, SCORE_STRIDE] f32 = t (3), width, x_min, x_max, antipodal,
-//! support, centroid, upright, contact_x (the near surface, as `Fitted::contact_x`). What each status fills: `NoOpening` the candidate's own t and zeros; `TooWide` its own t,
+//! support, centroid, upright, contact_x (the near surface, as `Fitted::contact_x`), level. What each status fills: `NoOpening` the candidate's own t and zeros; `TooWide` its own t,
 //! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
 //! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
 //!
@@ -21,7 +21,7 @@ use crate::params_layout;
 use crate::{Error, Result};
 
 /// Floats per row of `values`.
-pub const SCORE_STRIDE: usize = 11;
+pub const SCORE_STRIDE: usize = 12;
 /// The pads' support cells across (y) and along (z) the finger, as `grasp_geometry::terms` lays them out.
 pub const CELLS_Y: u32 = 3;
 pub const CELLS_Z: u32 = 6;
@@ -187,6 +187,7 @@ pub fn unpack_scores(cand: &[f32], status: &[u32], values: &[f32]) -> Result<Vec
                     support: v[7],
                     centroid: v[8],
                     upright: v[9],
+                    level: v[11],
                 },
             })
         })
