@@ -718,6 +718,19 @@ fn cgn_local_region_around_the_target() {
 }
 
 #[test]
+fn cgn_sparse_local_region_falls_back_to_the_whole_cloud() {
+    // Ten target points: the 0.3 m cube around them holds about 1900 table points, fewer than the network's
+    // first sampling level (2048), so the network sees the whole cloud rather than failing.
+    let mut scene = table_scene();
+    scene.points.truncate(3 * 30010);
+    scene.mask.as_mut().unwrap().truncate(30010);
+    let p = prepare(&scene, None, Region::Local).unwrap();
+    let full = prepare(&scene, None, Region::Full).unwrap();
+    assert_eq!(p.rows, full.rows);
+    assert_eq!(p.rows.len(), 20000);
+}
+
+#[test]
 fn cgn_default_seed_follows_the_content() {
     let mut scene = table_scene();
     scene.mask = None;

@@ -32,7 +32,7 @@ use crate::io::depth::{depth_to_cloud, read_depth, read_mask_image, Intrinsics};
 use crate::io::npy::{read_npy, read_npz_array, Array};
 use crate::models::contact_graspnet::gpu::CgnEngine;
 use crate::models::contact_graspnet::{
-    forward_cpu, validate_cloud, CgnOutput, CgnWeights, MAX_POINTS,
+    forward_cpu, validate_cloud, CgnOutput, CgnWeights, MAX_POINTS, NPOINT0,
 };
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::grasp_candidates::variants_of;
@@ -375,7 +375,7 @@ pub enum Region {
     /// cube around the target mask (mask points farther than `MEDIAN_OUTLIER` (L1) from the mask's median ignored),
     /// of side 2 × the target's largest extent clamped to [`REGION_MIN`, `REGION_MAX`]. The network then spends its
     /// 20000 points on the target and its surroundings instead of the whole table. Without a mask (or with an
-    /// empty one) this is `Full`.
+    /// empty one), or when the cube holds fewer points than the network's first sampling level, this is `Full`.
     #[default]
     Local,
     /// The whole cloud (cgn-pytorch's inference).
@@ -448,9 +448,10 @@ pub fn prepare(scene: &Scene, seed: Option<u64>, region: Region) -> Result<Prepa
     let n = validate_cloud(&scene.points)?;
     check_physical(&scene.points)?;
     let candidates: Vec<usize> = match (region, scene.mask.as_deref()) {
-        (Region::Local, Some(m)) => {
-            local_region_rows(&scene.points, m).unwrap_or_else(|| (0..n).collect())
-        }
+        // A region too sparse for the network's first sampling level falls back to the whole cloud.
+        (Region::Local, Some(m)) => local_region_rows(&scene.points, m)
+            .filter(|r| r.len() >= NPOINT0)
+            .unwrap_or_else(|| (0..n).collect()),
         _ => (0..n).collect(),
     };
     let (rows, used_seed) = if candidates.len() > MAX_POINTS {
