@@ -49,11 +49,16 @@ fn points_buffer(ctx: &Context, cap: usize) -> Result<Tensor> {
     ctx.upload_f32(&vec![0.0; cap * 3], &[cap, 3])
 }
 
-/// `src` flattened into `cap` × 3 floats (zeros after), for a whole-buffer write.
-fn flat(src: &[[f32; 3]], cap: usize) -> Vec<f32> {
-    let mut v: Vec<f32> = src.iter().flatten().copied().collect();
-    v.resize(cap * 3, 0.0);
-    v
+/// Write `src` into the first rows of `t`: the kernel reads only the first n rows, so the padding never goes up.
+fn write_rows(ctx: &Context, t: &Tensor, src: &[[f32; 3]]) -> Result<()> {
+    if src.is_empty() {
+        return Ok(());
+    }
+    let rows = Tensor {
+        shape: vec![src.len(), 3],
+        ..t.clone()
+    };
+    ctx.write(&rows, src.as_flattened())
 }
 
 impl GraspScorer {
@@ -95,12 +100,9 @@ impl GraspScorer {
         grow(&mut self.target, g.target.len())?;
         grow(&mut self.normals, g.target.len())?;
         grow(&mut self.obstacles, g.obstacles.len())?;
-        ctx.write(&self.target, &flat(&g.target, self.target.shape[0]))?;
-        ctx.write(&self.normals, &flat(&g.normals, self.normals.shape[0]))?;
-        ctx.write(
-            &self.obstacles,
-            &flat(&g.obstacles, self.obstacles.shape[0]),
-        )?;
+        write_rows(ctx, &self.target, &g.target)?;
+        write_rows(ctx, &self.normals, &g.normals)?;
+        write_rows(ctx, &self.obstacles, &g.obstacles)?;
         self.n_target = g.target.len();
         self.n_obst = g.obstacles.len();
         self.plane = g.plane;
