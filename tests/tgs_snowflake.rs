@@ -269,6 +269,38 @@ fn dims() -> SnowflakeDims {
     }
 }
 
+/// kNN rows equal up to near-ties. Stage 1's points are stage 0's children, which sit close together, so two
+/// neighbours can be equidistant to within the ulp by which the GPU's and the CPU's evaluation of the kernel's
+/// formula differ (fused multiply-adds): then their order may swap. Per row and rank, the GPU's neighbour must be
+/// as far as the CPU's to within 1e-6 × (1 + |q|² + |p|²), a few f32 ulp of the formula's terms; the indices
+/// must be distinct.
+fn assert_knn_equivalent(pts: &[f32], gpu: &[u32], cpu: &[u32], k: usize, what: &str) {
+    assert_eq!(gpu.len(), cpu.len(), "{what}: row count");
+    let p = |i: u32| &pts[3 * i as usize..3 * i as usize + 3];
+    let sq = |v: &[f32]| v[0] * v[0] + v[1] * v[1] + v[2] * v[2];
+    for (row, (g, c)) in gpu.chunks(k).zip(cpu.chunks(k)).enumerate() {
+        let q = &pts[3 * row..3 * row + 3];
+        let mut seen = g.to_vec();
+        seen.sort_unstable();
+        seen.dedup();
+        assert_eq!(
+            seen.len(),
+            k,
+            "{what}: row {row} repeats a neighbour: {g:?}"
+        );
+        for r in 0..k {
+            let (dg, dc) = (knn_dist(q, p(g[r])), knn_dist(q, p(c[r])));
+            let tol = 1e-6 * (1.0 + sq(q) + sq(p(g[r])).max(sq(p(c[r]))));
+            assert!(
+                (dg - dc).abs() <= tol,
+                "{what}: row {row} rank {r}: GPU {} at {dg}, CPU {} at {dc}",
+                g[r],
+                c[r]
+            );
+        }
+    }
+}
+
 #[test]
 fn random_stages_gpu_match_cpu() {
     // Tolerance: GPU and CPU evaluate the same f32 layers (GPU f32 sums, CPU f64 sums rounded per layer), through
@@ -311,7 +343,7 @@ fn random_stages_gpu_match_cpu() {
     // Stage 1 on the GPU's stage-0 output (so both sides see the same points) and its kNN.
     let k1 = ctx.download_u32(&s1.knn).unwrap();
     let c1 = w.stage_cpu(1, &g0p, None, Some(&g0f), Some(&k1));
-    assert_eq!(k1, knn_cpu(&g0p, &g0p, KNN_K), "stage-1 knn");
+    assert_knn_equivalent(&g0p, &k1, &knn_cpu(&g0p, &g0p, KNN_K), KNN_K, "stage-1 knn");
     let (ep, ef) = (
         max_abs(&ctx.download_f32(&s1.points).unwrap(), &c1.points),
         rel_l2(&ctx.download_f32(&s1.feat).unwrap(), &c1.feat),
