@@ -14,7 +14,7 @@ use tg_gpu::gpu::Context;
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::model::TgsWeights;
 use tg_gpu::paths::{CGN_WEIGHTS, DINOV2_WEIGHTS, TGS_WEIGHTS};
-use tg_gpu::pipeline::grasp::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
+use tg_gpu::pipeline::image::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
 use tg_gpu::pipeline::reconstruct::open_weights;
 
 fn main() {

@@ -6,7 +6,7 @@
 
 pub mod error;
 pub use error::{Error, Result};
-pub mod bench;
+pub mod geometry;
 pub mod gpu;
 pub mod grasp;
 pub mod io;
@@ -17,5 +17,4 @@ pub mod paths;
 pub mod pipeline;
 pub mod render;
 pub mod rng;
-pub mod testutil;
 pub mod weights;

@@ -7,8 +7,11 @@
 //! the same order on both sides, so the only differences are a driver's fused multiply-adds and exp/sqrt ulps
 //! (≈1e-7 per op, growing like √k over k ≤ 1280-term sums ⇒ ≲1e-5).
 
+mod common;
+
 use std::sync::OnceLock;
 
+use common::{rel_l2, test_context, Rng};
 use tg_gpu::gpu::{Context, DType, Tensor};
 use tg_gpu::io::npy::read_npy;
 use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
@@ -21,7 +24,6 @@ use tg_gpu::ops::sa_mlp::{
     sa_branch, sa_branch_cpu, sa_branch_gemm, Dense, SaBranch, SaBranchGpu, SaBranchMatmul,
 };
 use tg_gpu::ops::three_nn::{interpolate, interpolate_cpu, three_nn, three_nn_cpu};
-use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 /// A fresh context per test: wgpu's error scopes are per device and the tests run on parallel threads, so
 /// sharing one device across tests would interleave their scopes.

@@ -5,12 +5,14 @@
 //! Tolerance: relative L2 ≤ 1e-5 for sums of ≤ a few hundred f32 products (f32 accumulation error grows like
 //! √k·ε ≈ 1e-6 at k = 300; the CPU side accumulates in f64), 2e-6 for elementwise ops (erf fit error 1.2e-7).
 
+mod common;
+
+use common::{rel_l2, test_context, Rng};
 use tg_gpu::gpu::{DType, Tensor};
 use tg_gpu::ops::elementwise::{self, EwKernel};
 use tg_gpu::ops::matmul::{
     matmul, matmul_cpu, matmul_into, Act, MatmulBlock, MatmulKernel, MatmulTiles,
 };
-use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 #[test]
 fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {

@@ -3,12 +3,12 @@
 //! into the table, or wider than the hand are refused; the fallbacks always return a grasp with a flag; the
 //! terms rank an antipodal grasp over a skewed one; NMS keeps distinct grasps.
 
-use tg_gpu::grasp::postprocess::{
-    best_variant, combined_score, evaluate_grasp, postprocess_geometry, GeoOptions, PostOptions,
-};
-use tg_gpu::grasp::quality::{
+use tg_gpu::geometry::grasp::{
     fit_plane, hand, hand_collides, local_normals, measure_opening, terms, voxel_downsample, Frame,
     SceneGeometry,
+};
+use tg_gpu::grasp::postprocess::{
+    best_variant, combined_score, evaluate_grasp, postprocess_geometry, GeoOptions, PostOptions,
 };
 use tg_gpu::ops::build_grasps::{build_grasps_cpu, GripperParams, GRASP_STRIDE};
 
@@ -182,7 +182,7 @@ fn hand_boxes_and_clearance() {
     assert!(!hand_collides(&f, &near, None, 0.0, 0.0));
     assert!(hand_collides(&f, &near, None, 0.003, 0.0));
     // Plane just below the fingertips (TCP at z 0.3, tips 0.0088 lower).
-    let pl = tg_gpu::grasp::quality::Plane {
+    let pl = tg_gpu::geometry::grasp::Plane {
         n: [0.0, 0.0, 1.0],
         d: -(0.3 - (hand::FINGER_Z1 - hand::TCP_DEPTH) - 0.002),
     };

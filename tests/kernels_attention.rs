@@ -12,11 +12,13 @@
 //! Observed errors are ≈ 5e-7, so a wrong rescale, a dropped key or a mis-addressed column fails by orders of
 //! magnitude.
 
+mod common;
+
+use common::{rel_l2, test_context, Rng};
 use tg_gpu::gpu::{Context, Tensor};
 use tg_gpu::ops::attention::{
     attention, attention_cpu, attention_into, AttnBlock, AttnInput, AttnKernel, AttnTiles, HEAD_DIM,
 };
-use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 const TOL: f64 = 2e-5;
 

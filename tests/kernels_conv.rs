@@ -4,12 +4,14 @@
 //!
 //! Tolerance: rel L2 ≤ 1e-5 — sums of ≤ 3·14·14 = 588 f32 products (f32 accumulation error ≈ √k·ε ≈ 3e-6).
 
+mod common;
+
+use common::{rel_l2, test_context, Rng};
 use tg_gpu::ops::conv::{
     conv1x1, conv2d, conv2d_cpu, conv_transpose2d, conv_transpose2d_cpu, conv_transpose2d_with,
     ConvTransposeKernel, Layout,
 };
 use tg_gpu::ops::matmul::{matmul_cpu, Act};
-use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 const TOL: f64 = 1e-5;
 

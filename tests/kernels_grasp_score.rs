@@ -13,8 +13,11 @@
 //! `EPS` = 1e-6 m (ten times that rounding) of its threshold is counted as fragile and skipped, every other one
 //! must match exactly in status and support. The fragile share is bounded so the test cannot pass vacuously.
 
+mod common;
+
+use common::{max_abs, test_context, Rng};
+use tg_gpu::geometry::grasp::{hand, Frame, Plane, SceneGeometry, CONTACT_BAND, PIECE_GAP};
 use tg_gpu::grasp::postprocess::{best_variant, evaluate_frame, panda, GeoOptions};
-use tg_gpu::grasp::quality::{hand, Frame, Plane, SceneGeometry, CONTACT_BAND, PIECE_GAP};
 use tg_gpu::grasp::score_gpu::{best_variants, score_cpu, GraspScorer};
 use tg_gpu::ops::build_grasps::GRASP_STRIDE;
 use tg_gpu::ops::grasp_candidates::{
@@ -23,7 +26,6 @@ use tg_gpu::ops::grasp_candidates::{
 use tg_gpu::ops::grasp_score::{
     grasp_score_cpu, grasp_score_wg, unpack_scores, CandidateScore, ScoreScene, Status,
 };
-use tg_gpu::testutil::{max_abs, test_context, Rng};
 
 const EPS: f32 = 1e-6;
 
@@ -717,8 +719,8 @@ fn scorer_end_to_end_and_no_new_allocations() {
 }
 
 /// The shipped tabletop scene (examples/cgn_005274, with its target mask).
-fn shipped_scene() -> tg_gpu::grasp::pipeline::Scene {
-    use tg_gpu::grasp::pipeline::{load_input, InputOptions};
+fn shipped_scene() -> tg_gpu::pipeline::cloud::Scene {
+    use tg_gpu::pipeline::cloud::{load_input, InputOptions};
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     load_input(
         &root.join("examples/cgn_005274/cloud.npy"),
@@ -748,12 +750,12 @@ fn shipped_weights() -> tg_gpu::models::contact_graspnet::CgnWeights {
 #[test]
 fn real_scene_matches_cpu() {
     use std::time::Instant;
-    use tg_gpu::grasp::pipeline::prepare;
     use tg_gpu::models::contact_graspnet::forward_cpu;
     use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
     use tg_gpu::ops::build_grasps::GripperParams;
+    use tg_gpu::pipeline::cloud::prepare;
     let scene = shipped_scene();
-    let prep = prepare(&scene, Some(7), tg_gpu::grasp::pipeline::Region::Full).unwrap();
+    let prep = prepare(&scene, Some(7), tg_gpu::pipeline::cloud::Region::Full).unwrap();
     let w = shipped_weights();
     let net = forward_cpu(&w, &prep.points, GripperParams::default()).unwrap();
     let shifted: Vec<f32> = scene
@@ -947,10 +949,10 @@ fn postprocess_scored_equals_postprocess_geometry() {
 #[test]
 fn pipeline_run_gpu_scoring_equals_cpu_scoring() {
     use std::cell::RefCell;
-    use tg_gpu::grasp::pipeline::{run, Backend, Region};
     use tg_gpu::grasp::postprocess::PostOptions;
     use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
     use tg_gpu::ops::build_grasps::GripperParams;
+    use tg_gpu::pipeline::cloud::{run, Backend, Region};
     let scene = shipped_scene();
     let w = shipped_weights();
     let ctx = test_context();

@@ -2,6 +2,9 @@
 //! training-mode BatchNorm (`ops::batchnorm`), the SkipTransformer gathers and per-channel softmax aggregation
 //! (`ops::skip_attention`) and the SPD row kernels (`ops::spd_ops`). Outputs are pooled, hence poisoned.
 
+mod common;
+
+use common::{max_abs, test_context, Rng};
 use tg_gpu::gpu::{Context, DType, Tensor};
 use tg_gpu::ops::batchnorm::{
     batchnorm_train, batchnorm_train_cpu, batchnorm_train_with, BnKernel, BATCHNORM,
@@ -14,7 +17,6 @@ use tg_gpu::ops::skip_attention::{
 use tg_gpu::ops::spd_ops::{
     child_points, child_points_cpu, colmax, colmax_cpu, pack_cpu, pack_into, PackSrc,
 };
-use tg_gpu::testutil::{max_abs, test_context, Rng};
 
 /// Rows where the GPU's kNN differs from the CPU's must be near-ties: the GPU row, under the CPU formula, is
 /// ascending and its largest distance exceeds the CPU's K-th by at most `tol`, the formula's rounding bound

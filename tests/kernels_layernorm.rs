@@ -9,12 +9,14 @@
 //! one-pass E[x²] − E[x]² variance (error ~ offset²/var · ε ≈ 1e-5) would sit at the bound. The subgroup kernel's
 //! one pass is shifted by the row's first value (error ~ (mean − x₀)²/var · ε, a few ε), so it stays well inside.
 
+mod common;
+
+use common::{rel_l2, test_context, Rng};
 use tg_gpu::gpu::Context;
 use tg_gpu::ops::layernorm::{
     groupnorm, groupnorm_cpu, groupnorm_with, layernorm, layernorm_cpu, layernorm_into_wg,
     layernorm_into_with, row_workgroup, Affine, RowKernel,
 };
-use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 const TOL: f64 = 1e-5;
 

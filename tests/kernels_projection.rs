@@ -4,12 +4,14 @@
 //! axis-aligned camera) that must go to the lowest index; outputs are poisoned before the run; a repeated run
 //! allocates nothing; bad shapes are errors.
 
+mod common;
+
+use common::{max_abs, test_context, Rng};
 use tg_gpu::gpu::{Context, DType, Tensor};
 use tg_gpu::ops::point_raster::{
     div_rn_test, point_raster, point_raster_cpu, point_raster_literal_cpu, RasterCamera,
 };
 use tg_gpu::ops::project_features::{project_features, project_features_cpu};
-use tg_gpu::testutil::{max_abs, test_context, Rng};
 
 /// An OpenCV c2w at `centre` looking at the origin, rolled by a random up vector.
 fn look_at(rng: &mut Rng, centre: [f32; 3]) -> [[f32; 4]; 4] {

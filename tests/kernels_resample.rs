@@ -8,10 +8,12 @@
 //! f32 as PyTorch does for float tensors, against f64 in the reference: an error of up to n·ε ≈ 37 · 1.2e-7 ≈ 4e-6
 //! pixels, times the local slope of unit-variance random data (≈ 1–2 per pixel).
 
+mod common;
+
+use common::{rel_l2, test_context, Rng};
 use tg_gpu::ops::resample::{
     plan, resample, resample_cpu, resample_with, Filter, ImageLayout, ResampleKernel, Size,
 };
-use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 const TOL: f64 = 1e-5;
 

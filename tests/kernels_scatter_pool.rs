@@ -3,12 +3,14 @@
 //! outside the ±0.6 box, coordinates exactly on cell boundaries, empty cells and one crowded cell; and
 //! determinism (two runs byte-identical).
 
+mod common;
+
+use common::{test_context, Rng};
 use tg_gpu::gpu::{Context, Tensor};
 use tg_gpu::ops::scatter_pool::{
     cell_coord, cell_slots_cpu, cell_thresholds, plane_cells, plane_mean, plane_mean_cpu,
     pool_concat, pool_concat_cpu, MAX_RES,
 };
-use tg_gpu::testutil::{test_context, Rng};
 
 fn next_down(x: f32) -> f32 {
     let b = x.to_bits();

@@ -6,9 +6,11 @@
 //! shift) and an f32 tree sum over ≤ 2048 terms (≈ log2(n)·ε); the subgroup kernel's online sum rescales each
 //! lane's partial sum once per vec4 (one more rounding and exp per 4 terms, a few ε).
 
+mod common;
+
+use common::{rel_l2, test_context, Rng};
 use tg_gpu::ops::layernorm::{row_workgroup, RowKernel};
 use tg_gpu::ops::softmax::{softmax, softmax_cpu, softmax_wg, softmax_with};
-use tg_gpu::testutil::{rel_l2, test_context, Rng};
 
 #[test]
 fn softmax_matches_cpu_and_is_stable() {

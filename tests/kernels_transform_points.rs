@@ -4,8 +4,10 @@
 //! terms (error ≲ log2(WG)·eps·max|p'| + per-thread sequential sums of n/WG terms); 1e-5 of the cloud's magnitude
 //! bounds both for n ≤ 20000.
 
+mod common;
+
+use common::{max_abs, test_context, Rng};
 use tg_gpu::ops::transform_points::{transform_points, transform_points_cpu, MapScale, PointMap};
-use tg_gpu::testutil::{max_abs, test_context, Rng};
 
 fn rotation(rng: &mut Rng) -> [[f32; 3]; 3] {
     // A random unit quaternion → rotation matrix.

@@ -11,12 +11,14 @@
 //!   Linears and exp/sigmoid (1–2 ulp on GPUs) → relative L2 ≤ 2e-5 per attribute; xyz adds an offset ≤ 0.019 to
 //!   the point, so its max abs error ≤ 1e-6.
 
+mod common;
+
+use common::{max_abs, rel_l2, test_context, Rng};
 use tg_gpu::ops::gaussian_mlp::{GaussianMlpKernel, GaussianMlpWeights, Linear};
 use tg_gpu::ops::triplane_sample::{
     planes_to_tokens, planes_to_tokens_cpu, tokens_to_planes, tokens_to_planes_cpu,
     triplane_sample, triplane_sample_cpu,
 };
-use tg_gpu::testutil::{max_abs, rel_l2, test_context, Rng};
 
 #[test]
 fn triplane_sample_matches_cpu() {

@@ -3,8 +3,11 @@
 //! scale source on a box of known size with a depth image ray-cast from its true metric pose (10 % outlier depth
 //! pixels, a background wall under a dilated mask), and every bad input.
 
+mod common;
+
 use std::path::PathBuf;
 
+use common::Rng;
 use tg_gpu::io::depth::{DepthImage, Intrinsics};
 use tg_gpu::models::tgs::camera::CondCamera;
 use tg_gpu::models::tgs::image::{Rgba8, COND_SIZE};
@@ -13,7 +16,6 @@ use tg_gpu::pipeline::frames::{
     default_intrinsics, fit_scale, largest_extent, FrameMap, Mat3, Mat4, Rigid, ScaleSource, Vec3,
 };
 use tg_gpu::pipeline::preprocess::{preprocess, CropBox, Mask, MaskSource};
-use tg_gpu::testutil::Rng;
 
 // ------------------------------------------------------------------ helpers
 

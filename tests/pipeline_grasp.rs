@@ -5,18 +5,20 @@
 //! fixture (seeded weights, so the geometry is meaningless: it must run, and every pose must be a finite rigid
 //! transform) with its bad-input errors.
 
+mod common;
+
 use std::path::PathBuf;
 use std::process::Command;
 
+use common::test_context;
 use tg_gpu::io::depth::Intrinsics;
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::camera::CondCamera;
 use tg_gpu::models::tgs::image::Rgba8;
 use tg_gpu::models::tgs::model::TgsWeights;
 use tg_gpu::pipeline::frames::{camera_to_world, default_intrinsics, FrameMap};
-use tg_gpu::pipeline::grasp::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
+use tg_gpu::pipeline::image::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
 use tg_gpu::pipeline::preprocess::preprocess;
-use tg_gpu::testutil::test_context;
 use tg_gpu::weights::SafeTensors;
 
 fn root() -> PathBuf {

@@ -2,11 +2,13 @@
 //! a hang — and the context stays usable: the next stage runs and matches its CPU reference. The error is provoked
 //! by binding, as a storage tensor, a buffer created without STORAGE usage (what a corrupted tensor would be).
 
+mod common;
+
 use std::sync::Arc;
 
+use common::test_context;
 use tg_gpu::gpu::{DType, Tensor};
 use tg_gpu::ops::elementwise::add;
-use tg_gpu::testutil::test_context;
 
 #[test]
 fn validation_error_mid_stage_is_an_error_naming_the_stage() {

@@ -124,7 +124,7 @@ fn targets() -> Vec<Target> {
             "npz",
             via_file("npz", "npz", |p| {
                 let _ = tg_gpu::io::npy::read_npz_array(p, "arr_0");
-                let _ = tg_gpu::grasp::pipeline::load_input(p, &Default::default());
+                let _ = tg_gpu::pipeline::cloud::load_input(p, &Default::default());
             }),
         ),
         (

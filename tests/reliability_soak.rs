@@ -5,6 +5,8 @@
 //! Iterations: `TG_GPU_SOAK_RENDERS` (default 100) and `TG_GPU_SOAK_GRASPS` (default 100 on a hardware adapter,
 //! 0 on a software one, where one forward takes ~30 s). The numbers are printed for the closing note.
 
+mod common;
+
 use std::path::PathBuf;
 
 use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
@@ -41,7 +43,7 @@ const RSS_SLACK: u64 = 24 << 20;
 
 #[test]
 fn soak_renders_and_forwards() {
-    let ctx = tg_gpu::testutil::test_context();
+    let ctx = common::test_context();
     let n_render = iters("TG_GPU_SOAK_RENDERS", 100);
     let g = Gaussians::read_ply(
         root().join("tests/data/render/tgs_subset4096.ply"),

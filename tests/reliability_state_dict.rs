@@ -13,6 +13,8 @@
 //! The loader is the whole model's (`TgsWeights::load`); the test fails when anything is left unread apart from
 //! the tensors the official inference never reads either (`UNUSED_BY_DESIGN`).
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::Path;
@@ -42,7 +44,7 @@ struct Entry {
 }
 
 fn tsv() -> Vec<Entry> {
-    tg_gpu::models::tgs::seeded::STATE_DICT_KEYS
+    common::seeded::STATE_DICT_KEYS
         .lines()
         .filter(|l| !l.trim().is_empty())
         .map(|l| {

@@ -2,6 +2,14 @@
 //! degenerate and culled Gaussians (PSNR ≥ 45 dB), the TGS fixture scene, determinism and buffer reuse.
 //! Every test runs with pool poisoning on (fresh buffers are NaN-filled), so unwritten outputs fail.
 
+mod common;
+
+// The bench code sits beside the binary, not in the library; this test builds the same module.
+#[path = "../src/bin/tg-gpu/bench/mod.rs"]
+#[allow(dead_code)]
+mod bench;
+
+use common::{test_context, Rng};
 use tg_gpu::gpu::DType;
 use tg_gpu::ops::radix_sort::{
     exclusive_scan, exclusive_scan_cpu, sort_pairs, sort_pairs_cpu, SortConfig,
@@ -12,7 +20,6 @@ use tg_gpu::render::{
     render_cpu, render_gpu, Camera, Gaussians, GpuScene, Orbit, RenderImage, RenderOptions,
     ShLayout,
 };
-use tg_gpu::testutil::{test_context, Rng};
 
 /// PSNR (peak 1) over the clipped colours and the alpha; any non-finite GPU value gives −∞.
 fn psnr(a: &RenderImage, b: &RenderImage) -> f64 {
@@ -224,7 +231,7 @@ fn render_gpu_matches_cpu_on_random_scenes() {
         );
         // Same operations in f32 on both sides; differences are exp/sqrt ulps and the rare threshold flip.
         assert!(p >= 45.0, "n={n}: PSNR {p:.2} dB < 45");
-        let dd = tg_gpu::testutil::rel_l2(&got.depth, &want.depth);
+        let dd = common::rel_l2(&got.depth, &want.depth);
         assert!(dd < 1e-2 || covered == 0, "depth rel-L2 {dd}");
         if n >= 300 {
             assert!(
@@ -268,8 +275,8 @@ fn render_gpu_hand_built_cases_are_exact() {
     for g in [a, both, rev] {
         let want = render_cpu(&g, &c, &opts).unwrap();
         let got = render_gpu(&ctx, &GpuScene::upload(&ctx, &g).unwrap(), &c, &opts).unwrap();
-        let err = tg_gpu::testutil::max_abs(&got.rgb, &want.rgb)
-            .max(tg_gpu::testutil::max_abs(&got.alpha, &want.alpha));
+        let err =
+            common::max_abs(&got.rgb, &want.rgb).max(common::max_abs(&got.alpha, &want.alpha));
         assert!(err < 1e-5, "max abs error {err}");
     }
     // Empty scene: background everywhere.
@@ -411,15 +418,11 @@ fn render_gpu_bench_library_function_reports_rows() {
     // resolution only, stage names from the kernels. (No timing is asserted; speed is measured by the bench.)
     let ctx = test_context();
     let mut seen = 0;
-    let rows = tg_gpu::bench::render::bench_render(
-        &ctx,
-        &[300],
-        &[(32, 32), (48, 16)],
-        1,
-        1000,
-        &mut |_| seen += 1,
-    )
-    .unwrap();
+    let rows =
+        bench::render::bench_render(&ctx, &[300], &[(32, 32), (48, 16)], 1, 1000, &mut |_| {
+            seen += 1
+        })
+        .unwrap();
     assert_eq!((rows.len(), seen), (2, 2));
     assert!(rows[0].cpu_ms.is_some() && rows[1].cpu_ms.is_none());
     assert!(rows.iter().all(|r| r.frame_ms > 0.0 && r.intersections > 0));

@@ -3,14 +3,16 @@
 //! stage tolerances of README §9.1 hold chained: atol 1e-4 for tokens, 2e-5 for points); a repeated run allocates
 //! nothing and gives the same bytes; the checkpoint's alias names for the modulations load the same model.
 
+mod common;
+
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, test_context};
 use tg_gpu::models::tgs::camera::CondCamera;
 use tg_gpu::models::tgs::coarse::CoarseWeights;
 use tg_gpu::models::tgs::image::{cond_from_rgba, COND_SIZE};
-use tg_gpu::testutil::{max_abs, test_context};
 use tg_gpu::weights::{write_safetensors, SafeTensors, WriteTensor};
 
 fn data(name: &str) -> PathBuf {

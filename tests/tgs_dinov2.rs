@@ -2,13 +2,15 @@
 //! inputs, README §9.1 tolerances), one full-width block (768 wide, 12 heads, 325 tokens) GPU vs CPU on fresh
 //! random weights, and the loader's errors for missing and mis-shaped tensors.
 
+mod common;
+
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, rel_l2, test_context, Rng};
 use tg_gpu::models::camera_embedder::CameraEmbedderWeights;
 use tg_gpu::models::dinov2::{Dinov2Config, Dinov2Weights, LayerWeights, ModulationSource};
-use tg_gpu::testutil::{max_abs, rel_l2, test_context, Rng};
 use tg_gpu::weights::{write_safetensors, SafeTensors, VarBuilder, WriteTensor};
 
 fn data(name: &str) -> PathBuf {

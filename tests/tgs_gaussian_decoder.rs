@@ -4,11 +4,13 @@
 //! `gs_scaling`, `gs_rotation`, `gs_shs` (atol 1e-4; fixture README §9.1), on the GPU and on the CPU reference;
 //! a second forward allocates nothing; missing weights and bad shapes are errors.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, test_context};
 use tg_gpu::models::gaussian_decoder::GaussianDecoderWeights;
 use tg_gpu::ops::gaussian_mlp::GaussianMlpKernel;
-use tg_gpu::testutil::{max_abs, test_context};
 use tg_gpu::weights::{SafeTensors, VarBuilder};
 
 fn data(name: &str) -> PathBuf {

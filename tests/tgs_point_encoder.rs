@@ -4,13 +4,15 @@
 //! with an identity shortcut and widths that are not multiples of 4; determinism; no allocation on a second
 //! forward; errors naming missing or mis-shaped tensors.
 
+mod common;
+
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, rel_l2, test_context, Rng};
 use tg_gpu::gpu::Context;
 use tg_gpu::models::point_encoder::{PointEncoder, PointEncoderWeights};
-use tg_gpu::testutil::{max_abs, rel_l2, test_context, Rng};
 use tg_gpu::weights::{write_safetensors, SafeTensors, VarBuilder, WDType, WriteTensor};
 
 fn data(name: &str) -> PathBuf {

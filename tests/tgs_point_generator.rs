@@ -2,10 +2,12 @@
 //! golden `dino_pg_tokens` in, `points_coarse` out (README §9.1: floor 3.1e-7, suggested atol 2e-5), on the GPU and
 //! on the CPU reference; plus a missing-weight error naming the tensor.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, rel_l2, test_context};
 use tg_gpu::models::point_generator::PointGeneratorWeights;
-use tg_gpu::testutil::{max_abs, rel_l2, test_context};
 use tg_gpu::weights::{SafeTensors, VarBuilder};
 
 fn data(name: &str) -> PathBuf {

@@ -3,8 +3,11 @@
 //! `points_up2`) exactly on the GPU and in both CPU references, the distance-transform plane, the dense 133-d
 //! projected features (atol 1e-4, README §9.1) and the SPD stage-0 condition.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, test_context};
 use tg_gpu::gpu::DType;
 use tg_gpu::models::tgs::camera::CondCamera;
 use tg_gpu::models::tgs::image::{cond_from_rgba, COND_SIZE};
@@ -14,7 +17,6 @@ use tg_gpu::models::tgs::image_feature::{
 };
 use tg_gpu::ops::point_raster::{point_raster_cpu, point_raster_literal_cpu};
 use tg_gpu::ops::project_features::project_features;
-use tg_gpu::testutil::{max_abs, test_context};
 use tg_gpu::weights::SafeTensors;
 
 fn data(name: &str) -> PathBuf {

@@ -5,12 +5,14 @@
 //! coarse points, which precede every discrete step, keep the stage floor (2e-5). A repeated forward allocates
 //! nothing and gives the same bytes; an image with no foreground is refused.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, test_context};
 use tg_gpu::models::tgs::camera::CondCamera;
 use tg_gpu::models::tgs::image::{cond_from_rgba, COND_SIZE};
 use tg_gpu::models::tgs::model::TgsWeights;
-use tg_gpu::testutil::{max_abs, test_context};
 use tg_gpu::weights::SafeTensors;
 
 fn data(name: &str) -> PathBuf {

@@ -5,12 +5,14 @@
 //! reference; the GPU kNN on `points_coarse` and `points_up1` against the golden index rows; a repeated forward that
 //! allocates nothing; GPU vs CPU on random odd-width weights and inputs; errors that name what is wrong.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, rel_l2, test_context, Rng};
 use tg_gpu::gpu::{Context, DType, Tensor};
 use tg_gpu::models::snowflake::{SnowflakeDims, SnowflakeWeights};
 use tg_gpu::ops::knn::{knn, knn_cpu, knn_dist, KNN_K};
-use tg_gpu::testutil::{max_abs, rel_l2, test_context, Rng};
 use tg_gpu::weights::{SafeTensors, VarBuilder};
 
 const PREFIX: &str = "pointcloud_generator.pointcloud_upsampling.decoder";

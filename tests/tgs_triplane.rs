@@ -3,10 +3,12 @@
 //! (fixture README §9.1: floors 1.2e-6 / 2.1e-7, suggested atol 1e-4), on the GPU and on the CPU reference; a
 //! second forward allocates nothing; bad shapes are errors.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
+use common::{max_abs, test_context};
 use tg_gpu::models::triplane::TriplaneWeights;
-use tg_gpu::testutil::{max_abs, test_context};
 use tg_gpu::weights::{SafeTensors, VarBuilder};
 
 fn data(name: &str) -> PathBuf {

@@ -1,6 +1,8 @@
 //! The safetensors loader and writer: round trip through our writer and the `safetensors` crate's reader, dtype
 //! widening (f16/bf16/f64/i64), and errors that name the file, the tensor, the expected and the found shape.
 
+mod common;
+
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 
@@ -166,7 +168,7 @@ fn uploaded_weights_read_back_on_the_gpu() {
     )
     .unwrap();
     let w = SafeTensors::open(&path).unwrap();
-    let ctx = tg_gpu::testutil::test_context();
+    let ctx = common::test_context();
     let g = w
         .var_builder()
         .pp("m")

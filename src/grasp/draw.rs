@@ -4,7 +4,7 @@
 //! training frame); points shaded by depth, target-mask points orange; each grasp as the Panda outline — stem from
 //! the hand base, palm bar, two fingers opened to |w_c| (at least 3 cm) — coloured from green (best) to red.
 
-use crate::grasp::pipeline::Grasp;
+use crate::pipeline::cloud::Grasp;
 
 pub struct View {
     pub width: u32,

@@ -12,9 +12,9 @@ use std::path::Path;
 
 use serde_json::json;
 
-use crate::grasp::pipeline::{Grasp, GraspResult};
 use crate::io::npy::npy_bytes;
 use crate::ops::build_grasps::GRASP_STRIDE;
+use crate::pipeline::cloud::{Grasp, GraspResult};
 use crate::weights::pth::{safetensors_bytes, PtDType, PthTensor};
 use crate::Result;
 

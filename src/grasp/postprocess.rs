@@ -1,7 +1,7 @@
 //! Grasp post-processing, every step switchable (`PostOptions`).
 //!
 //! The product path (`postprocess_cloud`, what `grasp-cloud` and the pipeline run) uses the observed cloud
-//! (`grasp::quality`): contacts off the target mask are dropped (unless that leaves nothing); each network
+//! (`geometry::grasp`): contacts off the target mask are dropped (unless that leaves nothing); each network
 //! grasp and a few variants of it (tilted about the closing line, moved deeper) are re-centred between the two
 //! surfaces they close on, refused when that opening does not fit the open hand or when the open Franka hand
 //! (flange, palm, arm stub, pads and finger bases at 0.08 m) comes within the clearance of a cloud point or of
@@ -19,10 +19,10 @@
 //! All geometry here is in the network's (centred) frame, metres. Grasp frame: origin at the hand base, x the
 //! closing (baseline) axis, z the approach; contacts at z = 0.1034.
 
-use crate::grasp::quality::{Frame, SceneGeometry, Terms};
+pub use crate::geometry::grasp::{Fitted, GeoOptions};
+use crate::geometry::grasp::{Frame, SceneGeometry, Terms};
 pub use crate::ops::build_grasps::pose;
 use crate::ops::build_grasps::GRASP_STRIDE;
-pub use crate::ops::grasp_geometry::{Fitted, GeoOptions};
 use crate::ops::grasp_score::score_candidate_cpu;
 
 /// Panda hand as boxes in the grasp frame (from the bounding boxes of the wheel's `hand.stl` and `finger.stl`,

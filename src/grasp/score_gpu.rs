@@ -4,11 +4,11 @@
 //! whole check can ride in the network's own submission. `download` brings the per-candidate results back and
 //! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does.
 
+use crate::geometry::grasp::{Plane, SceneGeometry};
 use crate::gpu::{Context, Readback, Stage, Tensor};
 use crate::grasp::postprocess::{
     combined_score, postprocess_ranked, Fitted, GeoOptions, Kept, PostOptions, PostStats,
 };
-use crate::grasp::quality::{Plane, SceneGeometry};
 use crate::ops::build_grasps::GRASP_STRIDE;
 use crate::ops::grasp_candidates::{
     grasp_candidates, grasp_candidates_cpu, Variant, GRASP_CANDIDATES,

@@ -6,9 +6,9 @@
 //!
 //! Output row (`CAND_STRIDE` floats): rotation row-major 0..9, gripper base t 9..12, x_seed 12, zeros 13..16.
 
+use crate::geometry::grasp::{hand, Frame, GeoOptions};
 use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
 use crate::ops::build_grasps::{pose, GRASP_STRIDE};
-use crate::ops::grasp_geometry::{hand, Frame, GeoOptions};
 use crate::params_layout;
 use crate::{Error, Result};
 

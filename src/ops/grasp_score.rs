@@ -8,15 +8,15 @@
 //! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
 //! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
 //!
-//! Every geometric constant comes from `ops::grasp_geometry` (f32 ones as bit patterns through `ShaderSpec::consts`,
+//! Every geometric constant comes from `geometry::grasp` (f32 ones as bit patterns through `ShaderSpec::consts`,
 //! the hand boxes from `hand::boxes` in the params), none is written in the WGSL.
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
-use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
-use crate::ops::grasp_geometry::{
+use crate::geometry::grasp::{
     hand, hand_collides, measure_opening, terms, Fitted, Frame, GeoOptions, Opening, SceneGeometry,
     Terms, CENTROID_SIGMA, CONTACT_BAND, PIECE_GAP,
 };
+use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
 use crate::params_layout;
 use crate::{Error, Result};
 
@@ -255,7 +255,7 @@ pub struct ScoreScene<'a> {
     pub obstacles: &'a Tensor,
     pub n_target: usize,
     pub n_obst: usize,
-    pub plane: Option<crate::ops::grasp_geometry::Plane>,
+    pub plane: Option<crate::geometry::grasp::Plane>,
     pub centroid: [f32; 3],
 }
 

@@ -12,7 +12,6 @@ pub mod elementwise;
 pub mod fps;
 pub mod gaussian_mlp;
 pub mod grasp_candidates;
-pub mod grasp_geometry;
 pub mod grasp_heads;
 pub mod grasp_score;
 pub mod knn;

@@ -3,8 +3,11 @@
 //! the real camera / world at metric scale (`frames`) — and the output-file set they share (`outputs`). The library
 //! parses no command lines; `src/bin/` turns arguments into these options.
 
+pub mod cloud;
+pub mod cloud_command;
 pub mod frames;
-pub mod grasp;
+pub mod image;
 pub mod outputs;
 pub mod preprocess;
 pub mod reconstruct;
+pub mod render;

@@ -6,11 +6,9 @@ pub mod camera;
 pub mod cpu;
 pub mod gaussian_ply;
 pub mod gpu;
-pub mod job;
 pub mod png;
 
 pub use camera::{Camera, Orbit};
 pub use cpu::{render_cpu, RenderImage, RenderOptions};
 pub use gaussian_ply::{Gaussians, ShLayout};
 pub use gpu::{render_gpu, GpuScene};
-pub use job::RenderJob;

@@ -1,8 +1,8 @@
-//! `tg-gpu bench grasp` flags; the bench itself is `tg_gpu::bench::grasp::bench_grasp`.
+//! `tg-gpu bench grasp` flags; the bench itself is `crate::bench::grasp::bench_grasp`.
 
 use std::path::PathBuf;
 
-use tg_gpu::bench::grasp::BenchGraspOptions;
+use crate::bench::grasp::BenchGraspOptions;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchGraspArgs {

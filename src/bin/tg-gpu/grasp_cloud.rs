@@ -1,9 +1,9 @@
-//! `tg-gpu grasp-cloud` flags; the command itself is `tg_gpu::grasp::command::run_grasp_cloud`.
+//! `tg-gpu grasp-cloud` flags; the command itself is `tg_gpu::pipeline::cloud_command::run_grasp_cloud`.
 
 use std::path::PathBuf;
 use tg_gpu::io::depth::Intrinsics;
 
-use tg_gpu::grasp::command::GraspCloudOptions;
+use tg_gpu::pipeline::cloud_command::GraspCloudOptions;
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct GraspCloudArgs {

@@ -7,4 +7,3 @@ pub mod coarse;
 pub mod image;
 pub mod image_feature;
 pub mod model;
-pub mod seeded;

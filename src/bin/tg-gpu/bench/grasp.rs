@@ -9,18 +9,18 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use crate::gpu::Context;
-use crate::grasp::pipeline::{load_input, prepare, InputOptions, Region};
-use crate::grasp::postprocess::{postprocess, scene_geometry, GeoOptions, PostOptions};
-use crate::grasp::score_gpu::{score_cpu, GraspScorer};
-use crate::models::contact_graspnet::gpu::CgnEngine;
-use crate::models::contact_graspnet::{forward_cpu, level_sizes, CgnWeights, NSAMPLE};
-use crate::ops::build_grasps::GripperParams;
-use crate::ops::build_grasps::GRASP_STRIDE;
-use crate::ops::grasp_candidates::variants_of;
-use crate::ops::sa_mlp::Dense;
-use crate::weights::SafeTensors;
-use crate::Result;
+use tg_gpu::gpu::Context;
+use tg_gpu::grasp::postprocess::{postprocess, scene_geometry, GeoOptions, PostOptions};
+use tg_gpu::grasp::score_gpu::{score_cpu, GraspScorer};
+use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
+use tg_gpu::models::contact_graspnet::{forward_cpu, level_sizes, CgnWeights, NSAMPLE};
+use tg_gpu::ops::build_grasps::GripperParams;
+use tg_gpu::ops::build_grasps::GRASP_STRIDE;
+use tg_gpu::ops::grasp_candidates::variants_of;
+use tg_gpu::ops::sa_mlp::Dense;
+use tg_gpu::pipeline::cloud::{load_input, prepare, InputOptions, Region};
+use tg_gpu::weights::SafeTensors;
+use tg_gpu::Result;
 
 /// FLOPs of the lean forward this engine runs (final SA dropped, heads collapsed, first layer of levels with
 /// features factorised) on `n` points, by the spec's §8 rules: a multiply-add is 2, bias + ReLU + BN affine 4 per
@@ -116,13 +116,13 @@ fn stage_of(kernel_tag: &str) -> &'static str {
 /// Run the benchmark (library entry point for the CLI).
 pub fn bench_grasp(ctx: &Context, a: &BenchGraspOptions) -> Result<BenchGraspReport> {
     crate::bench::check_reps(a.reps)?;
-    let input = crate::paths::resolve(a.input.as_deref(), crate::paths::BENCH_CLOUD);
+    let input = tg_gpu::paths::resolve(a.input.as_deref(), tg_gpu::paths::BENCH_CLOUD);
     let scene = load_input(&input, &InputOptions::default())?;
     let prep = prepare(&scene, Some(0), Region::Full)?;
     let n = prep.points.len() / 3;
-    let weights = CgnWeights::from_safetensors(&SafeTensors::open(crate::paths::resolve(
+    let weights = CgnWeights::from_safetensors(&SafeTensors::open(tg_gpu::paths::resolve(
         a.weights.as_deref(),
-        crate::paths::CGN_WEIGHTS,
+        tg_gpu::paths::CGN_WEIGHTS,
     ))?)?;
     let g = GripperParams::default();
     let engine = CgnEngine::new(ctx, &weights, g)?;
@@ -315,7 +315,7 @@ mod tests {
     /// widths; the spec rounds its rows to 2–3 digits, hence 2 %.
     #[test]
     fn gflop_matches_spec_worst_case() {
-        let p = crate::paths::resolve(None, crate::paths::CGN_WEIGHTS);
+        let p = tg_gpu::paths::resolve(None, tg_gpu::paths::CGN_WEIGHTS);
         let w = CgnWeights::from_safetensors(&SafeTensors::open(&p).unwrap()).unwrap();
         let g = forward_gflop(&w, 20_000);
         eprintln!("lean forward at 20000 points, worst-case edges: {g:.3} GFLOP");

@@ -11,7 +11,6 @@ use std::time::Instant;
 use crate::gpu::Context;
 use crate::grasp::draw::{render_png, View};
 use crate::grasp::output::{dump_bytes, graspnet_npy_bytes, json_bytes};
-use crate::grasp::pipeline::{load_input, run, Backend, InputOptions, Region};
 use crate::grasp::postprocess::PostOptions;
 use crate::grasp::score_gpu::GraspScorer;
 use crate::io::depth::Intrinsics;
@@ -19,6 +18,7 @@ use crate::models::contact_graspnet::gpu::CgnEngine;
 use crate::models::contact_graspnet::CgnWeights;
 use crate::ops::build_grasps::GripperParams;
 use crate::paths::{resolve, CGN_WEIGHTS};
+use crate::pipeline::cloud::{load_input, run, Backend, InputOptions, Region};
 use crate::weights::SafeTensors;
 use crate::{Error, Result};
 

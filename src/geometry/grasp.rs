@@ -5,7 +5,7 @@
 //! from the target's centroid, approach against the support plane), the options of these steps
 //! (`GeoOptions`) and what a passing grasp is (`Fitted`). Pure CPU: the CPU reference of the scoring kernels
 //! (`ops::grasp_score`) and what `grasp::postprocess` runs without them (re-exported there as
-//! `grasp::quality`).
+//! `geometry::grasp`).
 //!
 //! Frames: everything is in one frame chosen by the caller (the pipeline uses the network's centred frame),
 //! metres. A grasp frame is `Frame { r, t }`: r row-major with columns x = baseline (closing axis),

@@ -8,15 +8,16 @@
 pub mod grasp;
 pub mod pipeline;
 pub mod render;
+pub mod seeded;
 pub mod tgs;
 
 use std::time::Instant;
 
-use crate::gpu::Context;
-use crate::ops::elementwise;
-use crate::ops::matmul::{matmul_cpu, matmul_into, Act, MatmulKernel, MatmulTiles};
-use crate::rng::Rng;
-use crate::Result;
+use tg_gpu::gpu::Context;
+use tg_gpu::ops::elementwise;
+use tg_gpu::ops::matmul::{matmul_cpu, matmul_into, Act, MatmulKernel, MatmulTiles};
+use tg_gpu::rng::Rng;
+use tg_gpu::Result;
 
 /// One row of a bench table.
 pub struct Row {
@@ -46,7 +47,9 @@ pub fn median(mut v: Vec<f64>) -> f64 {
 /// `--reps` must be at least 1 (a median of nothing is NaN).
 pub fn check_reps(reps: usize) -> Result<()> {
     if reps == 0 {
-        return Err(crate::Error::input("--reps 0: need at least one timed run"));
+        return Err(tg_gpu::Error::input(
+            "--reps 0: need at least one timed run",
+        ));
     }
     Ok(())
 }
@@ -63,7 +66,7 @@ pub fn host_available_bytes() -> Option<u64> {
 /// limits, and the host copies (inputs, plus the CPU reference's output with `cpu`) within available memory.
 pub fn check_matmul_size(ctx: &Context, m: usize, n: usize, k: usize, cpu: bool) -> Result<()> {
     let e =
-        |msg: String| crate::Error::input(format!("bench matmul --m {m} --n {n} --k {k}: {msg}"));
+        |msg: String| tg_gpu::Error::input(format!("bench matmul --m {m} --n {n} --k {k}: {msg}"));
     if m == 0 || n == 0 || k == 0 {
         return Err(e("sizes must be at least 1".into()));
     }
@@ -286,7 +289,7 @@ fn gpu_cpu_row(
     work: f64,
     unit: &'static str,
     reps: usize,
-    f: impl Fn(&mut crate::gpu::Stage) -> Result<()>,
+    f: impl Fn(&mut tg_gpu::gpu::Stage) -> Result<()>,
     cpu: Option<&dyn Fn()>,
 ) -> Result<Row> {
     let gpu_ms = time_ms(reps, || {
@@ -318,10 +321,10 @@ fn row_kernel_rows(
     elems: usize,
     tree_wg: u32,
     reps: usize,
-    f: impl Fn(&mut crate::gpu::Stage, crate::ops::layernorm::RowKernel) -> Result<()>,
+    f: impl Fn(&mut tg_gpu::gpu::Stage, tg_gpu::ops::layernorm::RowKernel) -> Result<()>,
     cpu: &dyn Fn(),
 ) -> Result<Vec<Row>> {
-    use crate::ops::layernorm::RowKernel;
+    use tg_gpu::ops::layernorm::RowKernel;
     let auto = RowKernel::auto(ctx, true, tree_wg);
     let mut kernels = vec![auto];
     if matches!(auto, RowKernel::Subgroup { .. }) {
@@ -345,7 +348,7 @@ fn row_kernel_rows(
 
 /// LayerNorm, GroupNorm, softmax, attention, convolutions and resampling at the sizes TGS runs them.
 fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<Vec<Row>> {
-    use crate::ops::{attention, conv, layernorm, resample, softmax};
+    use tg_gpu::ops::{attention, conv, layernorm, resample, softmax};
     let mut rng = Rng::new(11);
     let mut rows = Vec::new();
 

@@ -13,12 +13,12 @@
 //!   when every frame succeeded, so a failure leaves no new or partial PNG.
 //!   With `turntable = Some(n)`, frame k goes to `<stem>_<k:03>.png` at azimuth `azimuth + 360·k/n`.
 
-use super::camera::{Camera, Orbit};
-use super::cpu::{render_cpu, RenderImage, RenderOptions};
-use super::gaussian_ply::{Gaussians, ShLayout};
-use super::gpu::{render_gpu, GpuScene};
-use super::png::{depth_to_mm16, encode_png};
 use crate::gpu::Context;
+use crate::render::camera::{Camera, Orbit};
+use crate::render::cpu::{render_cpu, RenderImage, RenderOptions};
+use crate::render::gaussian_ply::{Gaussians, ShLayout};
+use crate::render::gpu::{render_gpu, GpuScene};
+use crate::render::png::{depth_to_mm16, encode_png};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 

@@ -8,8 +8,8 @@
 //! ±1/√fan_in (PyTorch's default), norms near identity, small modulations, and the zero-initialised heads of the
 //! official code (point layer, Gaussian heads) given the biases the fixture's calibration used (fixture README §6).
 
-use crate::weights::{safetensors_bytes, WDType, WriteTensor};
-use crate::Result;
+use tg_gpu::weights::{safetensors_bytes, WDType, WriteTensor};
+use tg_gpu::Result;
 
 /// The spec's `state_dict` listing: `name \t [shape] \t dtype` per line.
 pub const STATE_DICT_KEYS: &str = include_str!("state_dict_keys.tsv");

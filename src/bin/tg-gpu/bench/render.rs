@@ -4,13 +4,13 @@
 use std::time::Instant;
 
 use crate::bench::median;
-use crate::gpu::Context;
-use crate::render::camera::{Camera, Orbit};
-use crate::render::cpu::{render_cpu, RenderImage, RenderOptions};
-use crate::render::gaussian_ply::Gaussians;
-use crate::render::gpu::{render_gpu, render_gpu_ex, GpuScene};
-use crate::rng::Rng;
-use crate::Result;
+use tg_gpu::gpu::Context;
+use tg_gpu::render::camera::{Camera, Orbit};
+use tg_gpu::render::cpu::{render_cpu, RenderImage, RenderOptions};
+use tg_gpu::render::gaussian_ply::Gaussians;
+use tg_gpu::render::gpu::{render_gpu, render_gpu_ex, GpuScene};
+use tg_gpu::rng::Rng;
+use tg_gpu::Result;
 
 /// A random scene of `n` Gaussians filling roughly the unit sphere the way TGS objects do (scales up to ~0.05,
 /// SH degree 3), for benchmarks.

@@ -6,12 +6,12 @@
 use std::time::Instant;
 
 use crate::bench::{time_ms, Row};
-use crate::gpu::Context;
-use crate::models::dinov2::{Dinov2Config, Dinov2Weights};
-use crate::models::point_generator::{PointGeneratorWeights, Transformer1DConfig};
-use crate::rng::Rng;
-use crate::weights::SafeTensors;
-use crate::Result;
+use tg_gpu::gpu::Context;
+use tg_gpu::models::dinov2::{Dinov2Config, Dinov2Weights};
+use tg_gpu::models::point_generator::{PointGeneratorWeights, Transformer1DConfig};
+use tg_gpu::rng::Rng;
+use tg_gpu::weights::SafeTensors;
+use tg_gpu::Result;
 
 const TOKENS: usize = 325;
 
@@ -291,10 +291,10 @@ pub fn stage_flops(
     out
 }
 
-const COND: usize = crate::models::tgs::image::COND_SIZE;
+const COND: usize = tg_gpu::models::tgs::image::COND_SIZE;
 
 /// A synthetic condition image: an opaque textured disc on transparent, for benches.
-pub fn bench_image() -> crate::models::tgs::image::CondImage {
+pub fn bench_image() -> tg_gpu::models::tgs::image::CondImage {
     let s = COND;
     let mut rgba = vec![0u8; s * s * 4];
     for r in 0..s {
@@ -309,7 +309,7 @@ pub fn bench_image() -> crate::models::tgs::image::CondImage {
             }
         }
     }
-    crate::models::tgs::image::cond_from_rgba(&rgba, s).expect("a valid synthetic image")
+    tg_gpu::models::tgs::image::cond_from_rgba(&rgba, s).expect("a valid synthetic image")
 }
 
 /// The whole TGS forward on seeded full-size weights (or the given files): per-stage ms (each stage submitted and
@@ -320,18 +320,18 @@ pub fn bench_tgs_forward(
     files: Option<(&std::path::Path, &std::path::Path)>,
     reps: usize,
 ) -> Result<(Vec<Row>, f64)> {
-    use crate::models::tgs::camera::CondCamera;
-    use crate::models::tgs::model::TgsWeights;
+    use tg_gpu::models::tgs::camera::CondCamera;
+    use tg_gpu::models::tgs::model::TgsWeights;
     let tmp;
     let (tgs_path, dino_path) = match files {
         Some((a, b)) => (a.to_path_buf(), b.to_path_buf()),
         None => {
-            let (tgs, dino) = crate::models::tgs::seeded::seeded_checkpoint(7)?;
+            let (tgs, dino) = crate::bench::seeded::seeded_checkpoint(7)?;
             tmp = std::env::temp_dir().join(format!("tg-gpu-bench-{}", std::process::id()));
-            std::fs::create_dir_all(&tmp).map_err(|e| crate::Error::file(&tmp, e.to_string()))?;
+            std::fs::create_dir_all(&tmp).map_err(|e| tg_gpu::Error::file(&tmp, e.to_string()))?;
             let (a, b) = (tmp.join("tgs.safetensors"), tmp.join("dinov2.safetensors"));
-            crate::weights::write_atomic(&a, &tgs)?;
-            crate::weights::write_atomic(&b, &dino)?;
+            tg_gpu::weights::write_atomic(&a, &tgs)?;
+            tg_gpu::weights::write_atomic(&b, &dino)?;
             (a, b)
         }
     };

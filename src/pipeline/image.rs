@@ -16,7 +16,6 @@
 use std::time::Instant;
 
 use crate::gpu::{Context, Counts, DType, Tensor};
-use crate::grasp::pipeline::{grasp_from_kept, Grasp, Prepared};
 use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::models::contact_graspnet::gpu::CgnEngine;
@@ -26,6 +25,7 @@ use crate::models::tgs::image::{cond_from_rgba, Rgba8, COND_SIZE};
 use crate::models::tgs::model::{Tgs, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
+use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
 use crate::pipeline::frames::{
     camera_to_world, default_intrinsics, fit_scale, FrameMap, ScaleSource,
 };
@@ -614,7 +614,7 @@ pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
     r.timings_ms
         .insert(0, ("load + upload weights".to_string(), setup));
     let n_points = r.prepared.points.len() / 3;
-    let result = crate::grasp::pipeline::GraspResult {
+    let result = crate::pipeline::cloud::GraspResult {
         scene_source: job.image.display().to_string(),
         n_input: n_points,
         prepared: r.prepared.clone(),

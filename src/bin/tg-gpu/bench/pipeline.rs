@@ -8,12 +8,12 @@ use std::time::Instant;
 
 use crate::bench::tgs::{bench_image, stage_flops};
 use crate::bench::Row;
-use crate::gpu::{Context, Counts};
-use crate::models::contact_graspnet::CgnWeights;
-use crate::models::tgs::model::TgsWeights;
-use crate::pipeline::grasp::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
-use crate::weights::SafeTensors;
-use crate::{Error, Result};
+use tg_gpu::gpu::{Context, Counts};
+use tg_gpu::models::contact_graspnet::CgnWeights;
+use tg_gpu::models::tgs::model::TgsWeights;
+use tg_gpu::pipeline::image::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
+use tg_gpu::weights::SafeTensors;
+use tg_gpu::{Error, Result};
 
 /// What `bench pipeline` measured.
 pub struct PipelineBench {
@@ -51,13 +51,13 @@ pub fn bench_pipeline(
     let (tgs_path, dino_path) = match files {
         Some((a, b)) => (a.to_path_buf(), b.to_path_buf()),
         None => {
-            let (tgs, dino) = crate::models::tgs::seeded::seeded_checkpoint(7)?;
+            let (tgs, dino) = crate::bench::seeded::seeded_checkpoint(7)?;
             tmp =
                 std::env::temp_dir().join(format!("tg-gpu-bench-pipeline-{}", std::process::id()));
             std::fs::create_dir_all(&tmp).map_err(|e| Error::file(&tmp, e.to_string()))?;
             let (a, b) = (tmp.join("tgs.safetensors"), tmp.join("dinov2.safetensors"));
-            crate::outputs::write_atomic(&a, &tgs)?;
-            crate::outputs::write_atomic(&b, &dino)?;
+            tg_gpu::outputs::write_atomic(&a, &tgs)?;
+            tg_gpu::outputs::write_atomic(&b, &dino)?;
             (a, b)
         }
     };
@@ -84,7 +84,7 @@ pub fn bench_pipeline(
         })
         .collect();
     let frame = Frame {
-        image: crate::models::tgs::image::Rgba8 {
+        image: tg_gpu::models::tgs::image::Rgba8 {
             width: img.size,
             height: img.size,
             data: rgba,

@@ -1,0 +1,254 @@
+//! `tg-gpu bench` flags and dispatch; the benches themselves are `crate::bench`.
+
+use clap::Subcommand;
+use tg_gpu::paths::{resolve, CGN_WEIGHTS};
+
+use crate::{bench_grasp, context};
+
+#[derive(Subcommand)]
+pub enum BenchWhat {
+    /// Image → grasps frames through the loop API (seeded full-size TGS weights unless given): per-stage ms and
+    /// GFLOP/s, p50/p99 over N frames, the matmul floor, and the per-frame submissions/readbacks/allocations.
+    Pipeline {
+        #[arg(long, requires = "dinov2")]
+        weights: Option<std::path::PathBuf>,
+        #[arg(long, requires = "weights")]
+        dinov2: Option<std::path::PathBuf>,
+        /// Contact-GraspNet weights (default: the bundled conversion).
+        #[arg(long)]
+        cgn: Option<std::path::PathBuf>,
+        /// Timed frames after one warm-up.
+        #[arg(long, default_value_t = 5)]
+        frames: usize,
+    },
+    /// Contact-GraspNet forward + post-processing on a 20000-point cloud: median ms per stage, CPU reference time.
+    Grasp(bench_grasp::BenchGraspArgs),
+    /// Gaussian splatting: median ms per frame and per stage at 16k, 100k, 1M Gaussians, 512² and 1920×1080.
+    Render {
+        /// Only 16k and 100k Gaussians at 512² and 256², fewer repetitions.
+        #[arg(long)]
+        quick: bool,
+        #[arg(long, default_value_t = 10)]
+        reps: usize,
+    },
+    /// Core kernels: matmul, elementwise, ...
+    Kernels {
+        /// Smaller sizes and fewer repetitions.
+        #[arg(long)]
+        quick: bool,
+    },
+    /// TGS reconstruction at full size on seeded weights: DINOv2-B and the point generator per block; with
+    /// --forward the whole forward per stage (GFLOP/s against each stage's FLOPs) beside the adapter's matmul rate.
+    Reconstruct {
+        /// Fewer repetitions; no CPU reference for the point-transformer block.
+        #[arg(long)]
+        quick: bool,
+        /// Also time the whole part-1 networks on a software adapter (minutes on lavapipe).
+        #[arg(long)]
+        full: bool,
+        /// The whole image → Gaussians forward, stage by stage (about 1 TFLOP: minutes on a software adapter).
+        #[arg(long)]
+        forward: bool,
+        /// With --forward: real weights instead of the seeded full-size ones (both files needed).
+        #[arg(long, requires = "dinov2")]
+        weights: Option<std::path::PathBuf>,
+        #[arg(long, requires = "weights")]
+        dinov2: Option<std::path::PathBuf>,
+        /// With --forward: timed repetitions per stage.
+        #[arg(long, default_value_t = 2)]
+        reps: usize,
+    },
+    /// One matmul shape and kernel configuration (for tuning on an adapter). Without --tiles or --blocked it
+    /// runs the kernel `matmul` picks for this adapter.
+    Matmul {
+        #[arg(long, default_value_t = 1024)]
+        m: usize,
+        #[arg(long, default_value_t = 1024)]
+        n: usize,
+        #[arg(long, default_value_t = 1024)]
+        k: usize,
+        /// Tiled kernel (GPUs) with tile BM,BN,BK,TM,TN, e.g. 64,64,16,4,4
+        #[arg(long, conflicts_with = "blocked")]
+        tiles: Option<String>,
+        /// Register-blocked kernel (software adapters): block RM,RN per lane and LC lanes along n, e.g. 16,16,8
+        #[arg(long)]
+        blocked: Option<String>,
+        #[arg(long, default_value_t = 5)]
+        reps: usize,
+        /// Also time the CPU reference.
+        #[arg(long)]
+        cpu: bool,
+    },
+}
+
+/// `tg-gpu bench` with no subcommand: every bench briefly, one table.
+pub fn run_all(adapter: Option<&str>) -> tg_gpu::Result<()> {
+    let ctx = context(adapter)?;
+    let mut rows = crate::bench::bench_kernels(&ctx, true)?;
+    rows.extend(crate::bench::tgs::bench_reconstruct(&ctx, true, false)?);
+    let g = crate::bench::grasp::bench_grasp(
+        &ctx,
+        &crate::bench::grasp::BenchGraspOptions {
+            reps: 2,
+            input: None,
+            no_cpu: true,
+            weights: None,
+            kernels: false,
+        },
+    )?;
+    crate::bench::grasp::print_report(&g, false);
+    if !ctx.is_software() {
+        let cgn = resolve(None, CGN_WEIGHTS);
+        let b = crate::bench::pipeline::bench_pipeline(&ctx, None, &cgn, 3)?;
+        let (p50, p99) = b.p50_p99();
+        rows.extend(b.rows);
+        println!("# pipeline: p50 {p50:.1} ms, p99 {p99:.1} ms per frame");
+    } else {
+        println!("# software adapter: the full-size TGS forward and pipeline (about 1 TFLOP a frame) are left out; `tg-gpu bench pipeline` runs them");
+    }
+    let k = tg_gpu::ops::matmul::MatmulKernel::auto(&ctx, 1024, 1024, 1024);
+    rows.push(crate::bench::bench_matmul(
+        &ctx, 1024, 1024, 1024, k, 3, false,
+    )?);
+    crate::bench::print_table(&ctx, "tg-gpu bench (all, brief)", &rows);
+    Ok(())
+}
+
+pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
+    let ctx = context(adapter)?;
+    match what {
+        BenchWhat::Pipeline {
+            weights,
+            dinov2,
+            cgn,
+            frames,
+        } => {
+            let cgn = resolve(cgn.as_deref(), CGN_WEIGHTS);
+            let files = weights.as_deref().zip(dinov2.as_deref());
+            let mut b = crate::bench::pipeline::bench_pipeline(&ctx, files, &cgn, *frames)?;
+            let mut rows = std::mem::take(&mut b.rows);
+            let k = tg_gpu::ops::matmul::MatmulKernel::auto(&ctx, 1024, 1024, 1024);
+            rows.push(crate::bench::bench_matmul(
+                &ctx, 1024, 1024, 1024, k, 3, false,
+            )?);
+            crate::bench::print_table(&ctx, "tg-gpu bench pipeline", &rows);
+            let (p50, p99) = b.p50_p99();
+            println!(
+                "frame latency over {} frames: p50 {p50:.1} ms, p99 {p99:.1} ms",
+                b.latencies_ms.len()
+            );
+            println!(
+                "per frame: {} submissions, {} readbacks, {} allocations",
+                b.per_frame.submissions, b.per_frame.readbacks, b.per_frame.buffers
+            );
+            println!(
+                "model on the device: {:.1} MiB uploaded once",
+                b.weight_bytes as f64 / (1u64 << 20) as f64
+            );
+            Ok(())
+        }
+        BenchWhat::Grasp(a) => {
+            crate::bench::grasp::run_bench_grasp(&ctx, &a.clone().into_options())
+        }
+        BenchWhat::Render { quick, reps } => {
+            let (sizes, res): (&[usize], &[(u32, u32)]) = if *quick {
+                (&[16_384, 100_000], &[(256, 256), (512, 512)])
+            } else {
+                (&[16_384, 100_000, 1_000_000], &[(512, 512), (1920, 1080)])
+            };
+            let reps = if *quick { (*reps).min(3) } else { *reps };
+            // Rows print as they finish: the 1M-Gaussian cases take minutes on a software adapter.
+            crate::bench::render::print_render_bench_header(&ctx);
+            crate::bench::render::bench_render(&ctx, sizes, res, reps, 16_384, &mut |r| {
+                crate::bench::render::print_render_bench_row(r)
+            })?;
+            Ok(())
+        }
+        BenchWhat::Kernels { quick } => {
+            let rows = crate::bench::bench_kernels(&ctx, *quick)?;
+            crate::bench::print_table(&ctx, "tg-gpu bench kernels", &rows);
+            Ok(())
+        }
+        BenchWhat::Reconstruct {
+            quick,
+            full,
+            forward,
+            weights,
+            dinov2,
+            reps,
+        } => {
+            if *reps == 0 {
+                return Err(tg_gpu::Error::input("--reps must be at least 1"));
+            }
+            if *forward {
+                use tg_gpu::ops::matmul::MatmulKernel;
+                let files = weights.as_deref().zip(dinov2.as_deref());
+                let (mut rows, bytes) = crate::bench::tgs::bench_tgs_forward(&ctx, files, *reps)?;
+                // The floor: this adapter's own matmul rate, measured in the same run.
+                let k = MatmulKernel::auto(&ctx, 1024, 1024, 1024);
+                rows.push(crate::bench::bench_matmul(
+                    &ctx, 1024, 1024, 1024, k, 3, false,
+                )?);
+                crate::bench::print_table(&ctx, "tg-gpu bench reconstruct --forward", &rows);
+                println!(
+                    "# model on the device: {:.1} MiB of weights",
+                    bytes / (1u64 << 20) as f64
+                );
+                return Ok(());
+            }
+            let rows = crate::bench::tgs::bench_reconstruct(&ctx, *quick, *full)?;
+            crate::bench::print_table(&ctx, "tg-gpu bench reconstruct", &rows);
+            Ok(())
+        }
+        BenchWhat::Matmul {
+            m,
+            n,
+            k,
+            tiles,
+            blocked,
+            reps,
+            cpu,
+        } => {
+            use tg_gpu::ops::matmul::{MatmulBlock, MatmulKernel, MatmulTiles};
+            let kernel = match (tiles, blocked) {
+                (Some(t), _) => {
+                    let t = parse_u32s(t, 5, "--tiles", "BM,BN,BK,TM,TN")?;
+                    MatmulKernel::Tiled(MatmulTiles {
+                        bm: t[0],
+                        bn: t[1],
+                        bk: t[2],
+                        tm: t[3],
+                        tn: t[4],
+                    })
+                }
+                (None, Some(b)) => {
+                    let b = parse_u32s(b, 3, "--blocked", "RM,RN,LC")?;
+                    MatmulKernel::Blocked(MatmulBlock {
+                        rm: b[0],
+                        rn: b[1],
+                        lc: b[2],
+                    })
+                }
+                (None, None) => MatmulKernel::auto(&ctx, *m, *n, *k),
+            };
+            let row = crate::bench::bench_matmul(&ctx, *m, *n, *k, kernel, *reps, *cpu)?;
+            crate::bench::print_table(&ctx, "tg-gpu bench matmul", &[row]);
+            Ok(())
+        }
+    }
+}
+
+/// `count` comma-separated unsigned integers for option `opt` (shaped like `form`).
+fn parse_u32s(s: &str, count: usize, opt: &str, form: &str) -> tg_gpu::Result<Vec<u32>> {
+    let v: Vec<u32> = s
+        .split(',')
+        .map(|v| v.trim().parse::<u32>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| tg_gpu::Error::input(format!("{opt} `{s}`: expected {form}")))?;
+    if v.len() != count {
+        return Err(tg_gpu::Error::input(format!(
+            "{opt} `{s}`: expected {count} numbers ({form})"
+        )));
+    }
+    Ok(v)
+}
