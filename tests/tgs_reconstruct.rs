@@ -138,3 +138,57 @@ fn image_without_foreground_is_refused() {
         .expect("an all-transparent image must be refused");
     assert!(e.to_string().contains("foreground"), "{e}");
 }
+
+/// A grasps-only frame records the point branch alone: the same dense cloud, bit for bit, as the whole forward
+/// (the same dispatches in the same order up to SPD++), with far fewer dispatches and without the feature planes.
+#[test]
+fn point_branch_gives_the_whole_forwards_cloud_with_fewer_dispatches() {
+    use tg_gpu::models::tgs::model::Record;
+    let ctx = test_context();
+    let tgs = SafeTensors::open(data("tiny_tgs.safetensors")).unwrap();
+    let dino = SafeTensors::open(data("tiny_dinov2_pg.safetensors")).unwrap();
+    let g = SafeTensors::open(data("goldens.safetensors")).unwrap();
+    let model = TgsWeights::load(&tgs, &dino)
+        .unwrap()
+        .upload(&ctx, COND_SIZE)
+        .unwrap();
+    let image = cond_from_rgba(g.raw("input_rgba_252_u8").unwrap().data, COND_SIZE).unwrap();
+    let cam = CondCamera::default();
+
+    model.write_inputs(&ctx, &image, &cam).unwrap();
+    let c0 = ctx.counts();
+    let whole = ctx.run("whole", |st| model.forward(st)).unwrap();
+    let d_whole = ctx.counts().dispatches - c0.dispatches;
+    let cloud_whole = ctx.download_f32(whole.points()).unwrap();
+    let coarse_whole = ctx.download_f32(&whole.points_coarse).unwrap();
+    drop(whole);
+
+    model
+        .write_inputs_for(&ctx, &image, &cam, Record::Points)
+        .unwrap();
+    let c1 = ctx.counts();
+    let pts = ctx.run("points", |st| model.forward_points(st)).unwrap();
+    let d_points = ctx.counts().dispatches - c1.dispatches;
+    let cloud = ctx.download_f32(pts.points()).unwrap();
+    assert_eq!(cloud.len(), cloud_whole.len());
+    assert!(
+        cloud
+            .iter()
+            .zip(&cloud_whole)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "the point branch's dense cloud differs from the whole forward's"
+    );
+    let coarse = ctx.download_f32(&pts.points_coarse).unwrap();
+    assert_eq!(coarse, coarse_whole);
+    let e = max_abs(
+        &coarse,
+        &g.get_f32("points_coarse", &g.shape("points_coarse").unwrap())
+            .unwrap(),
+    );
+    assert!(e < 2e-5, "points_coarse max |Δ| {e}");
+    eprintln!("dispatches: whole forward {d_whole}, point branch {d_points}");
+    assert!(
+        d_points > 0 && d_points < d_whole,
+        "{d_points} vs {d_whole}"
+    );
+}

@@ -125,6 +125,18 @@ impl Coarse {
         image: &CondImage,
         camera: &CondCamera,
     ) -> Result<()> {
+        self.write_inputs_for(ctx, image, camera, true)
+    }
+
+    /// [`Coarse::write_inputs`], with the main tokenizer's camera vector only when `main` (a frame that records
+    /// only the point branch never reads it).
+    pub fn write_inputs_for(
+        &self,
+        ctx: &Context,
+        image: &CondImage,
+        camera: &CondCamera,
+        main: bool,
+    ) -> Result<()> {
         if image.size != self.size || camera.size != self.size {
             return Err(Error::input(format!(
                 "image {}×{} / camera for {} px, the networks were set up for {}",
@@ -133,14 +145,23 @@ impl Coarse {
         }
         ctx.write(&self.image_in, &image.normalized)?;
         ctx.write(&self.cam_pg_in, &camera.vec_pg())?;
-        ctx.write(&self.cam_main_in, &camera.vec_main())
+        if main {
+            ctx.write(&self.cam_main_in, &camera.vec_main())?;
+        }
+        Ok(())
     }
 
     /// Record the coarse stage from the inputs last written by [`Coarse::write_inputs`].
     pub fn forward(&self, st: &mut Stage) -> Result<CoarseOutput> {
+        self.forward_for(st, true)
+    }
+
+    /// [`Coarse::forward`]; the main tokenizer (camera embedder + DINOv2) is recorded only when `main`: the coarse
+    /// points depend on the point generator's tokens alone.
+    pub fn forward_for(&self, st: &mut Stage, main: bool) -> Result<CoarseOutput> {
         let c_pg = self.cam_pg.forward(st, &self.cam_pg_in)?;
         let tokens_pg = self.dino_pg.forward(st, &self.image_in, &c_pg)?;
-        let tokens_main = match &self.main {
+        let tokens_main = match self.main.as_ref().filter(|_| main) {
             Some((cam, dino)) => {
                 let c = cam.forward(st, &self.cam_main_in)?;
                 Some(dino.forward(st, &self.image_in, &c)?)

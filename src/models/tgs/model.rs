@@ -178,6 +178,37 @@ pub struct Tgs {
     camera: std::cell::Cell<ProjectionCamera>,
 }
 
+/// What one forward records: the grasps read the dense cloud alone, which depends on the point branch only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Record {
+    /// The point branch: the point generator's camera embedder and DINOv2, the point generator and SPD++ (the
+    /// dense cloud). No main tokenizer, projection, point encoder, triplane or Gaussian decoder is recorded, and
+    /// the feature planes (with their CPU distance transform) are not computed.
+    Points,
+    /// The whole forward to the 3D Gaussians.
+    Whole,
+}
+
+/// The point branch's outputs, on the GPU.
+pub struct TgsPoints {
+    /// `[P0, 3]` coarse points.
+    pub points_coarse: Tensor,
+    /// SPD++ outputs, `[P0·r0, 3]`, `[P0·r0·r1, 3]`, ….
+    pub points_up: Vec<Tensor>,
+    /// kNN indices per SPD++ stage, `[N_s, 16]`, rows ascending by distance.
+    pub knn: Vec<Tensor>,
+    /// `[S·S]` i32 winners of the stage-0 projection and `[P0]` source pixels.
+    pub spd0_pix_to_point: Tensor,
+    pub spd0_src_pixel: Tensor,
+}
+
+impl TgsPoints {
+    /// The dense point cloud (`[N, 3]`).
+    pub fn points(&self) -> &Tensor {
+        self.points_up.last().unwrap_or(&self.points_coarse)
+    }
+}
+
 /// Every stage output of one forward, on the GPU (download what is needed).
 pub struct TgsOutput {
     /// `[P0, 3]` coarse points.
@@ -211,12 +242,24 @@ impl TgsOutput {
 }
 
 impl Tgs {
-    /// Queue one image and its camera for the next forward (the only host → GPU traffic of a frame).
+    /// Queue one image and its camera for the next whole forward (the only host → GPU traffic of a frame).
     pub fn write_inputs(
         &self,
         ctx: &Context,
         image: &CondImage,
         camera: &CondCamera,
+    ) -> Result<()> {
+        self.write_inputs_for(ctx, image, camera, Record::Whole)
+    }
+
+    /// Queue what a forward of kind `record` reads: for [`Record::Points`] the image and the point generator's
+    /// camera vector, without the five feature planes (and so without their distance transform).
+    pub fn write_inputs_for(
+        &self,
+        ctx: &Context,
+        image: &CondImage,
+        camera: &CondCamera,
+        record: Record,
     ) -> Result<()> {
         if image.size != self.size {
             return Err(Error::input(format!(
@@ -230,8 +273,11 @@ impl Tgs {
                  background, or an RGB image taken as opaque)",
             ));
         }
-        self.coarse.write_inputs(ctx, image, camera)?;
-        ctx.write(&self.planes_in, &image_planes(image))?;
+        let whole = record == Record::Whole;
+        self.coarse.write_inputs_for(ctx, image, camera, whole)?;
+        if whole {
+            ctx.write(&self.planes_in, &image_planes(image))?;
+        }
         self.camera.set(ProjectionCamera::from_cond(camera));
         Ok(())
     }
@@ -239,6 +285,12 @@ impl Tgs {
     /// Record the whole forward from the last written inputs into `st`.
     pub fn forward(&self, st: &mut Stage) -> Result<TgsOutput> {
         self.forward_steps(&mut Steps::One(st))
+    }
+
+    /// Record the point branch alone from the last written inputs into `st`: the same dispatches, in the same
+    /// order, as the whole forward's first part, so the dense cloud is bit for bit the one [`Tgs::forward`] gives.
+    pub fn forward_points(&self, st: &mut Stage) -> Result<TgsPoints> {
+        Ok(self.points_steps(&mut Steps::One(st), false)?.0)
     }
 
     /// The forward with each stage submitted on its own and waited for: the per-stage wall times of `tg-gpu bench
@@ -252,16 +304,21 @@ impl Tgs {
         }
     }
 
-    fn forward_steps(&self, steps: &mut Steps) -> Result<TgsOutput> {
+    /// The point branch; with `main`, the main tokenizer's tokens too (recorded inside the coarse step, where the
+    /// whole forward has always recorded them).
+    fn points_steps(
+        &self,
+        steps: &mut Steps,
+        main: bool,
+    ) -> Result<(TgsPoints, Option<Tensor>, usize)> {
         let size = self.size;
         let cam = self.camera.get();
-        let coarse = steps.step("coarse (DINOv2 ×2 + point generator)", |st| {
-            self.coarse.forward(st)
-        })?;
-        let tokens_main = coarse
-            .tokens_main
-            .clone()
-            .ok_or_else(|| Error::input("the checkpoint has no main image tokenizer"))?;
+        let name = if main {
+            "coarse (DINOv2 ×2 + point generator)"
+        } else {
+            "coarse (point-generator DINOv2 + point generator)"
+        };
+        let coarse = steps.step(name, |st| self.coarse.forward_for(st, main))?;
         let grid = ((coarse.tokens_pg.shape[0] - 1) as f64).sqrt().round() as usize;
 
         // SPD++: stage 0 is conditioned on the reduced T_pg tokens at each coarse point's pixel; later stages see the
@@ -286,6 +343,23 @@ impl Tgs {
             points_up.push(out.points);
             knn.push(out.knn);
         }
+        let pts = TgsPoints {
+            points_coarse: coarse.points,
+            points_up,
+            knn,
+            spd0_pix_to_point,
+            spd0_src_pixel,
+        };
+        Ok((pts, coarse.tokens_main, grid))
+    }
+
+    fn forward_steps(&self, steps: &mut Steps) -> Result<TgsOutput> {
+        let size = self.size;
+        let cam = self.camera.get();
+        let (pts, tokens_main, grid) = self.points_steps(steps, true)?;
+        let tokens_main = tokens_main
+            .ok_or_else(|| Error::input("the checkpoint has no main image tokenizer"))?;
+        let points = pts.points().clone();
 
         let (main_pix_to_point, proj_src_pixel, proj_feats) = steps.step("projection", |st| {
             let (pix, src) = point_raster(st, &points, &cam.raster(), size)?;
@@ -303,11 +377,11 @@ impl Tgs {
             self.decoder.forward(st, &tri.up, &points, &proj_feats)
         })?;
         Ok(TgsOutput {
-            points_coarse: coarse.points,
-            points_up,
-            knn,
-            spd0_pix_to_point,
-            spd0_src_pixel,
+            points_coarse: pts.points_coarse,
+            points_up: pts.points_up,
+            knn: pts.knn,
+            spd0_pix_to_point: pts.spd0_pix_to_point,
+            spd0_src_pixel: pts.spd0_src_pixel,
             main_pix_to_point,
             proj_src_pixel,
             proj_feats,

@@ -164,6 +164,37 @@ pub fn stage_flops(
     dino_pg: &SafeTensors,
     dense: &[usize],
 ) -> Vec<(&'static str, f64)> {
+    stage_flops_parts(tgs, dino_pg, dense).0
+}
+
+/// FLOPs of one frame's reconstruction as recorded for `record`: the point branch (the point generator's DINOv2,
+/// the point generator and SPD++: what a grasps-only frame records) or the whole forward.
+pub fn reconstruction_flops(
+    tgs: &SafeTensors,
+    dino_pg: &SafeTensors,
+    dense: &[usize],
+    record: tg_gpu::models::tgs::model::Record,
+) -> f64 {
+    use tg_gpu::models::tgs::model::Record;
+    let (stages, main_tokenizer) = stage_flops_parts(tgs, dino_pg, dense);
+    let whole: f64 = stages.iter().map(|(_, f)| f).sum();
+    match record {
+        Record::Whole => whole,
+        Record::Points => stages
+            .iter()
+            .filter(|(n, _)| n.starts_with("coarse") || n.starts_with("spd++"))
+            .map(|(_, f)| f)
+            .sum::<f64>()
+            - main_tokenizer,
+    }
+}
+
+/// The stages' FLOPs, and the main tokenizer's share of the coarse stage (its DINOv2 and modulations).
+fn stage_flops_parts(
+    tgs: &SafeTensors,
+    dino_pg: &SafeTensors,
+    dense: &[usize],
+) -> (Vec<(&'static str, f64)>, f64) {
     let under = |st: &SafeTensors, prefix: &str| -> Vec<(String, Vec<usize>)> {
         st.names()
             .filter(|n| n.starts_with(prefix))
@@ -226,11 +257,12 @@ pub fn stage_flops(
         .shape("pointcloud_generator.tokenizer.pcl_embeddings.weight")
         .map(|s| s[0])
         .unwrap_or(0);
+    let main_tokenizer = dinov2(tgs, "image_tokenizer.model.", "image_tokenizer.modulations");
     let coarse = dinov2(
         dino_pg,
         "",
         "pointcloud_generator.image_tokenizer.modulations",
-    ) + dinov2(tgs, "image_tokenizer.model.", "image_tokenizer.modulations")
+    ) + main_tokenizer
         + transformer("pointcloud_generator.backbone.", p0, t)
         + under(tgs, "pointcloud_generator.post_processor")
             .iter()
@@ -288,7 +320,7 @@ pub fn stage_flops(
         .map(|(_, s)| 2.0 * n * numel(s))
         .sum::<f64>();
     out.push(("gaussian decoder", dec));
-    out
+    (out, main_tokenizer)
 }
 
 const COND: usize = tg_gpu::models::tgs::image::COND_SIZE;
