@@ -3,10 +3,10 @@
 //! into the table, or wider than the hand are refused; the fallbacks always return a grasp with a flag; the
 //! terms rank an antipodal grasp over a skewed one; NMS keeps distinct grasps.
 
-use tg_gpu::geometry::grasp::{
-    fit_plane, hand, hand_collides, local_normals, measure_opening, terms, voxel_downsample, Frame,
-    SceneGeometry,
-};
+use tg_gpu::geometry::cloud::{local_normals, voxel_downsample};
+use tg_gpu::geometry::grasp::{hand_collides, measure_opening, terms, Frame, SceneGeometry};
+use tg_gpu::geometry::hand::{HandModel, PANDA};
+use tg_gpu::geometry::plane::{fit_plane, Plane};
 use tg_gpu::grasp::postprocess::{
     best_variant, combined_score, evaluate_grasp, postprocess_geometry, GeoOptions, PostOptions,
 };
@@ -182,9 +182,9 @@ fn hand_boxes_and_clearance() {
     assert!(!hand_collides(&f, &near, None, 0.0, 0.0));
     assert!(hand_collides(&f, &near, None, 0.003, 0.0));
     // Plane just below the fingertips (TCP at z 0.3, tips 0.0088 lower).
-    let pl = tg_gpu::geometry::grasp::Plane {
+    let pl = Plane {
         n: [0.0, 0.0, 1.0],
-        d: -(0.3 - (hand::FINGER_Z1 - hand::TCP_DEPTH) - 0.002),
+        d: -(0.3 - (PANDA.finger.z1 - PANDA.tcp_depth) - 0.002),
     };
     assert!(!hand_collides(&f, &[], Some(&pl), 0.0, 0.001));
     assert!(hand_collides(&f, &[], Some(&pl), 0.0, 0.003));
@@ -386,4 +386,37 @@ fn variants_keep_the_tcp_and_prefer_deeper_support() {
     );
     assert!(f0.tcp()[2] > 0.057 && (w - 0.04).abs() < 1e-5);
     assert!((s - combined_score(grasps[1], &tb, &o)).abs() < 1e-7);
+}
+
+#[test]
+fn hand_model_is_one_definition() {
+    // The product hand and Contact-GraspNet's (network-only path) agree on what the network's grasps use.
+    let cgn = HandModel::panda_cgn();
+    assert_eq!(PANDA, HandModel::panda());
+    assert_eq!(cgn.max_opening, PANDA.max_opening);
+    assert_eq!(cgn.tcp_depth, PANDA.tcp_depth);
+    let g = tg_gpu::ops::build_grasps::GripperParams::default();
+    assert_eq!((g.depth, g.width), (PANDA.tcp_depth, PANDA.max_opening));
+    // Their finger ranges are the two sources' (collision meshes vs the reference's STL bounding boxes).
+    assert_eq!([PANDA.finger.z0, PANDA.finger.z1], [0.0584, 0.1122]);
+    assert_eq!([cgn.finger.z0, cgn.finger.z1], [0.0518, 0.1055]);
+    assert!((PANDA.finger_depth() - 0.0538).abs() < 1e-6);
+    // Open boxes: fingers' inner faces at ±opening/2; every box inside the reach.
+    let b = PANDA.boxes(PANDA.max_opening);
+    assert_eq!(b[3].lo[0], 0.04);
+    assert_eq!(b[5].hi[0], -0.04);
+    for hb in &b {
+        for c in 0..8 {
+            let p = [
+                if c & 1 == 0 { hb.lo[0] } else { hb.hi[0] },
+                if c & 2 == 0 { hb.lo[1] } else { hb.hi[1] },
+                if c & 4 == 0 { hb.lo[2] } else { hb.hi[2] },
+            ];
+            assert!((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt() < PANDA.reach);
+        }
+    }
+    // Plain data: a JSON round trip keeps every number.
+    let j = serde_json::to_string(&PANDA).unwrap();
+    let back: HandModel = serde_json::from_str(&j).unwrap();
+    assert_eq!(back, PANDA);
 }

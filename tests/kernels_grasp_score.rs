@@ -16,8 +16,10 @@
 mod common;
 
 use common::{max_abs, test_context, Rng};
-use tg_gpu::geometry::grasp::{hand, Frame, Plane, SceneGeometry, CONTACT_BAND, PIECE_GAP};
-use tg_gpu::grasp::postprocess::{best_variant, evaluate_frame, panda, GeoOptions};
+use tg_gpu::geometry::grasp::{Frame, SceneGeometry, CONTACT_BAND, PIECE_GAP};
+use tg_gpu::geometry::hand::{HandBox, PANDA};
+use tg_gpu::geometry::plane::Plane;
+use tg_gpu::grasp::postprocess::{best_variant, evaluate_frame, GeoOptions};
 use tg_gpu::grasp::score_gpu::{best_variants, score_cpu, GraspScorer};
 use tg_gpu::ops::build_grasps::GRASP_STRIDE;
 use tg_gpu::ops::grasp_candidates::{
@@ -58,7 +60,7 @@ fn grasp_row(c: [f32; 3], approach: [f32; 3], baseline: [f32; 3], w: f32, conf: 
     ]);
     let y = unit(cross(a, b));
     let t: Vec<f32> = (0..3)
-        .map(|k| c[k] - hand::TCP_DEPTH * a[k] + 0.5 * w * b[k])
+        .map(|k| c[k] - PANDA.tcp_depth * a[k] + 0.5 * w * b[k])
         .collect();
     let mut row = vec![0f32; GRASP_STRIDE];
     row[1] = conf;
@@ -242,9 +244,9 @@ fn box_scene(rng: &mut Rng, n_target: usize, n_grasps: usize, with_plane: bool) 
 /// How close a slab-membership test of local point `l` is to flipping (∞ when another condition fails clearly).
 fn slab_margin(l: [f32; 3], seed: f32, search: f32) -> f32 {
     let a = [
-        hand::FINGER_HALF_W - l[1].abs(),
-        l[2] - hand::FINGER_Z0,
-        hand::FINGER_Z1 - l[2],
+        PANDA.finger.half_width - l[1].abs(),
+        l[2] - PANDA.finger.z0,
+        PANDA.finger.z1 - l[2],
         search - (l[0] - seed).abs(),
     ];
     if a.iter().any(|&v| v < -EPS) {
@@ -255,7 +257,7 @@ fn slab_margin(l: [f32; 3], seed: f32, search: f32) -> f32 {
 
 /// (status fragile, terms fragile): whether some decision of candidate `f` lies within EPS of its threshold.
 fn fragile(f: &Frame, seed: f32, g: &SceneGeometry, o: &GeoOptions) -> (bool, bool) {
-    let search = panda::MAX_OPENING;
+    let search = PANDA.max_opening;
     let mut xs = Vec::new();
     for p in &g.target {
         let l = f.to_local(*p);
@@ -293,7 +295,7 @@ fn fragile(f: &Frame, seed: f32, g: &SceneGeometry, o: &GeoOptions) -> (bool, bo
     }
     let (mut x_min, mut x_max) = (xs[s], xs[e]);
     let width = x_max - x_min;
-    let limit = panda::MAX_OPENING - 2.0 * o.clearance;
+    let limit = PANDA.max_opening - 2.0 * o.clearance;
     if o.refuse_wide && (width - limit).abs() < EPS {
         return (true, true);
     }
@@ -308,10 +310,10 @@ fn fragile(f: &Frame, seed: f32, g: &SceneGeometry, o: &GeoOptions) -> (bool, bo
         x_max -= m;
     }
     // Collision: the least signed distance (plane corners, points against the grown boxes); 0 is the threshold.
-    let boxes = hand::boxes(hand::MAX_OPENING);
+    let boxes = PANDA.boxes(PANDA.max_opening);
     let mut v = f32::INFINITY;
     if let Some(pl) = &g.plane {
-        for (lo, hi) in &boxes {
+        for HandBox { lo, hi } in &boxes {
             for c in 0..8 {
                 let l = [
                     if c & 1 == 0 { lo[0] } else { hi[0] },
@@ -324,7 +326,7 @@ fn fragile(f: &Frame, seed: f32, g: &SceneGeometry, o: &GeoOptions) -> (bool, bo
     }
     for p in &g.obstacles {
         let l = f.to_local(*p);
-        for (lo, hi) in &boxes {
+        for HandBox { lo, hi } in &boxes {
             let s = (0..3)
                 .map(|k| (lo[k] - o.clearance - l[k]).max(l[k] - hi[k] - o.clearance))
                 .fold(f32::NEG_INFINITY, f32::max);
@@ -340,8 +342,8 @@ fn fragile(f: &Frame, seed: f32, g: &SceneGeometry, o: &GeoOptions) -> (bool, bo
     // Terms: the slab around the middle, the pad bands, the support cells' edges.
     let mid = 0.5 * (x_min + x_max);
     let half = 0.5 * (x_max - x_min) + CONTACT_BAND;
-    let hw = hand::FINGER_HALF_W;
-    let zl = hand::FINGER_Z1 - hand::FINGER_Z0;
+    let hw = PANDA.finger.half_width;
+    let zl = PANDA.finger.z1 - PANDA.finger.z0;
     for p in &g.target {
         let l = f.to_local(*p);
         let m = slab_margin(l, mid, half);
@@ -357,7 +359,7 @@ fn fragile(f: &Frame, seed: f32, g: &SceneGeometry, o: &GeoOptions) -> (bool, bo
             return (false, true);
         }
         let uy = (l[1] + hw) / (2.0 * hw) * 3.0;
-        let uz = (l[2] - hand::FINGER_Z0) / zl * 6.0;
+        let uz = (l[2] - PANDA.finger.z0) / zl * 6.0;
         if (uy - uy.round()).abs() * (2.0 * hw / 3.0) < EPS
             || (uz - uz.round()).abs() * (zl / 6.0) < EPS
         {

@@ -1,9 +1,12 @@
 //! Headless PNG of a cloud with grasps drawn as gripper wireframes (CPU raster, no GPU or window needed).
 //!
 //! View: orthographic, looking down at 50° elevation from azimuth −60° around the cloud's z axis (z up, the
-//! training frame); points shaded by depth, target-mask points orange; each grasp as the Panda outline — stem from
+//! training frame); points shaded by depth, target-mask points orange; each grasp as the outline of the hand `geometry::hand::PANDA` — stem from
 //! the hand base, palm bar, two fingers opened to |w_c| (at least 3 cm) — coloured from green (best) to red.
 
+use glam::{DMat4, DVec3};
+
+use crate::geometry::hand::PANDA;
 use crate::pipeline::cloud::Grasp;
 
 pub struct View {
@@ -51,10 +54,11 @@ fn line(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], c: [u8; 3]) {
     }
 }
 
-/// Gripper outline segments in the grasp frame for half-opening q.
+/// Gripper outline segments in the grasp frame for half-opening q: the fingers from where they leave the palm
+/// to their tips.
 fn gripper_segments(q: f64) -> Vec<([f64; 3], [f64; 3])> {
-    let palm = 0.0584;
-    let tip = 0.1122;
+    let palm = PANDA.finger.z0 as f64;
+    let tip = PANDA.finger.z1 as f64;
     vec![
         ([0.0, 0.0, 0.0], [0.0, 0.0, palm]),
         ([-q, 0.0, palm], [q, 0.0, palm]),
@@ -115,15 +119,10 @@ pub fn render_png(
         let c = [(40.0 + 200.0 * f) as u8, (200.0 - 150.0 * f) as u8, 40];
         // Drawn at least 3 cm open so the outline reads at this scale (the widths are often a few mm, spec §1.7).
         let q = (g.signed_width.abs() as f64 / 2.0).max(0.015);
+        // The pose is row-major; glam's matrices are column-major.
+        let m = DMat4::from_cols_array_2d(&g.pose).transpose();
         for (a, b) in gripper_segments(q) {
-            let tf = |p: [f64; 3]| {
-                let m = &g.pose;
-                [
-                    m[0][0] * p[0] + m[0][1] * p[1] + m[0][2] * p[2] + m[0][3],
-                    m[1][0] * p[0] + m[1][1] * p[1] + m[1][2] * p[2] + m[1][3],
-                    m[2][0] * p[0] + m[2][1] * p[1] + m[2][2] * p[2] + m[2][3],
-                ]
-            };
+            let tf = |p: [f64; 3]| m.transform_point3(DVec3::from_array(p)).to_array();
             line(&mut img, to_px(project(tf(a))), to_px(project(tf(b))), c);
         }
     }

@@ -13,7 +13,8 @@
 //! (`grasp::score_gpu`, the same steps in WGSL): `postprocess_ranked` is the tail both paths share.
 //!
 //! `postprocess` is the network-only path (confidence threshold, strict > as the reference; mask filter;
-//! collision with the Panda hand as STL bounding boxes against the network's cloud; sort; NMS; top-k), kept for
+//! collision with Contact-GraspNet's Panda hand as STL bounding boxes (`HandModel::panda_cgn`) against the
+//! network's cloud; sort; NMS; top-k), kept for
 //! `PostOptions { geometric: None, .. }` and the bench.
 //!
 //! All geometry here is in the network's (centred) frame, metres. Grasp frame: origin at the hand base, x the
@@ -21,22 +22,11 @@
 
 pub use crate::geometry::grasp::{Fitted, GeoOptions};
 use crate::geometry::grasp::{Frame, SceneGeometry, Terms};
+use crate::geometry::hand::HandModel;
 pub use crate::ops::build_grasps::pose;
 use crate::ops::build_grasps::GRASP_STRIDE;
 use crate::ops::grasp_score::score_candidate_cpu;
-
-/// Panda hand as boxes in the grasp frame (from the bounding boxes of the wheel's `hand.stl` and `finger.stl`,
-/// fingers placed as `mesh_utils.PandaGripper` does: translated to z = depth/2, inner faces at x = ±q).
-pub mod panda {
-    /// Palm: x, y, z ranges.
-    pub const PALM: [[f32; 2]; 3] = [[-0.1004, 0.104], [-0.0316, 0.0316], [-0.0259, 0.066]];
-    /// Finger thickness along x (outward from the inner face), half-width along y, z range.
-    pub const FINGER_X: f32 = 0.0264;
-    pub const FINGER_Y: f32 = 0.0105;
-    pub const FINGER_Z: [f32; 2] = [0.0518, 0.1055];
-    /// Maximum opening (fingers' inner faces at ±0.04).
-    pub const MAX_OPENING: f32 = 0.08;
-}
+use glam::Vec3;
 
 /// Which steps run, with their parameters.
 #[derive(Clone, Debug)]
@@ -45,7 +35,7 @@ pub struct PostOptions {
     pub threshold: Option<f32>,
     /// Drop grasps whose contact point is off the target mask (only when a mask is given).
     pub mask_filter: bool,
-    /// Collision check against the cloud with the hand open to `panda::MAX_OPENING`.
+    /// Collision check against the cloud with the hand open to its `max_opening` (`collides`).
     pub collision: bool,
     /// NMS: a grasp is suppressed when a better one lies within `nms_dist` m and `nms_angle_deg` degrees.
     pub nms: bool,
@@ -90,38 +80,22 @@ pub struct PostStats {
     pub none_collision_free: bool,
 }
 
-fn in_box(p: [f32; 3], b: &[[f32; 2]; 3]) -> bool {
-    (0..3).all(|k| p[k] >= b[k][0] && p[k] <= b[k][1])
-}
-
-/// Does the open Panda hand at grasp `i` contain any cloud point?
+/// Does the open Panda hand at grasp `i` contain any cloud point? The network-only path's check, with
+/// Contact-GraspNet's own hand (`HandModel::panda_cgn`, opened to its `max_opening`), faces included.
 pub fn collides(grasps: &[f32], i: usize, cloud: &[f32]) -> bool {
     let (r, t) = pose(grasps, i);
-    let q = panda::MAX_OPENING / 2.0;
-    let left = [
-        [q, q + panda::FINGER_X],
-        [-panda::FINGER_Y, panda::FINGER_Y],
-        panda::FINGER_Z,
-    ];
-    let right = [
-        [-q - panda::FINGER_X, -q],
-        [-panda::FINGER_Y, panda::FINGER_Y],
-        panda::FINGER_Z,
-    ];
-    // Bounding sphere of all boxes around the origin, for a cheap reject.
-    let reach2 = 0.125f32 * 0.125;
+    let f = Frame { r, t };
+    let hand = HandModel::panda_cgn();
+    let boxes = hand.boxes(hand.max_opening);
+    let reach2 = hand.reach * hand.reach;
     cloud.chunks_exact(3).any(|p| {
-        let d = [p[0] - t[0], p[1] - t[1], p[2] - t[2]];
-        if d[0] * d[0] + d[1] * d[1] + d[2] * d[2] > reach2 {
+        let p = [p[0], p[1], p[2]];
+        let d = Vec3::from_array(p) - Vec3::from_array(t);
+        if d.dot(d) > reach2 {
             return false;
         }
-        // grasp frame: Rᵀ·d (columns of R are the axes)
-        let l = [
-            r[0] * d[0] + r[3] * d[1] + r[6] * d[2],
-            r[1] * d[0] + r[4] * d[1] + r[7] * d[2],
-            r[2] * d[0] + r[5] * d[1] + r[8] * d[2],
-        ];
-        in_box(l, &panda::PALM) || in_box(l, &left) || in_box(l, &right)
+        let l = f.to_local(p);
+        boxes.iter().any(|b| b.contains(l, 0.0))
     })
 }
 

@@ -4,7 +4,8 @@
 //! whole check can ride in the network's own submission. `download` brings the per-candidate results back and
 //! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does.
 
-use crate::geometry::grasp::{Plane, SceneGeometry};
+use crate::geometry::grasp::SceneGeometry;
+use crate::geometry::plane::Plane;
 use crate::gpu::{Context, Readback, Stage, Tensor};
 use crate::grasp::postprocess::{
     combined_score, postprocess_ranked, Fitted, GeoOptions, Kept, PostOptions, PostStats,

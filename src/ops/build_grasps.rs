@@ -6,21 +6,30 @@
 //! Output per point (`GRASP_STRIDE` = 32 floats): 0 logit, 1 confidence, 2 w_c (signed), 3 width, 4..7 b, 7..10 a,
 //! 10..13 contact point c, 13 unused, 14..16 unused, 16..32 the 4×4 pose row-major.
 
+use crate::geometry::hand::{HandModel, PANDA};
+
 pub const GRASP_STRIDE: usize = 32;
 
-/// Gripper constants of the inference path.
+/// Gripper constants of the inference path: the hand's TCP depth and opening (`HandModel`).
 #[derive(Clone, Copy, Debug)]
 pub struct GripperParams {
     pub depth: f32,
     pub width: f32,
 }
 
-impl Default for GripperParams {
-    fn default() -> Self {
+impl GripperParams {
+    pub fn of_hand(h: &HandModel) -> GripperParams {
         GripperParams {
-            depth: 0.1034,
-            width: 0.08,
+            depth: h.tcp_depth,
+            width: h.max_opening,
         }
+    }
+}
+
+impl Default for GripperParams {
+    /// `geometry::hand::PANDA`'s: depth 0.1034, width 0.08.
+    fn default() -> Self {
+        GripperParams::of_hand(&PANDA)
     }
 }
 

@@ -6,7 +6,8 @@
 //!
 //! Output row (`CAND_STRIDE` floats): rotation row-major 0..9, gripper base t 9..12, x_seed 12, zeros 13..16.
 
-use crate::geometry::grasp::{hand, Frame, GeoOptions};
+use crate::geometry::grasp::{Frame, GeoOptions};
+use crate::geometry::hand::PANDA;
 use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
 use crate::ops::build_grasps::{pose, GRASP_STRIDE};
 use crate::params_layout;
@@ -90,7 +91,7 @@ pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
         ("CONTACT_OFFSET", CONTACT_OFFSET as u32),
         ("CAND_STRIDE", CAND_STRIDE as u32),
         // f32 constants travel as their bit patterns (host constants are u32) and are bitcast in the kernel.
-        ("TCP_DEPTH_BITS", hand::TCP_DEPTH.to_bits()),
+        ("TCP_DEPTH_BITS", PANDA.tcp_depth.to_bits()),
     ],
     params: params_layout!(CandParams {
         n,

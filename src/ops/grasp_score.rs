@@ -1,20 +1,21 @@
 //! Geometric scoring of candidate grasp frames (`grasp_candidates` rows): per candidate the whole of
-//! `grasp::postprocess::evaluate_frame` — the opening measured in the pads' slab (`grasp_geometry::measure_opening`),
+//! `grasp::postprocess::evaluate_frame` — the opening measured in the pads' slab (`geometry::grasp::measure_opening`),
 //! the refusal of an opening wider than the open hand, the re-centring, the open-hand collision test
-//! (`grasp_geometry::hand_collides`) and the terms (`grasp_geometry::terms`) — with the failing step named.
+//! (`geometry::grasp::hand_collides`) and the terms (`geometry::grasp::terms`) — with the failing step named.
 //!
 //! Output: `status` [n] u32 (`Status`), `values` [n, SCORE_STRIDE] f32 = t (3), width, x_min, x_max, antipodal,
 //! support, centroid, upright, contact_x (the near surface, as `Fitted::contact_x`), level. What each status fills: `NoOpening` the candidate's own t and zeros; `TooWide` its own t,
 //! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
 //! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
 //!
-//! Every geometric constant comes from `geometry::grasp` (f32 ones as bit patterns through `ShaderSpec::consts`,
-//! the hand boxes from `hand::boxes` in the params), none is written in the WGSL.
+//! Every geometric constant comes from `geometry` (f32 ones as bit patterns through `ShaderSpec::consts`, the
+//! hand's from `geometry::hand::PANDA`, its boxes from `PANDA.boxes` in the params), none is written in the WGSL.
 
 use crate::geometry::grasp::{
-    hand, hand_collides, measure_opening, terms, Fitted, Frame, GeoOptions, Opening, SceneGeometry,
+    hand_collides, measure_opening, terms, Fitted, Frame, GeoOptions, Opening, SceneGeometry,
     Terms, CENTROID_SIGMA, CONTACT_BAND, PIECE_GAP,
 };
+use crate::geometry::hand::{HandBox, PANDA};
 use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
 use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
 use crate::params_layout;
@@ -22,14 +23,14 @@ use crate::{Error, Result};
 
 /// Floats per row of `values`.
 pub const SCORE_STRIDE: usize = 12;
-/// The pads' support cells across (y) and along (z) the finger, as `grasp_geometry::terms` lays them out.
+/// The pads' support cells across (y) and along (z) the finger, as `geometry::grasp::terms` lays them out.
 pub const CELLS_Y: u32 = 3;
 pub const CELLS_Z: u32 = 6;
 /// Bin width of the opening search along x: below PIECE_GAP, so all points of one bin lie in one connected run
 /// and the run walk over bins equals the CPU's walk over the sorted points.
 pub const BIN_W: f32 = PIECE_GAP / 2.0;
 /// Bins over the search window ±MAX_OPENING (+1: the window's far edge and rounding).
-pub const BINS: u32 = (4.0 * hand::MAX_OPENING / PIECE_GAP) as u32 + 1;
+pub const BINS: u32 = (4.0 * PANDA.max_opening / PIECE_GAP) as u32 + 1;
 /// Threads per candidate (default; `auto_wg` picks per adapter).
 pub const WG: u32 = 64;
 
@@ -83,7 +84,7 @@ impl CandidateScore {
     }
 }
 
-/// CPU reference for one candidate: `evaluate_frame`'s steps through the public `grasp_geometry` functions, keeping
+/// CPU reference for one candidate: `evaluate_frame`'s steps through the public `geometry::grasp` functions, keeping
 /// which step refused it.
 pub fn score_candidate_cpu(
     f: Frame,
@@ -100,7 +101,7 @@ pub fn score_candidate_cpu(
         contact_x: 0.0,
         terms: Terms::default(),
     };
-    let Some(mut op) = measure_opening(&f, &g.target, x_seed, hand::MAX_OPENING) else {
+    let Some(mut op) = measure_opening(&f, &g.target, x_seed, PANDA.max_opening) else {
         return out;
     };
     // The near surface (the contact's side), decided before centring as `evaluate_frame` does.
@@ -110,7 +111,7 @@ pub fn score_candidate_cpu(
     out.x_min = op.x_min;
     out.x_max = op.x_max;
     out.contact_x = near(&op);
-    if o.refuse_wide && op.width() > hand::MAX_OPENING - 2.0 * o.clearance {
+    if o.refuse_wide && op.width() > PANDA.max_opening - 2.0 * o.clearance {
         out.status = Status::TooWide;
         return out;
     }
@@ -207,12 +208,12 @@ pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
         // f32 constants as bit patterns (host constants are u32); the kernel bitcasts them back.
         ("BIN_W_BITS", BIN_W.to_bits()),
         ("PIECE_GAP_BITS", PIECE_GAP.to_bits()),
-        ("MAX_OPENING_BITS", hand::MAX_OPENING.to_bits()),
-        ("FINGER_Z0_BITS", hand::FINGER_Z0.to_bits()),
-        ("FINGER_Z1_BITS", hand::FINGER_Z1.to_bits()),
-        ("FINGER_HALF_W_BITS", hand::FINGER_HALF_W.to_bits()),
-        ("TCP_DEPTH_BITS", hand::TCP_DEPTH.to_bits()),
-        ("REACH_BITS", hand::REACH.to_bits()),
+        ("MAX_OPENING_BITS", PANDA.max_opening.to_bits()),
+        ("FINGER_Z0_BITS", PANDA.finger.z0.to_bits()),
+        ("FINGER_Z1_BITS", PANDA.finger.z1.to_bits()),
+        ("FINGER_HALF_W_BITS", PANDA.finger.half_width.to_bits()),
+        ("TCP_DEPTH_BITS", PANDA.tcp_depth.to_bits()),
+        ("REACH_BITS", PANDA.reach.to_bits()),
         ("CONTACT_BAND_BITS", CONTACT_BAND.to_bits()),
         ("CENTROID_SIGMA_BITS", CENTROID_SIGMA.to_bits()),
     ],
@@ -255,7 +256,7 @@ pub struct ScoreScene<'a> {
     pub obstacles: &'a Tensor,
     pub n_target: usize,
     pub n_obst: usize,
-    pub plane: Option<crate::geometry::grasp::Plane>,
+    pub plane: Option<crate::geometry::plane::Plane>,
     pub centroid: [f32; 3],
 }
 
@@ -320,7 +321,7 @@ pub fn grasp_score_wg(
     let status = st.alloc(&[n], DType::U32)?;
     let values = st.alloc(&[n, SCORE_STRIDE], DType::F32)?;
     let mut boxes = [[0f32; 4]; 14];
-    for (i, (lo, hi)) in hand::boxes(hand::MAX_OPENING).iter().enumerate() {
+    for (i, HandBox { lo, hi }) in PANDA.boxes(PANDA.max_opening).iter().enumerate() {
         boxes[2 * i] = [lo[0], lo[1], lo[2], 0.0];
         boxes[2 * i + 1] = [hi[0], hi[1], hi[2], 0.0];
     }

@@ -30,6 +30,7 @@ use crate::grasp::postprocess::{
 use crate::grasp::score_gpu::{postprocess_scored, GraspScorer};
 use crate::io::depth::{depth_to_cloud, read_depth, read_mask_image, Intrinsics};
 use crate::io::npy::{read_npy, read_npz_array, Array};
+use crate::io::pose::read_camera_pose;
 use crate::models::contact_graspnet::gpu::CgnEngine;
 use crate::models::contact_graspnet::{
     forward_cpu, validate_cloud, CgnOutput, CgnWeights, MAX_POINTS, NPOINT0,
@@ -38,6 +39,7 @@ use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::grasp_candidates::variants_of;
 use crate::weights::pth::PtDType;
 use crate::{Error, Result};
+use glam::DMat4;
 
 /// A loaded input: points in the input frame and an optional per-point target mask.
 #[derive(Clone, Debug)]
@@ -174,18 +176,9 @@ pub fn load_input(path: &Path, o: &InputOptions) -> Result<Scene> {
         };
         let pose = match &o.camera_pose {
             Some(p) => {
-                let a = read_npy(p)?;
-                if a.shape != [4, 4] {
-                    return Err(Error::file(
-                        p,
-                        format!("camera pose must be 4×4, found {:?}", a.shape),
-                    ));
-                }
-                let v = a.to_f64();
-                let mut m = [0f64; 16];
-                m.copy_from_slice(&v);
-                check_rigid_pose(&m, p)?;
-                Some(m)
+                let m = read_camera_pose(p)?;
+                check_pose_translation(&m, p)?;
+                Some(m.transpose().to_cols_array())
             }
             None => None,
         };
@@ -296,44 +289,14 @@ pub fn check_physical(points: &[f32]) -> Result<()> {
     Ok(())
 }
 
-/// A camera-to-world pose must be rigid: finite, last row (0 0 0 1), rotation orthonormal with determinant +1
-/// (tolerance 1e-3 for poses stored in float32 and rounded).
-pub fn check_rigid_pose(m: &[f64; 16], path: &Path) -> Result<()> {
-    let fail = |why: String| {
-        Err(Error::file(
+/// A camera pose (already rigid, `io::pose::read_camera_pose`) must also sit within ±`MAX_COORD_M` of the
+/// origin, as every cloud coordinate must.
+fn check_pose_translation(m: &DMat4, path: &Path) -> Result<()> {
+    if m.w_axis.truncate().abs().max_element() > MAX_COORD_M as f64 {
+        return Err(Error::file(
             path,
-            format!("camera pose is not a rigid transform: {why}"),
-        ))
-    };
-    if let Some(i) = m.iter().position(|v| !v.is_finite()) {
-        return fail(format!("entry ({}, {}) is {}", i / 4, i % 4, m[i]));
-    }
-    let last = [m[12], m[13], m[14], m[15]];
-    if (last[0].abs() + last[1].abs() + last[2].abs()) > 1e-6 || (last[3] - 1.0).abs() > 1e-6 {
-        return fail(format!("last row is {last:?}, expected [0, 0, 0, 1]"));
-    }
-    let r = |i: usize, j: usize| m[4 * i + j];
-    for a in 0..3 {
-        for b in 0..3 {
-            let dot: f64 = (0..3).map(|k| r(k, a) * r(k, b)).sum();
-            let want = if a == b { 1.0 } else { 0.0 };
-            if (dot - want).abs() > 1e-3 {
-                return fail(format!(
-                    "rotation columns {a} and {b} have dot product {dot:.6}, expected {want} (orthonormal)"
-                ));
-            }
-        }
-    }
-    let det = r(0, 0) * (r(1, 1) * r(2, 2) - r(1, 2) * r(2, 1))
-        - r(0, 1) * (r(1, 0) * r(2, 2) - r(1, 2) * r(2, 0))
-        + r(0, 2) * (r(1, 0) * r(2, 1) - r(1, 1) * r(2, 0));
-    if (det - 1.0).abs() > 1e-3 {
-        return fail(format!(
-            "rotation determinant is {det:.6}, expected +1 (a reflection?)"
+            format!("camera pose is not a rigid transform within the scene: translation beyond ±{MAX_COORD_M} m"),
         ));
-    }
-    if m.iter().any(|v| v.abs() > MAX_COORD_M as f64) {
-        return fail(format!("translation beyond ±{MAX_COORD_M} m"));
     }
     Ok(())
 }

@@ -50,8 +50,9 @@ pub type Vec3 = [f64; 3];
 /// depth reaches it (the MAD term rules otherwise); it must stay below the sub-millimetre residuals of the points
 /// just behind a silhouette that the z-buffer lets through, which would otherwise flatten the fitted relief.
 pub const DEPTH_TAU_FLOOR: f64 = 1e-4;
-/// Tolerance for `camera_to_world`: max |RᵀR − I| entry, |det − 1| and the last row.
-pub const RIGID_TOL: f64 = 1e-4;
+/// Tolerance for `camera_to_world`: max |RᵀR − I| entry, |det − 1| and the last row (`io::pose`'s, shared with
+/// `grasp-cloud`).
+pub use crate::io::pose::RIGID_TOL;
 
 // ---------------------------------------------------------------- small f64 linear algebra
 
@@ -115,16 +116,6 @@ fn compose(r: &Mat3, t: Vec3) -> Mat4 {
         [r[2][0], r[2][1], r[2][2], t[2]],
         [0.0, 0.0, 0.0, 1.0],
     ]
-}
-
-fn check_pose_finite(pose: &Mat4, what: &str) -> Result<()> {
-    if pose.iter().flatten().all(|v| v.is_finite()) {
-        Ok(())
-    } else {
-        Err(Error::input(format!(
-            "{what}: has a non-finite entry; expected a finite 4×4"
-        )))
-    }
 }
 
 fn points_of(cloud: &[f32], what: &str) -> Result<Vec<Vec3>> {
@@ -874,56 +865,21 @@ pub struct Rigid {
     pub t: Vec3,
 }
 
-/// A camera-to-world pose (4×4, row-major, OpenCV camera axes, metres), validated rigid: finite, rotation
-/// orthonormal within `RIGID_TOL` (max |RᵀR − I|), det +1, last row 0 0 0 1.
+/// A camera-to-world pose (4×4, row-major, OpenCV camera axes, metres), validated rigid by the one check both
+/// commands use (`io::pose::check_rigid`, tolerance `RIGID_TOL`): finite, rotation orthonormal (max |RᵀR − I|),
+/// det +1, last row 0 0 0 1.
 pub fn camera_to_world(pose: Mat4) -> Result<Rigid> {
-    const WHAT: &str = "camera pose (camera-to-world 4×4)";
-    check_pose_finite(&pose, WHAT)?;
-    let last = pose[3];
-    if (0..3).any(|j| last[j].abs() > RIGID_TOL) || (last[3] - 1.0).abs() > RIGID_TOL {
-        return Err(Error::input(format!(
-            "{WHAT}: last row is {last:?}; expected [0, 0, 0, 1]"
-        )));
-    }
-    let r = rot_of(&pose);
-    let rtr = mat_mul(&transpose(&r), &r);
-    let mut dev: f64 = 0.0;
-    for (i, row) in rtr.iter().enumerate() {
-        for (j, &x) in row.iter().enumerate() {
-            dev = dev.max((x - if i == j { 1.0 } else { 0.0 }).abs());
-        }
-    }
-    if dev > RIGID_TOL {
-        return Err(Error::input(format!(
-            "{WHAT}: rotation part is not orthonormal (max |RᵀR − I| = {dev:.3e} > {RIGID_TOL:e}); \
-             expected a rigid transform (no scale or shear)"
-        )));
-    }
-    let d = det3(&r);
-    if (d - 1.0).abs() > RIGID_TOL {
-        return Err(Error::input(format!(
-            "{WHAT}: rotation determinant is {d:.6}; expected +1 (a reflection is not a pose)"
-        )));
-    }
+    crate::io::pose::check_rigid(&pose).map_err(Error::input)?;
     Ok(Rigid {
-        r,
+        r: rot_of(&pose),
         t: [pose[0][3], pose[1][3], pose[2][3]],
     })
 }
 
 /// `camera_to_world` from 16 row-major numbers (e.g. a `.npy` of shape 4×4).
 pub fn camera_to_world_flat(v: &[f64]) -> Result<Rigid> {
-    if v.len() != 16 {
-        return Err(Error::input(format!(
-            "camera pose: {} numbers, expected 16 (a 4×4 matrix)",
-            v.len()
-        )));
-    }
-    let mut m = [[0.0; 4]; 4];
-    for (i, x) in v.iter().enumerate() {
-        m[i / 4][i % 4] = *x;
-    }
-    camera_to_world(m)
+    let m = crate::io::pose::camera_pose_from_flat(v).map_err(Error::input)?;
+    camera_to_world(crate::io::pose::to_rows(&m))
 }
 
 impl Rigid {

@@ -532,22 +532,9 @@ impl GraspJob {
             )?;
         }
         let camera_pose = match &self.camera_pose {
-            Some(p) => {
-                let a = crate::io::npy::read_npy(p)?;
-                if a.shape != [4, 4] {
-                    return Err(Error::file(
-                        p,
-                        format!("camera pose must be a 4×4 array, found {:?}", a.shape),
-                    ));
-                }
-                let v = a.to_f64();
-                let mut m = [[0f64; 4]; 4];
-                for r in 0..4 {
-                    m[r].copy_from_slice(&v[4 * r..4 * r + 4]);
-                }
-                camera_to_world(m).map_err(|e| Error::file(p, e.to_string()))?;
-                Some(m)
-            }
+            Some(p) => Some(crate::io::pose::to_rows(
+                &crate::io::pose::read_camera_pose(p)?,
+            )),
             None => None,
         };
         let scale = if let Some(d) = &self.depth {
