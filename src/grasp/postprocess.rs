@@ -157,7 +157,7 @@ pub fn postprocess(
             let (ri, ti) = pose(grasps, i);
             let suppressed = out.iter().any(|&j| {
                 let (rj, tj) = pose(grasps, j);
-                let d2: f32 = (0..3).map(|k| (ti[k] - tj[k]).powi(2)).sum();
+                let d2 = Vec3::from_array(ti).distance_squared(Vec3::from_array(tj));
                 d2 < o.nms_dist * o.nms_dist && rotation_angle_deg(&ri, &rj) < o.nms_angle_deg
             });
             if !suppressed {
@@ -250,7 +250,7 @@ fn nms_top_k(mut kept: Vec<Kept>, o: &PostOptions) -> (Vec<Kept>, usize) {
             let suppressed = out.iter().any(|j| {
                 let fj = j.frame();
                 let tj = fj.tcp();
-                let d2: f32 = (0..3).map(|m| (tk[m] - tj[m]).powi(2)).sum();
+                let d2 = Vec3::from_array(tk).distance_squared(Vec3::from_array(tj));
                 d2 < o.nms_dist * o.nms_dist && rotation_angle_deg(&rk, &fj.r) < o.nms_angle_deg
             });
             if !suppressed {

@@ -41,6 +41,7 @@ use crate::io::depth::{DepthImage, Intrinsics};
 use crate::models::tgs::camera::CondCamera;
 use crate::pipeline::preprocess::CropBox;
 use crate::{Error, Result};
+use glam::{DMat3, DMat4, DVec3};
 
 pub type Mat3 = [[f64; 3]; 3];
 pub type Mat4 = [[f64; 4]; 4];
@@ -54,68 +55,42 @@ pub const DEPTH_TAU_FLOOR: f64 = 1e-4;
 /// `grasp-cloud`).
 pub use crate::io::pose::RIGID_TOL;
 
-// ---------------------------------------------------------------- small f64 linear algebra
+// ---------------------------------------------------------------- glam at the boundary
 
-fn dot(a: Vec3, b: Vec3) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+// The public types stay row-major arrays (the JSON outputs and the callers' poses); the arithmetic is glam's
+// (`DMat3 * DVec3` sums each row left to right, as the hand-written products did).
+
+/// Row-major 3×3 → glam.
+fn mat3(m: &Mat3) -> DMat3 {
+    DMat3::from_cols_array_2d(m).transpose()
 }
-fn cross(a: Vec3, b: Vec3) -> Vec3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
+/// glam → row-major 3×3.
+fn rows3(m: DMat3) -> Mat3 {
+    m.transpose().to_cols_array_2d()
 }
-fn norm(a: Vec3) -> f64 {
-    dot(a, a).sqrt()
+fn vec3(a: Vec3) -> DVec3 {
+    DVec3::from_array(a)
 }
-fn scale3(a: Vec3, s: f64) -> Vec3 {
-    [a[0] * s, a[1] * s, a[2] * s]
+/// The rotation part of a row-major 4×4.
+fn rot_of(m: &Mat4) -> DMat3 {
+    DMat3::from_mat4(crate::io::pose::from_rows(m))
 }
-fn add3(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+/// The translation column of a row-major 4×4.
+fn trans_of(m: &Mat4) -> DVec3 {
+    DVec3::new(m[0][3], m[1][3], m[2][3])
 }
-fn sub3(a: Vec3, b: Vec3) -> Vec3 {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+/// [R | t; 0 0 0 1] row-major.
+fn compose(r: DMat3, t: DVec3) -> Mat4 {
+    crate::io::pose::to_rows(&DMat4::from_cols(
+        r.x_axis.extend(0.0),
+        r.y_axis.extend(0.0),
+        r.z_axis.extend(0.0),
+        t.extend(1.0),
+    ))
 }
-fn mat_vec(m: &Mat3, v: Vec3) -> Vec3 {
-    [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
-}
-fn mat_mul(a: &Mat3, b: &Mat3) -> Mat3 {
-    let mut c = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            c[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    c
-}
-fn transpose(a: &Mat3) -> Mat3 {
-    let mut t = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            t[i][j] = a[j][i];
-        }
-    }
-    t
-}
-fn det3(m: &Mat3) -> f64 {
-    dot(m[0], cross(m[1], m[2]))
-}
-fn rot_of(m: &Mat4) -> Mat3 {
-    [
-        [m[0][0], m[0][1], m[0][2]],
-        [m[1][0], m[1][1], m[1][2]],
-        [m[2][0], m[2][1], m[2][2]],
-    ]
-}
-fn compose(r: &Mat3, t: Vec3) -> Mat4 {
-    [
-        [r[0][0], r[0][1], r[0][2], t[0]],
-        [r[1][0], r[1][1], r[1][2], t[1]],
-        [r[2][0], r[2][1], r[2][2], t[2]],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
+/// Determinant of a row-major 3×3 as r₀·(r₁ × r₂).
+fn det_rows(m: &Mat3) -> f64 {
+    vec3(m[0]).dot(vec3(m[1]).cross(vec3(m[2])))
 }
 
 fn points_of(cloud: &[f32], what: &str) -> Result<Vec<Vec3>> {
@@ -155,16 +130,12 @@ pub fn cond_distance(cam: &CondCamera) -> f64 {
 }
 
 /// TGS world → condition-camera rotation R_cvᵀ and the camera centre C = (d_t, 0, 0).
-fn cond_extrinsics(cam: &CondCamera) -> (Mat3, Vec3) {
+fn cond_extrinsics(cam: &CondCamera) -> (DMat3, DVec3) {
     let c2w = cam.c2w_cv();
-    let mut r = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            r[i][j] = c2w[i][j] as f64;
-        }
-    }
-    // c2w_cv's rotation entries are 0 and ±1 (exact in f32); its translation is (d_t, 0, 0)
-    (transpose(&r), [cond_distance(cam), 0.0, 0.0])
+    let r = DMat3::from_cols_array_2d(&[0, 1, 2].map(|i| [0, 1, 2].map(|j| c2w[i][j] as f64)));
+    // c2w_cv's rotation entries are 0 and ±1 (exact in f32); its translation is (d_t, 0, 0). `r` holds the rows
+    // of c2w as columns: it is Rᵀ.
+    (r, DVec3::new(cond_distance(cam), 0.0, 0.0))
 }
 
 fn check_cond_camera(cam: &CondCamera) -> Result<()> {
@@ -181,7 +152,7 @@ fn check_cond_camera(cam: &CondCamera) -> Result<()> {
 /// Condition pixel-edge coordinates of a TGS-frame point, or None when it is not in front of the camera.
 pub fn cond_project(cam: &CondCamera, p: Vec3) -> Option<[f64; 2]> {
     let (w2c, c) = cond_extrinsics(cam);
-    let x = mat_vec(&w2c, sub3(p, c));
+    let x = w2c * (vec3(p) - c);
     if x[2] <= 0.0 {
         return None;
     }
@@ -195,8 +166,8 @@ pub fn cond_unproject(cam: &CondCamera, p: [f64; 2], z: f64) -> Vec3 {
     let (w2c, c) = cond_extrinsics(cam);
     let f = cond_focal(cam);
     let c0 = 0.5 * cam.size as f64;
-    let x = [(p[0] - c0) * z / f, (p[1] - c0) * z / f, z];
-    add3(mat_vec(&transpose(&w2c), x), c)
+    let x = DVec3::new((p[0] - c0) * z / f, (p[1] - c0) * z / f, z);
+    (w2c.transpose() * x + c).to_array()
 }
 
 /// The intrinsics used when the user gives none: the TGS condition camera scaled to the crop, i.e. the original
@@ -280,53 +251,49 @@ impl FrameMap {
         let f_t = cond_focal(cam);
         let d_t = cond_distance(cam);
         let ctr = crop.centre();
-        let ray = [
+        let ray = DVec3::new(
             (ctr[0] - 0.5 - k.cx) / k.fx,
             (ctr[1] - 0.5 - k.cy) / k.fy,
             1.0,
-        ];
-        let n = norm(ray);
-        let a = scale3(ray, 1.0 / n);
+        );
+        let n = ray.length();
+        let a = ray * (1.0 / n);
         // d(unit ray)/d(condition pixel) at the crop centre: the projector I − aaᵀ of the image-plane step.
         let s = crop.side / cam.size as f64;
-        let proj = |v: Vec3| sub3(v, scale3(a, dot(a, v)));
-        let jx = scale3(proj([1.0, 0.0, 0.0]), s / (k.fx * n));
-        let jy = scale3(proj([0.0, 1.0, 0.0]), s / (k.fy * n));
+        let proj = |v: DVec3| v - a * a.dot(v);
+        let jx = proj(DVec3::X) * (s / (k.fx * n));
+        let jy = proj(DVec3::Y) * (s / (k.fy * n));
         let t1 = {
-            let p = proj([1.0, 0.0, 0.0]);
-            scale3(p, 1.0 / norm(p))
+            let p = proj(DVec3::X);
+            p * (1.0 / p.length())
         };
-        let t2 = cross(a, t1);
-        let m = [[dot(t1, jx), dot(t1, jy)], [dot(t2, jx), dot(t2, jy)]];
+        let t2 = a.cross(t1);
+        let m = [[t1.dot(jx), t1.dot(jy)], [t2.dot(jx), t2.dot(jy)]];
         // Nearest scaled rotation λ·Q(φ) to the 2×2 Jacobian (polar decomposition): roll φ, radians per pixel λ.
         let (sx, sy) = (m[0][0] + m[1][1], m[1][0] - m[0][1]);
         let phi = sy.atan2(sx);
         let lambda = 0.5 * sx.hypot(sy);
         let (c, sn) = (phi.cos(), phi.sin());
-        let vx = add3(scale3(t1, c), scale3(t2, sn));
-        let vy = add3(scale3(t1, -sn), scale3(t2, c));
-        let rv = [
-            [vx[0], vy[0], a[0]],
-            [vx[1], vy[1], a[1]],
-            [vx[2], vy[2], a[2]],
-        ];
+        let vx = t1 * c + t2 * sn;
+        let vy = t1 * -sn + t2 * c;
+        let rv = DMat3::from_cols(vx, vy, a);
         let f_r = 1.0 / lambda;
         let (w2c, _) = cond_extrinsics(cam);
         let mut map = FrameMap {
-            r: mat_mul(&rv, &w2c),
+            r: rows3(rv * w2c),
             t: [0.0; 3],
             scale: 1.0,
-            axis: a,
+            axis: a.to_array(),
             distance_per_scale: d_t * f_r / f_t,
             offset: 0.0,
-            virtual_rotation: rv,
+            virtual_rotation: rows3(rv),
             cond_focal_real: f_r,
             plane_error_px: 0.0,
             intrinsics: *k,
             crop: *crop,
             cond_distance: d_t,
         };
-        map.t = scale3(a, map.distance_per_scale);
+        map.t = (a * map.distance_per_scale).to_array();
         if !(map.r.iter().flatten().chain(&map.t).all(|v| v.is_finite())
             && map.distance_per_scale > 0.0)
         {
@@ -367,21 +334,18 @@ impl FrameMap {
         let mut m = self.clone();
         m.scale = scale;
         m.offset = offset;
-        m.t = scale3(self.axis, scale * self.distance_per_scale + offset);
+        m.t = (vec3(self.axis) * (scale * self.distance_per_scale + offset)).to_array();
         Ok(m)
     }
 
     /// TGS point → real camera frame (metres).
     pub fn apply(&self, p: Vec3) -> Vec3 {
-        add3(scale3(mat_vec(&self.r, p), self.scale), self.t)
+        (mat3(&self.r) * vec3(p) * self.scale + vec3(self.t)).to_array()
     }
 
     /// Real camera point (metres) → TGS frame.
     pub fn inverse_apply(&self, q: Vec3) -> Vec3 {
-        scale3(
-            mat_vec(&transpose(&self.r), sub3(q, self.t)),
-            1.0 / self.scale,
-        )
+        (mat3(&self.r).transpose() * (vec3(q) - vec3(self.t)) * (1.0 / self.scale)).to_array()
     }
 
     /// Flat xyz (N×3) TGS points → real camera frame. Errors on a malformed or non-finite cloud.
@@ -395,14 +359,14 @@ impl FrameMap {
     /// A 4×4 pose in the TGS frame (e.g. a grasp) → real camera frame: rotation R·R_g, translation
     /// scale·R·t_g + t. The gripper itself is not scaled, only positions.
     pub fn apply_pose(&self, g: &Mat4) -> Mat4 {
-        let rg = mat_mul(&self.r, &rot_of(g));
-        compose(&rg, self.apply([g[0][3], g[1][3], g[2][3]]))
+        let rg = mat3(&self.r) * rot_of(g);
+        compose(rg, vec3(self.apply(trans_of(g).to_array())))
     }
 
     /// The inverse of `apply_pose`: a camera-frame pose → TGS frame.
     pub fn inverse_pose(&self, g: &Mat4) -> Mat4 {
-        let rg = mat_mul(&transpose(&self.r), &rot_of(g));
-        compose(&rg, self.inverse_apply([g[0][3], g[1][3], g[2][3]]))
+        let rg = mat3(&self.r).transpose() * rot_of(g);
+        compose(rg, vec3(self.inverse_apply(trans_of(g).to_array())))
     }
 
     /// Original-image pixel-edge coordinates of a real camera point, None when it is not in front.
@@ -589,7 +553,7 @@ fn sample_depth(depth: &DepthImage, mask: &[bool], x: [f64; 2]) -> Option<f64> {
             rhs[i] += f[i] * z;
         }
     }
-    let d = det3(&m);
+    let d = det_rows(&m);
     if d.abs() < 1e-9 * keep.len() as f64 {
         return Some(zmed);
     }
@@ -599,7 +563,7 @@ fn sample_depth(depth: &DepthImage, mask: &[bool], x: [f64; 2]) -> Option<f64> {
         [rhs[1], m[1][1], m[1][2]],
         [rhs[2], m[2][1], m[2][2]],
     ];
-    Some(det3(&ma) / d)
+    Some(det_rows(&ma) / d)
 }
 
 /// Robust fit of scale σ and offset δ along `axis` to the masked depth. Write the metric point as
@@ -651,7 +615,7 @@ fn fit_depth(
         visible
             .iter()
             .filter_map(|&i| {
-                let q = add3(v[i], scale3(a, e));
+                let q = (vec3(v[i]) + vec3(a) * e).to_array();
                 let px = m1.project(q)?;
                 sample_depth(depth, mask, px).map(|z| (q[2], z))
             })
@@ -871,7 +835,7 @@ pub struct Rigid {
 pub fn camera_to_world(pose: Mat4) -> Result<Rigid> {
     crate::io::pose::check_rigid(&pose).map_err(Error::input)?;
     Ok(Rigid {
-        r: rot_of(&pose),
+        r: rows3(rot_of(&pose)),
         t: [pose[0][3], pose[1][3], pose[2][3]],
     })
 }
@@ -890,7 +854,15 @@ impl Rigid {
         }
     }
     pub fn apply(&self, p: Vec3) -> Vec3 {
-        add3(mat_vec(&self.r, p), self.t)
+        (mat3(&self.r) * vec3(p) + vec3(self.t)).to_array()
+    }
+    /// R·v (a direction: no translation).
+    pub fn rotate(&self, v: Vec3) -> Vec3 {
+        (mat3(&self.r) * vec3(v)).to_array()
+    }
+    /// R·m (e.g. a camera-frame rotation → world).
+    pub fn rotate_mat(&self, m: &Mat3) -> Mat3 {
+        rows3(mat3(&self.r) * mat3(m))
     }
     /// Flat xyz (N×3) → transformed, f32.
     pub fn apply_points(&self, cloud: &[f32]) -> Result<Vec<f32>> {
@@ -902,18 +874,18 @@ impl Rigid {
     /// `T · pose` (e.g. a camera-frame grasp → world frame).
     pub fn apply_pose(&self, pose: &Mat4) -> Mat4 {
         compose(
-            &mat_mul(&self.r, &rot_of(pose)),
-            self.apply([pose[0][3], pose[1][3], pose[2][3]]),
+            mat3(&self.r) * rot_of(pose),
+            vec3(self.apply(trans_of(pose).to_array())),
         )
     }
     pub fn inverse(&self) -> Rigid {
-        let rt = transpose(&self.r);
+        let rt = mat3(&self.r).transpose();
         Rigid {
-            r: rt,
-            t: scale3(mat_vec(&rt, self.t), -1.0),
+            r: rows3(rt),
+            t: (rt * vec3(self.t) * -1.0).to_array(),
         }
     }
     pub fn matrix(&self) -> Mat4 {
-        compose(&self.r, self.t)
+        compose(mat3(&self.r), vec3(self.t))
     }
 }

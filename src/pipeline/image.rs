@@ -280,11 +280,7 @@ impl Pipeline {
         };
         let c_cam = map.axis.map(|v| v * offset_m);
         let (a, t0, offset) = match &pose {
-            Some(p) => (
-                mat_mul(&p.r, &map.r),
-                mat_vec(&p.r, t1),
-                add3(mat_vec(&p.r, c_cam), p.t),
-            ),
+            Some(p) => (p.rotate_mat(&map.r), p.rotate(t1), p.apply(c_cam)),
             None => (map.r, t1, c_cam),
         };
         let pm = PointMap {
@@ -408,18 +404,6 @@ impl Pipeline {
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
-}
-
-fn add3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
-    [0, 1, 2].map(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
-}
-
-fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    [0, 1, 2].map(|r| [0, 1, 2].map(|c| (0..3).map(|k| a[r][k] * b[k][c]).sum()))
 }
 
 /// `tg-gpu grasp`: every input and output path, checked before any work.

@@ -8,6 +8,8 @@
 //! - TGS render cameras (§1.4 of the spec): position on a sphere around the target, z up, azimuth 0 on +x, look at
 //!   the target; built OpenGL-style [right, up, −look | pos] and flipped to OpenCV by negating columns 1 and 2.
 
+use glam::{DVec3, Mat3, Vec3};
+
 use crate::{Error, Result};
 
 /// A camera: image size, intrinsics (see the module doc for the pixel convention) and world-to-camera rigid motion.
@@ -49,19 +51,14 @@ impl Default for Orbit {
     }
 }
 
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+/// `a / |a|` (a division, as TGS's reference does; glam's `normalize` multiplies by the reciprocal).
+fn unit(a: DVec3) -> DVec3 {
+    a / a.length()
 }
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-fn normalize(a: [f64; 3]) -> [f64; 3] {
-    let n = (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
-    [a[0] / n, a[1] / n, a[2] / n]
+
+/// The row-major 3×3 `rot` as glam's (column-major) matrix.
+fn mat3(rot: &[[f32; 3]; 3]) -> Mat3 {
+    Mat3::from_cols_array_2d(rot).transpose()
 }
 
 impl Camera {
@@ -73,16 +70,11 @@ impl Camera {
         k: [[f32; 3]; 3],
         c2w: [[f32; 4]; 3],
     ) -> Result<Camera> {
-        let mut rot = [[0f32; 3]; 3];
-        let mut trans = [0f32; 3];
-        for i in 0..3 {
-            for j in 0..3 {
-                rot[i][j] = c2w[j][i]; // Rᵀ
-            }
-        }
-        for i in 0..3 {
-            trans[i] = -(0..3).map(|j| rot[i][j] * c2w[j][3]).sum::<f32>();
-        }
+        // rows of Rᵀ = columns of R; t = −Rᵀ·c
+        let rt = Mat3::from_cols_array_2d(&[0, 1, 2].map(|i| [c2w[i][0], c2w[i][1], c2w[i][2]]));
+        let c = Vec3::new(c2w[0][3], c2w[1][3], c2w[2][3]);
+        let rot = rt.transpose().to_cols_array_2d();
+        let trans = (-(rt * c)).to_array();
         let cam = Camera {
             width,
             height,
@@ -129,18 +121,18 @@ impl Camera {
             (o.azimuth_deg as f64).to_radians(),
             (o.elevation_deg as f64).to_radians(),
         );
-        let t = [o.target[0] as f64, o.target[1] as f64, o.target[2] as f64];
+        let t = Vec3::from_array(o.target).as_dvec3();
         let d = o.distance as f64;
-        let pos = [
-            t[0] + d * el.cos() * az.cos(),
-            t[1] + d * el.cos() * az.sin(),
-            t[2] + d * el.sin(),
-        ];
-        let look = normalize(sub(t, pos));
-        let right = normalize(cross(look, [0.0, 0.0, 1.0]));
-        let up = cross(right, look);
+        let pos = t + DVec3::new(
+            d * el.cos() * az.cos(),
+            d * el.cos() * az.sin(),
+            d * el.sin(),
+        );
+        let look = unit(t - pos);
+        let right = unit(look.cross(DVec3::Z));
+        let up = right.cross(look);
         // OpenCV c2w columns: right, −up (y down), look (z forward).
-        let cols = [right, [-up[0], -up[1], -up[2]], look];
+        let cols = [right, -up, look];
         let mut c2w = [[0f32; 4]; 3];
         for r in 0..3 {
             for (c, col) in cols.iter().enumerate() {
@@ -191,21 +183,12 @@ impl Camera {
 
     /// Camera centre in world coordinates: −Rᵀ·t.
     pub fn position(&self) -> [f32; 3] {
-        let mut p = [0f32; 3];
-        for (i, pi) in p.iter_mut().enumerate() {
-            *pi = -(0..3).map(|j| self.rot[j][i] * self.trans[j]).sum::<f32>();
-        }
-        p
+        (-(mat3(&self.rot).transpose() * Vec3::from_array(self.trans))).to_array()
     }
 
     /// World → camera.
     pub fn to_camera(&self, p: [f32; 3]) -> [f32; 3] {
-        let r = &self.rot;
-        [
-            r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + self.trans[0],
-            r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + self.trans[1],
-            r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + self.trans[2],
-        ]
+        (mat3(&self.rot) * Vec3::from_array(p) + Vec3::from_array(self.trans)).to_array()
     }
 
     /// The 4×4 w2c, row-major.
