@@ -24,7 +24,7 @@ struct Params {
     plane_clearance: f32,
     centre: u32,
     refuse_wide: u32,
-    boxes: array<vec4<f32>, 14>, // hand::boxes(MAX_OPENING): lo, hi per box (.xyz)
+    boxes: array<vec4<f32>, 14>, // PANDA.boxes(PANDA.max_opening): lo, hi per box (.xyz)
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
