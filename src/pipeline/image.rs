@@ -280,11 +280,7 @@ impl Pipeline {
         };
         let c_cam = map.axis.map(|v| v * offset_m);
         let (a, t0, offset) = match &pose {
-            Some(p) => (
-                mat_mul(&p.r, &map.r),
-                mat_vec(&p.r, t1),
-                add3(mat_vec(&p.r, c_cam), p.t),
-            ),
+            Some(p) => (p.rotate_mat(&map.r), p.rotate(t1), p.apply(c_cam)),
             None => (map.r, t1, c_cam),
         };
         let pm = PointMap {
@@ -410,18 +406,6 @@ fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
 
-fn add3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-
-fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
-    [0, 1, 2].map(|r| m[r][0] * v[0] + m[r][1] * v[1] + m[r][2] * v[2])
-}
-
-fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    [0, 1, 2].map(|r| [0, 1, 2].map(|c| (0..3).map(|k| a[r][k] * b[k][c]).sum()))
-}
-
 /// `tg-gpu grasp`: every input and output path, checked before any work.
 #[derive(Clone, Debug, Default)]
 pub struct GraspJob {
@@ -532,22 +516,9 @@ impl GraspJob {
             )?;
         }
         let camera_pose = match &self.camera_pose {
-            Some(p) => {
-                let a = crate::io::npy::read_npy(p)?;
-                if a.shape != [4, 4] {
-                    return Err(Error::file(
-                        p,
-                        format!("camera pose must be a 4×4 array, found {:?}", a.shape),
-                    ));
-                }
-                let v = a.to_f64();
-                let mut m = [[0f64; 4]; 4];
-                for r in 0..4 {
-                    m[r].copy_from_slice(&v[4 * r..4 * r + 4]);
-                }
-                camera_to_world(m).map_err(|e| Error::file(p, e.to_string()))?;
-                Some(m)
-            }
+            Some(p) => Some(crate::io::pose::to_rows(
+                &crate::io::pose::read_camera_pose(p)?,
+            )),
             None => None,
         };
         let scale = if let Some(d) = &self.depth {
