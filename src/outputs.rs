@@ -10,7 +10,9 @@
 //! * `OutputPlan`: the inputs and outputs of one command, checked before any work — each output's directory exists
 //!   and is writable (probed with a real temp file), the target is replaceable (as above), no two outputs are the
 //!   same file, and no output is an input (canonical paths, and device + inode so hard links and symlinks count).
-//!   `commit` stages every output first and renames only when all were staged, so a failure leaves no new file.
+//!   `put` stages each output as it is produced and `commit` renames only when every one was staged, so a failure
+//!   leaves no new file (an uncommitted plan removes its temps when dropped). Every command plans and writes its
+//!   outputs through it; `write_atomic` is for a single file outside a command (library writers, benches).
 
 use std::collections::hash_map::RandomState;
 use std::fs::{File, OpenOptions};
@@ -137,20 +139,16 @@ fn create_temp(target: &Path, user: &Path) -> Result<(PathBuf, File)> {
 
 /// Bytes written to a temp file beside their target, not yet visible under the target's name. Dropped without
 /// `commit`, the temp is removed.
-pub struct Staged {
+#[derive(Debug)]
+struct Staged {
     user: PathBuf,
     target: PathBuf,
     tmp: Option<PathBuf>,
 }
 
 impl Staged {
-    /// The path the user asked for.
-    pub fn path(&self) -> &Path {
-        &self.user
-    }
-
     /// Rename the temp over the target.
-    pub fn commit(mut self) -> Result<()> {
+    fn commit(mut self) -> Result<()> {
         let tmp = self.tmp.take().expect("staged temp present until commit");
         std::fs::rename(&tmp, &self.target).map_err(|e| {
             let _ = std::fs::remove_file(&tmp);
@@ -171,7 +169,7 @@ impl Drop for Staged {
 }
 
 /// Stage `bytes` for `path` (see the module doc); nothing is visible under `path` until `commit`.
-pub fn stage(path: &Path, bytes: &[u8]) -> Result<Staged> {
+fn stage(path: &Path, bytes: &[u8]) -> Result<Staged> {
     let target = resolve_target(path)?;
     let (tmp, mut f) = create_temp(&target, path)?;
     let staged = Staged {
@@ -217,12 +215,22 @@ fn normalised(p: &Path) -> Option<PathBuf> {
 /// A path as the checks compare it: (as given, canonical spelling, device + inode).
 type FileKey = (PathBuf, Option<PathBuf>, Option<(u64, u64)>);
 
-/// The inputs and outputs of one command; see the module doc.
+/// One planned output: the option naming it in errors, its path and, once produced, its staged contents.
+#[derive(Debug)]
+struct Planned {
+    option: String,
+    path: PathBuf,
+    staged: Option<Staged>,
+}
+
+/// The inputs and outputs of one command and, once produced, the outputs' staged contents; see the module doc.
+/// Every command goes through it: `input` / `output` name the files, `check` runs before any work, `put` stages
+/// each output's bytes as they are produced (a temp file beside its target, nothing visible yet), and `commit`
+/// renames them all into place. Dropped before `commit` (an error on the way), it removes every temp it staged.
 #[derive(Default, Debug)]
 pub struct OutputPlan {
     inputs: Vec<PathBuf>,
-    /// (option naming it, path)
-    outputs: Vec<(String, PathBuf)>,
+    outputs: Vec<Planned>,
 }
 
 impl OutputPlan {
@@ -238,13 +246,26 @@ impl OutputPlan {
 
     /// A file the command writes; `option` names it in errors (`--out`, `--png`, `OUTPUT`).
     pub fn output(&mut self, option: &str, path: impl AsRef<Path>) -> &mut Self {
-        self.outputs
-            .push((option.to_string(), path.as_ref().to_path_buf()));
+        self.outputs.push(Planned {
+            option: option.to_string(),
+            path: path.as_ref().to_path_buf(),
+            staged: None,
+        });
         self
     }
 
+    /// The planned outputs' paths, in the order they were planned.
     pub fn outputs(&self) -> impl Iterator<Item = &Path> {
-        self.outputs.iter().map(|(_, p)| p.as_path())
+        self.outputs.iter().map(|o| o.path.as_path())
+    }
+
+    /// How many outputs are planned.
+    pub fn len(&self) -> usize {
+        self.outputs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.outputs.is_empty()
     }
 
     /// Every check that can be made before the work (see the module doc).
@@ -255,7 +276,12 @@ impl OutputPlan {
             .map(|p| (p.clone(), std::fs::canonicalize(p).ok(), file_id(p)))
             .collect();
         let mut seen: Vec<FileKey> = Vec::new();
-        for (opt, p) in &self.outputs {
+        for Planned {
+            option: opt,
+            path: p,
+            ..
+        } in &self.outputs
+        {
             let named = |msg: String| Error::file(p, format!("{opt}: {msg}"));
             if p.as_os_str().is_empty() || p.file_name().is_none() {
                 return Err(named("not a file name".into()));
@@ -290,22 +316,39 @@ impl OutputPlan {
         Ok(())
     }
 
-    /// Write `files` (each a planned output) all or nothing: every one is staged before the first rename.
-    pub fn commit(&self, files: Vec<(PathBuf, Vec<u8>)>) -> Result<()> {
-        let mut staged = Vec::with_capacity(files.len());
-        for (p, b) in &files {
-            staged.push(stage(p, b)?);
-        }
-        commit_all(staged)
+    /// The contents of a planned output, staged now (a synced temp beside its target; see `stage`). Putting the
+    /// same output again replaces what was staged.
+    pub fn put(&mut self, path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
+        let slot = self
+            .outputs
+            .iter_mut()
+            .find(|o| o.path == path)
+            .ok_or_else(|| Error::file(path, "internal: output was not planned"))?;
+        slot.staged = Some(stage(path, bytes.as_ref())?);
+        Ok(())
     }
-}
 
-/// Rename every staged file into place (after all of them were staged successfully).
-pub fn commit_all(staged: Vec<Staged>) -> Result<()> {
-    for s in staged {
-        s.commit()?;
+    /// Rename every staged output into place, all or nothing as far as staging goes: every output must have been
+    /// put (each staged successfully) before the first rename. Returns the paths, in the order planned.
+    pub fn commit(self) -> Result<Vec<PathBuf>> {
+        let mut staged = Vec::with_capacity(self.outputs.len());
+        for o in self.outputs {
+            match o.staged {
+                Some(s) => staged.push(s),
+                None => {
+                    return Err(Error::file(
+                        &o.path,
+                        "internal: output was planned but not produced",
+                    ))
+                }
+            }
+        }
+        let paths = staged.iter().map(|s| s.user.clone()).collect();
+        for s in staged {
+            s.commit()?;
+        }
+        Ok(paths)
     }
-    Ok(())
 }
 
 /// The message of a file error about `p` without its leading path (to prefix the option name instead).

@@ -393,14 +393,20 @@ fn atomic_writer_rules() {
     assert!(e.contains("/dev/null") && e.contains("device"), "{e}");
     // All or nothing: the second output fails to stage, the first is not written.
     let a = d.join("a.json");
+    let b = d.join("nodir/b.json");
     let mut plan = OutputPlan::new();
-    plan.output("--a", &a);
+    plan.output("--a", &a).output("--b", &b);
+    assert!(plan.check().is_err());
+    plan.put(&a, b"1").unwrap();
+    assert!(plan.put(&b, b"2").is_err());
+    drop(plan);
+    assert!(!a.exists());
+    // Committing with an output never produced writes nothing either.
+    let mut plan = OutputPlan::new();
+    plan.output("--a", &a).output("--c", d.join("c.json"));
     plan.check().unwrap();
-    let r = plan.commit(vec![
-        (a.clone(), b"1".to_vec()),
-        (d.join("nodir/b.json"), b"2".to_vec()),
-    ]);
-    assert!(r.is_err());
+    plan.put(&a, b"1").unwrap();
+    assert!(plan.commit().is_err());
     assert!(!a.exists());
     let left: Vec<_> = std::fs::read_dir(&d)
         .unwrap()

@@ -111,7 +111,7 @@ fn render_ply_roundtrip_all_formats() {
     let v = p.require("vertex").unwrap();
     assert_eq!(v.scalar_f64("x").unwrap(), &[1.5, -2.0]);
     assert_eq!(v.scalar_f64("k").unwrap(), &[3.0, 255.0]);
-    assert!(tg_gpu::io::ply::write_atomic(&dir.join("no/such/dir/x.ply"), b"x").is_err());
+    assert!(tg_gpu::outputs::write_atomic(&dir.join("no/such/dir/x.ply"), b"x").is_err());
     let leftovers: Vec<_> = std::fs::read_dir(&dir)
         .unwrap()
         .filter_map(|e| e.ok())

@@ -8,8 +8,6 @@
 //! * `--dump` safetensors: the raw per-point outputs (sampled input rows, points, logits, confidences, approach,
 //!   baseline, signed and ReLU'd widths, the 4×4 poses and the 8 head outputs).
 
-use std::path::Path;
-
 use serde_json::json;
 
 use crate::io::npy::npy_bytes;
@@ -160,14 +158,4 @@ pub fn dump_bytes(r: &GraspResult) -> Result<Vec<u8>> {
         ("frame", "input frame, metres".to_string()),
     ];
     safetensors_bytes(&ts, &meta)
-}
-
-/// Write a set of (path, bytes) all or nothing: every file is staged (temp beside its target) before the first one
-/// is renamed into place, so a failure leaves none of them.
-pub fn write_all(files: &[(&Path, Vec<u8>)]) -> Result<()> {
-    let mut staged = Vec::with_capacity(files.len());
-    for (p, b) in files {
-        staged.push(crate::outputs::stage(p, b)?);
-    }
-    crate::outputs::commit_all(staged)
 }

@@ -651,11 +651,9 @@ impl Ply {
     /// Writes atomically (temporary file in the same directory, then rename).
     pub fn write(&self, path: impl AsRef<Path>) -> Result<()> {
         let bytes = self.to_bytes()?;
-        write_atomic(path.as_ref(), &bytes)
+        crate::outputs::write_atomic(path.as_ref(), &bytes)
     }
 }
-
-pub use crate::outputs::write_atomic;
 
 fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
     hay.windows(needle.len()).position(|w| w == needle)

@@ -1,8 +1,8 @@
 //! The `tg-gpu grasp-cloud` command as a library function (the flags are parsed in the binary): Contact-GraspNet
 //! on a cloud, depth image or cgn-pytorch scene; prints the best grasps and the per-stage timings, writes JSON (+ optional graspnetAPI `.npy`, raw `--dump`, PNG). Every path is checked
-//! before any work (`outputs::OutputPlan`); the outputs are built in memory, each staged as a synced temp file, and
-//! renamed into place only when all were staged. Each file is replaced atomically; the set is not (a rename failing
-//! midway leaves the earlier files in place).
+//! before any work (`outputs::OutputPlan`); each output is staged as a synced temp file as it is produced, and all
+//! are renamed into place only when every one was staged. Each file is replaced atomically; the set is not (a
+//! rename failing midway leaves the earlier files in place).
 
 use std::cell::RefCell;
 use std::path::PathBuf;
@@ -17,6 +17,7 @@ use crate::io::depth::Intrinsics;
 use crate::models::contact_graspnet::gpu::CgnEngine;
 use crate::models::contact_graspnet::CgnWeights;
 use crate::ops::build_grasps::GripperParams;
+use crate::outputs::OutputPlan;
 use crate::paths::{resolve, CGN_WEIGHTS};
 use crate::pipeline::cloud::{load_input, run, Backend, InputOptions, Region};
 use crate::weights::SafeTensors;
@@ -109,9 +110,9 @@ impl GraspCloudOptions {
 }
 
 impl GraspCloudOptions {
-    /// Every input and output of the command, checked before any work (`outputs::OutputPlan`).
-    pub fn output_plan(&self) -> crate::outputs::OutputPlan {
-        let mut plan = crate::outputs::OutputPlan::new();
+    /// Every input and output of the command, to be checked before any work (`OutputPlan::check`).
+    pub fn output_plan(&self) -> OutputPlan {
+        let mut plan = OutputPlan::new();
         plan.input(&self.input)
             .input(resolve(self.weights.as_deref(), CGN_WEIGHTS));
         for p in [&self.mask, &self.mask_image, &self.camera_pose]
@@ -136,7 +137,7 @@ impl GraspCloudOptions {
 
 pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<()> {
     let post = a.post_options()?;
-    let plan = a.output_plan();
+    let mut plan = a.output_plan();
     plan.check()?;
     let t0 = Instant::now();
     let scene = load_input(
@@ -210,23 +211,22 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     let mut timings = setup;
     timings.append(&mut r.timings_ms);
     let t = Instant::now();
-    let mut files: Vec<(PathBuf, Vec<u8>)> = Vec::new();
     if let Some(p) = &a.npy {
-        files.push((p.clone(), graspnet_npy_bytes(&r)?));
+        plan.put(p, graspnet_npy_bytes(&r)?)?;
     }
     if let Some(p) = &a.dump {
-        files.push((p.clone(), dump_bytes(&r)?));
+        plan.put(p, dump_bytes(&r)?)?;
     }
     if let Some(p) = &a.png {
-        files.push((
-            p.clone(),
+        plan.put(
+            p,
             render_png(
                 &scene.points,
                 scene.mask.as_deref(),
                 &r.grasps,
                 &View::default(),
             )?,
-        ));
+        )?;
     }
     timings.push((
         "render outputs".to_string(),
@@ -237,9 +237,8 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     if a.deterministic {
         r.timings_ms.clear();
     }
-    files.insert(0, (a.out.clone(), json_bytes(&r)?));
-    let written: Vec<PathBuf> = files.iter().map(|(p, _)| p.clone()).collect();
-    plan.commit(files)?;
+    plan.put(&a.out, json_bytes(&r)?)?;
+    let written = plan.commit()?;
 
     let st = &r.stats;
     let counts = if post.geometric.is_some() {

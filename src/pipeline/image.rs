@@ -25,6 +25,7 @@ use crate::models::tgs::image::{cond_from_rgba, Rgba8, COND_SIZE};
 use crate::models::tgs::model::{Tgs, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
+use crate::outputs::OutputPlan;
 use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
 use crate::pipeline::frames::{
     camera_to_world, default_intrinsics, fit_scale, FrameMap, ScaleSource,
@@ -454,21 +455,26 @@ pub struct GraspJobReport {
 
 impl GraspJob {
     /// The outputs, checked (folders exist, no duplicates, none is an input).
-    pub fn plan(&self) -> Result<crate::pipeline::outputs::OutputSet> {
-        use std::path::Path;
-        let mut inputs: Vec<&Path> = vec![&self.image, &self.weights, &self.dinov2, &self.cgn];
-        inputs.extend(self.mask.as_deref());
-        inputs.extend(self.camera_pose.as_deref());
-        inputs.extend(self.depth.as_deref());
-        let mut set = crate::pipeline::outputs::OutputSet::new(&inputs);
-        set.add("--out", &self.out);
+    pub fn plan(&self) -> Result<OutputPlan> {
+        let mut set = OutputPlan::new();
+        set.input(&self.image)
+            .input(&self.weights)
+            .input(&self.dinov2)
+            .input(&self.cgn);
+        for p in [&self.mask, &self.camera_pose, &self.depth]
+            .into_iter()
+            .flatten()
+        {
+            set.input(p);
+        }
+        set.output("--out", &self.out);
         for (opt, p) in [
             ("--png", &self.png),
             ("--npy", &self.npy),
             ("--cloud", &self.cloud),
         ] {
             if let Some(p) = p {
-                set.add(opt, p);
+                set.output(opt, p);
             }
         }
         let scales = [

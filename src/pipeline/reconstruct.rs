@@ -17,7 +17,7 @@ use crate::io::ply::{Ply, PlyElement, PlyFormat, PlyProperty};
 use crate::models::tgs::camera::CondCamera;
 use crate::models::tgs::image::{cond_from_rgba, resize_to_cond, CondImage, COND_SIZE};
 use crate::models::tgs::model::{TgsOutput, TgsWeights};
-use crate::pipeline::outputs::OutputSet;
+use crate::outputs::OutputPlan;
 use crate::render::camera::{Camera, Orbit};
 use crate::render::cpu::RenderOptions;
 use crate::render::gaussian_ply::{Gaussians, ShLayout};
@@ -128,7 +128,7 @@ fn frame_path(p: &Path, k: usize) -> PathBuf {
 
 impl ReconstructOptions {
     /// Every output path the run will write, checked: extensions, parents, no two the same, none an input.
-    pub fn plan(&self) -> Result<OutputSet> {
+    pub fn plan(&self) -> Result<OutputPlan> {
         let o = &self.outputs;
         if o.points.is_none()
             && o.cloud.is_none()
@@ -140,7 +140,10 @@ impl ReconstructOptions {
                 "nothing to write: give at least one of --points, --cloud, --gaussians, --png, --dump",
             ));
         }
-        let mut set = OutputSet::new(&[&self.image, &self.weights, &self.dinov2]);
+        let mut set = OutputPlan::new();
+        set.input(&self.image)
+            .input(&self.weights)
+            .input(&self.dinov2);
         for (p, exts, what) in [
             (&o.points, &["ply"][..], "--points"),
             (&o.cloud, &["ply"][..], "--cloud"),
@@ -155,7 +158,7 @@ impl ReconstructOptions {
                         exts[0]
                     )));
                 }
-                set.add(what, p);
+                set.output(what, p);
             }
         }
         if let Some(p) = &o.png {
@@ -166,7 +169,9 @@ impl ReconstructOptions {
                 )));
             }
             match o.turntable {
-                None => set.add("--png", p),
+                None => {
+                    set.output("--png", p);
+                }
                 Some(0) => return Err(Error::input("--turntable needs at least 1 frame")),
                 Some(n) if n > 3600 => {
                     return Err(Error::input(format!(
@@ -175,7 +180,7 @@ impl ReconstructOptions {
                 }
                 Some(n) => {
                     for k in 0..n {
-                        set.add("--png (turntable frame)", &frame_path(p, k));
+                        set.output("--png (turntable frame)", frame_path(p, k));
                     }
                 }
             }

@@ -14,6 +14,7 @@
 //!   With `turntable = Some(n)`, frame k goes to `<stem>_<k:03>.png` at azimuth `azimuth + 360·k/n`.
 
 use crate::gpu::Context;
+use crate::outputs::OutputPlan;
 use crate::render::camera::{Camera, Orbit};
 use crate::render::cpu::{render_cpu, RenderImage, RenderOptions};
 use crate::render::gaussian_ply::{Gaussians, ShLayout};
@@ -59,8 +60,9 @@ impl RenderJob {
         }
     }
 
-    /// The cameras and output paths (colour, depth), after checking every option.
-    pub fn plan(&self) -> Result<Vec<(Camera, PathBuf, Option<PathBuf>)>> {
+    /// The cameras and output paths (colour, depth), after checking every option, and the checked output plan the
+    /// run writes them through.
+    pub fn plan(&self) -> Result<(Vec<(Camera, PathBuf, Option<PathBuf>)>, OutputPlan)> {
         let is_png = |p: &Path| {
             p.extension()
                 .and_then(|e| e.to_str())
@@ -89,7 +91,7 @@ impl RenderJob {
             dir.join(format!("{stem}_{k:03}.png"))
         };
         let frames = self.frames(&frame)?;
-        let mut outputs = crate::outputs::OutputPlan::new();
+        let mut outputs = OutputPlan::new();
         outputs.input(&self.input);
         for (_, p, d) in &frames {
             outputs.output("--out", p);
@@ -98,7 +100,7 @@ impl RenderJob {
             }
         }
         outputs.check()?;
-        Ok(frames)
+        Ok((frames, outputs))
     }
 
     fn frames(
@@ -131,7 +133,7 @@ impl RenderJob {
 
     /// Runs the job; returns the PNG paths written. `ctx` is needed unless `cpu` is set.
     pub fn run(&self, ctx: Option<&Context>) -> Result<Vec<PathBuf>> {
-        let plan = self.plan()?;
+        let (plan, mut outputs) = self.plan()?;
         let g = Gaussians::read_ply(&self.input, self.layout)?;
         if g.is_empty() {
             return Err(Error::file(&self.input, "the PLY contains no Gaussians"));
@@ -147,8 +149,6 @@ impl RenderJob {
             (false, Some(ctx)) => Some((ctx, GpuScene::upload(ctx, &g)?)),
             (false, None) => return Err(Error::input("GPU rendering needs a device context")),
         };
-        let mut written = Vec::with_capacity(plan.len());
-        let mut staged = Vec::with_capacity(plan.len());
         for (cam, path, depth_path) in plan {
             let img = match &scene {
                 Some((ctx, s)) => render_gpu(ctx, s, &cam, &opts)?,
@@ -156,15 +156,12 @@ impl RenderJob {
             };
             let bytes =
                 encode_png(&img, self.alpha).map_err(|e| Error::file(&path, e.to_string()))?;
-            staged.push(crate::outputs::stage(&path, &bytes)?);
-            written.push(path);
+            outputs.put(&path, &bytes)?;
             if let Some(d) = depth_path {
-                staged.push(crate::outputs::stage(&d, &depth_png_bytes(&img, &d)?)?);
-                written.push(d);
+                outputs.put(&d, &depth_png_bytes(&img, &d)?)?;
             }
         }
-        crate::outputs::commit_all(staged)?;
-        Ok(written)
+        outputs.commit()
     }
 }
 

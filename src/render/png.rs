@@ -3,7 +3,7 @@
 //! Quantisation follows TGS's frame saving: clip to [0, 1], ×255, truncate to u8.
 
 use super::cpu::RenderImage;
-use crate::io::ply::write_atomic;
+use crate::outputs::write_atomic;
 use crate::{Error, Result};
 use std::path::Path;
 

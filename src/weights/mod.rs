@@ -317,15 +317,9 @@ pub fn write_safetensors(
         .map(|(k, v)| (k.as_str(), v.clone()))
         .collect();
     let bytes = safetensors_bytes(tensors, &meta).map_err(|e| Error::file(path, e.to_string()))?;
-    write_atomic(path, &bytes)
+    crate::outputs::write_atomic(path, &bytes)
 }
 
 fn json_str(s: &str) -> String {
     serde_json::to_string(s).unwrap_or_else(|_| format!("\"{s}\""))
-}
-
-/// Write `bytes` to `path` atomically (the crate's one writer, `outputs::write_atomic`: O_EXCL temp with an
-/// unpredictable name, only regular files replaced, symlinks resolved, errors naming `path`).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    crate::outputs::write_atomic(path, bytes)
 }

@@ -275,7 +275,6 @@ pub fn safetensors_bytes(tensors: &[PthTensor], metadata: &[(&str, String)]) -> 
     crate::weights::safetensors_bytes(&views, metadata)
 }
 
-pub use crate::outputs::write_atomic;
 pub use crate::weights::ALIASES_KEY;
 
 /// Summary of a conversion.
@@ -323,7 +322,8 @@ pub fn convert_pth(input: &Path, output: &Path, key: Option<&str>) -> Result<Con
         meta.push((ALIASES_KEY, serde_json::Value::Object(map).to_string()));
     }
     let bytes = safetensors_bytes(&tensors, &meta)?;
-    write_atomic(output, &bytes)?;
+    plan.put(output, &bytes)?;
+    plan.commit()?;
     Ok(ConvertReport {
         tensors: tensors.len(),
         bytes: bytes.len(),

@@ -330,8 +330,8 @@ pub fn bench_tgs_forward(
             tmp = std::env::temp_dir().join(format!("tg-gpu-bench-{}", std::process::id()));
             std::fs::create_dir_all(&tmp).map_err(|e| tg_gpu::Error::file(&tmp, e.to_string()))?;
             let (a, b) = (tmp.join("tgs.safetensors"), tmp.join("dinov2.safetensors"));
-            tg_gpu::weights::write_atomic(&a, &tgs)?;
-            tg_gpu::weights::write_atomic(&b, &dino)?;
+            tg_gpu::outputs::write_atomic(&a, &tgs)?;
+            tg_gpu::outputs::write_atomic(&b, &dino)?;
             (a, b)
         }
     };
