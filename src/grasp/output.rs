@@ -1,6 +1,6 @@
 //! Output formats, all rendered to bytes first and written atomically (temp + rename), so a failed run leaves no
 //! partial file:
-//! * JSON: per grasp the 4×4 pose, widths, score, contact point, approach and baseline (input frame, metres);
+//! * JSON (`GraspDoc`, serialised once): per grasp the 4×4 pose, widths, score, contact point, approach and baseline (input frame, metres);
 //! * graspnetAPI's 17-column `GraspGroup` array as `.npy` (f64): score, width, height, depth, rotation (3×3
 //!   row-major), translation, object id. graspnetAPI's gripper frame has x = approach, y = closing axis, so
 //!   R_gn = [a | b | a×b], the translation is the point between the contacts (contact + w_c/2·b), width = |w_c|,
@@ -8,61 +8,184 @@
 //! * `--dump` safetensors: the raw per-point outputs (sampled input rows, points, logits, confidences, approach,
 //!   baseline, signed and ReLU'd widths, the 4×4 poses and the 8 head outputs).
 
-use serde_json::json;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::Serialize;
 
 use crate::io::npy::npy_bytes;
 use crate::ops::build_grasps::GRASP_STRIDE;
 use crate::pipeline::cloud::{Grasp, GraspResult};
 use crate::weights::pth::{safetensors_bytes, PtDType, PthTensor};
-use crate::Result;
+use crate::{Error, Result};
 
-fn grasp_json(rank: usize, g: &Grasp) -> serde_json::Value {
-    json!({
-        "rank": rank,
-        "score": g.score,
-        "confidence": g.confidence,
-        "logit": g.logit,
-        "width": g.width,
-        "signed_width": g.signed_width,
-        "opening": g.signed_width.abs(),
-        "pose": g.pose,
-        "contact": g.contact,
-        "approach": g.approach,
-        "baseline": g.baseline,
-        "sample_index": g.sample,
-        "input_row": g.input_row,
-    })
+// The JSON documents. Their keys are declared in alphabetical order and every f32 is written widened to f64
+// (0.1f32 as 0.10000000149011612): the files were first produced through serde_json's `Value` (a sorted map that
+// holds floats as f64), and they keep that exact text.
+
+/// What `frame` says in a `grasp-cloud` document.
+pub const CLOUD_FRAME: &str = "input frame of the cloud, metres; pose = [[R, t], [0, 0, 0, 1]], R columns = baseline, approach×baseline, approach; origin at the gripper base, contact at 0.1034 m along the approach";
+
+/// The JSON document of `grasp-cloud` and `grasp`. The image path (`grasp`) sets the optional keys and its own
+/// `frame`; the cloud path leaves them out.
+#[derive(Serialize, Debug, Clone)]
+pub struct GraspDoc<'a> {
+    /// Image path: what the frame cost the GPU context.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub counts: Option<CountsDoc>,
+    /// Image path: the square crop of the input image TGS saw.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub crop: Option<CropDoc>,
+    pub frame: &'a str,
+    /// Image path: `frame` in words.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame_doc: Option<&'a str>,
+    pub grasps: Vec<GraspEntry>,
+    /// Image path: where the object mask came from (`File`, `Alpha`, `WholeFrame`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mask_source: Option<String>,
+    pub mean_subtracted: [f64; 3],
+    pub n_input_points: usize,
+    pub n_network_points: usize,
+    pub post: PostDoc,
+    /// Image path: the metric scale and where it came from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale: Option<ScaleDoc<'a>>,
+    pub scene_world_offset: Option<[f64; 3]>,
+    pub source: &'a str,
+    pub subsample_seed: Option<u64>,
+    /// Stage → milliseconds (a repeated stage keeps its last time).
+    pub timings_ms: BTreeMap<&'a str, f64>,
 }
 
-pub fn json_bytes(r: &GraspResult) -> Result<Vec<u8>> {
-    let timings: serde_json::Map<String, serde_json::Value> = r
-        .timings_ms
-        .iter()
-        .map(|(k, v)| (k.clone(), json!(v)))
-        .collect();
-    let v = json!({
-        "source": r.scene_source,
-        "frame": "input frame of the cloud, metres; pose = [[R, t], [0, 0, 0, 1]], R columns = baseline, approach×baseline, approach; origin at the gripper base, contact at 0.1034 m along the approach",
-        "n_input_points": r.n_input,
-        "n_network_points": r.prepared.points.len() / 3,
-        "subsample_seed": r.prepared.seed,
-        "mean_subtracted": r.prepared.mean,
-        "scene_world_offset": r.world_offset,
-        "post": {
-            "candidates": r.stats.candidates,
-            "after_threshold": r.stats.after_threshold,
-            "after_mask": r.stats.after_mask,
-            "after_collision": r.stats.after_collision,
-            "after_nms": r.stats.after_nms,
-            "kept": r.stats.kept,
-            "geometric_ok": r.stats.geometric_ok,
-            "none_above_threshold": r.stats.none_above_threshold,
-            "none_collision_free": r.stats.none_collision_free,
-        },
-        "timings_ms": timings,
-        "grasps": r.grasps.iter().enumerate().map(|(i, g)| grasp_json(i, g)).collect::<Vec<_>>(),
-    });
-    Ok(serde_json::to_vec_pretty(&v).unwrap_or_default())
+/// One grasp, best first (`rank` 0).
+#[derive(Serialize, Debug, Clone)]
+pub struct GraspEntry {
+    pub approach: [f64; 3],
+    pub baseline: [f64; 3],
+    pub confidence: f64,
+    pub contact: [f64; 3],
+    pub input_row: usize,
+    pub logit: f64,
+    pub opening: f64,
+    pub pose: [[f64; 4]; 4],
+    pub rank: usize,
+    pub sample_index: usize,
+    pub score: f64,
+    pub signed_width: f64,
+    pub width: f64,
+}
+
+/// How many grasps each post-processing step left (`PostStats`).
+#[derive(Serialize, Debug, Clone)]
+pub struct PostDoc {
+    pub after_collision: usize,
+    pub after_mask: usize,
+    pub after_nms: usize,
+    pub after_threshold: usize,
+    pub candidates: usize,
+    pub geometric_ok: usize,
+    pub kept: usize,
+    pub none_above_threshold: bool,
+    pub none_collision_free: bool,
+}
+
+/// A frame's GPU cost.
+#[derive(Serialize, Debug, Clone)]
+pub struct CountsDoc {
+    pub buffers_created: usize,
+    pub readbacks: usize,
+    pub submissions: usize,
+}
+
+/// The crop square in the input image's pixels.
+#[derive(Serialize, Debug, Clone)]
+pub struct CropDoc {
+    pub side: f64,
+    pub x0: f64,
+    pub y0: f64,
+}
+
+/// The metric scale of an image-path frame.
+#[derive(Serialize, Debug, Clone)]
+pub struct ScaleDoc<'a> {
+    pub metres_per_tgs_unit: f64,
+    pub nominal: bool,
+    pub source: &'a str,
+}
+
+fn wide3(v: [f32; 3]) -> [f64; 3] {
+    v.map(|x| x as f64)
+}
+
+impl GraspEntry {
+    pub fn new(rank: usize, g: &Grasp) -> GraspEntry {
+        GraspEntry {
+            approach: wide3(g.approach),
+            baseline: wide3(g.baseline),
+            confidence: g.confidence as f64,
+            contact: g.contact,
+            input_row: g.input_row,
+            logit: g.logit as f64,
+            opening: g.signed_width.abs() as f64,
+            pose: g.pose,
+            rank,
+            sample_index: g.sample,
+            score: g.score as f64,
+            signed_width: g.signed_width as f64,
+            width: g.width as f64,
+        }
+    }
+}
+
+impl<'a> GraspDoc<'a> {
+    /// The `grasp-cloud` document of a run (the image path's keys unset).
+    pub fn new(r: &'a GraspResult) -> GraspDoc<'a> {
+        let st = &r.stats;
+        GraspDoc {
+            counts: None,
+            crop: None,
+            frame: CLOUD_FRAME,
+            frame_doc: None,
+            grasps: r
+                .grasps
+                .iter()
+                .enumerate()
+                .map(|(i, g)| GraspEntry::new(i, g))
+                .collect(),
+            mask_source: None,
+            mean_subtracted: r.prepared.mean,
+            n_input_points: r.n_input,
+            n_network_points: r.prepared.points.len() / 3,
+            post: PostDoc {
+                after_collision: st.after_collision,
+                after_mask: st.after_mask,
+                after_nms: st.after_nms,
+                after_threshold: st.after_threshold,
+                candidates: st.candidates,
+                geometric_ok: st.geometric_ok,
+                kept: st.kept,
+                none_above_threshold: st.none_above_threshold,
+                none_collision_free: st.none_collision_free,
+            },
+            scale: None,
+            scene_world_offset: r.world_offset,
+            source: &r.scene_source,
+            subsample_seed: r.prepared.seed,
+            timings_ms: r.timings_ms.iter().map(|(k, v)| (k.as_str(), *v)).collect(),
+        }
+    }
+
+    /// The document as pretty-printed JSON; an error names `out`, the file it is for.
+    pub fn to_json(&self, out: &Path) -> Result<Vec<u8>> {
+        serde_json::to_vec_pretty(self)
+            .map_err(|e| Error::file(out, format!("cannot serialise the grasps as JSON: {e}")))
+    }
+}
+
+/// The `grasp-cloud` JSON of a run, for the file `out`.
+pub fn json_bytes(r: &GraspResult, out: &Path) -> Result<Vec<u8>> {
+    GraspDoc::new(r).to_json(out)
 }
 
 /// graspnetAPI 17 columns per grasp.

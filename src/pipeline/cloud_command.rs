@@ -237,7 +237,7 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     if a.deterministic {
         r.timings_ms.clear();
     }
-    plan.put(&a.out, json_bytes(&r)?)?;
+    plan.put(&a.out, json_bytes(&r, &a.out)?)?;
     let written = plan.commit()?;
 
     let st = &r.stats;

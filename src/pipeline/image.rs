@@ -16,6 +16,7 @@
 use std::time::Instant;
 
 use crate::gpu::{Context, Counts, DType, Tensor};
+use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::models::contact_graspnet::gpu::CgnEngine;
@@ -631,46 +632,29 @@ pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
         timings_ms: r.timings_ms.clone(),
         world_offset: None,
     };
-    let mut json: serde_json::Value =
-        serde_json::from_slice(&crate::grasp::output::json_bytes(&result)?).unwrap_or_default();
-    if let Some(o) = json.as_object_mut() {
-        let frame_doc = match r.frame {
-            "world" => "world frame through --camera-pose (camera-to-world, OpenCV axes), metres",
-            _ => {
-                "camera frame of the input image (OpenCV axes: x right, y down, z forward), metres"
-            }
-        };
-        o.insert("frame".into(), serde_json::json!(r.frame));
-        o.insert("frame_doc".into(), serde_json::json!(frame_doc));
-        o.insert(
-            "scale".into(),
-            serde_json::json!({
-                "source": r.scale_source,
-                "metres_per_tgs_unit": r.scale,
-                "nominal": r.scale_source == "nominal",
-            }),
-        );
-        o.insert(
-            "mask_source".into(),
-            serde_json::json!(format!("{:?}", r.mask_source)),
-        );
-        o.insert(
-            "crop".into(),
-            serde_json::json!({"x0": r.crop.x0, "y0": r.crop.y0, "side": r.crop.side}),
-        );
-        o.insert(
-            "counts".into(),
-            serde_json::json!({
-                "submissions": r.counts.submissions,
-                "readbacks": r.counts.readbacks,
-                "buffers_created": r.counts.buffers,
-            }),
-        );
-    }
-    set.put(
-        &job.out,
-        serde_json::to_vec_pretty(&json).unwrap_or_default(),
-    )?;
+    let mut doc = GraspDoc::new(&result);
+    doc.frame = r.frame;
+    doc.frame_doc = Some(match r.frame {
+        "world" => "world frame through --camera-pose (camera-to-world, OpenCV axes), metres",
+        _ => "camera frame of the input image (OpenCV axes: x right, y down, z forward), metres",
+    });
+    doc.scale = Some(ScaleDoc {
+        metres_per_tgs_unit: r.scale,
+        nominal: r.scale_source == "nominal",
+        source: r.scale_source,
+    });
+    doc.mask_source = Some(format!("{:?}", r.mask_source));
+    doc.crop = Some(CropDoc {
+        side: r.crop.side,
+        x0: r.crop.x0,
+        y0: r.crop.y0,
+    });
+    doc.counts = Some(CountsDoc {
+        buffers_created: r.counts.buffers,
+        readbacks: r.counts.readbacks,
+        submissions: r.counts.submissions,
+    });
+    set.put(&job.out, doc.to_json(&job.out)?)?;
     if let Some(p) = &job.npy {
         set.put(p, crate::grasp::output::graspnet_npy_bytes(&result)?)?;
     }

@@ -315,11 +315,10 @@ pub fn convert_pth(input: &Path, output: &Path, key: Option<&str>) -> Result<Con
     ];
     if !aliases.is_empty() {
         // `SafeTensors` resolves these names, so either spelling of a shared parameter loads.
-        let map: serde_json::Map<String, serde_json::Value> = aliases
-            .into_iter()
-            .map(|(a, c)| (a, serde_json::Value::String(c)))
-            .collect();
-        meta.push((ALIASES_KEY, serde_json::Value::Object(map).to_string()));
+        let map: std::collections::BTreeMap<String, String> = aliases.into_iter().collect();
+        let js = serde_json::to_string(&map)
+            .map_err(|e| Error::file(output, format!("cannot serialise the alias table: {e}")))?;
+        meta.push((ALIASES_KEY, js));
     }
     let bytes = safetensors_bytes(&tensors, &meta)?;
     plan.put(output, &bytes)?;
