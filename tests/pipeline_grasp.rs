@@ -404,3 +404,32 @@ fn grasp_command_bad_inputs_fail_cleanly() {
     );
     std::fs::remove_dir_all(d).ok();
 }
+
+#[test]
+fn result_layout_packs_every_region_once() {
+    use tg_gpu::gpu::DType;
+    use tg_gpu::ops::build_grasps::GRASP_STRIDE;
+    use tg_gpu::pipeline::image::ResultLayout;
+    let (s, n) = (2048, 16384);
+    let l = ResultLayout::new(s, n);
+    let mut next = 0;
+    for (name, r) in l.regions() {
+        assert_eq!(r.word, next, "{name} starts where the previous region ends");
+        assert_eq!(r.dtype.size(), 4, "{name} is 32-bit");
+        next = r.end();
+    }
+    assert_eq!(next, l.total);
+    assert_eq!(l.grasps.shape, [s, GRASP_STRIDE]);
+    assert_eq!(
+        (l.sample_rows.shape.as_slice(), l.sample_rows.dtype),
+        (&[s][..], DType::U32)
+    );
+    assert_eq!(l.cloud.shape, [n, 3]);
+    assert_eq!(l.mean_scale.shape, [4]);
+    let words: Vec<u32> = (0..l.total as u32).collect();
+    let v = l.slice(&words).unwrap();
+    assert_eq!(v.sample_rows[0] as usize, l.sample_rows.word);
+    assert_eq!(v.mean_scale.len(), 4);
+    assert_eq!(v.cloud.len(), 3 * n);
+    assert!(l.slice(&words[1..]).is_err());
+}

@@ -8,6 +8,12 @@
 //! to the host in the same submission → ONE readback → the same geometric post-processing as `grasp-cloud` on
 //! the CPU.
 //!
+//! `Pipeline::run_inner` is that list of steps, one method each: `prepare` → `upload_inputs` → `frame_transform`
+//! (the map and scale) → `record_reconstruction` → `record_frame_transform` → `record_grasp_network` →
+//! `record_result_copy` → `submit_and_read_back` → `network_output` → `postprocess` → the `FrameGrasps`. The
+//! result buffer's parts (grasps, sample rows, cloud, mean/scale) are named by one `ResultLayout`, built with the
+//! buffer: its `Region`s give the copies' destinations and slice the readback.
+//!
 //! With `--depth` the scale and the offset along the viewing ray are fitted to the depth pixels, which needs the
 //! reconstructed cloud on the host first: that frame mode costs a second submission and readback, said in the
 //! counters. Every weight is uploaded by `Pipeline::new`; after the first frame a frame creates no buffer, bind
@@ -15,23 +21,23 @@
 
 use std::time::Instant;
 
-use crate::gpu::{Context, Counts, DType, Tensor};
+use crate::gpu::{Context, Counts, DType, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
-use crate::models::contact_graspnet::gpu::CgnEngine;
+use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
 use crate::models::contact_graspnet::{CgnOutput, CgnWeights, MAX_POINTS};
 use crate::models::tgs::camera::CondCamera;
-use crate::models::tgs::image::{cond_from_rgba, Rgba8, COND_SIZE};
-use crate::models::tgs::model::{Tgs, TgsWeights};
+use crate::models::tgs::image::{cond_from_rgba, CondImage, Rgba8, COND_SIZE};
+use crate::models::tgs::model::{Tgs, TgsOutput, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
 use crate::outputs::OutputPlan;
 use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
 use crate::pipeline::frames::{
-    camera_to_world, default_intrinsics, fit_scale, FrameMap, ScaleSource,
+    camera_to_world, default_intrinsics, fit_scale, FrameMap, Rigid, ScaleSource,
 };
-use crate::pipeline::preprocess::{preprocess, CropBox, Mask, MaskSource};
+use crate::pipeline::preprocess::{preprocess, CropBox, Mask, MaskSource, Preprocessed};
 use crate::{Error, Result};
 
 /// Every weight the pipeline needs, on the host.
@@ -125,44 +131,155 @@ pub struct Pipeline {
     cgn: CgnEngine,
     /// Points of the dense cloud (from the weights: coarse points × SPD up factors).
     n: usize,
-    /// The frame's one readback: grasps `[S, GRASP_STRIDE]` f32, sample rows `[S]` u32, cloud `[n, 3]`,
-    /// (mean, scale) `[4]`, packed as 32-bit words.
+    /// Where each part of `result` lives (built once, with `result`).
+    layout: ResultLayout,
+    /// The frame's one readback, packed as 32-bit words (`layout`).
     result: Tensor,
-    samples: usize,
     /// `[n, 3]` a cloud given in place of the reconstruction (`run_with_cloud`: geometry tests, known objects).
     injected: Tensor,
 }
 
-/// Word offsets of the result buffer's parts.
-struct Layout {
-    grasps: usize,
-    idx: usize,
-    cloud: usize,
-    stats: usize,
-    total: usize,
+/// One part of the frame's result buffer: where it starts (in 32-bit words), its shape and element type.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Region {
+    /// Offset from the buffer's start, in 32-bit words.
+    pub word: usize,
+    pub shape: Vec<usize>,
+    /// A 32-bit type (`F32`, `U32`, `I32`): one word per element.
+    pub dtype: DType,
 }
 
-fn layout(samples: usize, n: usize) -> Layout {
-    let grasps = 0;
-    let idx = grasps + samples * GRASP_STRIDE;
-    let cloud = idx + samples;
-    let stats = cloud + 3 * n;
-    Layout {
-        grasps,
-        idx,
-        cloud,
-        stats,
-        total: stats + 4,
+impl Region {
+    /// Words (= elements) the region spans.
+    pub fn len(&self) -> usize {
+        self.shape.iter().product()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The word just past the region.
+    pub fn end(&self) -> usize {
+        self.word + self.len()
+    }
+
+    /// The region as a tensor over `buf` (the result buffer): a copy's destination.
+    pub fn view(&self, buf: &Tensor) -> Tensor {
+        Tensor {
+            buf: buf.buf.clone(),
+            shape: self.shape.clone(),
+            dtype: self.dtype,
+            offset: buf.offset + 4 * self.word as u64,
+        }
+    }
+
+    /// The region's words in a readback of the whole buffer.
+    pub fn words<'w>(&self, all: &'w [u32]) -> &'w [u32] {
+        &all[self.word..self.end()]
+    }
+
+    /// The region's words read as f32 (its dtype must be `F32`).
+    pub fn f32s<'w>(&self, all: &'w [u32]) -> &'w [f32] {
+        debug_assert_eq!(self.dtype, DType::F32);
+        bytemuck::cast_slice(self.words(all))
     }
 }
 
-fn view(t: &Tensor, word: usize, shape: &[usize], dtype: DType) -> Tensor {
-    Tensor {
-        buf: t.buf.clone(),
-        shape: shape.to_vec(),
-        dtype,
-        offset: t.offset + 4 * word as u64,
+/// The layout of the result buffer a frame reads back in one go: each part the host needs, packed one after the
+/// other. Built in one place (`ResultLayout::new`, when the pipeline is made) and used both to record the copies
+/// into the buffer (`Region::view`) and to slice the readback (`ResultLayout::slice`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ResultLayout {
+    /// `[S, GRASP_STRIDE]` f32: the grasp network's per-sample rows (logit, confidence, widths, axes, pose, …).
+    pub grasps: Region,
+    /// `[S]` u32: the cloud row of each sample (the first sampling level).
+    pub sample_rows: Region,
+    /// `[n, 3]` f32: the network's input cloud (output frame, metric, centred).
+    pub cloud: Region,
+    /// `[4]` f32: the mean the frame transform took out (x, y, z) and the scale it applied.
+    pub mean_scale: Region,
+    /// Words in the whole buffer.
+    pub total: usize,
+}
+
+/// A readback sliced by `ResultLayout::slice`.
+pub struct ResultWords<'w> {
+    pub grasps: &'w [f32],
+    pub sample_rows: &'w [u32],
+    pub cloud: &'w [f32],
+    pub mean_scale: &'w [f32],
+}
+
+impl ResultLayout {
+    /// The layout for `samples` sampled points and an `n`-point cloud.
+    pub fn new(samples: usize, n: usize) -> ResultLayout {
+        let mut next = 0;
+        let mut region = |shape: Vec<usize>, dtype: DType| {
+            debug_assert_eq!(dtype.size(), 4, "the result buffer packs 32-bit words");
+            let r = Region {
+                word: next,
+                shape,
+                dtype,
+            };
+            next = r.end();
+            r
+        };
+        let grasps = region(vec![samples, GRASP_STRIDE], DType::F32);
+        let sample_rows = region(vec![samples], DType::U32);
+        let cloud = region(vec![n, 3], DType::F32);
+        let mean_scale = region(vec![4], DType::F32);
+        ResultLayout {
+            grasps,
+            sample_rows,
+            cloud,
+            mean_scale,
+            total: next,
+        }
     }
+
+    /// Every region by name, in buffer order.
+    pub fn regions(&self) -> [(&'static str, &Region); 4] {
+        [
+            ("grasps", &self.grasps),
+            ("sample_rows", &self.sample_rows),
+            ("cloud", &self.cloud),
+            ("mean_scale", &self.mean_scale),
+        ]
+    }
+
+    /// Slice a readback of the whole buffer into its parts.
+    pub fn slice<'w>(&self, words: &'w [u32]) -> Result<ResultWords<'w>> {
+        if words.len() != self.total {
+            return Err(Error::Device(format!(
+                "the frame's readback has {} words, its layout {}",
+                words.len(),
+                self.total
+            )));
+        }
+        Ok(ResultWords {
+            grasps: self.grasps.f32s(words),
+            sample_rows: self.sample_rows.words(words),
+            cloud: self.cloud.f32s(words),
+            mean_scale: self.mean_scale.f32s(words),
+        })
+    }
+}
+
+/// A frame after the CPU preprocessing: what the GPU takes and how TGS's frame maps to the output frame.
+struct Prepped {
+    pre: Preprocessed,
+    image: CondImage,
+    map: FrameMap,
+    pose: Option<Rigid>,
+}
+
+/// How the frame transform maps TGS's cloud to the output frame (the kernel's part) and what the host adds to
+/// the mean it reports.
+struct FrameTransform {
+    map: PointMap,
+    /// Added to the kernel's mean on the host (the map's constant part, which centring takes out).
+    offset: [f64; 3],
 }
 
 impl Pipeline {
@@ -177,16 +294,16 @@ impl Pipeline {
             )));
         }
         let samples = crate::models::contact_graspnet::level_sizes(n)[0];
-        let l = layout(samples, n);
-        let result = ctx.upload(&vec![0u32; l.total], &[l.total], DType::U32)?;
+        let layout = ResultLayout::new(samples, n);
+        let result = ctx.upload(&vec![0u32; layout.total], &[layout.total], DType::U32)?;
         Ok(Pipeline {
             opts,
             cond: CondCamera::default(),
             tgs,
             cgn,
             n,
+            layout,
             result,
-            samples,
             injected: ctx.upload_f32(&vec![0f32; 3 * n], &[n, 3])?,
         })
     }
@@ -199,6 +316,11 @@ impl Pipeline {
     /// The number of points the grasp network sees per frame (the dense reconstruction's).
     pub fn points(&self) -> usize {
         self.n
+    }
+
+    /// Where each part of the frame's result buffer lives.
+    pub fn result_layout(&self) -> &ResultLayout {
+        &self.layout
     }
 
     /// Run one frame.
@@ -224,6 +346,10 @@ impl Pipeline {
         self.run_inner(ctx, frame, Some(cloud))
     }
 
+    /// A frame, step by step: CPU preprocessing → upload the inputs → the frame transform (its scale may need the
+    /// reconstruction first: `--depth`) → ONE submission recording the reconstruction, the frame transform,
+    /// Contact-GraspNet and the copies into the result buffer, with its readback → post-processing on the CPU →
+    /// the result.
     fn run_inner(
         &self,
         ctx: &Context,
@@ -233,6 +359,55 @@ impl Pipeline {
         let c0 = ctx.counts();
         let mut timings = Vec::new();
         let t = Instant::now();
+        let prep = self.prepare(frame)?;
+        timings.push(("preprocess".to_string(), ms(t)));
+
+        let t = Instant::now();
+        self.upload_inputs(ctx, &prep, injected)?;
+        let (transform, early) = self.frame_transform(ctx, frame, &prep, injected)?;
+        let mut st = ctx.stage("image → grasps");
+        let recon = match (injected, early) {
+            (Some(_), _) => None,
+            (None, Some(out)) => Some(out),
+            (None, None) => Some(self.record_reconstruction(&mut st)?),
+        };
+        let cloud_tgs = recon.as_ref().map(|o| o.points()).unwrap_or(&self.injected);
+        let net_in = self.record_frame_transform(&mut st, cloud_tgs, &transform.map)?;
+        let g = self.record_grasp_network(&mut st)?;
+        self.record_result_copy(&mut st, &g, &net_in)?;
+        let words = self.submit_and_read_back(ctx, st)?;
+        timings.push((
+            "GPU (reconstruction + grasp network + readback)".to_string(),
+            ms(t),
+        ));
+
+        let t = Instant::now();
+        let (net, prepared, scale) = self.network_output(&words, transform.offset)?;
+        let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+        timings.push(("post-processing".to_string(), ms(t)));
+        Ok(FrameGrasps {
+            grasps,
+            stats,
+            frame: if prep.pose.is_some() {
+                "world"
+            } else {
+                "camera"
+            },
+            scale,
+            scale_source: frame.scale.name(),
+            mask_source: prep.pre.mask_source,
+            crop: prep.pre.crop,
+            cloud,
+            net,
+            prepared,
+            timings_ms: timings,
+            counts: ctx.counts() - c0,
+        })
+    }
+
+    /// Step 1 (CPU): crop, pad and resize the image to TGS's condition image; the map from TGS's frame to the
+    /// real camera (and the world, with a pose).
+    fn prepare(&self, frame: &Frame) -> Result<Prepped> {
         let pre = preprocess(&frame.image, frame.mask.as_ref())?;
         let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
         let k = match frame.intrinsics {
@@ -241,13 +416,33 @@ impl Pipeline {
         };
         let map = FrameMap::new(&pre.crop, &k, &self.cond)?;
         let pose = frame.camera_pose.map(camera_to_world).transpose()?;
-        timings.push(("preprocess".to_string(), ms(t)));
+        Ok(Prepped {
+            pre,
+            image,
+            map,
+            pose,
+        })
+    }
 
-        let t = Instant::now();
+    /// Step 2: the condition image and camera (or the injected cloud) into their GPU buffers.
+    fn upload_inputs(&self, ctx: &Context, prep: &Prepped, injected: Option<&[f32]>) -> Result<()> {
         match injected {
-            Some(c) => ctx.write(&self.injected, c)?,
-            None => self.tgs.write_inputs(ctx, &image, &self.cond)?,
+            Some(c) => ctx.write(&self.injected, c),
+            None => self.tgs.write_inputs(ctx, &prep.image, &self.cond),
         }
+    }
+
+    /// Step 3: the frame transform's map and scale. With `--depth` the scale is fitted to the reconstructed
+    /// cloud, so the reconstruction runs first in its own submission and readback; its output is returned to feed
+    /// the grasp stage (it is not recomputed).
+    fn frame_transform(
+        &self,
+        ctx: &Context,
+        frame: &Frame,
+        prep: &Prepped,
+        injected: Option<&[f32]>,
+    ) -> Result<(FrameTransform, Option<TgsOutput>)> {
+        let map = &prep.map;
         // The map is p ↦ s·(R·p + d_eff·axis) + offset·axis (camera frame); with a pose, world = R_w·cam + t_w.
         // The kernel applies s·(A·p + t0) and centres; the constant part c only moves the mean, which it takes out
         // again, so c is added back to the mean on the host.
@@ -258,8 +453,6 @@ impl Pipeline {
             Scale::CameraDistance(d) => (MapScale::Fixed((d / map.distance_per_scale) as f32), 0.0),
             Scale::ObjectSize(m) => (MapScale::FitExtent(*m as f32), 0.0),
             Scale::Depth(depth) => {
-                // The fit needs the cloud: the reconstruction gets its own submission and readback, and its output
-                // feeds the grasp stage below (it is not recomputed).
                 let cloud = match injected {
                     Some(c) => c.to_vec(),
                     None => {
@@ -270,18 +463,18 @@ impl Pipeline {
                     }
                 };
                 let fit = fit_scale(
-                    &map,
+                    map,
                     &cloud,
                     &ScaleSource::Depth {
                         depth,
-                        mask: &pre.mask,
+                        mask: &prep.pre.mask,
                     },
                 )?;
                 (MapScale::Fixed(fit.map.scale as f32), fit.map.offset)
             }
         };
         let c_cam = map.axis.map(|v| v * offset_m);
-        let (a, t0, offset) = match &pose {
+        let (a, t0, offset) = match &prep.pose {
             Some(p) => (
                 mat_mul(&p.r, &map.r),
                 mat_vec(&p.r, t1),
@@ -289,85 +482,106 @@ impl Pipeline {
             ),
             None => (map.r, t1, c_cam),
         };
-        let pm = PointMap {
+        let map = PointMap {
             a: a.map(|row| row.map(|v| v as f32)),
             t0: t0.map(|v| v as f32),
             scale,
         };
-        let l = layout(self.samples, self.n);
-        let mut st = ctx.stage("image → grasps");
-        let recon = match (injected, early) {
-            (Some(_), _) => None,
-            (None, Some(out)) => Some(out),
-            (None, None) => Some(self.tgs.forward(&mut st)?),
-        };
-        let cloud_tgs = recon.as_ref().map(|o| o.points()).unwrap_or(&self.injected);
+        Ok((FrameTransform { map, offset }, early))
+    }
+
+    /// Step 4 (recorded): the TGS forward.
+    fn record_reconstruction(&self, st: &mut Stage) -> Result<TgsOutput> {
+        self.tgs.forward(st)
+    }
+
+    /// Step 5 (recorded): TGS's cloud → the output frame at metric scale, centred, written straight into
+    /// Contact-GraspNet's input buffer (returned); the mean and scale go to the result buffer.
+    fn record_frame_transform(
+        &self,
+        st: &mut Stage,
+        cloud_tgs: &Tensor,
+        map: &PointMap,
+    ) -> Result<Tensor> {
         let net_in = self.cgn.input_view(self.n);
-        let stats = view(&self.result, l.stats, &[4], DType::F32);
-        transform_points(&mut st, cloud_tgs, &pm, &net_in, &stats)?;
-        let g = self.cgn.record(&mut st, self.n)?;
-        st.copy(
-            &g.grasps,
-            &view(&self.result, l.grasps, &g.grasps.shape, DType::F32),
-        )?;
-        st.copy(
-            &g.idx0,
-            &view(&self.result, l.idx, &g.idx0.shape, g.idx0.dtype),
-        )?;
-        st.copy(
-            &net_in,
-            &view(&self.result, l.cloud, &[self.n, 3], DType::F32),
-        )?;
+        let mean_scale = self.layout.mean_scale.view(&self.result);
+        transform_points(st, cloud_tgs, map, &net_in, &mean_scale)?;
+        Ok(net_in)
+    }
+
+    /// Step 6 (recorded): Contact-GraspNet on its input buffer.
+    fn record_grasp_network(&self, st: &mut Stage) -> Result<GpuForward> {
+        self.cgn.record(st, self.n)
+    }
+
+    /// Step 7 (recorded): the parts the host needs into the result buffer (the mean and scale are already there).
+    fn record_result_copy(&self, st: &mut Stage, g: &GpuForward, net_in: &Tensor) -> Result<()> {
+        let l = &self.layout;
+        st.copy(&g.grasps, &l.grasps.view(&self.result))?;
+        st.copy(&g.idx0, &l.sample_rows.view(&self.result))?;
+        st.copy(net_in, &l.cloud.view(&self.result))
+    }
+
+    /// Step 8: the result buffer's copy to the host rides in the same submission; one readback.
+    fn submit_and_read_back(&self, ctx: &Context, mut st: Stage) -> Result<Vec<u32>> {
         let rb = st.read_back(&self.result);
         st.submit()?;
-        let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
-        timings.push((
-            "GPU (reconstruction + grasp network + readback)".to_string(),
-            ms(t),
-        ));
+        Ok(bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?))
+    }
 
-        let t = Instant::now();
-        let f = |a: usize, b: usize| -> Vec<f32> { bytemuck::cast_slice(&words[a..b]).to_vec() };
-        let grasps = f(l.grasps, l.idx);
-        let fps_idx0: Vec<u32> = words[l.idx..l.cloud].to_vec();
-        let cloud = f(l.cloud, l.stats);
-        let st4 = f(l.stats, l.total);
-        if let Some(bad) = fps_idx0.iter().find(|&&i| i as usize >= self.n) {
+    /// Step 9a (CPU): the readback, checked, as the network's output, the cloud it saw (with the frame's mean)
+    /// and the scale the frame transform applied.
+    fn network_output(
+        &self,
+        words: &[u32],
+        offset: [f64; 3],
+    ) -> Result<(CgnOutput, Prepared, f64)> {
+        let r = self.layout.slice(words)?;
+        if let Some(bad) = r.sample_rows.iter().find(|&&i| i as usize >= self.n) {
             return Err(Error::Device(format!(
                 "the grasp network returned sample row {bad} for a {}-point cloud",
                 self.n
             )));
         }
-        if grasps
+        if r.grasps
             .iter()
-            .chain(&cloud)
-            .chain(&st4)
+            .chain(r.cloud)
+            .chain(r.mean_scale)
             .any(|v| !v.is_finite())
         {
             return Err(Error::input(
                 "the reconstruction or the grasp network produced non-finite values; check the weights",
             ));
         }
+        let st4 = r.mean_scale;
         let mean = [
             st4[0] as f64 + offset[0],
             st4[1] as f64 + offset[1],
             st4[2] as f64 + offset[2],
         ];
-        let scale_used = st4[3] as f64;
         let net = CgnOutput {
-            fps_idx0,
-            grasps,
+            fps_idx0: r.sample_rows.to_vec(),
+            grasps: r.grasps.to_vec(),
             ..Default::default()
         };
         let prepared = Prepared {
-            points: cloud,
+            points: r.cloud.to_vec(),
             rows: (0..self.n).collect(),
             mean,
             mask: None,
             seed: None,
         };
-        // The same post-processing as `grasp-cloud` (geometry checks on the network's cloud: the reconstruction is
-        // the whole object, so there is no mask and no table to fit).
+        Ok((net, prepared, st4[3] as f64))
+    }
+
+    /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud: the
+    /// reconstruction is the whole object, so there is no mask and no table to fit); the grasps, best first, and
+    /// the cloud in the output frame (when `keep_cloud`).
+    fn postprocess(
+        &self,
+        net: &CgnOutput,
+        prepared: &Prepared,
+    ) -> (Vec<Grasp>, PostStats, Vec<f32>) {
         let (keep, stats) = postprocess_cloud(
             &net.grasps,
             None,
@@ -379,8 +593,9 @@ impl Pipeline {
         );
         let grasps: Vec<Grasp> = keep
             .iter()
-            .map(|k| grasp_from_kept(&net, &prepared, k))
+            .map(|k| grasp_from_kept(net, prepared, k))
             .collect();
+        let mean = prepared.mean;
         let cloud = if self.opts.keep_cloud {
             prepared
                 .points
@@ -390,21 +605,7 @@ impl Pipeline {
         } else {
             Vec::new()
         };
-        timings.push(("post-processing".to_string(), ms(t)));
-        Ok(FrameGrasps {
-            grasps,
-            stats,
-            frame: if pose.is_some() { "world" } else { "camera" },
-            scale: scale_used,
-            scale_source: frame.scale.name(),
-            mask_source: pre.mask_source,
-            crop: pre.crop,
-            cloud,
-            net,
-            prepared,
-            timings_ms: timings,
-            counts: ctx.counts() - c0,
-        })
+        (grasps, stats, cloud)
     }
 }
 
