@@ -62,7 +62,7 @@ impl RenderJob {
 
     /// The cameras and output paths (colour, depth), after checking every option, and the checked output plan the
     /// run writes them through.
-    pub fn plan(&self) -> Result<(Vec<(Camera, PathBuf, Option<PathBuf>)>, OutputPlan)> {
+    pub fn plan(&self) -> Result<(Vec<View>, OutputPlan)> {
         let is_png = |p: &Path| {
             p.extension()
                 .and_then(|e| e.to_str())
@@ -106,7 +106,7 @@ impl RenderJob {
     fn frames(
         &self,
         frame: &dyn Fn(&Path, usize) -> PathBuf,
-    ) -> Result<Vec<(Camera, PathBuf, Option<PathBuf>)>> {
+    ) -> Result<Vec<View>> {
         match self.turntable {
             None => Ok(vec![(
                 Camera::orbit(self.width, self.height, &self.orbit)?,
@@ -164,6 +164,9 @@ impl RenderJob {
         outputs.commit()
     }
 }
+
+/// One rendered view: its camera, the colour PNG's path and the depth PNG's (with `--depth`).
+pub type View = (Camera, PathBuf, Option<PathBuf>);
 
 /// The GPU renderer keeps the RGBA f32 image in one storage binding (16 bytes a pixel): refuse a size over the
 /// adapter's limit up front, saying what the real maximum is, instead of failing on an internal buffer.

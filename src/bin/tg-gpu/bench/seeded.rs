@@ -184,7 +184,11 @@ pub fn seeded_checkpoint(seed: u64) -> Result<(Vec<u8>, Vec<u8>)> {
             });
         }
     }
-    let aliases = serde_json::to_string(&aliases).unwrap_or_default();
+    let aliases = serde_json::to_string(&aliases).map_err(|e| {
+        tg_gpu::Error::input(format!(
+            "seeded checkpoint: cannot serialise the alias table: {e}"
+        ))
+    })?;
     let tgs = safetensors_bytes(
         &tgs,
         &[
