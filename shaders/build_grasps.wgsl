@@ -1,7 +1,7 @@
 // Grasp construction per sampled point from the collapsed head outputs (cgn-pytorch forward + build_6d_grasps):
 // b = z1/|z1|; a = normalize(z2 - (b.z2) b); w_c = clamp(w, -W, W/2); y = normalize(a x b); R = [b | y | a];
-// t = c - d a + (w_c/2) b; width = relu(w_c); conf = sigmoid(logit). Output layout: 32 floats per point, see
-// ops::build_grasps. Host constants: WG.
+// t = c - d a + (w_c/2) b; width = relu(w_c); conf = sigmoid(logit). Output layout: GRASP_STRIDE floats per point,
+// see ops::build_grasps. Host constants: WG, HEAD_STRIDE (floats per point in `heads`), GRASP_STRIDE.
 
 struct Params {
     n: u32,
@@ -11,9 +11,9 @@ struct Params {
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
-@group(0) @binding(1) var<storage, read> heads: array<f32>;     // n x 8
+@group(0) @binding(1) var<storage, read> heads: array<f32>;     // n x HEAD_STRIDE
 @group(0) @binding(2) var<storage, read> pts: array<f32>;       // n x 3
-@group(0) @binding(3) var<storage, read_write> out: array<f32>; // n x 32
+@group(0) @binding(3) var<storage, read_write> out: array<f32>; // n x GRASP_STRIDE
 
 fn nrm(v: vec3<f32>) -> vec3<f32> {
     let l = sqrt(v.x * v.x + v.y * v.y + v.z * v.z);
@@ -25,7 +25,7 @@ fn build_grasps(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
                 @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = (wid.x + wid.y * nwg.x) * WG + lid.x;
     if (i >= p.n) { return; }
-    let h = 8u * i;
+    let h = HEAD_STRIDE * i;
     let logit = heads[h];
     let b = nrm(vec3<f32>(heads[h + 1u], heads[h + 2u], heads[h + 3u]));
     let z2 = vec3<f32>(heads[h + 4u], heads[h + 5u], heads[h + 6u]);
@@ -37,7 +37,7 @@ fn build_grasps(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) 
     let tr = vec3<f32>(c.x - p.depth * a.x + (wc / 2.0) * b.x,
                        c.y - p.depth * a.y + (wc / 2.0) * b.y,
                        c.z - p.depth * a.z + (wc / 2.0) * b.z);
-    let o = 32u * i;
+    let o = GRASP_STRIDE * i;
     out[o] = logit;
     out[o + 1u] = 1.0 / (1.0 + exp(-logit));
     out[o + 2u] = wc;

@@ -4,7 +4,7 @@
 // tilt (Rust's, so the rotation matches the CPU bit for bit up to rounding of the products) and a flag for a
 // zero tilt, which keeps the pose untouched as Frame::tilted(0) does.
 // Output row (CAND_STRIDE floats): r row-major 0..9, t 9..12, x_seed 12, zeros after.
-// Host constants: WG, MAX_VARIANTS, GRASP_STRIDE, POSE_OFFSET, CONTACT_OFFSET, CAND_STRIDE, TCP_DEPTH_BITS.
+// Host constants: WG, MAX_VARIANTS, GRASP_STRIDE, POSE_OFFSET, CONTACT_OFFSET, CAND_STRIDE; f32: TCP_DEPTH.
 
 struct Params {
     n: u32,      // grasps
@@ -24,7 +24,7 @@ fn grasp_candidates(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgrou
                     @builtin(local_invocation_id) lid: vec3<u32>) {
     let i = (wid.x + wid.y * nwg.x) * WG + lid.x;
     if (i >= p.n * p.nv) { return; }
-    let tcp_depth = bitcast<f32>(TCP_DEPTH_BITS);
+    let tcp_depth = TCP_DEPTH;
     let g = i / p.nv;
     let v = p.variants[i % p.nv];
     let b = g * GRASP_STRIDE + POSE_OFFSET;

@@ -11,7 +11,7 @@
 //  4. terms: antipodal (mean |n.x| of pad-band points with a normal), support (CELLS_Y x CELLS_Z cells), centroid.
 // Status: 0 no opening, 1 too wide, 2 collides, 3 ok. Values row (SCORE_STRIDE): t (3), width, x_min, x_max,
 // antipodal, support, centroid, upright, contact_x (the near surface), level; see ops::grasp_score for what each status fills.
-// Host constants: WG, BINS, CAND_STRIDE, SCORE_STRIDE, CELLS_Y, CELLS_Z and f32 bit patterns *_BITS.
+// Host constants: WG, BINS, CAND_STRIDE, SCORE_STRIDE, CELLS_Y, CELLS_Z and the f32 geometry constants (BIN_W, PIECE_GAP, MAX_OPENING, FINGER_*, TCP_DEPTH, REACH, CONTACT_BAND, CENTROID_SIGMA).
 
 struct Params {
     n: u32,          // candidates
@@ -50,7 +50,6 @@ var<workgroup> dec_near_min: u32;
 
 var<private> R: array<f32, 9>;
 
-fn cst(bits: u32) -> f32 { return bitcast<f32>(bits); }
 
 // Frame::to_local / to_world with the CPU's operation order.
 fn to_local(q: vec3<f32>, t: vec3<f32>) -> vec3<f32> {
@@ -78,16 +77,16 @@ fn unkey(k: u32) -> f32 {
 
 // The slab_points sphere prefilter: centre and squared radius around the slab at x_seed, half-length `search`.
 fn slab_centre(seed: f32, t: vec3<f32>) -> vec3<f32> {
-    return to_world(vec3<f32>(seed, 0.0, 0.5 * (cst(FINGER_Z0_BITS) + cst(FINGER_Z1_BITS))), t);
+    return to_world(vec3<f32>(seed, 0.0, 0.5 * (FINGER_Z0 + FINGER_Z1)), t);
 }
 fn slab_rad2(search: f32) -> f32 {
-    let hz = 0.5 * (cst(FINGER_Z1_BITS) - cst(FINGER_Z0_BITS));
-    let hw = cst(FINGER_HALF_W_BITS);
+    let hz = 0.5 * (FINGER_Z1 - FINGER_Z0);
+    let hw = FINGER_HALF_W;
     let rad = sqrt(search * search + hz * hz + hw * hw);
     return rad * rad;
 }
 fn in_slab(l: vec3<f32>, seed: f32, search: f32) -> bool {
-    return abs(l.y) <= cst(FINGER_HALF_W_BITS) && l.z >= cst(FINGER_Z0_BITS) && l.z <= cst(FINGER_Z1_BITS)
+    return abs(l.y) <= FINGER_HALF_W && l.z >= FINGER_Z0 && l.z <= FINGER_Z1
         && abs(l.x - seed) <= search;
 }
 
@@ -101,9 +100,9 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     for (var k = 0u; k < 9u; k = k + 1u) { R[k] = cand[cb + k]; }
     let t0 = vec3<f32>(cand[cb + 9u], cand[cb + 10u], cand[cb + 11u]);
     let seed = cand[cb + 12u];
-    let search = cst(MAX_OPENING_BITS);
-    let gap = cst(PIECE_GAP_BITS);
-    let band = cst(CONTACT_BAND_BITS);
+    let search = MAX_OPENING;
+    let gap = PIECE_GAP;
+    let band = CONTACT_BAND;
 
     for (var b = tid; b < BINS; b = b + WG) {
         atomicStore(&bmin[b], 0xffffffffu);
@@ -121,7 +120,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         let c = slab_centre(seed, t0);
         let rad2 = slab_rad2(search);
         let lo = seed - search;
-        let bw = cst(BIN_W_BITS);
+        let bw = BIN_W;
         for (var i = tid; i < p.n_target; i = i + WG) {
             let q = tpoint(i);
             let d = vec3<f32>(q.x - c.x, q.y - c.y, q.z - c.z);
@@ -174,7 +173,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             // The near surface (the contact's side), decided before centring as the CPU does.
             near_min = select(0u, 1u, abs(seed - x_min) <= abs(seed - x_max));
             stage = 3u;
-            if (p.refuse_wide != 0u && x_max - x_min > cst(MAX_OPENING_BITS) - 2.0 * p.clearance) {
+            if (p.refuse_wide != 0u && x_max - x_min > MAX_OPENING - 2.0 * p.clearance) {
                 stage = 1u;
             } else if (p.centre != 0u) {
                 let mid = 0.5 * (x_min + x_max);
@@ -211,7 +210,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     // 3. Obstacle points against the boxes grown by the clearance.
     if (stage == 3u && atomicLoad(&hit) == 0u) {
         let cl = p.clearance;
-        let reach = cst(REACH_BITS) + cl;
+        let reach = REACH + cl;
         let reach2 = reach * reach;
         for (var i = tid; i < p.n_obst; i = i + WG) {
             if (atomicLoad(&hit) != 0u) { break; } // another thread found one
@@ -243,9 +242,9 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         let c = slab_centre(mid, t);
         let rad2 = slab_rad2(half);
         let xa = vec3<f32>(R[0], R[3], R[6]);
-        let hw = cst(FINGER_HALF_W_BITS);
-        let z0 = cst(FINGER_Z0_BITS);
-        let z1 = cst(FINGER_Z1_BITS);
+        let hw = FINGER_HALF_W;
+        let z0 = FINGER_Z0;
+        let z1 = FINGER_Z1;
         var mask = 0u;
         for (var i = tid; i < p.n_target; i = i + WG) {
             let q = tpoint(i);
@@ -295,8 +294,8 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             let filled = f32(countOneBits(atomicLoad(&cells))) / f32(CELLS_Y * CELLS_Z);
             support = min(filled / 0.5, 1.0);
             let cl = to_local(p.centroid.xyz, t);
-            let dz = cl.z - cst(TCP_DEPTH_BITS);
-            let sg = cst(CENTROID_SIGMA_BITS);
+            let dz = cl.z - TCP_DEPTH;
+            let sg = CENTROID_SIGMA;
             let d2 = cl.y * cl.y + dz * dz;
             centroid = exp(-d2 / (sg * sg));
         }

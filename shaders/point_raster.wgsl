@@ -17,11 +17,8 @@
 struct Params {
     n: u32,      // points
     size: u32,   // S
-    _p0: u32,
-    _p1: u32,
-    view_x: vec4<f32>,  // view_j = ((p0·m.x + p1·m.y) + p2·m.z) + m.w
-    view_y: vec4<f32>,
-    view_z: vec4<f32>,
+    _p: vec2<u32>,
+    view: array<vec4<f32>, 3>,  // view_j = ((p0·m.x + p1·m.y) + p2·m.z) + m.w, m = view[j]
     proj: vec4<f32>,    // fx, fy, px, py in NDC
     radius: vec4<f32>,  // r, r², 1.0 (`keep`), -
 }
@@ -123,9 +120,9 @@ fn window(x: f32) -> vec2<i32> {
 
 fn project(i: u32) -> Proj {
     let q = vec3<f32>(points[3u * i], points[3u * i + 1u], points[3u * i + 2u]);
-    let vx = dot_row(p.view_x, q);
-    let vy = dot_row(p.view_y, q);
-    let vz = dot_row(p.view_z, q);
+    let vx = dot_row(p.view[0], q);
+    let vy = dot_row(p.view[1], q);
+    let vz = dot_row(p.view[2], q);
     let x = div_rn(keep(vx * p.proj.x) + keep(vz * p.proj.z), vz);
     let y = div_rn(keep(vy * p.proj.y) + keep(vz * p.proj.w), vz);
     var o: Proj;

@@ -1,6 +1,7 @@
 // Stable LSD radix sort of (u32 key, u32 value) pairs, 4 bits per pass (the prefix sum it needs is prefix_sum.wgsl).
 // Host side: src/ops/radix_sort.rs. Consts prepended by the registry: WG (threads per workgroup), EPT (elements per
-// thread; a block is WG*EPT elements). Workgroups are linearised as wid.x + wid.y * nwg.x so that dispatches over
+// thread; a block is WG*EPT elements), RADIX (digits per pass, 16: the packing below assumes 4-bit digits).
+// Workgroups are linearised as wid.x + wid.y * nwg.x so that dispatches over
 // 65535 workgroups can be split into 2-D.
 //
 // A pass: `histogram` counts digits per block into hist[digit * nblocks + block]; the exclusive scan of hist (digit
@@ -16,8 +17,6 @@ struct Params {
 
 @group(0) @binding(0) var<uniform> p: Params;
 
-const RADIX: u32 = 16u;
-
 // ---------------------------------------------------------------- histogram
 // One binding set for both entry points (the registry builds one layout per file): histogram uses keys and hist.
 @group(0) @binding(1) var<storage, read> s_keys: array<u32>;
@@ -26,7 +25,7 @@ const RADIX: u32 = 16u;
 @group(0) @binding(4) var<storage, read_write> s_keys_out: array<u32>;
 @group(0) @binding(5) var<storage, read_write> s_vals_out: array<u32>;
 
-var<workgroup> local_hist: array<atomic<u32>, 16>;
+var<workgroup> local_hist: array<atomic<u32>, RADIX>;
 
 @compute @workgroup_size(WG)
 fn histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,

@@ -18,16 +18,14 @@ struct Params {
     sx: f32,
     mode: u32,      // 0 bilinear, 1 bicubic
     chlast: u32,    // 0 planes, 1 channels-last
-    _p0: u32,
-    _p1: u32,
+    _p: vec2<u32>,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;
 @group(0) @binding(1) var<storage, read> x: array<f32>;
 @group(0) @binding(2) var<storage, read_write> y: array<f32>;
 
-const A: f32 = -0.75;
-
+// A, the bicubic coefficient, comes from Rust (ops::resample::CUBIC_A).
 fn cc1(t: f32) -> f32 { return ((A + 2.0) * t - (A + 3.0)) * t * t + 1.0; }
 fn cc2(t: f32) -> f32 { return ((A * t - 5.0 * A) * t + 8.0 * A) * t - 4.0 * A; }
 

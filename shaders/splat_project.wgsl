@@ -21,7 +21,7 @@ struct Params {
     grid_x: u32,
     grid_y: u32,
     base: u32, // index of this chunk's first Gaussian (the scene is uploaded in chunks under the binding limit)
-    _p1: u32,
+    _p: u32,
 }
 
 struct ProjSplat {
@@ -41,23 +41,9 @@ struct ProjSplat {
 @group(0) @binding(6) var<storage, read_write> vals: array<u32>;
 @group(0) @binding(7) var<storage, read_write> counts: array<u32>;
 
-const NEAR_CULL: f32 = 0.2;
-const LOW_PASS: f32 = 0.3;
-const TILE_F: f32 = 16.0;
-const SH_C0: f32 = 0.2820948;
-const SH_C1: f32 = 0.48860252;
-const SH_C2_0: f32 = 1.0925484;
-const SH_C2_1: f32 = -1.0925484;
-const SH_C2_2: f32 = 0.31539157;
-const SH_C2_3: f32 = -1.0925484;
-const SH_C2_4: f32 = 0.5462742;
-const SH_C3_0: f32 = -0.5900436;
-const SH_C3_1: f32 = 2.8906114;
-const SH_C3_2: f32 = -0.4570458;
-const SH_C3_3: f32 = 0.37317633;
-const SH_C3_4: f32 = -0.4570458;
-const SH_C3_5: f32 = 1.4453057;
-const SH_C3_6: f32 = -0.5900436;
+// NEAR_CULL, LOW_PASS, TILE and the SH basis constants SH_C0, SH_C1, SH_C2_0..4, SH_C3_0..6 come from Rust
+// (render::cpu), the CPU reference's own values.
+const TILE_F: f32 = f32(TILE);
 
 fn coef(base: u32, k: u32) -> vec3<f32> {
     let o = base + k * 3u;

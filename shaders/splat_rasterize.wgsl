@@ -1,5 +1,5 @@
 // Gaussian splatting, stage 4: one 16×16 workgroup per tile, one thread per pixel, front to back over the tile's
-// depth-sorted range. Splats are staged through workgroup memory in batches of 256; the workgroup stops once every
+// depth-sorted range. Splats are staged through workgroup memory in batches of TILE² (one per thread); the workgroup stops once every
 // pixel is saturated (T would fall below 1e-4) or out of range. Mirrors `blend_pixel` in src/render/cpu.rs.
 // Outputs: rgba (rgb composited over the background, alpha = 1 − T) and depth (Σ zαT).
 
@@ -8,7 +8,7 @@ struct Params {
     width: u32,
     height: u32,
     grid_x: u32,
-    _p0: u32,
+    _p: u32,
 }
 
 struct ProjSplat {
@@ -26,21 +26,19 @@ struct ProjSplat {
 @group(0) @binding(4) var<storage, read_write> out_rgba: array<vec4<f32>>;
 @group(0) @binding(5) var<storage, read_write> out_depth: array<f32>;
 
-const BATCH: u32 = 256u;
-const ALPHA_MIN: f32 = 1.0 / 255.0;
-const ALPHA_MAX: f32 = 0.99;
-const T_MIN: f32 = 1e-4;
+const BATCH: u32 = TILE * TILE; // one splat per thread and batch
+// TILE, ALPHA_MIN, ALPHA_MAX and T_MIN come from Rust (render::cpu), the CPU reference's own values.
 
 var<workgroup> batch: array<ProjSplat, BATCH>;
 var<workgroup> n_done: atomic<u32>;
 var<workgroup> tile_range: vec2<u32>;
 
-@compute @workgroup_size(16, 16)
+@compute @workgroup_size(TILE, TILE)
 fn rasterize(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid3: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
     let tile = wid.y * p.grid_x + wid.x;
-    let px = wid.x * 16u + lid3.x;
-    let py = wid.y * 16u + lid3.y;
+    let px = wid.x * TILE + lid3.x;
+    let py = wid.y * TILE + lid3.y;
     let inside = px < p.width && py < p.height;
     let pixf = vec2<f32>(f32(px), f32(py));
     var t = 1.0;

@@ -5,8 +5,7 @@
 struct Params {
     n: u32,
     num_tiles: u32,
-    _p0: u32,
-    _p1: u32,
+    _p: vec2<u32>,
 }
 
 @group(0) @binding(0) var<uniform> p: Params;

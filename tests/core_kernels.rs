@@ -14,6 +14,26 @@ use tg_gpu::ops::matmul::{
     matmul, matmul_cpu, matmul_into, Act, MatmulBlock, MatmulKernel, MatmulTiles,
 };
 
+/// The elementwise shader declared with a `Shader` type parameter (`[u32; 4]`) other than the struct its
+/// `ShaderSpec` describes (of the same 16 bytes): `Context::kernel` must refuse to build it.
+#[repr(C)]
+#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+struct OtherParams {
+    n: u32,
+    act: u32,
+    bmod: u32,
+    h: u32,
+}
+
+static MISLABELLED: tg_gpu::gpu::Shader<[u32; 4]> =
+    tg_gpu::gpu::Shader::new(tg_gpu::gpu::ShaderSpec {
+        name: "elementwise",
+        source: include_str!("../shaders/elementwise.wgsl"),
+        consts: &[("WG", 256)],
+        floats: &[],
+        params: tg_gpu::params_layout!(OtherParams { n, act, bmod, h }),
+    });
+
 #[test]
 fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
     // Each size runs through `matmul` (the adapter's own choice) and through both kernels explicitly; the
@@ -351,18 +371,13 @@ fn shape_and_binding_errors_are_errors_not_panics() {
         .unwrap();
     let e = ctx
         .run("bad bind", |st| {
-            st.dispatch(&k, &[0u32; 4], &[&x], [1, 1, 1])
+            st.dispatch(&k, &bytemuck::Zeroable::zeroed(), &[&x], [1, 1, 1])
         })
         .unwrap_err();
     assert!(e.to_string().contains("elementwise::unary"), "{e}");
-    // Params shorter than the WGSL struct are refused (they would leave its tail reading zeros).
-    let bufs: Vec<&Tensor> = vec![&x; k.slots.len() - 1];
-    let e = ctx
-        .run("short params", |st| {
-            st.dispatch(&k, &[0u32; 3], &bufs, [1, 1, 1])
-        })
-        .unwrap_err();
-    assert!(e.to_string().contains("uniform Params is 16 B"), "{e}");
+    // Params of another type do not compile (`Stage::dispatch` takes the kernel's own `P`); a Shader whose
+    // ShaderSpec describes another struct, even one of the same size, is refused when its pipeline is built.
+    assert!(ctx.kernel(&MISLABELLED, "unary", &[]).is_err());
     // A tensor over the binding limit is refused before it reaches wgpu.
     let huge = ctx.limits.max_storage_buffer_binding_size as usize / 4 + 1;
     let e = ctx

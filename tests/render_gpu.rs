@@ -342,15 +342,6 @@ fn render_gpu_tgs_scene_deterministic_and_allocation_free() {
     );
 }
 
-#[repr(C)]
-#[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct EmitParams {
-    n: u32,
-    capacity: u32,
-    num_tiles: u32,
-    grid_x: u32,
-}
-
 #[test]
 fn render_gpu_emit_writes_sentinels_on_shortfall_and_respects_capacity() {
     // Drive the emit kernel directly with counts that disagree with the rectangles: slots past a rectangle's area
@@ -376,7 +367,7 @@ fn render_gpu_emit_writes_sentinels_on_shortfall_and_respects_capacity() {
                 let k = st
                     .ctx()
                     .kernel(&tg_gpu::render::gpu::SPLAT_EMIT, "emit", &[])?;
-                let p = EmitParams {
+                let p = tg_gpu::render::gpu::EmitParams {
                     n: 3,
                     capacity,
                     num_tiles,

@@ -1,5 +1,7 @@
 //! Device-free checks of every WGSL file: it is registered, it parses and validates with naga under its default
-//! constants, and every host constant it declares is used (so the Rust and WGSL sides cannot silently drift).
+//! constants and under every combination of its `#if` flags, its `Params` matches the Rust struct (size, names,
+//! offsets, types), and every host constant it declares is used and reaches naga exactly (so the Rust and WGSL
+//! sides cannot silently drift).
 
 use tg_gpu::gpu::ShaderSpec;
 
@@ -23,12 +25,77 @@ fn every_shader_validates_with_naga() {
     }
 }
 
+/// The `#if NAME` flags a shader's source uses (its includes pasted in), sorted, each once.
+fn if_flags(spec: &ShaderSpec) -> Vec<&'static str> {
+    let mut flags: Vec<&'static str> = Vec::new();
+    let src = tg_gpu::gpu::registry::INCLUDES
+        .iter()
+        .filter(|(n, _)| spec.source.contains(&format!("#include \"{n}\"")))
+        .map(|(_, s)| *s)
+        .chain([spec.source]);
+    for text in src {
+        for line in text.lines() {
+            if let Some(name) = line.trim().strip_prefix("#if ") {
+                let name = name.trim();
+                if !flags.contains(&name) {
+                    flags.push(name);
+                }
+            }
+        }
+    }
+    flags.sort_unstable();
+    flags
+}
+
+/// Every combination of a shader's `#if` flags (0 / 1 each), the other constants at their defaults.
+fn variants(spec: &ShaderSpec) -> Vec<Vec<(&'static str, u32)>> {
+    let flags = if_flags(spec);
+    (0..1u32 << flags.len())
+        .map(|bits| {
+            let set: Vec<(&str, u32)> = flags
+                .iter()
+                .enumerate()
+                .map(|(i, f)| (*f, (bits >> i) & 1))
+                .collect();
+            spec.resolve(&set)
+                .unwrap_or_else(|e| panic!("#if flags must be host constants: {e}"))
+        })
+        .collect()
+}
+
+#[test]
+fn every_if_variant_validates() {
+    // Every combination of every `#if` flag a shader uses, not only the defaults: an optional feature's path
+    // (subgroups, vec4 loads) is validated even where the test machine's device cannot run it.
+    let mut n = 0;
+    for spec in all_shaders() {
+        for consts in variants(spec) {
+            let module = spec
+                .validate(&consts)
+                .unwrap_or_else(|e| panic!("{consts:?}: {e}"));
+            let u = tg_gpu::gpu::registry::reflect_uniform(&module)
+                .unwrap_or_else(|| panic!("{}: no uniform Params at binding 0", spec.name));
+            let wrong = spec.params.mismatches(&u);
+            assert!(wrong.is_empty(), "{} {consts:?}: {wrong:?}", spec.name);
+            n += 1;
+        }
+    }
+    // fps (SUBGROUPS) and batchnorm (VEC4) have a flag each.
+    assert!(n >= all_shaders().len() + 2, "{n} variants");
+}
+
 #[test]
 fn optional_feature_paths_validate_too() {
-    // `#if` paths that the default constants leave out (subgroup code needs the device feature).
+    // The subgroup path with a cache size other than the default.
     use tg_gpu::ops::fps::FPS;
     let consts = FPS.resolve(&[("SUBGROUPS", 1), ("R", 3)]).unwrap();
     FPS.validate(&consts).unwrap_or_else(|e| panic!("{e}"));
+}
+
+#[test]
+fn if_flags_are_found() {
+    assert_eq!(if_flags(tg_gpu::ops::fps::FPS.spec()), ["SUBGROUPS"]);
+    assert_eq!(variants(tg_gpu::ops::batchnorm::BATCHNORM.spec()).len(), 2);
 }
 
 #[test]
@@ -59,7 +126,12 @@ fn every_shader_file_is_registered_once() {
 #[test]
 fn host_constants_are_used_and_not_redeclared() {
     for spec in all_shaders() {
-        for (name, _) in spec.consts {
+        let names = spec
+            .consts
+            .iter()
+            .map(|(n, _)| *n)
+            .chain(spec.floats.iter().map(|(n, _)| *n));
+        for name in names {
             let uses = identifier_uses(spec.source, name);
             assert!(
                 uses > 0,
@@ -68,11 +140,56 @@ fn host_constants_are_used_and_not_redeclared() {
             );
             assert!(
                 !spec.source.contains(&format!("const {name}:"))
-                    && !spec.source.contains(&format!("const {name} ")),
+                    && !spec.source.contains(&format!("const {name} "))
+                    && !spec.source.contains(&format!("override {name}")),
                 "{}: {name} is declared in WGSL too; it must come from Rust only",
                 spec.name
             );
         }
+    }
+}
+
+#[test]
+fn float_constants_reach_naga_bit_exact() {
+    // Each `floats` constant is written as a WGSL literal; naga must read back the very f32 Rust holds.
+    let mut n = 0;
+    for spec in all_shaders() {
+        let module = spec.validate(&spec.resolve(&[]).unwrap()).unwrap();
+        for (name, v) in spec.floats {
+            let (_, c) = module
+                .constants
+                .iter()
+                .find(|(_, c)| c.name.as_deref() == Some(*name))
+                .unwrap_or_else(|| panic!("{}: no constant {name}", spec.name));
+            match module.global_expressions[c.init] {
+                naga::Expression::Literal(naga::Literal::F32(got)) => assert_eq!(
+                    got.to_bits(),
+                    v.to_bits(),
+                    "{}: {name} = {v} reads back as {got}",
+                    spec.name
+                ),
+                ref e => panic!("{}: {name} is {e:?}, not an f32 literal", spec.name),
+            }
+            n += 1;
+        }
+    }
+    assert!(n > 0);
+    for v in [
+        0.2f32,
+        -0.75,
+        1.0 / 255.0,
+        1e-12,
+        f32::MAX,
+        f32::MIN_POSITIVE,
+        0.1,
+    ] {
+        let src = format!("const X: f32 = {};", tg_gpu::gpu::registry::f32_literal(v));
+        let m = naga::front::wgsl::parse_str(&src).unwrap();
+        let c = m.constants.iter().next().unwrap().1;
+        assert!(
+            matches!(m.global_expressions[c.init], naga::Expression::Literal(naga::Literal::F32(g)) if g.to_bits() == v.to_bits()),
+            "{src}"
+        );
     }
 }
 
@@ -94,40 +211,102 @@ fn identifier_uses_matches_whole_words_only() {
 #[test]
 fn params_structs_match_the_wgsl_layout() {
     // Every shader's uniform `Params`, laid out by naga, against the Rust struct its ShaderSpec names: the same
-    // size (so the host can neither leave a tail unwritten nor write past it) and the same member offsets.
+    // size (so the host can neither leave a tail unwritten nor write past it), and member for member the same
+    // name (exactly), offset and type (u32 / i32 / f32, vecN, array of vecN).
     let mut bad = Vec::new();
     for spec in all_shaders() {
         let module = spec.validate(&spec.resolve(&[]).unwrap()).unwrap();
-        let Some((size, members)) = tg_gpu::gpu::registry::reflect_uniform(&module) else {
+        let Some(u) = tg_gpu::gpu::registry::reflect_uniform(&module) else {
             bad.push(format!("{}: no uniform Params at binding 0", spec.name));
             continue;
         };
-        let rust = &spec.params;
-        // Each Rust field starts where the WGSL member of the same name does; a Rust array may stand for several
-        // WGSL members (`view: [[f32; 4]; 3]` for `view_x, view_y, view_z`, `_p: [u32; 2]` for `_p0, _p1`), so
-        // the WGSL name need only begin with the Rust one, and WGSL members inside a Rust field are allowed.
-        let mut wrong: Vec<String> = Vec::new();
-        for (field, off) in rust.fields {
-            match members.iter().find(|(_, o)| *o as usize == *off) {
-                Some((m, _)) if m.starts_with(field) => {}
-                other => wrong.push(format!("{field} at {off} (WGSL has {other:?})")),
-            }
-        }
-        if rust.fields.first().map(|f| f.1) != Some(0) {
-            wrong.push("the first field is not at offset 0".into());
-        }
-        if size as usize != rust.size || !wrong.is_empty() {
+        let wrong = spec.params.mismatches(&u);
+        if !wrong.is_empty() {
             bad.push(format!(
-                "{}: WGSL Params is {size} B {members:?}, Rust {} is {} B {:?}: {}",
+                "{} (Rust {}): {}",
                 spec.name,
-                rust.rust_type,
-                rust.size,
-                rust.fields,
+                spec.params.rust_type,
                 wrong.join(", ")
             ));
         }
     }
     assert!(bad.is_empty(), "Params layouts differ:\n{}", bad.join("\n"));
+}
+
+/// A test-only WGSL `Params` and Rust structs that should and should not match it.
+const PROBE_WGSL: &str =
+    "struct Params { n: u32, scale: f32, lo: vec2<i32>, rows: array<vec4<f32>, 2>, }
+@group(0) @binding(0) var<uniform> p: Params;
+@compute @workgroup_size(1) fn main() { _ = p.n; }";
+
+#[repr(C)]
+#[derive(Clone, Copy)]
+struct ProbeRight {
+    n: u32,
+    scale: f32,
+    lo: [i32; 2],
+    rows: [[f32; 4]; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy)]
+struct ProbeWrongType {
+    n: u32,
+    scale: u32,
+    lo: [i32; 2],
+    rows: [[f32; 4]; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy)]
+struct ProbeWrongVector {
+    n: u32,
+    scale: f32,
+    lo: [u32; 2],
+    rows: [[f32; 4]; 2],
+}
+
+#[repr(C)]
+#[derive(Clone, Copy)]
+struct ProbePrefix {
+    n: u32,
+    scale: f32,
+    l: [i32; 2],
+    rows: [[f32; 4]; 2],
+}
+
+#[test]
+fn params_check_refuses_a_wrong_type_or_name() {
+    use tg_gpu::gpu::ParamsLayout;
+    use tg_gpu::params_layout;
+    let module = naga::front::wgsl::parse_str(PROBE_WGSL).unwrap();
+    let u = tg_gpu::gpu::registry::reflect_uniform(&module).unwrap();
+    // Layouts are built in const context, as a `Shader` static builds them.
+    const RIGHT: ParamsLayout = params_layout!(ProbeRight { n, scale, lo, rows });
+    const WRONG_TYPE: ParamsLayout = params_layout!(ProbeWrongType { n, scale, lo, rows });
+    const WRONG_VECTOR: ParamsLayout = params_layout!(ProbeWrongVector { n, scale, lo, rows });
+    const PREFIX: ParamsLayout = params_layout!(ProbePrefix { n, scale, l, rows });
+    const SHORT: ParamsLayout = params_layout!(ProbeRight { n, scale, lo });
+    assert_eq!(RIGHT.mismatches(&u), Vec::<String>::new());
+    // Same size and offsets, one member of another type: refused.
+    let wrong = WRONG_TYPE.mismatches(&u);
+    assert!(
+        wrong.len() == 1 && wrong[0].contains("`scale`: WGSL type"),
+        "{wrong:?}"
+    );
+    let wrong = WRONG_VECTOR.mismatches(&u);
+    assert!(
+        wrong.len() == 1 && wrong[0].contains("`lo`: WGSL type"),
+        "{wrong:?}"
+    );
+    // A name that is only a prefix of the WGSL one: refused.
+    let wrong = PREFIX.mismatches(&u);
+    assert!(
+        wrong.len() == 1 && wrong[0].contains("WGSL `lo`, Rust `l`"),
+        "{wrong:?}"
+    );
+    // A missing field: refused.
+    assert!(!SHORT.mismatches(&u).is_empty());
 }
 
 #[test]

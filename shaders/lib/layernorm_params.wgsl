@@ -7,6 +7,5 @@ struct Params {
     flags: u32,         // bit 0: affine weight/bias, bit 1: modulation (layernorm only)
     rows_per_sample: u32, // layernorm: modulation row = row / rows_per_sample; groupnorm: tokens N
     groups: u32,        // groupnorm: number of groups (C / groups consecutive channels each)
-    _p0: u32,
-    _p1: u32,
+    _p: vec2<u32>,
 }

@@ -3,6 +3,5 @@
 struct Params {
     rows: u32,
     dim: u32,
-    _p0: u32,
-    _p1: u32,
+    _p: vec2<u32>,
 }

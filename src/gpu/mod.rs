@@ -8,6 +8,6 @@ pub mod stage;
 pub mod tensor;
 
 pub use context::{list_adapters, AdapterChoice, Context, Counts, ADAPTER_ENV};
-pub use registry::{Kernel, ParamsLayout, ShaderSpec, Slot};
+pub use registry::{CompiledKernel, Kernel, ParamsLayout, Shader, ShaderSpec, Slot};
 pub use stage::{split_groups, Readback, Stage, MAX_GROUPS_PER_DIM};
 pub use tensor::{DType, Tensor};

@@ -3,6 +3,7 @@
 //! reflecting the module with naga, and caches shader modules, pipelines and bind groups.
 
 use std::collections::HashMap;
+use std::marker::PhantomData;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -33,23 +34,152 @@ pub static INCLUDES: &[(&str, &str)] = &[
     ),
 ];
 
-/// One WGSL source file and the `u32` constants it expects the host to define (with their defaults).
+/// One WGSL source file, the constants it expects the host to define, and the layout of its `Params`. Declared
+/// through [`Shader`], which ties it to the Rust type of those params.
 pub struct ShaderSpec {
     pub name: &'static str,
     pub source: &'static str,
+    /// `u32` constants with their defaults (a kernel may override them: tile sizes, `#if` flags).
     pub consts: &'static [(&'static str, u32)],
+    /// `f32` constants, fixed: each becomes `const NAME: f32 = <literal>;` with the shortest literal that parses
+    /// back to the same bits (`tests/shaders.rs` checks naga reads each one back exactly).
+    pub floats: &'static [(&'static str, f32)],
     /// The Rust struct the host writes into the shader's `var<uniform> p: Params` (binding 0); a device-free test
-    /// compares it with the WGSL struct naga lays out, so the two cannot drift.
+    /// compares it with the WGSL struct naga lays out (size, offsets, names and types), so the two cannot drift.
     pub params: ParamsLayout,
 }
 
-/// Size and field offsets of a `#[repr(C)]` Rust params struct, built with [`params_layout!`](crate::params_layout).
+/// A shader whose uniform `Params` is the Rust type `P`: [`Context::kernel`] turns it into a [`Kernel<P>`], and
+/// [`Stage::dispatch`](crate::gpu::Stage::dispatch) takes only a `&P` for that kernel, so another kernel's params
+/// cannot be passed even when their sizes agree.
+pub struct Shader<P> {
+    spec: ShaderSpec,
+    _params: PhantomData<fn(&P)>,
+}
+
+impl<P: bytemuck::Pod> Shader<P> {
+    /// `spec.params` must describe `P` (`params_layout!(P { … })`): the size is checked here, at compile time for
+    /// a `static`, and the type itself when the first pipeline is built.
+    pub const fn new(spec: ShaderSpec) -> Self {
+        assert!(
+            spec.params.size == std::mem::size_of::<P>(),
+            "ShaderSpec::params does not describe the Shader's params type"
+        );
+        Shader {
+            spec,
+            _params: PhantomData,
+        }
+    }
+
+    /// The untyped description (for lists of every shader, such as `ops::SHADERS`).
+    pub const fn spec(&self) -> &ShaderSpec {
+        &self.spec
+    }
+}
+
+impl<P> std::ops::Deref for Shader<P> {
+    type Target = ShaderSpec;
+    fn deref(&self) -> &ShaderSpec {
+        &self.spec
+    }
+}
+
+/// A WGSL scalar type a uniform member can have.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Scalar {
+    U32,
+    I32,
+    F32,
+}
+
+/// The WGSL type a Rust params field stands for: a scalar, `vecN<scalar>` (N = 2, 3, 4) or `array<…, count>` of
+/// either. In a uniform an array's stride is a multiple of 16, so a Rust `[S; N]` of a scalar is always a vector and
+/// an array is `[[S; 4]; N]` (`array<vec4<S>, N>`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct WgslType {
+    pub scalar: Scalar,
+    /// 1 for a scalar, else the vector width.
+    pub width: u32,
+    /// `Some(n)` for `array<element, n>`.
+    pub count: Option<u32>,
+}
+
+impl WgslType {
+    const fn scalar(scalar: Scalar) -> WgslType {
+        WgslType {
+            scalar,
+            width: 1,
+            count: None,
+        }
+    }
+
+    /// `[T; n]` where `T` stands for `inner`.
+    const fn array_of(inner: WgslType, n: usize) -> WgslType {
+        assert!(
+            inner.count.is_none(),
+            "a params field may not be an array of arrays"
+        );
+        if inner.width == 1 {
+            assert!(
+                n >= 2 && n <= 4,
+                "a params [scalar; N] is a WGSL vecN, so N must be 2, 3 or 4 (use [[T; 4]; M] for arrays)"
+            );
+            WgslType {
+                width: n as u32,
+                ..inner
+            }
+        } else {
+            WgslType {
+                count: Some(n as u32),
+                ..inner
+            }
+        }
+    }
+}
+
+/// A Rust type a params field may have, with the WGSL type it stands for.
+pub trait HostType: Copy {
+    const WGSL: WgslType;
+}
+
+impl HostType for u32 {
+    const WGSL: WgslType = WgslType::scalar(Scalar::U32);
+}
+
+impl HostType for i32 {
+    const WGSL: WgslType = WgslType::scalar(Scalar::I32);
+}
+
+impl HostType for f32 {
+    const WGSL: WgslType = WgslType::scalar(Scalar::F32);
+}
+
+impl<T: HostType, const N: usize> HostType for [T; N] {
+    const WGSL: WgslType = WgslType::array_of(T::WGSL, N);
+}
+
+/// The WGSL type of the field `get` reads (used by [`params_layout!`](crate::params_layout)).
+pub const fn field_type<P, T: HostType>(_get: fn(P) -> T) -> WgslType {
+    T::WGSL
+}
+
+/// One field of a params struct.
+#[derive(Debug)]
+pub struct ParamsField {
+    pub name: &'static str,
+    pub offset: usize,
+    pub ty: WgslType,
+}
+
+/// Size, fields and type of a `#[repr(C)]` Rust params struct, built with [`params_layout!`](crate::params_layout).
 #[derive(Debug)]
 pub struct ParamsLayout {
     pub rust_type: &'static str,
     pub size: usize,
-    /// (field name, byte offset) in declaration order.
-    pub fields: &'static [(&'static str, usize)],
+    /// The struct's `TypeId`, checked against the [`Shader`]'s type parameter when a pipeline is built.
+    pub type_id: fn() -> std::any::TypeId,
+    /// Every field, in declaration order.
+    pub fields: &'static [ParamsField],
 }
 
 /// `params_layout!(Type { field, … })`: the [`ParamsLayout`] of a params struct, every field listed in order.
@@ -59,13 +189,60 @@ macro_rules! params_layout {
         $crate::gpu::registry::ParamsLayout {
             rust_type: stringify!($t),
             size: ::std::mem::size_of::<$t>(),
-            fields: &[$((stringify!($f), ::std::mem::offset_of!($t, $f))),*],
+            type_id: ::std::any::TypeId::of::<$t>,
+            fields: &[$($crate::gpu::registry::ParamsField {
+                name: stringify!($f),
+                offset: ::std::mem::offset_of!($t, $f),
+                ty: $crate::gpu::registry::field_type(|p: $t| p.$f),
+            }),*],
         }
     };
 }
 
-/// The WGSL struct bound as a uniform, as naga lays it out: (size, (member name, offset) per member).
-pub type UniformLayout = (u32, Vec<(String, u32)>);
+/// One member of the WGSL `Params` as naga lays it out.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct UniformMember {
+    pub name: String,
+    pub offset: u32,
+    /// `None` when the member's type has no [`WgslType`] form (a matrix, a nested struct, an f16 ...).
+    pub ty: Option<WgslType>,
+}
+
+/// The WGSL struct bound as a uniform, as naga lays it out: (size, members).
+pub type UniformLayout = (u32, Vec<UniformMember>);
+
+fn wgsl_scalar(s: naga::Scalar) -> Option<Scalar> {
+    match (s.kind, s.width) {
+        (naga::ScalarKind::Uint, 4) => Some(Scalar::U32),
+        (naga::ScalarKind::Sint, 4) => Some(Scalar::I32),
+        (naga::ScalarKind::Float, 4) => Some(Scalar::F32),
+        _ => None,
+    }
+}
+
+/// The [`WgslType`] of a naga type, if it has one.
+pub fn wgsl_type(module: &naga::Module, ty: naga::Handle<naga::Type>) -> Option<WgslType> {
+    match module.types[ty].inner {
+        naga::TypeInner::Scalar(s) => Some(WgslType::scalar(wgsl_scalar(s)?)),
+        naga::TypeInner::Vector { size, scalar } => Some(WgslType {
+            scalar: wgsl_scalar(scalar)?,
+            width: size as u32,
+            count: None,
+        }),
+        naga::TypeInner::Array {
+            base,
+            size: naga::ArraySize::Constant(n),
+            ..
+        } => {
+            let inner = wgsl_type(module, base)?;
+            (inner.count.is_none() && inner.width > 1).then_some(WgslType {
+                count: Some(n.get()),
+                ..inner
+            })
+        }
+        _ => None,
+    }
+}
 
 /// The layout of the uniform at binding 0 of `module`, if it has one (every shader's `Params`).
 pub fn reflect_uniform(module: &naga::Module) -> Option<UniformLayout> {
@@ -79,11 +256,62 @@ pub fn reflect_uniform(module: &naga::Module) -> Option<UniformLayout> {
     let members = match &module.types[var.ty].inner {
         naga::TypeInner::Struct { members, .. } => members
             .iter()
-            .map(|m| (m.name.clone().unwrap_or_default(), m.offset))
+            .map(|m| UniformMember {
+                name: m.name.clone().unwrap_or_default(),
+                offset: m.offset,
+                ty: wgsl_type(module, m.ty),
+            })
             .collect(),
         _ => Vec::new(),
     };
     Some((size, members))
+}
+
+impl ParamsLayout {
+    /// How this Rust layout differs from naga's layout of the WGSL `Params` (empty when they agree): the same size,
+    /// and member for member the same name, offset and type.
+    pub fn mismatches(&self, uniform: &UniformLayout) -> Vec<String> {
+        let (size, members) = uniform;
+        let mut wrong = Vec::new();
+        if *size as usize != self.size {
+            wrong.push(format!(
+                "size: WGSL {size} B, Rust {} {} B",
+                self.rust_type, self.size
+            ));
+        }
+        if members.len() != self.fields.len() {
+            wrong.push(format!(
+                "{} WGSL members, {} Rust fields",
+                members.len(),
+                self.fields.len()
+            ));
+        }
+        for (i, f) in self.fields.iter().enumerate() {
+            let Some(m) = members.get(i) else { break };
+            if m.name != f.name {
+                wrong.push(format!("member {i}: WGSL `{}`, Rust `{}`", m.name, f.name));
+            }
+            if m.offset as usize != f.offset {
+                wrong.push(format!(
+                    "`{}`: WGSL offset {}, Rust {}",
+                    f.name, m.offset, f.offset
+                ));
+            }
+            if m.ty != Some(f.ty) {
+                wrong.push(format!(
+                    "`{}`: WGSL type {:?}, Rust {:?}",
+                    f.name, m.ty, f.ty
+                ));
+            }
+        }
+        wrong
+    }
+}
+
+/// An `f32` as a WGSL literal that parses back to the same bits (Rust's shortest round-trip form).
+pub fn f32_literal(v: f32) -> String {
+    assert!(v.is_finite(), "WGSL has no literal for {v}");
+    format!("{v:?}f")
 }
 
 impl ShaderSpec {
@@ -129,6 +357,9 @@ impl ShaderSpec {
         }
         for (n, v) in consts {
             head.push_str(&format!("const {n}: u32 = {v}u;\n"));
+        }
+        for (n, v) in self.floats {
+            head.push_str(&format!("const {n}: f32 = {};\n", f32_literal(*v)));
         }
         head + &body
     }
@@ -253,7 +484,8 @@ pub enum Slot {
     Storage { read_only: bool },
 }
 
-pub struct Kernel {
+/// A built compute pipeline with its bind-group layout, shared by every [`Kernel`] handle to it.
+pub struct CompiledKernel {
     pub name: String,
     pub(crate) id: u64,
     pub pipeline: wgpu::ComputePipeline,
@@ -264,6 +496,29 @@ pub struct Kernel {
     /// layout's minimum binding size, and the only params length `Stage::dispatch` accepts.
     pub uniform_size: Option<u64>,
     pub workgroup_size: [u32; 3],
+}
+
+/// A kernel whose uniform `Params` is the Rust type `P`: [`Stage::dispatch`](crate::gpu::Stage::dispatch) takes a
+/// `&P` for it and nothing else. Cloning it clones one `Arc`.
+pub struct Kernel<P> {
+    compiled: Arc<CompiledKernel>,
+    _params: PhantomData<fn(&P)>,
+}
+
+impl<P> Clone for Kernel<P> {
+    fn clone(&self) -> Self {
+        Kernel {
+            compiled: self.compiled.clone(),
+            _params: PhantomData,
+        }
+    }
+}
+
+impl<P> std::ops::Deref for Kernel<P> {
+    type Target = CompiledKernel;
+    fn deref(&self) -> &CompiledKernel {
+        &self.compiled
+    }
 }
 
 type KernelKey = (&'static str, String, Vec<(&'static str, u32)>);
@@ -345,7 +600,7 @@ impl BindCache {
 
 #[derive(Default)]
 pub(crate) struct Registry {
-    kernels: Mutex<HashMap<KernelKey, Arc<Kernel>>>,
+    kernels: Mutex<HashMap<KernelKey, Arc<CompiledKernel>>>,
     pub(crate) bind_groups: Mutex<BindCache>,
     next_id: AtomicU64,
 }
@@ -395,13 +650,14 @@ pub fn reflect_slots(name: &str, module: &naga::Module) -> Result<Vec<Slot>> {
 }
 
 impl Context {
-    /// The pipeline for `entry` of `spec` with constants `overrides` (defaults otherwise), built once and cached.
-    pub fn kernel(
+    /// The pipeline for `entry` of `shader` with constants `overrides` (defaults otherwise), built once and cached.
+    pub fn kernel<P: bytemuck::Pod>(
         &self,
-        spec: &'static ShaderSpec,
+        shader: &'static Shader<P>,
         entry: &str,
         overrides: &[(&str, u32)],
-    ) -> Result<Arc<Kernel>> {
+    ) -> Result<Kernel<P>> {
+        let spec = shader.spec();
         let consts = spec.resolve(overrides)?;
         let key: KernelKey = (spec.name, entry.to_string(), consts.clone());
         if let Some(k) = self
@@ -411,9 +667,22 @@ impl Context {
             .unwrap_or_else(|e| e.into_inner())
             .get(&key)
         {
-            return Ok(k.clone());
+            return Ok(Kernel {
+                compiled: k.clone(),
+                _params: PhantomData,
+            });
         }
         let kname = format!("{}::{}", spec.name, entry);
+        if (spec.params.type_id)() != std::any::TypeId::of::<P>() {
+            return Err(Error::kernel(
+                &kname,
+                format!(
+                    "the ShaderSpec's params layout is {}, not the Shader's params type {}",
+                    spec.params.rust_type,
+                    std::any::type_name::<P>()
+                ),
+            ));
+        }
         let module = spec.validate(&consts)?;
         let ep = module
             .entry_points
@@ -476,7 +745,7 @@ impl Context {
                     compilation_options: Default::default(),
                     cache: None,
                 });
-            Kernel {
+            CompiledKernel {
                 name: kname.clone(),
                 id: self.registry.next_id.fetch_add(1, Ordering::Relaxed),
                 pipeline,
@@ -492,6 +761,9 @@ impl Context {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .insert(key, k.clone());
-        Ok(k)
+        Ok(Kernel {
+            compiled: k,
+            _params: PhantomData,
+        })
     }
 }

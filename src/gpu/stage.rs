@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use crate::gpu::pool::BufferPool;
-use crate::gpu::registry::{BindCache, Kernel, Slot};
+use crate::gpu::registry::{BindCache, CompiledKernel, Kernel, Slot};
 use crate::gpu::tensor::{DType, Tensor};
 use crate::gpu::Context;
 use crate::{Error, Result};
@@ -226,7 +226,7 @@ impl<'a> Stage<'a> {
 
     fn bind_group(
         &mut self,
-        k: &Kernel,
+        k: &CompiledKernel,
         params: &[u8],
         tensors: &[&Tensor],
     ) -> Result<wgpu::BindGroup> {
@@ -268,9 +268,15 @@ impl<'a> Stage<'a> {
                 size,
                 wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
             );
-            let mut padded = params.to_vec();
-            padded.resize(size as usize, 0);
-            self.ctx.queue.write_buffer(&ub, 0, &padded);
+            // Only the params' own bytes go up (a queue write needs whole words); the padding up to the binding
+            // size is never read by the shader.
+            if params.len() % 4 == 0 {
+                self.ctx.queue.write_buffer(&ub, 0, params);
+            } else {
+                let mut padded = params.to_vec();
+                padded.resize(size as usize, 0);
+                self.ctx.queue.write_buffer(&ub, 0, &padded);
+            }
             self.keep.push(ub.clone());
             slots.push((&ub, 0, size));
         }
@@ -325,10 +331,11 @@ impl<'a> Stage<'a> {
     }
 
     /// Record one dispatch of `k` over `groups` workgroups. `params` fills the uniform at binding 0 (if the shader
-    /// has one); `tensors` bind to the following slots in order.
+    /// has one): its type is the kernel's, so no other kernel's params fit; `tensors` bind to the following slots
+    /// in order.
     pub fn dispatch<P: bytemuck::Pod>(
         &mut self,
-        k: &Kernel,
+        k: &Kernel<P>,
         params: &P,
         tensors: &[&Tensor],
         groups: [u32; 3],
@@ -375,7 +382,7 @@ impl<'a> Stage<'a> {
     /// Dispatch `n` workgroups laid out linearly (split into 2-D past 65535; see `split_groups`).
     pub fn dispatch_linear<P: bytemuck::Pod>(
         &mut self,
-        k: &Kernel,
+        k: &Kernel<P>,
         params: &P,
         tensors: &[&Tensor],
         n: u32,

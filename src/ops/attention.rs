@@ -9,14 +9,15 @@
 //!
 //! CPU reference beside them.
 
-use crate::gpu::{Context, ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static ATTENTION: ShaderSpec = ShaderSpec {
+pub static ATTENTION: Shader<Params> = Shader::new(ShaderSpec {
     name: "attention",
     source: include_str!("../../shaders/attention.wgsl"),
     consts: &[("BQ", 64), ("BK", 32), ("D", 64)],
+    floats: &[],
     params: params_layout!(Params {
         nq,
         nk,
@@ -31,9 +32,9 @@ pub static ATTENTION: ShaderSpec = ShaderSpec {
         voff,
         ooff
     }),
-};
+});
 
-pub static ATTENTION_BLOCKED: ShaderSpec = ShaderSpec {
+pub static ATTENTION_BLOCKED: Shader<Params> = Shader::new(ShaderSpec {
     name: "attention_blocked",
     source: include_str!("../../shaders/attention_blocked.wgsl"),
     consts: &[
@@ -42,6 +43,7 @@ pub static ATTENTION_BLOCKED: ShaderSpec = ShaderSpec {
         ("SPLIT_LOG2", 1),
         ("LANES", BLOCKED_LANES),
     ],
+    floats: &[],
     params: params_layout!(Params {
         nq,
         nk,
@@ -56,7 +58,7 @@ pub static ATTENTION_BLOCKED: ShaderSpec = ShaderSpec {
         voff,
         ooff
     }),
-};
+});
 
 /// Workgroup size of the blocked kernel: one 256-bit SIMD vector of f32 on lavapipe.
 pub const BLOCKED_LANES: u32 = 8;
@@ -66,7 +68,7 @@ pub const HEAD_DIM: usize = 64;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     nq: u32,
     nk: u32,
     heads: u32,

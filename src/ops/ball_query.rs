@@ -53,14 +53,15 @@ pub fn edges_with_self_loop(idx: &[u32], cnt: &[u32], cap: usize, i: usize, out:
     out.push(i as u32);
 }
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static BALL_QUERY: ShaderSpec = ShaderSpec {
+pub static BALL_QUERY: Shader<BqParams> = Shader::new(ShaderSpec {
     name: "ball_query",
     source: include_str!("../../shaders/ball_query.wgsl"),
     consts: &[("WG", 64)],
+    floats: &[],
     params: params_layout!(BqParams {
         n,
         m,
@@ -68,11 +69,11 @@ pub static BALL_QUERY: ShaderSpec = ShaderSpec {
         _pad,
         r2
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct BqParams {
+pub struct BqParams {
     n: u32,
     m: u32,
     cap: u32,

@@ -5,15 +5,16 @@
 //! two-level sum (blocks of `BN_BLOCK` rows, then the blocks in order), two-pass, so results are deterministic.
 //! CPU reference (`batchnorm_train_cpu`, f64 statistics) beside the host op.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::matmul::Act;
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static BATCHNORM: ShaderSpec = ShaderSpec {
+pub static BATCHNORM: Shader<Params> = Shader::new(ShaderSpec {
     name: "batchnorm",
     source: include_str!("../../shaders/batchnorm.wgsl"),
     consts: &[("WG", WG), ("VEC4", 0)],
+    floats: &[],
     params: params_layout!(Params {
         rows,
         c,
@@ -24,7 +25,7 @@ pub static BATCHNORM: ShaderSpec = ShaderSpec {
         phase,
         _p
     }),
-};
+});
 
 const WG: u32 = 256;
 /// Rows per partial sum: 65 536 rows × 256 channels (the full-size attention MLP) give 1024 blocks, i.e. 262 144
@@ -33,7 +34,7 @@ pub const BN_BLOCK: usize = 64;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     rows: u32,
     c: u32,
     block: u32,

@@ -7,6 +7,8 @@
 //! 10..13 contact point c, 13 unused, 14..16 unused, 16..32 the 4×4 pose row-major.
 
 pub const GRASP_STRIDE: usize = 32;
+/// Floats per point of the collapsed head outputs the kernel reads (logit, z1 (3), z2 (3), w).
+pub const HEAD_STRIDE: usize = 8;
 
 /// Gripper constants of the inference path.
 #[derive(Clone, Copy, Debug)]
@@ -35,7 +37,7 @@ pub fn build_grasps_cpu(heads: &[f32], pts: &[f32], g: GripperParams) -> Vec<f32
     let n = pts.len() / 3;
     let mut out = vec![0f32; n * GRASP_STRIDE];
     for i in 0..n {
-        let h = &heads[i * 8..i * 8 + 8];
+        let h = &heads[i * HEAD_STRIDE..(i + 1) * HEAD_STRIDE];
         let o = &mut out[i * GRASP_STRIDE..(i + 1) * GRASP_STRIDE];
         let logit = h[0];
         let b = norm3([h[1], h[2], h[3]]);
@@ -73,25 +75,30 @@ pub fn build_grasps_cpu(heads: &[f32], pts: &[f32], g: GripperParams) -> Vec<f32
     out
 }
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static BUILD_GRASPS: ShaderSpec = ShaderSpec {
+pub static BUILD_GRASPS: Shader<BgParams> = Shader::new(ShaderSpec {
     name: "build_grasps",
     source: include_str!("../../shaders/build_grasps.wgsl"),
-    consts: &[("WG", 64)],
+    consts: &[
+        ("WG", 64),
+        ("HEAD_STRIDE", HEAD_STRIDE as u32),
+        ("GRASP_STRIDE", GRASP_STRIDE as u32),
+    ],
+    floats: &[],
     params: params_layout!(BgParams {
         n,
         _a,
         depth,
         width
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct BgParams {
+pub struct BgParams {
     n: u32,
     _a: u32,
     depth: f32,
@@ -106,7 +113,7 @@ pub fn build_grasps(
     g: GripperParams,
 ) -> Result<Tensor> {
     let n = pts.numel() / 3;
-    if heads.numel() != n * 8 {
+    if heads.numel() != n * HEAD_STRIDE {
         return Err(Error::shape(
             "build_grasps",
             format!("heads {:?} for {n} points", heads.shape),

@@ -8,15 +8,16 @@
 //!
 //! CPU references (direct loops, f64 sums; the transposed one in scatter form) beside the host ops.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::matmul::{matmul, Act};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static CONV: ShaderSpec = ShaderSpec {
+pub static CONV: Shader<Params> = Shader::new(ShaderSpec {
     name: "conv",
     source: include_str!("../../shaders/conv.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(Params {
         b,
         cin,
@@ -35,13 +36,13 @@ pub static CONV: ShaderSpec = ShaderSpec {
         x_ps,
         _p0
     }),
-};
+});
 
 const WG: u32 = 256;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     b: u32,
     cin: u32,
     h: u32,

@@ -3,24 +3,26 @@
 //! Two kernels, picked by `EwKernel::auto`: the vec4 form (`shaders/elementwise_blocked.wgsl`, V vec4 per
 //! invocation) wherever the sizes are multiples of 4, and the scalar form (`shaders/elementwise.wgsl`) otherwise.
 
-use crate::gpu::{Context, ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::matmul::Act;
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static ELEMENTWISE: ShaderSpec = ShaderSpec {
+pub static ELEMENTWISE: Shader<Params> = Shader::new(ShaderSpec {
     name: "elementwise",
     source: include_str!("../../shaders/elementwise.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(Params { n, act, bmod, h }),
-};
+});
 
-pub static ELEMENTWISE_BLOCKED: ShaderSpec = ShaderSpec {
+pub static ELEMENTWISE_BLOCKED: Shader<Params> = Shader::new(ShaderSpec {
     name: "elementwise_blocked",
     source: include_str!("../../shaders/elementwise_blocked.wgsl"),
     consts: &[("WG", 64), ("V", 4)],
+    floats: &[],
     params: params_layout!(Params { n, act, bmod, h }),
-};
+});
 
 const WG: u32 = 256;
 
@@ -61,7 +63,7 @@ fn vec4_fits(counts: &[usize], tensors: &[&Tensor]) -> bool {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     n: u32,
     act: u32,
     bmod: u32,

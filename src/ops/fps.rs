@@ -51,14 +51,15 @@ pub fn fps_cpu(points: &[f32], m: usize, start: usize) -> Vec<u32> {
     out
 }
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static FPS: ShaderSpec = ShaderSpec {
+pub static FPS: Shader<FpsParams> = Shader::new(ShaderSpec {
     name: "fps",
     source: include_str!("../../shaders/fps.wgsl"),
     consts: &[("WG", FPS_WG), ("R", 8), ("SUBGROUPS", 0)],
+    floats: &[],
     params: params_layout!(FpsParams {
         n,
         m,
@@ -69,7 +70,7 @@ pub static FPS: ShaderSpec = ShaderSpec {
         _b,
         _c
     }),
-};
+});
 
 /// Threads of the one FPS workgroup (the default per-workgroup invocation limit).
 pub const FPS_WG: u32 = 256;
@@ -98,7 +99,7 @@ impl FpsConfig {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct FpsParams {
+pub struct FpsParams {
     n: u32,
     m: u32,
     start: u32,

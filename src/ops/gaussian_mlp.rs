@@ -8,16 +8,17 @@
 //! lavapipe), or the wide first Linear (T + F inputs, 1013 at full size) as the tiled/blocked matmul (two matmuls,
 //! one per input, and a SiLU add, so the concatenation is never built) followed by the fused kernel for the rest.
 
-use crate::gpu::{Context, ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::elementwise::add_act;
 use crate::ops::matmul::{matmul, Act};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static GAUSSIAN_MLP: ShaderSpec = ShaderSpec {
+pub static GAUSSIAN_MLP: Shader<Params> = Shader::new(ShaderSpec {
     name: "gaussian_mlp",
     source: include_str!("../../shaders/gaussian_mlp.wgsl"),
     consts: &[("WG", WG), ("PB", PB), ("HMAX", 128), ("MAXL", MAXL as u32)],
+    floats: &[],
     params: params_layout!(Params {
         n,
         t,
@@ -33,7 +34,7 @@ pub static GAUSSIAN_MLP: ShaderSpec = ShaderSpec {
         _c,
         layers
     }),
-};
+});
 
 /// Lanes per workgroup: one lane per output vec4 of a 128-wide layer.
 const WG: u32 = 32;
@@ -54,7 +55,7 @@ pub const HEAD_WIDTHS: [usize; 4] = [3, 3, 4, 1];
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     n: u32,
     t: u32,
     f: u32,

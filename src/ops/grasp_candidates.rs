@@ -7,7 +7,7 @@
 //! Output row (`CAND_STRIDE` floats): rotation row-major 0..9, gripper base t 9..12, x_seed 12, zeros 13..16.
 
 use crate::geometry::grasp::{hand, Frame, GeoOptions};
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::build_grasps::{pose, GRASP_STRIDE};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -79,7 +79,7 @@ pub fn candidate(cand: &[f32], k: usize) -> (Frame, f32) {
     )
 }
 
-pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
+pub static GRASP_CANDIDATES: Shader<CandParams> = Shader::new(ShaderSpec {
     name: "grasp_candidates",
     source: include_str!("../../shaders/grasp_candidates.wgsl"),
     consts: &[
@@ -89,9 +89,8 @@ pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
         ("POSE_OFFSET", POSE_OFFSET as u32),
         ("CONTACT_OFFSET", CONTACT_OFFSET as u32),
         ("CAND_STRIDE", CAND_STRIDE as u32),
-        // f32 constants travel as their bit patterns (host constants are u32) and are bitcast in the kernel.
-        ("TCP_DEPTH_BITS", hand::TCP_DEPTH.to_bits()),
     ],
+    floats: &[("TCP_DEPTH", hand::TCP_DEPTH)],
     params: params_layout!(CandParams {
         n,
         nv,
@@ -99,11 +98,11 @@ pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
         _b,
         variants
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct CandParams {
+pub struct CandParams {
     n: u32,
     nv: u32,
     _a: u32,

@@ -71,14 +71,15 @@ pub fn heads_cpu(heads: &Dense, pts: &[f32], feat: &[f32]) -> Vec<f32> {
     out
 }
 
-use crate::gpu::{Context, DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static GRASP_HEADS: ShaderSpec = ShaderSpec {
+pub static GRASP_HEADS: Shader<PlParams> = Shader::new(ShaderSpec {
     name: "grasp_heads",
     source: include_str!("../../shaders/grasp_heads.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(PlParams {
         rows,
         c1,
@@ -93,14 +94,14 @@ pub static GRASP_HEADS: ShaderSpec = ShaderSpec {
         _b,
         _c
     }),
-};
+});
 
 /// "None" marker for optional offsets in `LayerSpec`.
 pub const NONE: u32 = u32::MAX;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct PlParams {
+pub struct PlParams {
     rows: u32,
     c1: u32,
     c2: u32,

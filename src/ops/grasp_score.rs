@@ -8,14 +8,14 @@
 //! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
 //! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
 //!
-//! Every geometric constant comes from `geometry::grasp` (f32 ones as bit patterns through `ShaderSpec::consts`,
+//! Every geometric constant comes from `geometry::grasp` (f32 ones as WGSL literals through `ShaderSpec::floats`,
 //! the hand boxes from `hand::boxes` in the params), none is written in the WGSL.
 
 use crate::geometry::grasp::{
     hand, hand_collides, measure_opening, terms, Fitted, Frame, GeoOptions, Opening, SceneGeometry,
     Terms, CENTROID_SIGMA, CONTACT_BAND, PIECE_GAP,
 };
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -194,7 +194,7 @@ pub fn unpack_scores(cand: &[f32], status: &[u32], values: &[f32]) -> Result<Vec
         .collect()
 }
 
-pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
+pub static GRASP_SCORE: Shader<ScoreParams> = Shader::new(ShaderSpec {
     name: "grasp_score",
     source: include_str!("../../shaders/grasp_score.wgsl"),
     consts: &[
@@ -204,17 +204,18 @@ pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
         ("SCORE_STRIDE", SCORE_STRIDE as u32),
         ("CELLS_Y", CELLS_Y),
         ("CELLS_Z", CELLS_Z),
-        // f32 constants as bit patterns (host constants are u32); the kernel bitcasts them back.
-        ("BIN_W_BITS", BIN_W.to_bits()),
-        ("PIECE_GAP_BITS", PIECE_GAP.to_bits()),
-        ("MAX_OPENING_BITS", hand::MAX_OPENING.to_bits()),
-        ("FINGER_Z0_BITS", hand::FINGER_Z0.to_bits()),
-        ("FINGER_Z1_BITS", hand::FINGER_Z1.to_bits()),
-        ("FINGER_HALF_W_BITS", hand::FINGER_HALF_W.to_bits()),
-        ("TCP_DEPTH_BITS", hand::TCP_DEPTH.to_bits()),
-        ("REACH_BITS", hand::REACH.to_bits()),
-        ("CONTACT_BAND_BITS", CONTACT_BAND.to_bits()),
-        ("CENTROID_SIGMA_BITS", CENTROID_SIGMA.to_bits()),
+    ],
+    floats: &[
+        ("BIN_W", BIN_W),
+        ("PIECE_GAP", PIECE_GAP),
+        ("MAX_OPENING", hand::MAX_OPENING),
+        ("FINGER_Z0", hand::FINGER_Z0),
+        ("FINGER_Z1", hand::FINGER_Z1),
+        ("FINGER_HALF_W", hand::FINGER_HALF_W),
+        ("TCP_DEPTH", hand::TCP_DEPTH),
+        ("REACH", hand::REACH),
+        ("CONTACT_BAND", CONTACT_BAND),
+        ("CENTROID_SIGMA", CENTROID_SIGMA),
     ],
     params: params_layout!(ScoreParams {
         n,
@@ -229,11 +230,11 @@ pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
         refuse_wide,
         boxes
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ScoreParams {
+pub struct ScoreParams {
     n: u32,
     n_target: u32,
     n_obst: u32,

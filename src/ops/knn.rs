@@ -7,19 +7,20 @@
 //! fixture this and the unfused forms pick identical sets and orders.
 //! GPU kernel `shaders/knn.wgsl` (register top-K, sources streamed in tiles); CPU reference `knn_cpu`.
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
 /// Neighbours per point in the SkipTransformer (`n_knn = 16`, an architectural constant not in the weights).
 pub const KNN_K: usize = 16;
 
-pub static KNN: ShaderSpec = ShaderSpec {
+pub static KNN: Shader<Params> = Shader::new(ShaderSpec {
     name: "knn",
     source: include_str!("../../shaders/knn.wgsl"),
     consts: &[("WG", 64), ("K", KNN_K as u32)],
+    floats: &[],
     params: params_layout!(Params { n, m, _a, _b }),
-};
+});
 
 /// Invocations per workgroup (= sources per tile).
 const WG: u32 = 64;
@@ -53,7 +54,7 @@ pub fn knn_cpu(src: &[f32], qry: &[f32], k: usize) -> Vec<u32> {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     n: u32,
     m: u32,
     _a: u32,

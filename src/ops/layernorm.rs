@@ -8,14 +8,15 @@
 //! (`shaders/layernorm_blocked.wgsl`; widths that are multiples of 4). CPU references (f64 statistics) beside the
 //! host ops.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static LAYERNORM: ShaderSpec = ShaderSpec {
+pub static LAYERNORM: Shader<Params> = Shader::new(ShaderSpec {
     name: "layernorm",
     source: include_str!("../../shaders/layernorm.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(Params {
         rows,
         dim,
@@ -25,12 +26,13 @@ pub static LAYERNORM: ShaderSpec = ShaderSpec {
         groups,
         _p
     }),
-};
+});
 
-pub static LAYERNORM_BLOCKED: ShaderSpec = ShaderSpec {
+pub static LAYERNORM_BLOCKED: Shader<Params> = Shader::new(ShaderSpec {
     name: "layernorm_blocked",
     source: include_str!("../../shaders/layernorm_blocked.wgsl"),
     consts: &[("WG", 8)],
+    floats: &[],
     params: params_layout!(Params {
         rows,
         dim,
@@ -40,7 +42,7 @@ pub static LAYERNORM_BLOCKED: ShaderSpec = ShaderSpec {
         groups,
         _p
     }),
-};
+});
 
 const WG: u32 = 256;
 
@@ -99,11 +101,11 @@ impl RowKernel {
     }
 
     /// The shader and its WG constant for this kernel.
-    pub(crate) fn spec(
+    pub(crate) fn spec<P>(
         &self,
-        tree: &'static ShaderSpec,
-        blocked: &'static ShaderSpec,
-    ) -> (&'static ShaderSpec, u32) {
+        tree: &'static Shader<P>,
+        blocked: &'static Shader<P>,
+    ) -> (&'static Shader<P>, u32) {
         match *self {
             RowKernel::Tree { wg } => (tree, wg),
             RowKernel::Subgroup { wg } => (blocked, wg),
@@ -128,7 +130,7 @@ pub fn row_workgroup(ctx: &crate::gpu::Context) -> u32 {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     rows: u32,
     dim: u32,
     eps: f32,

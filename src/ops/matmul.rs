@@ -6,14 +6,15 @@
 //!
 //! The CPU reference sits beside the host op.
 
-use crate::gpu::{Context, ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static MATMUL: ShaderSpec = ShaderSpec {
+pub static MATMUL: Shader<Params> = Shader::new(ShaderSpec {
     name: "matmul",
     source: include_str!("../../shaders/matmul.wgsl"),
     consts: &[("BM", 64), ("BN", 64), ("BK", 16), ("TM", 4), ("TN", 4)],
+    floats: &[],
     params: params_layout!(Params {
         m,
         n,
@@ -24,9 +25,9 @@ pub static MATMUL: ShaderSpec = ShaderSpec {
         ldy,
         _pad
     }),
-};
+});
 
-pub static MATMUL_BLOCKED: ShaderSpec = ShaderSpec {
+pub static MATMUL_BLOCKED: Shader<Params> = Shader::new(ShaderSpec {
     name: "matmul_blocked",
     source: include_str!("../../shaders/matmul_blocked.wgsl"),
     consts: &[
@@ -35,6 +36,7 @@ pub static MATMUL_BLOCKED: ShaderSpec = ShaderSpec {
         ("LANES", BLOCKED_LANES),
         ("LC", BLOCKED_LANES),
     ],
+    floats: &[],
     params: params_layout!(Params {
         m,
         n,
@@ -45,7 +47,7 @@ pub static MATMUL_BLOCKED: ShaderSpec = ShaderSpec {
         ldy,
         _pad
     }),
-};
+});
 
 /// Workgroup size of the blocked kernel: one 256-bit SIMD vector of f32 on lavapipe.
 pub const BLOCKED_LANES: u32 = 8;
@@ -125,7 +127,7 @@ pub fn erf(x: f64) -> f64 {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     m: u32,
     n: u32,
     k: u32,

@@ -13,17 +13,18 @@
 //! CPU references: the literal all-pairs rule (every pixel tests every point) and the per-point window form the
 //! kernel uses; they agree exactly (tested).
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
 /// `points_projection`'s `raster_point_radius` (NDC units; 0.945 px at S = 252). Architectural, not in weights.
 pub const RADIUS_NDC: f32 = 0.0075;
 
-pub static POINT_RASTER: ShaderSpec = ShaderSpec {
+pub static POINT_RASTER: Shader<RasterParams> = Shader::new(ShaderSpec {
     name: "point_raster",
     source: include_str!("../../shaders/point_raster.wgsl"),
     consts: &[("WG", 64)],
+    floats: &[],
     params: params_layout!(RasterParams {
         n,
         size,
@@ -32,7 +33,7 @@ pub static POINT_RASTER: ShaderSpec = ShaderSpec {
         proj,
         radius
     }),
-};
+});
 
 /// The camera of one projection: an OpenCV-convention c2w (x right, y down, z forward) and K in pixels, both
 /// row-major. Changing it per frame only changes the kernel's uniform.
@@ -229,7 +230,7 @@ pub fn point_raster_cpu(points: &[f32], t: &RasterTransform) -> (Vec<i32>, Vec<i
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct RasterParams {
+pub struct RasterParams {
     n: u32,
     size: u32,
     _p: [u32; 2],

@@ -4,14 +4,15 @@
 //! `align_corners=False` arithmetic, optionally framed by an image [5, S, S] of (rgb, mask, dist) planes as
 //! [rgb (3), tokens (C), mask, dist]. Points with src pixel −1 get all-zero rows (TGS's zero-initialised output).
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static PROJECT_FEATURES: ShaderSpec = ShaderSpec {
+pub static PROJECT_FEATURES: Shader<FeatParams> = Shader::new(ShaderSpec {
     name: "project_features",
     source: include_str!("../../shaders/project_features.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(FeatParams {
         n,
         c,
@@ -22,7 +23,7 @@ pub static PROJECT_FEATURES: ShaderSpec = ShaderSpec {
         scale,
         _p0
     }),
-};
+});
 
 /// Planes of the optional image: rgb (3), mask, dist.
 pub const IMAGE_PLANES: usize = 5;
@@ -86,7 +87,7 @@ pub fn project_features_cpu(
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct FeatParams {
+pub struct FeatParams {
     n: u32,
     c: u32,
     grid: u32,

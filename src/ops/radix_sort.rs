@@ -6,33 +6,38 @@
 //! rather than 8. Stability makes two sorts compose: sorting by depth and then stably by tile gives (tile, depth)
 //! order without a 64-bit key. Blocks are `WG·EPT` elements; dispatches over 65535 workgroups go 2-D.
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static RADIX_SORT: ShaderSpec = ShaderSpec {
+/// Digits per pass (4 bits): the kernel's histogram width; the host sizes the histogram with it.
+pub const RADIX: u32 = 16;
+
+pub static RADIX_SORT: Shader<Params> = Shader::new(ShaderSpec {
     name: "radix_sort",
     source: include_str!("../../shaders/radix_sort.wgsl"),
-    consts: &[("WG", 256), ("EPT", 4)],
+    consts: &[("WG", 256), ("EPT", 4), ("RADIX", RADIX)],
+    floats: &[],
     params: params_layout!(Params {
         n,
         shift,
         nblocks,
         _pad
     }),
-};
+});
 
-pub static PREFIX_SUM: ShaderSpec = ShaderSpec {
+pub static PREFIX_SUM: Shader<Params> = Shader::new(ShaderSpec {
     name: "prefix_sum",
     source: include_str!("../../shaders/prefix_sum.wgsl"),
     consts: &[("WG", 256), ("EPT", 4)],
+    floats: &[],
     params: params_layout!(Params {
         n,
         shift,
         nblocks,
         _pad
     }),
-};
+});
 
 /// Workgroup shape of the sort and scan kernels. The default is 256 threads × 4 elements; tests use small blocks
 /// to reach the 2-D dispatch path with modest sizes.
@@ -69,7 +74,7 @@ impl SortConfig {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     n: u32,
     shift: u32,
     nblocks: u32,
@@ -174,7 +179,7 @@ pub fn sort_pairs(
     ];
     let passes = bits.div_ceil(4).max(1);
     let nblocks = (n as u32).div_ceil(cfg.block()).max(1);
-    let hist = st.alloc(&[16 * nblocks as usize], DType::U32)?;
+    let hist = st.alloc(&[RADIX as usize * nblocks as usize], DType::U32)?;
     let kh = ctx.kernel(&RADIX_SORT, "histogram", &cfg.consts())?;
     let ks = ctx.kernel(&RADIX_SORT, "scatter", &cfg.consts())?;
     if n == 0 {
@@ -201,7 +206,7 @@ pub fn sort_pairs(
         let (dk, dv) = (&bufs[pass as usize % 2].0, &bufs[pass as usize % 2].1);
         // Both entry points share one binding set; the histogram only touches keys and hist.
         st.dispatch_linear(&kh, &p, &[src_k, src_v, &hist, dk, dv], nblocks)?;
-        let (offsets, _) = exclusive_scan(st, &hist, 16 * nblocks as usize, cfg)?;
+        let (offsets, _) = exclusive_scan(st, &hist, RADIX as usize * nblocks as usize, cfg)?;
         st.dispatch_linear(&ks, &p, &[src_k, src_v, &offsets, dk, dv], nblocks)?;
     }
     let [a, b] = bufs;

@@ -6,14 +6,15 @@
 //! (`ResampleKernel::auto`): one invocation per output element anywhere, and on software adapters the row form
 //! (`resample_rows`: uniform output row per workgroup, x taps hoisted, filtered input rows reused down R rows).
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static RESAMPLE: ShaderSpec = ShaderSpec {
+pub static RESAMPLE: Shader<Params> = Shader::new(ShaderSpec {
     name: "resample",
     source: include_str!("../../shaders/resample.wgsl"),
     consts: &[("WG", 256), ("R", 16)],
+    floats: &[("A", CUBIC_A)],
     params: params_layout!(Params {
         planes,
         channels,
@@ -27,7 +28,7 @@ pub static RESAMPLE: ShaderSpec = ShaderSpec {
         chlast,
         _p
     }),
-};
+});
 
 const WG: u32 = 256;
 /// Lanes per workgroup of the row form: wide enough for a 252-wide row in 8 groups, narrow enough that an 18-wide
@@ -66,7 +67,7 @@ impl ResampleKernel {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     planes: u32,
     channels: u32,
     h: u32,
@@ -227,8 +228,11 @@ pub fn resample_with(
     Ok(y)
 }
 
+/// The bicubic kernel's coefficient (PyTorch's `upsample_bicubic2d`), the kernel's `A`.
+pub const CUBIC_A: f32 = -0.75;
+
 fn cubic_weights(t: f64) -> [f64; 4] {
-    const A: f64 = -0.75;
+    const A: f64 = CUBIC_A as f64;
     let c1 = |x: f64| ((A + 2.0) * x - (A + 3.0)) * x * x + 1.0;
     let c2 = |x: f64| ((A * x - 5.0 * A) * x + 8.0 * A) * x - 4.0 * A;
     [c2(t + 1.0), c1(t), c1(1.0 - t), c2(2.0 - t)]

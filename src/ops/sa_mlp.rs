@@ -184,7 +184,7 @@ pub fn sa_branch_cpu(
     res
 }
 
-use crate::gpu::{Context, DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::grasp_heads::{out_in_padded, pad4};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -198,7 +198,7 @@ pub const HMAX: usize = 128;
 /// Largest neighbour cap + 1 (self-loop) the edge list holds.
 const ECAP: u32 = 72;
 
-pub static SA_MLP: ShaderSpec = ShaderSpec {
+pub static SA_MLP: Shader<SaParams> = Shader::new(ShaderSpec {
     name: "sa_mlp",
     source: include_str!("../../shaders/sa_mlp.wgsl"),
     consts: &[
@@ -207,6 +207,7 @@ pub static SA_MLP: ShaderSpec = ShaderSpec {
         ("HMAX", HMAX as u32),
         ("ECAP", ECAP),
     ],
+    floats: &[],
     params: params_layout!(SaParams {
         m,
         cap,
@@ -229,11 +230,11 @@ pub static SA_MLP: ShaderSpec = ShaderSpec {
         _b,
         _c
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct SaParams {
+pub struct SaParams {
     m: u32,
     cap: u32,
     level0: u32,
@@ -378,10 +379,11 @@ pub fn sa_branch(
 
 // ---- GEMM path: grouping kernels (shaders/sa_group.wgsl) + the engine's tiled matmul for the per-edge layers ----
 
-pub static SA_GROUP: ShaderSpec = ShaderSpec {
+pub static SA_GROUP: Shader<GroupParams> = Shader::new(ShaderSpec {
     name: "sa_group",
     source: include_str!("../../shaders/sa_group.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(GroupParams {
         m,
         ne,
@@ -396,11 +398,11 @@ pub static SA_GROUP: ShaderSpec = ShaderSpec {
         _b,
         _c
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct GroupParams {
+pub struct GroupParams {
     m: u32,
     ne: u32,
     branch: u32,

@@ -12,7 +12,7 @@
 //! each cell lists its points in ascending index order, max is order-free and the mean sums in that order, as
 //! torch's CPU scatter does.
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::radix_sort::{exclusive_scan, sort_pairs, SortConfig};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -25,10 +25,11 @@ pub const CLAMP_EPS: f64 = 1e-6;
 const MAXT4: usize = 64;
 const WG: u32 = 64;
 
-pub static SCATTER_POOL: ShaderSpec = ShaderSpec {
+pub static SCATTER_POOL: Shader<Params> = Shader::new(ShaderSpec {
     name: "scatter_pool",
     source: include_str!("../../shaders/scatter_pool.wgsl"),
     consts: &[("WG", WG), ("MAXT4", MAXT4 as u32)],
+    floats: &[],
     params: params_layout!(Params {
         n,
         res,
@@ -36,7 +37,7 @@ pub static SCATTER_POOL: ShaderSpec = ShaderSpec {
         slots,
         thr
     }),
-};
+});
 
 /// Largest plane resolution the kernels take.
 pub const MAX_RES: usize = 4 * MAXT4 + 1;
@@ -171,7 +172,7 @@ pub fn plane_mean_cpu(slots: &[u32], feat: &[f32], c: usize, res: usize) -> Vec<
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     n: u32,
     res: u32,
     c: u32,

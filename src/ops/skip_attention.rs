@@ -4,22 +4,23 @@
 //! row i·K + j is neighbour j of point i, matching `knn`'s `[n, K]` index layout. The per-pair MLPs themselves
 //! run as `ops::matmul` over the n·K rows. CPU references beside each host op.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static SKIP_ATTENTION: ShaderSpec = ShaderSpec {
+pub static SKIP_ATTENTION: Shader<Params> = Shader::new(ShaderSpec {
     name: "skip_attention",
     source: include_str!("../../shaders/skip_attention.wgsl"),
     consts: &[("WG", WG)],
+    floats: &[],
     params: params_layout!(Params { n, kn, d, _p }),
-};
+});
 
 const WG: u32 = 256;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     n: u32,
     kn: u32,
     d: u32,

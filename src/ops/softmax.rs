@@ -2,28 +2,30 @@
 //! (`layernorm::RowKernel`): the workgroup tree (`shaders/softmax.wgsl`) anywhere, one subgroup per row with vec4
 //! loads (`shaders/softmax_blocked.wgsl`) on software adapters with subgroups for widths that are multiples of 4.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::layernorm::{aligned16, row_workgroup, RowKernel};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static SOFTMAX: ShaderSpec = ShaderSpec {
+pub static SOFTMAX: Shader<Params> = Shader::new(ShaderSpec {
     name: "softmax",
     source: include_str!("../../shaders/softmax.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(Params { rows, dim, _p }),
-};
+});
 
-pub static SOFTMAX_BLOCKED: ShaderSpec = ShaderSpec {
+pub static SOFTMAX_BLOCKED: Shader<Params> = Shader::new(ShaderSpec {
     name: "softmax_blocked",
     source: include_str!("../../shaders/softmax_blocked.wgsl"),
     consts: &[("WG", 8)],
+    floats: &[],
     params: params_layout!(Params { rows, dim, _p }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     rows: u32,
     dim: u32,
     _p: [u32; 2],

@@ -2,14 +2,15 @@
 //! channel concatenation with row repetition or broadcast (`pack_into`), the per-channel max over all rows
 //! (`colmax`), and the child points X[n] + tanh(δ[n·r + j]) / radius^s (`child_points`). CPU references beside.
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static SPD_OPS: ShaderSpec = ShaderSpec {
+pub static SPD_OPS: Shader<Params> = Shader::new(ShaderSpec {
     name: "spd_ops",
     source: include_str!("../../shaders/spd_ops.wgsl"),
     consts: &[("WG", WG)],
+    floats: &[],
     params: params_layout!(Params {
         rows,
         w,
@@ -20,13 +21,13 @@ pub static SPD_OPS: ShaderSpec = ShaderSpec {
         mode,
         scale
     }),
-};
+});
 
 const WG: u32 = 256;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     rows: u32,
     w: u32,
     src_ld: u32,

@@ -62,20 +62,21 @@ pub fn interpolate_cpu(src_feat: &[f32], c: usize, idx: &[u32], w: &[f32]) -> Ve
     out
 }
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static THREE_NN: ShaderSpec = ShaderSpec {
+pub static THREE_NN: Shader<NnParams> = Shader::new(ShaderSpec {
     name: "three_nn",
     source: include_str!("../../shaders/three_nn.wgsl"),
     consts: &[("WG", 64)],
+    floats: &[],
     params: params_layout!(NnParams { n, m, c, _pad }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct NnParams {
+pub struct NnParams {
     n: u32,
     m: u32,
     c: u32,

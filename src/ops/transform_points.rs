@@ -4,14 +4,15 @@
 //! mean and the scale used come back beside the points so the caller can restore the frame without a readback
 //! of its own.
 
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static TRANSFORM_POINTS: ShaderSpec = ShaderSpec {
+pub static TRANSFORM_POINTS: Shader<Params> = Shader::new(ShaderSpec {
     name: "transform_points",
     source: include_str!("../../shaders/transform_points.wgsl"),
     consts: &[("WG", WG)],
+    floats: &[],
     params: params_layout!(Params {
         a0,
         a1,
@@ -21,7 +22,7 @@ pub static TRANSFORM_POINTS: ShaderSpec = ShaderSpec {
         scale,
         fit_to
     }),
-};
+});
 
 const WG: u32 = 256;
 
@@ -44,7 +45,7 @@ pub enum MapScale {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     a0: [f32; 4],
     a1: [f32; 4],
     a2: [f32; 4],

@@ -7,14 +7,15 @@
 //!
 //! CPU references beside the host ops, with the same f32 arithmetic as the kernel (and torch's CPU kernel).
 
-use crate::gpu::{ShaderSpec, Stage, Tensor};
+use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static TRIPLANE_SAMPLE: ShaderSpec = ShaderSpec {
+pub static TRIPLANE_SAMPLE: Shader<Params> = Shader::new(ShaderSpec {
     name: "triplane_sample",
     source: include_str!("../../shaders/triplane_sample.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(Params {
         n,
         c,
@@ -25,7 +26,7 @@ pub static TRIPLANE_SAMPLE: ShaderSpec = ShaderSpec {
         _b,
         _c
     }),
-};
+});
 
 const WG: u32 = 256;
 
@@ -34,7 +35,7 @@ pub const PLANES: usize = 3;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct Params {
+pub struct Params {
     n: u32,
     c: u32,
     h: u32,

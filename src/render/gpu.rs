@@ -18,17 +18,35 @@
 //! no buffers. The scene itself ([`GpuScene`]) is uploaded once.
 
 use super::camera::Camera;
-use super::cpu::{tile_grid, RenderImage, RenderOptions};
+use super::cpu::{self, tile_grid, RenderImage, RenderOptions};
 use super::gaussian_ply::Gaussians;
-use crate::gpu::{Context, DType, ShaderSpec, Tensor};
+use crate::gpu::{Context, DType, Shader, ShaderSpec, Tensor};
 use crate::ops::radix_sort::{exclusive_scan, sort_pairs, SortConfig};
 use crate::params_layout;
 use crate::{Error, Result};
 
-pub static SPLAT_PROJECT: ShaderSpec = ShaderSpec {
+pub static SPLAT_PROJECT: Shader<ProjectParams> = Shader::new(ShaderSpec {
     name: "splat_project",
     source: include_str!("../../shaders/splat_project.wgsl"),
-    consts: &[("WG", 256)],
+    consts: &[("WG", 256), ("TILE", cpu::TILE)],
+    floats: &[
+        ("NEAR_CULL", cpu::NEAR_CULL),
+        ("LOW_PASS", cpu::LOW_PASS),
+        ("SH_C0", cpu::SH_C0),
+        ("SH_C1", cpu::SH_C1),
+        ("SH_C2_0", cpu::SH_C2[0]),
+        ("SH_C2_1", cpu::SH_C2[1]),
+        ("SH_C2_2", cpu::SH_C2[2]),
+        ("SH_C2_3", cpu::SH_C2[3]),
+        ("SH_C2_4", cpu::SH_C2[4]),
+        ("SH_C3_0", cpu::SH_C3[0]),
+        ("SH_C3_1", cpu::SH_C3[1]),
+        ("SH_C3_2", cpu::SH_C3[2]),
+        ("SH_C3_3", cpu::SH_C3[3]),
+        ("SH_C3_4", cpu::SH_C3[4]),
+        ("SH_C3_5", cpu::SH_C3[5]),
+        ("SH_C3_6", cpu::SH_C3[6]),
+    ],
     params: params_layout!(ProjectParams {
         r0,
         r1,
@@ -45,39 +63,47 @@ pub static SPLAT_PROJECT: ShaderSpec = ShaderSpec {
         base,
         _p
     }),
-};
-pub static SPLAT_GATHER: ShaderSpec = ShaderSpec {
+});
+pub static SPLAT_GATHER: Shader<EmitParams> = Shader::new(ShaderSpec {
     name: "splat_gather",
     source: include_str!("../../shaders/splat_gather.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(EmitParams {
         n,
         capacity,
         num_tiles,
         grid_x
     }),
-};
-pub static SPLAT_EMIT: ShaderSpec = ShaderSpec {
+});
+pub static SPLAT_EMIT: Shader<EmitParams> = Shader::new(ShaderSpec {
     name: "splat_emit",
     source: include_str!("../../shaders/splat_emit.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(EmitParams {
         n,
         capacity,
         num_tiles,
         grid_x
     }),
-};
-pub static SPLAT_TILE_RANGES: ShaderSpec = ShaderSpec {
+});
+pub static SPLAT_TILE_RANGES: Shader<RangeParams> = Shader::new(ShaderSpec {
     name: "splat_tile_ranges",
     source: include_str!("../../shaders/splat_tile_ranges.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(RangeParams { n, num_tiles, _p }),
-};
-pub static SPLAT_RASTERIZE: ShaderSpec = ShaderSpec {
+});
+pub static SPLAT_RASTERIZE: Shader<RasterParams> = Shader::new(ShaderSpec {
     name: "splat_rasterize",
     source: include_str!("../../shaders/splat_rasterize.wgsl"),
-    consts: &[],
+    consts: &[("TILE", cpu::TILE)],
+    floats: &[
+        ("ALPHA_MIN", cpu::ALPHA_MIN),
+        ("ALPHA_MAX", cpu::ALPHA_MAX),
+        ("T_MIN", cpu::T_MIN),
+    ],
     params: params_layout!(RasterParams {
         bg,
         width,
@@ -85,22 +111,22 @@ pub static SPLAT_RASTERIZE: ShaderSpec = ShaderSpec {
         grid_x,
         _p
     }),
-};
+});
 
 /// The splatting shaders (the ops layer lists its own in `ops::SHADERS`).
 pub static SHADERS: &[&ShaderSpec] = &[
-    &SPLAT_GATHER,
-    &SPLAT_PROJECT,
-    &SPLAT_EMIT,
-    &SPLAT_TILE_RANGES,
-    &SPLAT_RASTERIZE,
+    SPLAT_GATHER.spec(),
+    SPLAT_PROJECT.spec(),
+    SPLAT_EMIT.spec(),
+    SPLAT_TILE_RANGES.spec(),
+    SPLAT_RASTERIZE.spec(),
 ];
 
 const WG: u32 = 256;
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ProjectParams {
+pub struct ProjectParams {
     r0: [f32; 4],
     r1: [f32; 4],
     r2: [f32; 4],
@@ -119,16 +145,16 @@ struct ProjectParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct EmitParams {
-    n: u32,
-    capacity: u32,
-    num_tiles: u32,
-    grid_x: u32,
+pub struct EmitParams {
+    pub n: u32,
+    pub capacity: u32,
+    pub num_tiles: u32,
+    pub grid_x: u32,
 }
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct RangeParams {
+pub struct RangeParams {
     n: u32,
     num_tiles: u32,
     _p: [u32; 2],
@@ -136,7 +162,7 @@ struct RangeParams {
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct RasterParams {
+pub struct RasterParams {
     bg: [f32; 4],
     width: u32,
     height: u32,
