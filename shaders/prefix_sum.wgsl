@@ -1,4 +1,4 @@
-// u32 exclusive prefix sum (saturating at 0xFFFFFFFF), block-wise with a recursion on block sums driven by the host (src/ops/radix_sort.rs).
+// u32 exclusive prefix sum (saturating at 0xFFFFFFFF), block-wise with a recursion on block sums driven by the host (src/ops/prefix_sum.rs).
 // Consts: WG, EPT (a block is WG*EPT elements). Workgroups are linearised as wid.x + wid.y * nwg.x.
 // scan_blocks: each block of c_in is scanned exclusively into c_out and its sum goes to c_sums[block].
 // add_offsets: c_out[i] += c_sums[block of i] (here c_sums holds the scanned block sums; c_in is not read).

@@ -11,9 +11,8 @@ mod bench;
 
 use common::{test_context, Rng};
 use tg_gpu::gpu::DType;
-use tg_gpu::ops::radix_sort::{
-    exclusive_scan, exclusive_scan_cpu, sort_pairs, sort_pairs_cpu, SortConfig,
-};
+use tg_gpu::ops::prefix_sum::{exclusive_scan, exclusive_scan_cpu};
+use tg_gpu::ops::radix_sort::{sort_pairs, sort_pairs_cpu, SortConfig};
 use tg_gpu::render::cpu::SH_C0;
 use tg_gpu::render::gpu::render_gpu_ex;
 use tg_gpu::render::{

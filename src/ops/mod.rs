@@ -18,6 +18,7 @@ pub mod knn;
 pub mod layernorm;
 pub mod matmul;
 pub mod point_raster;
+pub mod prefix_sum;
 pub mod project_features;
 pub mod radix_sort;
 pub mod resample;
@@ -40,12 +41,12 @@ pub static SHADERS: &[&ShaderSpec] = &[
     fps::FPS.spec(),
     ball_query::BALL_QUERY.spec(),
     sa_mlp::SA_MLP.spec(),
-    sa_mlp::SA_GROUP.spec(),
+    sa_mlp::SA_MLP_GEMM.spec(),
     three_nn::THREE_NN.spec(),
     grasp_heads::GRASP_HEADS.spec(),
     build_grasps::BUILD_GRASPS.spec(),
     radix_sort::RADIX_SORT.spec(),
-    radix_sort::PREFIX_SUM.spec(),
+    prefix_sum::PREFIX_SUM.spec(),
     layernorm::LAYERNORM.spec(),
     layernorm::LAYERNORM_BLOCKED.spec(),
     softmax::SOFTMAX.spec(),

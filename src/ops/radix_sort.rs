@@ -1,5 +1,5 @@
-//! GPU radix sort of (u32 key, u32 value) pairs (`shaders/radix_sort.wgsl`) and the u32 exclusive prefix sum it is
-//! built on (`shaders/prefix_sum.wgsl`), with their CPU references.
+//! GPU radix sort of (u32 key, u32 value) pairs (`shaders/radix_sort.wgsl`), built on the u32 exclusive prefix sum
+//! of `ops::prefix_sum`, with its CPU reference.
 //!
 //! The sort is a stable LSD radix sort, 4 bits per pass (histogram per block → exclusive scan of the digit-major
 //! histogram → stable scatter), over only the low `bits` bits of the key, so a key known to be < 2¹¹ costs 3 passes
@@ -7,6 +7,7 @@
 //! order without a 64-bit key. Blocks are `WG·EPT` elements; dispatches over 65535 workgroups go 2-D.
 
 use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
+use crate::ops::prefix_sum::exclusive_scan;
 use crate::params_layout;
 use crate::{Error, Result};
 
@@ -17,19 +18,6 @@ pub static RADIX_SORT: Shader<Params> = Shader::new(ShaderSpec {
     name: "radix_sort",
     source: include_str!("../../shaders/radix_sort.wgsl"),
     consts: &[("WG", 256), ("EPT", 4), ("RADIX", RADIX)],
-    floats: &[],
-    params: params_layout!(Params {
-        n,
-        shift,
-        nblocks,
-        _pad
-    }),
-});
-
-pub static PREFIX_SUM: Shader<Params> = Shader::new(ShaderSpec {
-    name: "prefix_sum",
-    source: include_str!("../../shaders/prefix_sum.wgsl"),
-    consts: &[("WG", 256), ("EPT", 4)],
     floats: &[],
     params: params_layout!(Params {
         n,
@@ -64,24 +52,25 @@ impl SortConfig {
             SortConfig::default()
         }
     }
-    fn block(self) -> u32 {
+    pub(crate) fn block(self) -> u32 {
         self.wg * self.ept
     }
-    fn consts(self) -> [(&'static str, u32); 2] {
+    pub(crate) fn consts(self) -> [(&'static str, u32); 2] {
         [("WG", self.wg), ("EPT", self.ept)]
     }
 }
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
+/// The sort's and the prefix sum's uniform (`shaders/radix_sort.wgsl`, `shaders/prefix_sum.wgsl`).
 pub struct Params {
-    n: u32,
-    shift: u32,
-    nblocks: u32,
-    _pad: u32,
+    pub(crate) n: u32,
+    pub(crate) shift: u32,
+    pub(crate) nblocks: u32,
+    pub(crate) _pad: u32,
 }
 
-fn check_u32(op: &str, t: &Tensor, n: usize) -> Result<()> {
+pub(crate) fn check_u32(op: &str, t: &Tensor, n: usize) -> Result<()> {
     if t.dtype != DType::U32 || t.numel() < n {
         return Err(Error::shape(
             op,
@@ -92,59 +81,6 @@ fn check_u32(op: &str, t: &Tensor, n: usize) -> Result<()> {
         ));
     }
     Ok(())
-}
-
-/// Exclusive prefix sum of the first `n` elements of `input` (u32, saturating at `u32::MAX` so that an overflow is
-/// visible). Returns (sums [n], total [1]).
-pub fn exclusive_scan(
-    st: &mut Stage,
-    input: &Tensor,
-    n: usize,
-    cfg: SortConfig,
-) -> Result<(Tensor, Tensor)> {
-    check_u32("exclusive_scan", input, n)?;
-    if n > u32::MAX as usize {
-        return Err(Error::shape(
-            "exclusive_scan",
-            format!("{n} elements is over u32"),
-        ));
-    }
-    let out = st.alloc(&[n.max(1)], DType::U32)?;
-    if n == 0 {
-        st.zero(&out);
-        return Ok((out.clone(), out));
-    }
-    let total = scan_level(st, input, &out, n as u32, cfg)?;
-    Ok((out, total))
-}
-
-/// Scans `input[..n]` into `out`; returns a one-element tensor holding the total.
-fn scan_level(
-    st: &mut Stage,
-    input: &Tensor,
-    out: &Tensor,
-    n: u32,
-    cfg: SortConfig,
-) -> Result<Tensor> {
-    let ctx = st.ctx();
-    let nblocks = n.div_ceil(cfg.block());
-    let sums = st.alloc(&[nblocks as usize], DType::U32)?;
-    let k = ctx.kernel(&PREFIX_SUM, "scan_blocks", &cfg.consts())?;
-    let p = Params {
-        n,
-        shift: 0,
-        nblocks,
-        _pad: 0,
-    };
-    st.dispatch_linear(&k, &p, &[input, out, &sums], nblocks)?;
-    if nblocks == 1 {
-        return Ok(sums);
-    }
-    let scanned = st.alloc(&[nblocks as usize], DType::U32)?;
-    let total = scan_level(st, &sums, &scanned, nblocks, cfg)?;
-    let k = ctx.kernel(&PREFIX_SUM, "add_offsets", &cfg.consts())?;
-    st.dispatch_linear(&k, &p, &[input, out, &scanned], nblocks)?;
-    Ok(total)
 }
 
 /// Sorts the first `n` (key, value) pairs by the low 4·⌈bits/4⌉ bits of the key, stably. Returns new tensors (the inputs
@@ -227,18 +163,4 @@ pub fn sort_pairs_cpu(keys: &[u32], vals: &[u32], bits: u32) -> (Vec<u32>, Vec<u
         idx.iter().map(|&i| keys[i]).collect(),
         idx.iter().map(|&i| vals[i]).collect(),
     )
-}
-
-/// CPU reference for `exclusive_scan`: (prefix sums, total), saturating.
-pub fn exclusive_scan_cpu(v: &[u32]) -> (Vec<u32>, u32) {
-    let mut acc = 0u32;
-    let out = v
-        .iter()
-        .map(|&x| {
-            let o = acc;
-            acc = acc.saturating_add(x);
-            o
-        })
-        .collect();
-    (out, acc)
 }

@@ -377,11 +377,11 @@ pub fn sa_branch(
     )
 }
 
-// ---- GEMM path: grouping kernels (shaders/sa_group.wgsl) + the engine's tiled matmul for the per-edge layers ----
+// ---- GEMM path: grouping kernels (shaders/sa_mlp_gemm.wgsl) + the engine's tiled matmul for the per-edge layers ----
 
-pub static SA_GROUP: Shader<GroupParams> = Shader::new(ShaderSpec {
-    name: "sa_group",
-    source: include_str!("../../shaders/sa_group.wgsl"),
+pub static SA_MLP_GEMM: Shader<GroupParams> = Shader::new(ShaderSpec {
+    name: "sa_mlp_gemm",
+    source: include_str!("../../shaders/sa_mlp_gemm.wgsl"),
     consts: &[("WG", 256)],
     floats: &[],
     params: params_layout!(GroupParams {
@@ -481,7 +481,7 @@ pub fn sa_branch_gemm(
     // The grouping kernels move vec4 channel groups.
     if br.o.iter().any(|o| o % 4 != 0) || !col.is_multiple_of(4) || !ystride.is_multiple_of(4) {
         return Err(Error::shape(
-            "sa_group",
+            "sa_mlp_gemm",
             format!(
                 "layer widths {:?}, output column {col} and row stride {ystride} must be multiples of 4",
                 br.o
@@ -490,7 +490,7 @@ pub fn sa_branch_gemm(
     }
     if col + br.o[2] > ystride || (uv.is_none() != (br.c_in == 0)) {
         return Err(Error::shape(
-            "sa_group",
+            "sa_mlp_gemm",
             format!(
                 "output {:?} col {col} / u,v given for c_in {}",
                 y.shape, br.c_in
@@ -506,7 +506,7 @@ pub fn sa_branch_gemm(
     };
     let h0 = match uv {
         None => {
-            let k = st.ctx().kernel(&SA_GROUP, "edge_l0", &[])?;
+            let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_l0", &[])?;
             let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
             let p = GroupParams {
                 c: br.o[0] as u32,
@@ -520,7 +520,7 @@ pub fn sa_branch_gemm(
             h
         }
         Some((u, v)) => {
-            let k = st.ctx().kernel(&SA_GROUP, "edge_uv", &[])?;
+            let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_uv", &[])?;
             let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
             let p = GroupParams {
                 c: br.o[0] as u32,
@@ -540,7 +540,7 @@ pub fn sa_branch_gemm(
     drop(h0);
     let h2 = matmul(st, &h1, &mm.w[2], Some(&mm.b[2]), Act::Relu)?;
     drop(h1);
-    let k = st.ctx().kernel(&SA_GROUP, "edge_max", &[])?;
+    let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_max", &[])?;
     let p = GroupParams {
         c: br.o[2] as u32,
         sc: br.off[6] as u32,

@@ -13,7 +13,8 @@
 //! torch's CPU scatter does.
 
 use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
-use crate::ops::radix_sort::{exclusive_scan, sort_pairs, SortConfig};
+use crate::ops::prefix_sum::exclusive_scan;
+use crate::ops::radix_sort::{sort_pairs, SortConfig};
 use crate::params_layout;
 use crate::{Error, Result};
 

@@ -21,7 +21,8 @@ use super::camera::Camera;
 use super::cpu::{self, tile_grid, RenderImage, RenderOptions};
 use super::gaussian_ply::Gaussians;
 use crate::gpu::{Context, DType, Shader, ShaderSpec, Tensor};
-use crate::ops::radix_sort::{exclusive_scan, sort_pairs, SortConfig};
+use crate::ops::prefix_sum::exclusive_scan;
+use crate::ops::radix_sort::{sort_pairs, SortConfig};
 use crate::params_layout;
 use crate::{Error, Result};
 
