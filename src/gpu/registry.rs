@@ -521,7 +521,8 @@ impl<P> std::ops::Deref for Kernel<P> {
     }
 }
 
-type KernelKey = (&'static str, String, Vec<(&'static str, u32)>);
+/// (the `ShaderSpec`'s address, entry point, constants).
+type KernelKey = (usize, String, Vec<(&'static str, u32)>);
 
 /// A bind group's identity: the kernel's id and, per slot, (buffer allocation address, offset, size).
 pub(crate) type BindKey = (u64, Vec<(usize, u64, u64)>);
@@ -658,8 +659,24 @@ impl Context {
         overrides: &[(&str, u32)],
     ) -> Result<Kernel<P>> {
         let spec = shader.spec();
+        // Checked on every call, before the cache: a cached pipeline must not be handed out under another type.
+        if (spec.params.type_id)() != std::any::TypeId::of::<P>() {
+            return Err(Error::kernel(
+                spec.name,
+                format!(
+                    "the ShaderSpec's params layout is {}, not the Shader's params type {}",
+                    spec.params.rust_type,
+                    std::any::type_name::<P>()
+                ),
+            ));
+        }
         let consts = spec.resolve(overrides)?;
-        let key: KernelKey = (spec.name, entry.to_string(), consts.clone());
+        // Keyed by the spec's address (a `static`), so two specs sharing a name never share a pipeline.
+        let key: KernelKey = (
+            spec as *const ShaderSpec as usize,
+            entry.to_string(),
+            consts.clone(),
+        );
         if let Some(k) = self
             .registry
             .kernels
@@ -673,16 +690,6 @@ impl Context {
             });
         }
         let kname = format!("{}::{}", spec.name, entry);
-        if (spec.params.type_id)() != std::any::TypeId::of::<P>() {
-            return Err(Error::kernel(
-                &kname,
-                format!(
-                    "the ShaderSpec's params layout is {}, not the Shader's params type {}",
-                    spec.params.rust_type,
-                    std::any::type_name::<P>()
-                ),
-            ));
-        }
         let module = spec.validate(&consts)?;
         let ep = module
             .entry_points

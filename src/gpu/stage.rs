@@ -333,6 +333,24 @@ impl<'a> Stage<'a> {
     /// Record one dispatch of `k` over `groups` workgroups. `params` fills the uniform at binding 0 (if the shader
     /// has one): its type is the kernel's, so no other kernel's params fit; `tensors` bind to the following slots
     /// in order.
+    ///
+    /// ```no_run
+    /// # fn f(st: &mut tg_gpu::gpu::Stage, x: &tg_gpu::gpu::Tensor, y: &tg_gpu::gpu::Tensor) -> tg_gpu::Result<()> {
+    /// let k = st.ctx().kernel(&tg_gpu::ops::softmax::SOFTMAX, "softmax", &[])?;
+    /// let p: tg_gpu::ops::softmax::Params = bytemuck::Zeroable::zeroed();
+    /// st.dispatch(&k, &p, &[x, y], [1, 1, 1])
+    /// # }
+    /// ```
+    ///
+    /// The elementwise kernels' params are 16 bytes too, but they are not the softmax's:
+    ///
+    /// ```compile_fail,E0308
+    /// # fn f(st: &mut tg_gpu::gpu::Stage, x: &tg_gpu::gpu::Tensor, y: &tg_gpu::gpu::Tensor) -> tg_gpu::Result<()> {
+    /// let k = st.ctx().kernel(&tg_gpu::ops::softmax::SOFTMAX, "softmax", &[])?;
+    /// let p: tg_gpu::ops::elementwise::Params = bytemuck::Zeroable::zeroed();
+    /// st.dispatch(&k, &p, &[x, y], [1, 1, 1])
+    /// # }
+    /// ```
     pub fn dispatch<P: bytemuck::Pod>(
         &mut self,
         k: &Kernel<P>,
