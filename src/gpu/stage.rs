@@ -270,7 +270,7 @@ impl<'a> Stage<'a> {
             );
             // Only the params' own bytes go up (a queue write needs whole words); the padding up to the binding
             // size is never read by the shader.
-            if params.len() % 4 == 0 {
+            if params.len().is_multiple_of(4) {
                 self.ctx.queue.write_buffer(&ub, 0, params);
             } else {
                 let mut padded = params.to_vec();
