@@ -8,7 +8,7 @@
 
 use crate::geometry::grasp::{Frame, GeoOptions};
 use crate::geometry::hand::PANDA;
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::build_grasps::{pose, GRASP_STRIDE};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -80,7 +80,7 @@ pub fn candidate(cand: &[f32], k: usize) -> (Frame, f32) {
     )
 }
 
-pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
+pub static GRASP_CANDIDATES: Shader<CandParams> = Shader::new(ShaderSpec {
     name: "grasp_candidates",
     source: include_str!("../../shaders/grasp_candidates.wgsl"),
     consts: &[
@@ -90,9 +90,8 @@ pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
         ("POSE_OFFSET", POSE_OFFSET as u32),
         ("CONTACT_OFFSET", CONTACT_OFFSET as u32),
         ("CAND_STRIDE", CAND_STRIDE as u32),
-        // f32 constants travel as their bit patterns (host constants are u32) and are bitcast in the kernel.
-        ("TCP_DEPTH_BITS", PANDA.tcp_depth.to_bits()),
     ],
+    floats: &[("TCP_DEPTH", PANDA.tcp_depth)],
     params: params_layout!(CandParams {
         n,
         nv,
@@ -100,11 +99,11 @@ pub static GRASP_CANDIDATES: ShaderSpec = ShaderSpec {
         _b,
         variants
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct CandParams {
+pub struct CandParams {
     n: u32,
     nv: u32,
     _a: u32,

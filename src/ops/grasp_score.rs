@@ -8,7 +8,7 @@
 //! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
 //! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
 //!
-//! Every geometric constant comes from `geometry` (f32 ones as bit patterns through `ShaderSpec::consts`, the
+//! Every geometric constant comes from `geometry` (f32 ones as WGSL literals through `ShaderSpec::floats`, the
 //! hand's from `geometry::hand::PANDA`, its boxes from `PANDA.boxes` in the params), none is written in the WGSL.
 
 use crate::geometry::grasp::{
@@ -16,7 +16,7 @@ use crate::geometry::grasp::{
     Terms, CENTROID_SIGMA, CONTACT_BAND, PIECE_GAP,
 };
 use crate::geometry::hand::{HandBox, PANDA};
-use crate::gpu::{DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -195,7 +195,7 @@ pub fn unpack_scores(cand: &[f32], status: &[u32], values: &[f32]) -> Result<Vec
         .collect()
 }
 
-pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
+pub static GRASP_SCORE: Shader<ScoreParams> = Shader::new(ShaderSpec {
     name: "grasp_score",
     source: include_str!("../../shaders/grasp_score.wgsl"),
     consts: &[
@@ -205,17 +205,18 @@ pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
         ("SCORE_STRIDE", SCORE_STRIDE as u32),
         ("CELLS_Y", CELLS_Y),
         ("CELLS_Z", CELLS_Z),
-        // f32 constants as bit patterns (host constants are u32); the kernel bitcasts them back.
-        ("BIN_W_BITS", BIN_W.to_bits()),
-        ("PIECE_GAP_BITS", PIECE_GAP.to_bits()),
-        ("MAX_OPENING_BITS", PANDA.max_opening.to_bits()),
-        ("FINGER_Z0_BITS", PANDA.finger.z0.to_bits()),
-        ("FINGER_Z1_BITS", PANDA.finger.z1.to_bits()),
-        ("FINGER_HALF_W_BITS", PANDA.finger.half_width.to_bits()),
-        ("TCP_DEPTH_BITS", PANDA.tcp_depth.to_bits()),
-        ("REACH_BITS", PANDA.reach.to_bits()),
-        ("CONTACT_BAND_BITS", CONTACT_BAND.to_bits()),
-        ("CENTROID_SIGMA_BITS", CENTROID_SIGMA.to_bits()),
+    ],
+    floats: &[
+        ("BIN_W", BIN_W),
+        ("PIECE_GAP", PIECE_GAP),
+        ("MAX_OPENING", PANDA.max_opening),
+        ("FINGER_Z0", PANDA.finger.z0),
+        ("FINGER_Z1", PANDA.finger.z1),
+        ("FINGER_HALF_W", PANDA.finger.half_width),
+        ("TCP_DEPTH", PANDA.tcp_depth),
+        ("REACH", PANDA.reach),
+        ("CONTACT_BAND", CONTACT_BAND),
+        ("CENTROID_SIGMA", CENTROID_SIGMA),
     ],
     params: params_layout!(ScoreParams {
         n,
@@ -230,11 +231,11 @@ pub static GRASP_SCORE: ShaderSpec = ShaderSpec {
         refuse_wide,
         boxes
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
-struct ScoreParams {
+pub struct ScoreParams {
     n: u32,
     n_target: u32,
     n_obst: u32,

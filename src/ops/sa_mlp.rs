@@ -184,7 +184,7 @@ pub fn sa_branch_cpu(
     res
 }
 
-use crate::gpu::{Context, DType, ShaderSpec, Stage, Tensor};
+use crate::gpu::{Context, DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::grasp_heads::{out_in_padded, pad4};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -198,7 +198,7 @@ pub const HMAX: usize = 128;
 /// Largest neighbour cap + 1 (self-loop) the edge list holds.
 const ECAP: u32 = 72;
 
-pub static SA_MLP: ShaderSpec = ShaderSpec {
+pub static SA_MLP: Shader<SaParams> = Shader::new(ShaderSpec {
     name: "sa_mlp",
     source: include_str!("../../shaders/sa_mlp.wgsl"),
     consts: &[
@@ -207,6 +207,7 @@ pub static SA_MLP: ShaderSpec = ShaderSpec {
         ("HMAX", HMAX as u32),
         ("ECAP", ECAP),
     ],
+    floats: &[],
     params: params_layout!(SaParams {
         m,
         cap,
@@ -229,11 +230,11 @@ pub static SA_MLP: ShaderSpec = ShaderSpec {
         _b,
         _c
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct SaParams {
+pub struct SaParams {
     m: u32,
     cap: u32,
     level0: u32,
@@ -376,12 +377,13 @@ pub fn sa_branch(
     )
 }
 
-// ---- GEMM path: grouping kernels (shaders/sa_group.wgsl) + the engine's tiled matmul for the per-edge layers ----
+// ---- GEMM path: grouping kernels (shaders/sa_mlp_gemm.wgsl) + the engine's tiled matmul for the per-edge layers ----
 
-pub static SA_GROUP: ShaderSpec = ShaderSpec {
-    name: "sa_group",
-    source: include_str!("../../shaders/sa_group.wgsl"),
+pub static SA_MLP_GEMM: Shader<GroupParams> = Shader::new(ShaderSpec {
+    name: "sa_mlp_gemm",
+    source: include_str!("../../shaders/sa_mlp_gemm.wgsl"),
     consts: &[("WG", 256)],
+    floats: &[],
     params: params_layout!(GroupParams {
         m,
         ne,
@@ -396,11 +398,11 @@ pub static SA_GROUP: ShaderSpec = ShaderSpec {
         _b,
         _c
     }),
-};
+});
 
 #[repr(C)]
 #[derive(Clone, Copy, Default, bytemuck::Pod, bytemuck::Zeroable)]
-struct GroupParams {
+pub struct GroupParams {
     m: u32,
     ne: u32,
     branch: u32,
@@ -479,7 +481,7 @@ pub fn sa_branch_gemm(
     // The grouping kernels move vec4 channel groups.
     if br.o.iter().any(|o| o % 4 != 0) || !col.is_multiple_of(4) || !ystride.is_multiple_of(4) {
         return Err(Error::shape(
-            "sa_group",
+            "sa_mlp_gemm",
             format!(
                 "layer widths {:?}, output column {col} and row stride {ystride} must be multiples of 4",
                 br.o
@@ -488,7 +490,7 @@ pub fn sa_branch_gemm(
     }
     if col + br.o[2] > ystride || (uv.is_none() != (br.c_in == 0)) {
         return Err(Error::shape(
-            "sa_group",
+            "sa_mlp_gemm",
             format!(
                 "output {:?} col {col} / u,v given for c_in {}",
                 y.shape, br.c_in
@@ -504,7 +506,7 @@ pub fn sa_branch_gemm(
     };
     let h0 = match uv {
         None => {
-            let k = st.ctx().kernel(&SA_GROUP, "edge_l0", &[])?;
+            let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_l0", &[])?;
             let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
             let p = GroupParams {
                 c: br.o[0] as u32,
@@ -518,7 +520,7 @@ pub fn sa_branch_gemm(
             h
         }
         Some((u, v)) => {
-            let k = st.ctx().kernel(&SA_GROUP, "edge_uv", &[])?;
+            let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_uv", &[])?;
             let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
             let p = GroupParams {
                 c: br.o[0] as u32,
@@ -538,7 +540,7 @@ pub fn sa_branch_gemm(
     drop(h0);
     let h2 = matmul(st, &h1, &mm.w[2], Some(&mm.b[2]), Act::Relu)?;
     drop(h1);
-    let k = st.ctx().kernel(&SA_GROUP, "edge_max", &[])?;
+    let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_max", &[])?;
     let p = GroupParams {
         c: br.o[2] as u32,
         sc: br.off[6] as u32,
