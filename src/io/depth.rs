@@ -70,7 +70,7 @@ pub fn read_depth(path: &Path) -> Result<DepthImage> {
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
     if ext == "npy" {
-        let a = crate::io::npy::read_npy(path)?;
+        let a = crate::io::npy::read_npy_capped(path, "depth array", crate::io::input::caps::NPY)?;
         if a.shape.len() != 2 {
             return Err(Error::file(
                 path,
@@ -100,8 +100,7 @@ pub fn read_depth(path: &Path) -> Result<DepthImage> {
             metres,
         });
     }
-    let img = image::open(path)
-        .map_err(|e| Error::file(path, format!("cannot read depth image: {e}")))?;
+    let img = crate::io::image::read_image_file(path, "depth image")?;
     let (w, h) = (img.width() as usize, img.height() as usize);
     let is16 = matches!(img.color(), image::ColorType::L16 | image::ColorType::La16);
     if !is16 {
@@ -124,8 +123,7 @@ pub fn read_depth(path: &Path) -> Result<DepthImage> {
 
 /// Read a mask image (non-zero first channel = target).
 pub fn read_mask_image(path: &Path, width: usize, height: usize) -> Result<Vec<bool>> {
-    let img =
-        image::open(path).map_err(|e| Error::file(path, format!("cannot read mask image: {e}")))?;
+    let img = crate::io::image::read_image_file(path, "mask image")?;
     if img.width() as usize != width || img.height() as usize != height {
         return Err(Error::file(
             path,

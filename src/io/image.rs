@@ -17,40 +17,146 @@ pub struct Rgba8 {
 
 /// Read and decode an image file to RGBA8 (format from the content; RGB gets α = 255).
 pub fn decode_file(path: &Path) -> Result<Rgba8> {
-    let bytes =
-        std::fs::read(path).map_err(|e| Error::file(path, format!("cannot read image: {e}")))?;
-    decode_bytes(&bytes).map_err(|msg| Error::file(path, msg))
-}
-
-fn decode_bytes(bytes: &[u8]) -> std::result::Result<Rgba8, String> {
-    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
-        .with_guessed_format()
-        .map_err(|e| format!("cannot read image: {e}"))?;
-    let fmt = reader.format();
-    if !matches!(
-        fmt,
-        Some(image::ImageFormat::Png | image::ImageFormat::Jpeg | image::ImageFormat::WebP)
-    ) {
-        return Err(format!("not a PNG, JPEG or WebP image (detected {fmt:?})"));
-    }
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| format!("cannot decode image header: {e}"))?;
-    let (w, h) = (w as usize, h as usize);
-    if w == 0 || h == 0 {
-        return Err("image has zero size".into());
-    }
-    if w * h > MAX_PIXELS {
-        return Err(format!(
-            "image is {w}×{h}, over the {MAX_PIXELS}-pixel limit"
-        ));
-    }
-    let img = image::load_from_memory(bytes)
-        .map_err(|e| format!("cannot decode image (truncated or corrupt?): {e}"))?;
-    let rgba = img.to_rgba8();
+    let rgba = read_image_file(path, "image")?.to_rgba8();
     Ok(Rgba8 {
         width: rgba.width() as usize,
         height: rgba.height() as usize,
         data: rgba.into_raw(),
     })
+}
+
+/// The one image reader of the crate (colour images, masks, depth PNGs): the file is opened through
+/// `io::input` (a regular file, at most `caps::IMAGE` bytes), must be a complete PNG, JPEG or WebP (a truncated one
+/// is an error, never padded rows), at most `MAX_PIXELS`, and the memory for its pixels is reserved fallibly first.
+/// `what` names the input in errors ("image", "mask image", "depth image").
+pub fn read_image_file(path: &Path, what: &str) -> Result<image::DynamicImage> {
+    let bytes = crate::io::input::read_input(path, what, crate::io::input::caps::IMAGE)?;
+    decode_bytes(&bytes, path, what).map_err(|msg| Error::file(path, msg))
+}
+
+fn decode_bytes(
+    bytes: &[u8],
+    path: &Path,
+    what: &str,
+) -> std::result::Result<image::DynamicImage, String> {
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| format!("cannot read {what}: {e}"))?;
+    let fmt = reader.format();
+    let fmt = match fmt {
+        Some(
+            f @ (image::ImageFormat::Png | image::ImageFormat::Jpeg | image::ImageFormat::WebP),
+        ) => f,
+        _ => {
+            return Err(format!(
+                "{what} is not a PNG, JPEG or WebP image (detected {fmt:?})"
+            ))
+        }
+    };
+    check_complete(bytes, fmt)?;
+    let (w, h) = reader
+        .into_dimensions()
+        .map_err(|e| format!("cannot decode {what} header: {e}"))?;
+    let (w, h) = (w as usize, h as usize);
+    if w == 0 || h == 0 {
+        return Err(format!("{what} has zero size"));
+    }
+    if w.saturating_mul(h) > MAX_PIXELS {
+        return Err(format!(
+            "{what} is {w}×{h}, over the {MAX_PIXELS}-pixel limit"
+        ));
+    }
+    // The decoder's buffer (up to 8 bytes a pixel: 16-bit RGBA) plus one converted copy: reserved once and freed, so
+    // an image too large for the memory left is an error here rather than an abort inside the decoder.
+    let need = w * h * 16;
+    crate::io::input::try_buffer::<u8>(need, path, what).map_err(|_| {
+        format!("out of memory: decoding the {w}×{h} {what} needs about {need} bytes")
+    })?;
+    image::load_from_memory_with_format(bytes, fmt)
+        .map_err(|e| format!("cannot decode {what} (truncated or corrupt?): {e}"))
+}
+
+/// Whether the file holds a whole image: a PNG up to its `IEND` chunk, a JPEG up to its end-of-image marker (the
+/// segments walked by their lengths, the entropy-coded data scanned for the next marker), a WebP as long as its RIFF
+/// header says. The decoders pad a truncated image with grey or black rows instead of failing.
+pub fn check_complete(b: &[u8], fmt: image::ImageFormat) -> std::result::Result<(), String> {
+    match fmt {
+        image::ImageFormat::Png => {
+            let mut p = 8usize;
+            loop {
+                if p + 8 > b.len() {
+                    return Err("truncated PNG: the file ends before its IEND chunk".into());
+                }
+                let len = u32::from_be_bytes([b[p], b[p + 1], b[p + 2], b[p + 3]]) as usize;
+                let ty = &b[p + 4..p + 8];
+                let end = p + 12 + len;
+                if end > b.len() {
+                    return Err(format!(
+                        "truncated PNG: chunk `{}` needs {len} bytes, the file ends first",
+                        String::from_utf8_lossy(ty)
+                    ));
+                }
+                if ty == b"IEND" {
+                    return Ok(());
+                }
+                p = end;
+            }
+        }
+        image::ImageFormat::Jpeg => {
+            let trunc =
+                || "truncated JPEG: the file ends before its end-of-image marker".to_string();
+            let mut p = 2usize;
+            loop {
+                // The next marker: 0xFF (fill bytes allowed) then the code.
+                while p < b.len() && b[p] != 0xFF {
+                    p += 1;
+                }
+                while p < b.len() && b[p] == 0xFF {
+                    p += 1;
+                }
+                let m = *b.get(p).ok_or_else(trunc)?;
+                p += 1;
+                match m {
+                    0xD9 => return Ok(()),
+                    0x01 | 0xD0..=0xD7 => continue,
+                    _ => {}
+                }
+                if p + 2 > b.len() {
+                    return Err(trunc());
+                }
+                let len = u16::from_be_bytes([b[p], b[p + 1]]) as usize;
+                if len < 2 || p + len > b.len() {
+                    return Err(trunc());
+                }
+                p += len;
+                if m == 0xDA {
+                    // Entropy-coded data runs to the next marker other than a stuffed 0xFF00 or a restart marker.
+                    loop {
+                        if p + 1 >= b.len() {
+                            return Err(trunc());
+                        }
+                        if b[p] == 0xFF && b[p + 1] != 0x00 && !(0xD0..=0xD7).contains(&b[p + 1]) {
+                            break;
+                        }
+                        p += 1;
+                    }
+                }
+            }
+        }
+        image::ImageFormat::WebP => {
+            if b.len() < 12 {
+                return Err("truncated WebP header".into());
+            }
+            let size = u32::from_le_bytes([b[4], b[5], b[6], b[7]]) as usize;
+            if b.len() < size.saturating_add(8) {
+                return Err(format!(
+                    "truncated WebP: the RIFF header declares {} bytes, the file has {}",
+                    size + 8,
+                    b.len()
+                ));
+            }
+            Ok(())
+        }
+        _ => Ok(()),
+    }
 }

@@ -5,6 +5,7 @@
 pub mod depth;
 pub mod dtype;
 pub mod image;
+pub mod input;
 pub mod npy;
 pub mod pickle;
 pub mod ply;

@@ -5,7 +5,6 @@
 //! decoded with the restricted unpickler of `io::pickle` with numpy's reconstruction globals allowed and nothing
 //! else. Writes are atomic (temp file + rename).
 
-use std::io::Read;
 use std::path::Path;
 
 use crate::io::dtype::{bf16_to_f32, f16_to_f32};
@@ -128,8 +127,9 @@ fn parse_header(h: &str, what: &Path) -> Result<(String, bool, Vec<usize>)> {
     Ok((descr, fortran, shape))
 }
 
-/// Parse `.npy` bytes; `what` names the file (or `file.npz:member`) in errors.
-pub fn parse_npy(bytes: &[u8], what: &Path) -> Result<Npy> {
+/// The magic, version and header dict of a `.npy` (the first bytes of it suffice): the offset of the data and the
+/// parsed header.
+fn parse_layout(bytes: &[u8], what: &Path) -> Result<(usize, String, bool, Vec<usize>)> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err(Error::file(
             what,
@@ -155,13 +155,52 @@ pub fn parse_npy(bytes: &[u8], what: &Path) -> Result<Npy> {
             ))
         }
     };
+    if hlen > MAX_HEADER {
+        return Err(Error::file(
+            what,
+            format!("the .npy header claims {hlen} bytes, over the {MAX_HEADER}-byte limit"),
+        ));
+    }
     if bytes.len() < start + hlen {
         return Err(Error::file(what, "truncated .npy header"));
     }
     let header = std::str::from_utf8(&bytes[start..start + hlen])
         .map_err(|_| Error::file(what, "non-UTF-8 .npy header"))?;
     let (descr, fortran, shape) = parse_header(header, what)?;
-    let body = &bytes[start + hlen..];
+    Ok((start + hlen, descr, fortran, shape))
+}
+
+/// Longest `.npy` header accepted (numpy itself writes well under 1 KiB).
+const MAX_HEADER: usize = 1 << 20;
+
+/// Total bytes a `.npy` needs according to its header (`None` for an object array, whose size only the pickle
+/// knows), from the first bytes of the file.
+pub fn npy_extent(head: &[u8], what: &Path) -> Result<Option<u64>> {
+    let (start, descr, _, shape) = parse_layout(head, what)?;
+    if descr == "|O" {
+        return Ok(None);
+    }
+    let code = &descr[1..];
+    let es = match code {
+        "u2" => 2,
+        "u4" => 4,
+        _ => PtDType::from_numpy(code)
+            .ok_or_else(|| Error::file(what, format!("unsupported .npy dtype `{descr}`")))?
+            .size(),
+    };
+    let n = crate::io::checked_bytes(&shape, es).ok_or_else(|| {
+        Error::file(
+            what,
+            format!("shape {shape:?} is too large (element count overflows)"),
+        )
+    })?;
+    Ok(Some(start as u64 + n as u64))
+}
+
+/// Parse `.npy` bytes; `what` names the file (or `file.npz:member`) in errors.
+pub fn parse_npy(bytes: &[u8], what: &Path) -> Result<Npy> {
+    let (data_start, descr, fortran, shape) = parse_layout(bytes, what)?;
+    let body = &bytes[data_start..];
     if descr == "|O" {
         let p = Pickle::load(
             body,
@@ -231,9 +270,36 @@ pub fn parse_npy(bytes: &[u8], what: &Path) -> Result<Npy> {
     Ok(Npy::Array(Array { dtype, shape, data }))
 }
 
-/// Read a numeric `.npy`.
+/// Read a numeric `.npy` (at most `io::input::caps::NPY` bytes).
 pub fn read_npy(path: &Path) -> Result<Array> {
-    let bytes = std::fs::read(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+    read_npy_capped(path, "NumPy array", crate::io::input::caps::NPY)
+}
+
+/// Read a numeric `.npy` that is the input `what`, refusing one whose header declares more than `max` bytes. The
+/// magic and header are checked before anything else is read, and only the bytes the header declares are read.
+pub fn read_npy_capped(path: &Path, what: &str, max: u64) -> Result<Array> {
+    let mut f = crate::io::input::open_input(path, what)?;
+    let head = f.read_head(MAX_HEADER + 12)?;
+    let need = match npy_extent(&head, path)? {
+        Some(n) => n,
+        None => f.len(),
+    };
+    if need > max {
+        return Err(Error::file(
+            path,
+            format!("the {what} declares {need} bytes, over the {max}-byte limit for it"),
+        ));
+    }
+    if need > f.len() {
+        return Err(Error::file(
+            path,
+            format!(
+                "truncated: the header declares {need} bytes, the file has {}",
+                f.len()
+            ),
+        ));
+    }
+    let bytes = f.read_bounded_prefix(need)?;
     match parse_npy(&bytes, path)? {
         Npy::Array(a) => Ok(a),
         Npy::Object(_) => Err(Error::file(
@@ -245,22 +311,18 @@ pub fn read_npy(path: &Path) -> Result<Array> {
 
 /// Read one member (`arr_0`, with or without `.npy`) of a `.npz`.
 pub fn read_npz_member(path: &Path, member: &str) -> Result<Npy> {
-    let f =
-        std::fs::File::open(path).map_err(|e| Error::file(path, format!("cannot open: {e}")))?;
-    let mut z = zip::ZipArchive::new(f)
+    let f = crate::io::input::open_input(path, "NumPy archive")?;
+    let mut z = zip::ZipArchive::new(f.into_file())
         .map_err(|e| Error::file(path, format!("not a .npz (zip) file: {e}")))?;
     let name = if member.ends_with(".npy") {
         member.to_string()
     } else {
         format!("{member}.npy")
     };
-    let mut e = z
+    let e = z
         .by_name(&name)
         .map_err(|_| Error::file(path, format!("has no member `{name}`")))?;
-    // The member's declared size is only a hint: capped so a forged header cannot reserve gigabytes up front.
-    let mut bytes = Vec::with_capacity(crate::io::capped_capacity(e.size() as usize, 1 << 28));
-    e.read_to_end(&mut bytes)
-        .map_err(|er| Error::file(path, format!("member `{name}` is truncated: {er}")))?;
+    let bytes = crate::io::input::read_zip_member(e, path, &name, crate::io::input::caps::NPY)?;
     let what = std::path::PathBuf::from(format!("{}:{}", path.display(), name));
     parse_npy(&bytes, &what)
 }

@@ -260,8 +260,7 @@ impl Ply {
     /// Reads and parses a file; every error names `path`.
     pub fn read(path: impl AsRef<Path>) -> Result<Ply> {
         let path = path.as_ref();
-        let bytes =
-            std::fs::read(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+        let bytes = crate::io::input::read_input(path, "PLY file", crate::io::input::caps::PLY)?;
         Ply::parse(&bytes, path)
     }
 

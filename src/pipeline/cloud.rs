@@ -174,7 +174,11 @@ pub fn load_input(path: &Path, o: &InputOptions) -> Result<Scene> {
         };
         let pose = match &o.camera_pose {
             Some(p) => {
-                let a = read_npy(p)?;
+                let a = crate::io::npy::read_npy_capped(
+                    p,
+                    "camera pose",
+                    crate::io::input::caps::POSE,
+                )?;
                 if a.shape != [4, 4] {
                     return Err(Error::file(
                         p,

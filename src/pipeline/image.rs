@@ -533,7 +533,11 @@ impl GraspJob {
         }
         let camera_pose = match &self.camera_pose {
             Some(p) => {
-                let a = crate::io::npy::read_npy(p)?;
+                let a = crate::io::npy::read_npy_capped(
+                    p,
+                    "camera pose",
+                    crate::io::input::caps::POSE,
+                )?;
                 if a.shape != [4, 4] {
                     return Err(Error::file(
                         p,

@@ -145,8 +145,7 @@ impl Mask {
     /// Read a mask image (PNG, any bit depth; gray, gray+alpha, RGB or RGBA): alpha > 127 when it has any
     /// transparency, else gray > 127.
     pub fn from_file(path: &Path) -> Result<Mask> {
-        let img = image::open(path)
-            .map_err(|e| Error::file(path, format!("cannot read mask image: {e}")))?;
+        let img = crate::io::image::read_image_file(path, "mask image")?;
         let la = img.to_luma_alpha8();
         let (w, h) = (la.width() as usize, la.height() as usize);
         if w == 0 || h == 0 {

@@ -45,10 +45,9 @@ pub struct SafeTensors {
 impl SafeTensors {
     pub fn open(path: impl AsRef<Path>) -> Result<SafeTensors> {
         let path = path.as_ref().to_path_buf();
-        let f = std::fs::File::open(&path)
-            .map_err(|e| Error::file(&path, format!("cannot open weights: {e}")))?;
+        let f = crate::io::input::open_input(&path, "weights file")?;
         // SAFETY: the file is opened read-only and not modified while mapped (weights are immutable inputs).
-        let mmap = unsafe { memmap2::Mmap::map(&f) }
+        let mmap = unsafe { memmap2::Mmap::map(f.file()) }
             .map_err(|e| Error::file(&path, format!("mmap: {e}")))?;
         let (hlen, meta) = safetensors::SafeTensors::read_metadata(&mmap)
             .map_err(|e| Error::file(&path, format!("not a valid safetensors file: {e}")))?;

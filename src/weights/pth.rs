@@ -18,7 +18,6 @@
 //! semantics (memoize an empty dict, fill it later) hold exactly.
 
 use std::collections::HashMap;
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 pub use crate::io::pickle::*;
@@ -46,7 +45,7 @@ pub struct Checkpoint {
 impl Checkpoint {
     pub fn open(path: &Path) -> Result<Checkpoint> {
         let bytes =
-            std::fs::read(path).map_err(|e| Error::file(path, format!("cannot read: {e}")))?;
+            crate::io::input::read_input(path, "checkpoint", crate::io::input::caps::CHECKPOINT)?;
         Checkpoint::from_bytes(&bytes, path)
     }
 
@@ -69,24 +68,15 @@ impl Checkpoint {
             .trim_end_matches("data.pkl")
             .trim_end_matches('/')
             .to_string();
-        let mut read = |name: &str| -> Result<Vec<u8>> {
-            let mut f = zip
+        // Every member is inflated through `read_zip_member`: never past the size its header declares, nor past
+        // `max` (the storages: the bytes the pickle's tensors name), so a zip bomb is an error, not gigabytes.
+        let mut read = |name: &str, max: u64| -> Result<Vec<u8>> {
+            let f = zip
                 .by_name(name)
                 .map_err(|e| fe(format!("zip entry `{name}`: {e}")))?;
-            // The header's size is a hint only (a forged one must not reserve gigabytes): cap the reservation by
-            // what the archive itself could hold, then let the reader grow the buffer.
-            let cap = (f.size() as usize)
-                .min(bytes.len().saturating_mul(4))
-                .min(1 << 28);
-            let mut v = Vec::with_capacity(cap);
-            f.read_to_end(&mut v).map_err(|e| {
-                fe(format!(
-                    "zip entry `{name}` is unreadable or truncated: {e}"
-                ))
-            })?;
-            Ok(v)
+            crate::io::input::read_zip_member(f, path, name, max)
         };
-        let data_pkl = read(&pkl)?;
+        let data_pkl = read(&pkl, crate::io::input::caps::ZIP_MEMBER)?;
         let version_name = if prefix.is_empty() {
             "version".to_string()
         } else {
@@ -94,7 +84,7 @@ impl Checkpoint {
         };
         let version = if names.contains(&version_name) {
             Some(
-                String::from_utf8_lossy(&read(&version_name)?)
+                String::from_utf8_lossy(&read(&version_name, 1 << 10)?)
                     .trim()
                     .to_string(),
             )
@@ -112,11 +102,20 @@ impl Checkpoint {
         } else {
             format!("{prefix}/data/")
         };
+        // The bytes each storage the pickle names needs; a member no storage names is never inflated.
+        let mut need: HashMap<&str, u64> = HashMap::new();
+        for o in &pickle.objs {
+            if let Obj::Storage { dtype, key, numel } = o {
+                let n = (*numel as u64).saturating_mul(dtype.size() as u64);
+                let e = need.entry(key.as_str()).or_insert(0);
+                *e = (*e).max(n);
+            }
+        }
         let mut storages = HashMap::new();
         for n in &names {
             if let Some(key) = n.strip_prefix(&data_prefix) {
-                if !key.is_empty() && !key.contains('/') {
-                    storages.insert(key.to_string(), read(n)?);
+                if let Some(&max) = need.get(key) {
+                    storages.insert(key.to_string(), read(n, max)?);
                 }
             }
         }
