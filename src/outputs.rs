@@ -114,6 +114,12 @@ fn create_temp(target: &Path, user: &Path) -> Result<(PathBuf, File)> {
             Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => last = Some(e),
             Err(e) => {
                 let why = match e.kind() {
+                    // The user's directory exists but the path leads elsewhere (`/dev/stdout` →
+                    // `/proc/self/fd/pipe:[…]`): say where, not that the directory is missing.
+                    std::io::ErrorKind::NotFound if dir_of(user).is_dir() => format!(
+                        "leads to `{}`, where no file can be created: write to a regular file",
+                        target.display()
+                    ),
                     std::io::ErrorKind::NotFound => {
                         format!("the directory `{}` does not exist", dir_of(user).display())
                     }

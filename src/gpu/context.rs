@@ -21,7 +21,10 @@ impl std::str::FromStr for AdapterChoice {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         match s.to_ascii_lowercase().as_str() {
-            "auto" | "" => Ok(AdapterChoice::Auto),
+            "auto" => Ok(AdapterChoice::Auto),
+            "" => Err(Error::input(
+                "empty adapter choice: expected auto, hardware or software",
+            )),
             "hardware" | "hw" | "gpu" => Ok(AdapterChoice::Hardware),
             "software" | "sw" | "cpu" => Ok(AdapterChoice::Software),
             other => Err(Error::input(format!(
@@ -150,6 +153,8 @@ impl Context {
     /// Adapter choice from `TG_GPU_ADAPTER` (default auto).
     pub fn from_env() -> Result<Context> {
         let choice = match std::env::var(ADAPTER_ENV) {
+            // An empty variable (`TG_GPU_ADAPTER= cmd`) is unset: auto.
+            Ok(v) if v.is_empty() => AdapterChoice::Auto,
             Ok(v) => v.parse()?,
             Err(_) => AdapterChoice::Auto,
         };

@@ -42,17 +42,43 @@ impl std::str::FromStr for Intrinsics {
                     "--intrinsics `{s}`: expected four numbers fx,fy,cx,cy"
                 ))
             })?;
-        if v.iter().any(|x| !x.is_finite()) || v[0] <= 0.0 || v[1] <= 0.0 {
-            return Err(Error::input(format!(
-                "--intrinsics `{s}`: expected fx,fy > 0 and finite cx,cy"
-            )));
-        }
-        Ok(Intrinsics {
+        let k = Intrinsics {
             fx: v[0],
             fy: v[1],
             cx: v[2],
             cy: v[3],
-        })
+        };
+        k.validate()
+            .map_err(|m| Error::input(format!("--intrinsics `{s}`: {m}")))?;
+        Ok(k)
+    }
+}
+
+/// Largest focal length or principal-point coordinate accepted (pixels).
+pub const MAX_INTRINSIC: f64 = 1e9;
+/// Smallest focal length accepted (pixels): below it x = (u − cx)·z/fx overflows for ordinary depths.
+pub const MIN_FOCAL: f64 = 1e-6;
+
+impl Intrinsics {
+    /// fx, fy finite and in [`MIN_FOCAL`, `MAX_INTRINSIC`], cx, cy finite and at most `MAX_INTRINSIC` in magnitude:
+    /// intrinsics outside these would turn valid depths into non-finite points, blamed on the depth image.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        let Intrinsics { fx, fy, cx, cy } = *self;
+        if ![fx, fy, cx, cy].iter().all(|x| x.is_finite()) {
+            return Err("every value must be finite".into());
+        }
+        if !(MIN_FOCAL..=MAX_INTRINSIC).contains(&fx) || !(MIN_FOCAL..=MAX_INTRINSIC).contains(&fy)
+        {
+            return Err(format!(
+                "fx, fy must be focal lengths in pixels in [{MIN_FOCAL:e}, {MAX_INTRINSIC:e}], got {fx}, {fy}"
+            ));
+        }
+        if cx.abs() > MAX_INTRINSIC || cy.abs() > MAX_INTRINSIC {
+            return Err(format!(
+                "cx, cy must be pixel coordinates of magnitude at most {MAX_INTRINSIC:e}, got {cx}, {cy}"
+            ));
+        }
+        Ok(())
     }
 }
 
@@ -145,6 +171,8 @@ pub fn depth_to_cloud(
     mask: Option<&[bool]>,
     cam_to_world: Option<&[f64; 16]>,
 ) -> Result<(Vec<f32>, Option<Vec<bool>>)> {
+    k.validate()
+        .map_err(|m| Error::input(format!("intrinsics {k:?}: {m}")))?;
     if let Some(m) = mask {
         if Some(m.len()) != depth.width.checked_mul(depth.height) {
             return Err(Error::input(format!(

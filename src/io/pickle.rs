@@ -297,10 +297,6 @@ impl<'a> Machine<'a> {
     fn u8(&mut self) -> Result<u8> {
         Ok(self.take(1)?[0])
     }
-    fn u16(&mut self) -> Result<u16> {
-        let b = self.take(2)?;
-        Ok(u16::from_le_bytes([b[0], b[1]]))
-    }
     fn u32(&mut self) -> Result<u32> {
         let b = self.take(4)?;
         Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
@@ -684,33 +680,35 @@ impl<'a> Machine<'a> {
                     let k = self.u32()? as u64;
                     self.memo_get(k)?;
                 }
-                b'J' => {
-                    let v = self.u32()? as i32;
-                    self.push(Obj::Int(v as i64));
-                }
-                b'K' => {
-                    let v = self.u8()?;
-                    self.push(Obj::Int(v as i64));
-                }
-                b'M' => {
-                    let v = self.u16()?;
-                    self.push(Obj::Int(v as i64));
-                }
-                0x8a => {
-                    let n = self.u8()? as usize;
+                // Every binary integer opcode: BININT (4 bytes, signed), BININT1 / BININT2 (1 / 2 bytes, unsigned),
+                // LONG1 / LONG4 (a length, then that many bytes of two's complement), through `le_int`.
+                b'J' | b'K' | b'M' | 0x8a | 0x8b => {
+                    let (name, n, signed) = match op {
+                        b'J' => ("BININT", 4, true),
+                        b'K' => ("BININT1", 1, false),
+                        b'M' => ("BININT2", 2, false),
+                        0x8a => ("LONG1", self.u8()? as usize, true),
+                        _ => ("LONG4", self.u32()? as usize, true),
+                    };
                     let b = self.take(n)?;
-                    if n > 8 {
-                        return Err(self.err("LONG1 wider than 64 bits"));
-                    }
-                    let mut v: i64 = 0;
-                    for (i, &x) in b.iter().enumerate() {
-                        v |= (x as i64) << (8 * i);
-                    }
-                    if n > 0 && n < 8 && b[n - 1] & 0x80 != 0 {
-                        v -= 1i64 << (8 * n);
-                    }
+                    let v = le_int(b, signed)
+                        .ok_or_else(|| self.err(format!("{name} integer wider than 64 bits")))?;
                     self.push(Obj::Int(v));
                 }
+                // Protocol 0's text integers: INT (`I`, with `01` / `00` for True / False) and LONG (`L`, a trailing
+                // `L`), through `text_int`.
+                b'I' | b'L' => {
+                    let line = self.line()?;
+                    let o = match (op, line.as_str()) {
+                        (b'I', "01") => Obj::Bool(true),
+                        (b'I', "00") => Obj::Bool(false),
+                        _ => Obj::Int(text_int(&line).ok_or_else(|| {
+                            self.err(format!("bad or over-64-bit text integer `{line}`"))
+                        })?),
+                    };
+                    self.push(o);
+                }
+
                 b'G' => {
                     let b = self.take(8)?;
                     let mut a = [0u8; 8];
@@ -848,22 +846,7 @@ impl<'a> Machine<'a> {
                     let b = self.take(n)?.to_vec();
                     self.push(Obj::Bytes(b));
                 }
-                0x8b => {
-                    // LONG4: only values that fit 64 bits.
-                    let n = self.u32()? as usize;
-                    let b = self.take(n)?;
-                    if n > 8 {
-                        return Err(self.err("LONG4 wider than 64 bits"));
-                    }
-                    let mut v: i64 = 0;
-                    for (i, &x) in b.iter().enumerate() {
-                        v |= (x as i64) << (8 * i);
-                    }
-                    if n > 0 && n < 8 && b[n - 1] & 0x80 != 0 {
-                        v -= 1i64 << (8 * n);
-                    }
-                    self.push(Obj::Int(v));
-                }
+
                 b'Q' => {
                     let pid = self.pop()?;
                     let o = self.persistent_load(pid)?;
@@ -880,6 +863,31 @@ impl<'a> Machine<'a> {
             }
         }
     }
+}
+
+/// The one little-endian integer decoder of the unpickler: `b` as two's complement (`signed`) or unsigned; `None`
+/// when the value does not fit an i64.
+fn le_int(b: &[u8], signed: bool) -> Option<i64> {
+    let neg = signed && b.last().is_some_and(|&x| x & 0x80 != 0);
+    // Bytes above the eighth must be pure sign extension.
+    let ext = if neg { 0xFF } else { 0x00 };
+    if b.len() > 8 && b[8..].iter().any(|&x| x != ext) {
+        return None;
+    }
+    let mut a = [ext; 8];
+    let k = b.len().min(8);
+    a[..k].copy_from_slice(&b[..k]);
+    let v = i64::from_le_bytes(a);
+    // A value that needed all 64 bits unsigned (or its sign bit only through the ninth byte) does not fit.
+    if (v < 0) != neg {
+        return None;
+    }
+    Some(v)
+}
+
+/// Decimal text of protocol 0's INT / LONG (an optional trailing `L`), as an i64.
+fn text_int(s: &str) -> Option<i64> {
+    s.strip_suffix('L').unwrap_or(s).parse::<i64>().ok()
 }
 
 fn kind(o: &Obj) -> &'static str {

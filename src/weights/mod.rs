@@ -51,6 +51,14 @@ impl SafeTensors {
             .map_err(|e| Error::file(&path, format!("mmap: {e}")))?;
         let (hlen, meta) = safetensors::SafeTensors::read_metadata(&mmap)
             .map_err(|e| Error::file(&path, format!("not a valid safetensors file: {e}")))?;
+        if let Some(dup) = duplicate_key(&mmap[8..8 + hlen]) {
+            return Err(Error::Weight {
+                file: path.display().to_string(),
+                name: dup,
+                msg: "appears more than once in the safetensors header (which one is meant is ambiguous)"
+                    .into(),
+            });
+        }
         let base = 8 + hlen;
         let mut index = BTreeMap::new();
         for (name, info) in meta.tensors() {
@@ -327,4 +335,34 @@ fn json_str(s: &str) -> String {
 /// unpredictable name, only regular files replaced, symlinks resolved, errors naming `path`).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     crate::outputs::write_atomic(path, bytes)
+}
+
+/// The first top-level key that a safetensors JSON header repeats (a parsed map keeps only the last one, so the
+/// header is scanned as a sequence of entries here). `None` when every name is unique or the JSON does not parse
+/// (the safetensors parser has already accepted it by then).
+fn duplicate_key(header: &[u8]) -> Option<String> {
+    use serde::de::{Deserializer, IgnoredAny, MapAccess, Visitor};
+    struct Scan;
+    impl<'de> Visitor<'de> for Scan {
+        type Value = Option<String>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a JSON object")
+        }
+        fn visit_map<A: MapAccess<'de>>(
+            self,
+            mut m: A,
+        ) -> std::result::Result<Self::Value, A::Error> {
+            let mut seen = std::collections::HashSet::new();
+            let mut dup = None;
+            while let Some(k) = m.next_key::<String>()? {
+                m.next_value::<IgnoredAny>()?;
+                if dup.is_none() && !seen.insert(k.clone()) {
+                    dup = Some(k);
+                }
+            }
+            Ok(dup)
+        }
+    }
+    let mut de = serde_json::Deserializer::from_slice(header);
+    de.deserialize_map(Scan).ok().flatten()
 }

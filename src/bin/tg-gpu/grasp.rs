@@ -30,9 +30,9 @@ pub struct GraspArgs {
     /// Depth image aligned with IMAGE (16-bit PNG in mm, or .npy): fits scale and position to it.
     #[arg(long)]
     pub depth: Option<std::path::PathBuf>,
-    /// Multiplies the depth values as read.
-    #[arg(long, default_value_t = 1.0, allow_hyphen_values = true)]
-    pub depth_scale: f64,
+    /// Multiplies the --depth values as read (default 1; only with --depth).
+    #[arg(long, allow_hyphen_values = true)]
+    pub depth_scale: Option<f64>,
     /// The object's largest extent in metres (sets the scale).
     #[arg(long, allow_hyphen_values = true)]
     pub object_size: Option<f64>,
@@ -93,6 +93,11 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
             "--threshold {threshold}: expected a confidence in [0, 1)"
         )));
     }
+    if depth_scale.is_some() && depth.is_none() {
+        return Err(tg_gpu::Error::input(
+            "--depth-scale scales the --depth image, and no --depth was given",
+        ));
+    }
     if *top_k == 0 {
         return Err(tg_gpu::Error::input("--top-k must be at least 1"));
     }
@@ -111,7 +116,7 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         intrinsics: *intrinsics,
         camera_pose: camera_pose.clone(),
         depth: depth.clone(),
-        depth_scale: *depth_scale,
+        depth_scale: depth_scale.unwrap_or(1.0),
         object_size: *object_size,
         camera_distance: *camera_distance,
         post,

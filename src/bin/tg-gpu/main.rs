@@ -20,7 +20,8 @@ use tg_gpu::gpu::Context;
     about = "Single-image 6-DoF grasping on wgpu compute"
 )]
 struct Cli {
-    /// Adapter to use: auto (hardware if present), hardware, software. Also TG_GPU_ADAPTER.
+    /// Adapter to use: auto (hardware if present), hardware, software. Also TG_GPU_ADAPTER (where an empty value
+    /// means unset, i.e. auto).
     #[arg(long, global = true)]
     adapter: Option<String>,
     #[command(subcommand)]
@@ -57,6 +58,10 @@ fn context(adapter: Option<&str>) -> tg_gpu::Result<Context> {
 }
 
 fn run(cli: Cli) -> tg_gpu::Result<()> {
+    // A bad --adapter is an error even for a command or mode that opens no device (`--cpu`).
+    if let Some(a) = &cli.adapter {
+        a.parse::<tg_gpu::gpu::AdapterChoice>()?;
+    }
     match &cli.cmd {
         Cmd::Render(a) => render::run(cli.adapter.as_deref(), a),
         Cmd::Info => info::run(cli.adapter.as_deref()),
