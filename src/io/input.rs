@@ -128,6 +128,19 @@ pub fn try_buffer<T>(n: usize, path: &Path, what: &str) -> Result<Vec<T>> {
     Ok(v)
 }
 
+/// Check that `bytes` more can be allocated now (reserved fallibly and freed at once): the peak memory of a job
+/// checked before the job, so a scene or image too large for the memory left (`ulimit -v`, a small machine) is an
+/// error naming `path` and the size instead of an abort at whichever allocation happens to fail.
+pub fn check_budget(bytes: usize, path: &Path, what: &str) -> Result<()> {
+    let mut v: Vec<u8> = Vec::new();
+    v.try_reserve_exact(bytes).map_err(|_| {
+        Error::file(
+            path,
+            format!("out of memory: the {what} needs about {bytes} bytes, more than is available"),
+        )
+    })
+}
+
 impl InputFile {
     pub fn path(&self) -> &Path {
         &self.path

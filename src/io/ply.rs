@@ -433,20 +433,27 @@ impl Ply {
                 )));
             }
             let rows = if props.is_empty() { 0 } else { count };
-            let mut cols: Vec<PlyData> = props
-                .iter()
-                .map(|(_, d)| match *d {
+            // Every column is reserved fallibly: a scene too large for the memory left is an error, not an abort.
+            let what = format!("PLY element `{name}` ({count} rows)");
+            crate::io::input::check_budget(
+                cap.saturating_mul(props.len()).saturating_mul(8),
+                path,
+                &what,
+            )?;
+            let mut cols: Vec<PlyData> = Vec::new();
+            for (_, d) in &props {
+                cols.push(match *d {
                     PropDecl::Scalar(ty) => PlyData::Scalar {
                         ty,
-                        values: Vec::with_capacity(cap),
+                        values: crate::io::input::try_buffer(cap, path, &what)?,
                     },
                     PropDecl::List(count_ty, item_ty) => PlyData::List {
                         count_ty,
                         item_ty,
-                        values: Vec::with_capacity(cap),
+                        values: crate::io::input::try_buffer(cap, path, &what)?,
                     },
-                })
-                .collect();
+                });
+            }
             for row in 0..rows {
                 if let Some(lines) = ascii_lines.as_mut() {
                     let line = lines.next().ok_or_else(|| {

@@ -132,6 +132,16 @@ impl RenderJob {
     /// Runs the job; returns the PNG paths written. `ctx` is needed unless `cpu` is set.
     pub fn run(&self, ctx: Option<&Context>) -> Result<Vec<PathBuf>> {
         let plan = self.plan()?;
+        if self.cpu {
+            // The CPU image (RGB, alpha, depth as f32: 20 bytes a pixel) and its 8-bit PNG form with the encoder's
+            // buffers (about 12 bytes a pixel more): checked before the scene is even read.
+            let px = (self.width as usize).saturating_mul(self.height as usize);
+            crate::io::input::check_budget(
+                px.saturating_mul(32),
+                &self.out,
+                &format!("{}×{} CPU render", self.width, self.height),
+            )?;
+        }
         let g = Gaussians::read_ply(&self.input, self.layout)?;
         if g.is_empty() {
             return Err(Error::file(&self.input, "the PLY contains no Gaussians"));

@@ -17,7 +17,7 @@
 
 use super::camera::Camera;
 use super::gaussian_ply::Gaussians;
-use crate::Result;
+use crate::{Error, Result};
 
 /// Tile edge in pixels (3DGS's BLOCK_X = BLOCK_Y).
 pub const TILE: u32 = 16;
@@ -344,12 +344,23 @@ pub fn render_cpu(g: &Gaussians, cam: &Camera, opts: &RenderOptions) -> Result<R
         }
     }
     let (w, h) = (cam.width as usize, cam.height as usize);
+    let image = |n: usize| -> Result<Vec<f32>> {
+        let mut v = Vec::new();
+        v.try_reserve_exact(n).map_err(|_| {
+            Error::input(format!(
+                "out of memory: a {w}×{h} CPU render needs {} bytes for its image",
+                n.saturating_mul(4)
+            ))
+        })?;
+        v.resize(n, 0.0);
+        Ok(v)
+    };
     let mut img = RenderImage {
         width: cam.width,
         height: cam.height,
-        rgb: vec![0.0; w * h * 3],
-        alpha: vec![0.0; w * h],
-        depth: vec![0.0; w * h],
+        rgb: image(w * h * 3)?,
+        alpha: image(w * h)?,
+        depth: image(w * h)?,
     };
     for y in 0..h {
         for x in 0..w {

@@ -180,6 +180,12 @@ impl Gaussians {
     pub fn read_ply(path: impl AsRef<Path>, layout: ShLayout) -> Result<Gaussians> {
         let path = path.as_ref();
         let ply = Ply::read(path)?;
+        // from_ply holds a copy of every column as f32 beside the Gaussians it builds (also f32): about twice the
+        // f32 size of the vertex table.
+        if let Some(v) = ply.element("vertex") {
+            let need = v.count.saturating_mul(v.properties.len()).saturating_mul(8);
+            crate::io::input::check_budget(need, path, "Gaussian scene")?;
+        }
         Gaussians::from_ply(&ply, layout).map_err(|e| match e {
             Error::Input(msg) => Error::file(path, msg),
             e => e,
