@@ -131,9 +131,16 @@ fn crashes_1_to_3_are_clean_errors() {
     assert!(m.contains("point 0"), "{m}");
     let p = d.join("depth.npy");
     write_npy(&p, &[64, 64], &vec![0.8f32; 64 * 64]);
+    // Focal lengths this small are refused as intrinsics when parsed (issue 20); small but plausible ones still
+    // lift the depth to points beyond 1000 m, blamed on the depth file.
     run(
         &p,
         &["--intrinsics", "1e-30,1e-30,32,32"],
+        &["--intrinsics", "fx,fy > 0"],
+    );
+    run(
+        &p,
+        &["--intrinsics", "1e-5,1e-5,32,32"],
         &["depth.npy", "1000 m"],
     );
     // 2. An .npz whose arr_0 has shape (0, N, 3).

@@ -289,7 +289,7 @@ fn a_directory_as_weights_says_it_is_a_directory() {
 /// A `.npy` header in front of `body` zero bytes that the file only holds sparsely.
 fn sparse_npy(path: &Path, header: &str, total: u64) {
     let mut h = header.to_string();
-    while (10 + h.len() + 1) % 64 != 0 {
+    while !(10 + h.len() + 1).is_multiple_of(64) {
         h.push(' ');
     }
     h.push('\n');
@@ -502,7 +502,7 @@ fn duplicate_safetensors(path: &Path) {
     // Two entries for `a` (an I32 and an F32 view of the same bytes): a parsed map keeps only the last.
     let hdr = r#"{"a":{"dtype":"I32","shape":[1],"data_offsets":[0,4]},"b":{"dtype":"F32","shape":[1],"data_offsets":[4,8]},"a":{"dtype":"F32","shape":[1],"data_offsets":[0,4]}}"#;
     let mut h = hdr.as_bytes().to_vec();
-    while h.len() % 8 != 0 {
+    while !h.len().is_multiple_of(8) {
         h.push(b' ');
     }
     let mut b = (h.len() as u64).to_le_bytes().to_vec();
@@ -655,9 +655,7 @@ fn pickle_integers_one_decoder_every_opcode() {
         &b"\x8a\x09\x00\x00\x00\x00\x00\x00\x00\x00\x01"[..],
         &b"L9223372036854775808L\n"[..],
     ] {
-        let e = int_of(over)
-            .err()
-            .expect("an over-64-bit integer must be refused");
+        let e = int_of(over).expect_err("an over-64-bit integer must be refused");
         assert!(
             e.to_string().contains("64 bits") || e.to_string().contains("64-bit"),
             "{e}"

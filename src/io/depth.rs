@@ -70,7 +70,7 @@ impl Intrinsics {
         if !(MIN_FOCAL..=MAX_INTRINSIC).contains(&fx) || !(MIN_FOCAL..=MAX_INTRINSIC).contains(&fy)
         {
             return Err(format!(
-                "fx, fy must be focal lengths in pixels in [{MIN_FOCAL:e}, {MAX_INTRINSIC:e}], got {fx}, {fy}"
+                "expected fx,fy > 0: focal lengths in pixels in [{MIN_FOCAL:e}, {MAX_INTRINSIC:e}], got {fx:e}, {fy:e}"
             ));
         }
         if cx.abs() > MAX_INTRINSIC || cy.abs() > MAX_INTRINSIC {
