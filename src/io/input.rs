@@ -67,8 +67,8 @@ pub fn open_input(path: &Path, what: &str) -> Result<InputFile> {
         Error::file(
             path,
             match e.kind() {
-                std::io::ErrorKind::NotFound => format!("the {what} does not exist"),
-                _ => format!("cannot open the {what}: {e}"),
+                std::io::ErrorKind::NotFound => format!("cannot read {what}: it does not exist"),
+                _ => format!("cannot read {what}: {e}"),
             },
         )
     })?;
