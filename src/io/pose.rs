@@ -9,7 +9,7 @@ use std::path::Path;
 
 use glam::{DMat3, DMat4};
 
-use crate::io::npy::read_npy;
+use crate::io::npy::read_npy_capped;
 use crate::{Error, Result};
 
 /// Tolerance of every rigidity check (RᵀR − I entries, det − 1, the last row): 1e-3 accepts poses stored in
@@ -86,7 +86,7 @@ pub fn camera_pose_from_flat(v: &[f64]) -> std::result::Result<DMat4, String> {
 
 /// Read and validate a camera-to-world pose `.npy` (shape 4×4, any numeric dtype); errors name the file.
 pub fn read_camera_pose(path: &Path) -> Result<DMat4> {
-    let a = read_npy(path)?;
+    let a = read_npy_capped(path, "camera pose", crate::io::input::caps::POSE)?;
     if a.shape != [4, 4] {
         return Err(Error::file(
             path,

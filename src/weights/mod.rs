@@ -45,13 +45,20 @@ pub struct SafeTensors {
 impl SafeTensors {
     pub fn open(path: impl AsRef<Path>) -> Result<SafeTensors> {
         let path = path.as_ref().to_path_buf();
-        let f = std::fs::File::open(&path)
-            .map_err(|e| Error::file(&path, format!("cannot open weights: {e}")))?;
+        let f = crate::io::input::open_input(&path, "weights file")?;
         // SAFETY: the file is opened read-only and not modified while mapped (weights are immutable inputs).
-        let mmap = unsafe { memmap2::Mmap::map(&f) }
+        let mmap = unsafe { memmap2::Mmap::map(f.file()) }
             .map_err(|e| Error::file(&path, format!("mmap: {e}")))?;
         let (hlen, meta) = safetensors::SafeTensors::read_metadata(&mmap)
             .map_err(|e| Error::file(&path, format!("not a valid safetensors file: {e}")))?;
+        if let Some(dup) = duplicate_key(&mmap[8..8 + hlen]) {
+            return Err(Error::Weight {
+                file: path.display().to_string(),
+                name: dup,
+                msg: "appears more than once in the safetensors header (which one is meant is ambiguous)"
+                    .into(),
+            });
+        }
         let base = 8 + hlen;
         let mut index = BTreeMap::new();
         for (name, info) in meta.tensors() {
@@ -322,4 +329,34 @@ pub fn write_safetensors(
 
 fn json_str(s: &str) -> String {
     serde_json::to_string(s).unwrap_or_else(|_| format!("\"{s}\""))
+}
+
+/// The first top-level key that a safetensors JSON header repeats (a parsed map keeps only the last one, so the
+/// header is scanned as a sequence of entries here). `None` when every name is unique or the JSON does not parse
+/// (the safetensors parser has already accepted it by then).
+fn duplicate_key(header: &[u8]) -> Option<String> {
+    use serde::de::{Deserializer, IgnoredAny, MapAccess, Visitor};
+    struct Scan;
+    impl<'de> Visitor<'de> for Scan {
+        type Value = Option<String>;
+        fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+            f.write_str("a JSON object")
+        }
+        fn visit_map<A: MapAccess<'de>>(
+            self,
+            mut m: A,
+        ) -> std::result::Result<Self::Value, A::Error> {
+            let mut seen = std::collections::HashSet::new();
+            let mut dup = None;
+            while let Some(k) = m.next_key::<String>()? {
+                m.next_value::<IgnoredAny>()?;
+                if dup.is_none() && !seen.insert(k.clone()) {
+                    dup = Some(k);
+                }
+            }
+            Ok(dup)
+        }
+    }
+    let mut de = serde_json::Deserializer::from_slice(header);
+    de.deserialize_map(Scan).ok().flatten()
 }
