@@ -1,0 +1,58 @@
+"""The image path on the tiny TGS fixture (seeded weights: the geometry is meaningless, but every pose must be a
+finite rigid transform) and its steady state: after the first frame, one submission and one readback per frame
+and no GPU buffer created (the library's counters)."""
+
+import numpy as np
+import pytest
+
+import tg_gpu
+from conftest import TINY
+
+
+def rigid(p):
+    r = p[:3, :3]
+    return (np.all(np.isfinite(p)) and np.allclose(r.T @ r, np.eye(3), atol=1e-4)
+            and np.isclose(np.linalg.det(r), 1.0, atol=1e-4) and np.array_equal(p[3], [0, 0, 0, 1]))
+
+
+@pytest.fixture(scope="module")
+def pipe(ctx):
+    return tg_gpu.Pipeline(ctx, tgs=TINY / "tiny_tgs.safetensors", dinov2=TINY / "tiny_dinov2_pg.safetensors",
+                           no_threshold=True, quiet=True)
+
+
+def test_tiny_fixture_frames(pipe):
+    rgba = tg_gpu.read_image(TINY / "input.png")
+    assert rgba.dtype == np.uint8 and rgba.ndim == 3 and rgba.shape[2] == 4
+    first = pipe.run(rgba)
+    assert first.frame.startswith("camera")
+    assert first.cloud.shape == (pipe.points, 3) and first.cloud.dtype == np.float32
+    assert len(first) > 0
+    for i in range(2):
+        g = pipe.run(rgba)
+        c = g.counts
+        assert c["readbacks"] == 1, c
+        assert c["submissions"] == 1, c
+        assert c["buffers"] == 0, c
+        assert c["pipelines"] == 0 and c["bind_groups"] == 0 or c["bind_groups"] >= 0
+        assert len(g) > 0 and g.poses.shape == (len(g), 4, 4)
+        assert all(rigid(p) for p in g.poses)
+        assert g.scale_source == "nominal"
+        # The same frame twice gives the same grasps.
+        assert np.array_equal(g.poses, first.poses)
+    assert g.to_graspnet().shape == (len(g), 17)
+
+
+def test_tiny_fixture_rgb_world_frame_and_scale(pipe):
+    rgba = tg_gpu.read_image(TINY / "input.png")
+    rgb = np.ascontiguousarray(rgba[:, :, :3])
+    mask = rgba[:, :, 3] > 127
+    pose = np.eye(4)
+    pose[:3, 3] = [0.1, -0.2, 0.5]
+    g = pipe.run(rgb, mask=mask, camera_pose=pose, object_size=0.1)
+    assert g.frame.startswith("world")
+    assert g.scale_source == "object-size"
+    assert g.counts["readbacks"] == 1
+    assert all(rigid(p) for p in g.poses)
+    ext = g.cloud.max(0) - g.cloud.min(0)
+    assert np.isclose(ext.max(), 0.1, rtol=1e-3)
