@@ -876,7 +876,7 @@ impl PyPipeline {
         py: Python<'_>,
         rgb: &Bound<'_, PyAny>,
         mask: Option<&Bound<'_, PyAny>>,
-        intrinsics: Option<(f64, f64, f64, f64)>,
+        intrinsics: Option<&Bound<'_, PyAny>>,
         depth: Option<&Bound<'_, PyAny>>,
         camera_pose: Option<&Bound<'_, PyAny>>,
         object_size: Option<f64>,
@@ -911,7 +911,13 @@ impl PyPipeline {
             None => None,
         };
         let intrinsics = match intrinsics {
-            Some((fx, fy, cx, cy)) => {
+            Some(k) => {
+                let (fx, fy, cx, cy): (f64, f64, f64, f64) = k.extract().map_err(|_| {
+                    PyValueError::new_err(format!(
+                        "intrinsics: expected (fx, fy, cx, cy), four numbers in pixels, got {}",
+                        k.repr().map(|r| r.to_string()).unwrap_or_default()
+                    ))
+                })?;
                 let k = Intrinsics { fx, fy, cx, cy };
                 work(tg_gpu::pipeline::frames::check_intrinsics(&k, w, h))
                     .map_err(|e| InputError::new_err(format!("intrinsics: {e}")))?;

@@ -108,7 +108,7 @@ def test_bad_pipeline_inputs(tiny_pipe, tmp_path):
         (dict(rgb=rgb, camera_pose=2 * np.eye(4)), tg_gpu.InputError, "camera_pose"),
         (dict(rgb=rgb, camera_pose=np.full((4, 4), np.nan)), tg_gpu.InputError, "camera_pose"),
         (dict(rgb=rgb, intrinsics=(0.0, 500.0, 32.0, 24.0)), tg_gpu.InputError, "intrinsics"),
-        (dict(rgb=rgb, intrinsics=(1.0, 2.0)), TypeError, ""),
+        (dict(rgb=rgb, intrinsics=(1.0, 2.0)), ValueError, "intrinsics"),
         (dict(rgb=rgb, object_size=-1.0), tg_gpu.InputError, "object_size"),
         (dict(rgb=rgb, object_size=0.1, camera_distance=0.5), tg_gpu.InputError, "at most one"),
         (dict(rgb=rgb, camera_distance=float("inf")), tg_gpu.InputError, "camera_distance"),
