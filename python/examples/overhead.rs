@@ -3,7 +3,7 @@
 //!
 //!     CARGO_TARGET_DIR=../target cargo run --release --example overhead -- [cpu|gpu] [N]
 //!
-//! prints `rust run backend=… n=… median_ms=… min_ms=…`; `python/measure.py` prints the Python side.
+//! prints `rust run backend=… n=… median_ms=… min_ms=…`; `overhead.py` beside it prints the Python side.
 
 use std::cell::RefCell;
 use std::path::Path;
@@ -54,18 +54,28 @@ fn main() -> tg_gpu::Result<()> {
         }
     };
     let mut ms = Vec::new();
+    // The call's wall time outside `run`'s own stage timings (the same split python/examples/overhead.py makes),
+    // so the two sides compare without the network's run-to-run noise.
+    let mut outside = Vec::new();
     for _ in 0..n {
         let t = Instant::now();
         let r = run(&scene, &backend, Some(0), Region::Local, &post)?;
-        ms.push(t.elapsed().as_secs_f64() * 1e3);
         assert!(!r.grasps.is_empty());
+        drop(scene.clone()); // the Python side builds its scene per call: count one copy here too
+        let staged: f64 = r.timings_ms.iter().map(|(_, v)| v).sum();
+        drop(r); // and frees the library's result inside the call
+        let wall = t.elapsed().as_secs_f64() * 1e3;
+        ms.push(wall);
+        outside.push(wall - staged);
     }
     ms.sort_by(f64::total_cmp);
+    outside.sort_by(f64::total_cmp);
     println!(
-        "rust run backend={} n={n} median_ms={:.3} min_ms={:.3}",
+        "rust run backend={} n={n} median_ms={:.3} min_ms={:.3} outside_stages_median_ms={:.3}",
         if cpu { "cpu" } else { "gpu" },
         ms[n / 2],
-        ms[0]
+        ms[0],
+        outside[n / 2]
     );
     Ok(())
 }

@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
-"""The Python side of the per-call overhead measurement (python/examples/overhead.rs is the Rust side): the shipped
+"""The Python side of the per-call overhead measurement (overhead.rs beside it is the Rust side): the shipped
 scene through GraspCloud.run with the same backend and options, timed per call, and the binding's own share of
 each call (the call's wall time minus the library's time inside it: `run`'s stages, the scene copy excluded).
 
-    python python/measure.py [cpu|gpu] [N]       # with the wheel installed
+    python python/examples/overhead.py [cpu|gpu] [N]       # with the wheel installed
 """
 
 import pathlib
@@ -15,7 +15,7 @@ import numpy as np
 
 import tg_gpu
 
-SCENE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "cgn_005274"
+SCENE = pathlib.Path(__file__).resolve().parents[2] / "examples" / "cgn_005274"
 
 
 def main():
@@ -33,7 +33,7 @@ def main():
         binding.append(ms - lib)
         assert len(g) > 0
     print(f"python run backend={backend} n={n} median_ms={statistics.median(wall):.3f} min_ms={min(wall):.3f} "
-          f"binding_share_median_ms={statistics.median(binding):.3f}")
+          f"outside_stages_median_ms={statistics.median(binding):.3f}")
 
 
 if __name__ == "__main__":
