@@ -7,7 +7,8 @@
 # python3 / venv / pip are installed with apt when missing. Environment:
 #   CARGO_TARGET_DIR  shared with the root build (default: <repo>/target), so dependencies build once;
 #   TG_GPU_ADAPTER    the adapter for the tests and the CLI they compare with (default: auto);
-#   TG_GPU_VENV       where to make the venv (default: a new temporary directory).
+#   TG_GPU_VENV       where to make the venv (default: a new temporary directory);
+#   TG_GPU_CLI        a tg-gpu binary to compare with (default: build <target>/release/tg-gpu).
 set -euo pipefail
 
 HERE="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -32,8 +33,10 @@ step "fresh venv at $VENV ($(python3 --version))"
 python3 -m venv "$VENV"
 "$VENV/bin/python" -m pip install -q --disable-pip-version-check maturin numpy pytest
 
-step "the CLI the bit-for-bit test compares with (cargo build --release; a no-op after the root's cargo test)"
-(cd "$ROOT" && cargo build --release --bin tg-gpu)
+if [ -z "${TG_GPU_CLI:-}" ]; then
+    step "the CLI the bit-for-bit test compares with (cargo build --release; a no-op after the root's cargo test)"
+    (cd "$ROOT" && cargo build --release --bin tg-gpu)
+fi
 
 step "wheel (maturin build --release)"
 # The wheel carries the shipped Contact-GraspNet weights as package data; the WGSL kernels are compiled into the
