@@ -1,8 +1,12 @@
 //! tg-gpu: one RGB(A) image of a tabletop object → ranked 6-DoF parallel-jaw grasps, on wgpu compute.
 //!
-//! Layout follows the pipeline: `gpu` (device, kernel registry, tensors, buffer pool), `ops` (one WGSL kernel per
-//! file with its host side and CPU reference), `weights` (safetensors / PyTorch checkpoints), `models` (the networks),
-//! `render` (tile-based Gaussian splatting), `grasp` (poses, filtering, formats), `io` (point clouds, arrays).
+//! The layers, arrows pointing one way: `pipeline` (the product paths: `pipeline::image` with the loop API
+//! `Pipeline`, `pipeline::cloud` for clouds and depth images, `pipeline::reconstruct`, `pipeline::render`) →
+//! `models` (the networks) / `grasp` (poses, checks, ranking, formats, drawing) / `render` (tile-based Gaussian
+//! splatting) → `ops` (one WGSL kernel per file with its host side and CPU reference) → `gpu` (device, typed kernel
+//! registry, tensors, buffer pool, stages). At the bottom: `geometry` (CPU geometry and the hand model), `io`
+//! (inputs and formats), `weights` (safetensors / PyTorch checkpoints), `outputs` (the all-or-nothing writer),
+//! `paths` (default files, resolved at run time). The library parses no command line: `src/bin/tg-gpu` does.
 
 pub mod error;
 pub use error::{Error, Result};

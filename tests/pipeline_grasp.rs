@@ -433,3 +433,58 @@ fn result_layout_packs_every_region_once() {
     assert_eq!(v.cloud.len(), 3 * n);
     assert!(l.slice(&words[1..]).is_err());
 }
+
+/// A grasps-only frame (the default: the point branch alone) gives the grasps of a whole-forward frame on the same
+/// input, bit for bit (the same cloud reaches the network), with fewer dispatches; both read back once.
+#[test]
+fn grasps_only_frame_equals_the_whole_forward_frame() {
+    use tg_gpu::models::tgs::model::Record;
+    let ctx = test_context();
+    let w = weights();
+    let frame = Frame {
+        image: tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap(),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale: Scale::ObjectSize(0.2),
+    };
+    let run = |record: Record| {
+        let pipe = Pipeline::new(
+            &ctx,
+            &w,
+            PipelineOptions {
+                record,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        pipe.run(&ctx, &frame).unwrap(); // warm-up: pipelines and pool
+        pipe.run(&ctx, &frame).unwrap()
+    };
+    let points = run(Record::Points);
+    let whole = run(Record::Whole);
+    assert_eq!(PipelineOptions::default().record, Record::Points);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&points.prepared.points), bits(&whole.prepared.points));
+    assert_eq!(bits(&points.net.grasps), bits(&whole.net.grasps));
+    assert_eq!(points.net.fps_idx0, whole.net.fps_idx0);
+    assert_eq!(points.grasps.len(), whole.grasps.len());
+    for (a, b) in points.grasps.iter().zip(&whole.grasps) {
+        assert_eq!((a.sample, a.score.to_bits()), (b.sample, b.score.to_bits()));
+    }
+    for r in [&points, &whole] {
+        assert_eq!((r.counts.submissions, r.counts.readbacks), (1, 1));
+    }
+    assert!(
+        points.counts.dispatches < whole.counts.dispatches,
+        "{} vs {}",
+        points.counts.dispatches,
+        whole.counts.dispatches
+    );
+    assert!(!points.stages.contains(&"triplane transformer"));
+    assert!(whole.stages.contains(&"Gaussian decoder"));
+    eprintln!(
+        "dispatches per frame: grasps-only {}, whole forward {}",
+        points.counts.dispatches, whole.counts.dispatches
+    );
+}

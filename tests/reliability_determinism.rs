@@ -1,5 +1,5 @@
 //! Issue 13 item 12: the same input gives byte-identical outputs across processes on the same adapter.
-//! `grasp-cloud --deterministic` (CPU reference: the GPU forward takes ~30 s on lavapipe, too slow for CI; the
+//! `grasp-cloud --deterministic` (CPU reference: the GPU forward takes several times longer on lavapipe, `bench grasp`; the
 //! soak test repeats GPU forwards where a hardware adapter is present) → JSON, graspnet `.npy`, `--dump`, PNG;
 //! `render` on the GPU adapter and on the CPU → colour and depth PNGs.
 

@@ -3,7 +3,7 @@
 //! every frame must equal the first (a leak or a stale buffer shows up as drift).
 //!
 //! Iterations: `TG_GPU_SOAK_RENDERS` (default 100) and `TG_GPU_SOAK_GRASPS` (default 100 on a hardware adapter,
-//! 0 on a software one, where one forward takes ~30 s). The numbers are printed for the closing note.
+//! 0 on a software one, where one forward takes seconds: `tg-gpu bench grasp` measures it). The numbers are printed for the closing note.
 
 mod common;
 

@@ -4,7 +4,7 @@
 //!
 //! Frames: the network consumes an N×3 cloud (N ≥ 2048; the pipeline subsamples to ≤ 20000 beforehand) in the
 //! frame it was trained on — world axes with z up, **mean-centred**, metres, not scaled. It does not centre by
-//! itself; `grasp::pipeline` subtracts the mean and adds it back to the poses. Everything here is in that centred
+//! itself; `pipeline::cloud` subtracts the mean and adds it back to the poses. Everything here is in that centred
 //! frame.
 //!
 //! Deterministic choices (the ones the golden fixture uses): FPS start index 0 at every level, ball query keeps

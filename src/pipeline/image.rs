@@ -1,12 +1,12 @@
 //! One image → ranked 6-DoF grasps in metres: the loop API (`Pipeline`) behind `tg-gpu grasp`.
 //!
 //! A frame goes: preprocess on the CPU (crop to the mask's box, pad to TGS's square, resize; the crop box is kept)
-//! → upload the condition image and camera vectors → ONE submission that records the whole TGS forward, maps the
-//! dense cloud into the camera (or world) frame at metric scale and centres it on the GPU (`transform_points`,
-//! writing straight into Contact-GraspNet's input buffer), runs Contact-GraspNet, and copies the grasps, their
-//! sample indices, the network's cloud and the frame's mean/scale into one result buffer, and copies that buffer
-//! to the host in the same submission → ONE readback → the same geometric post-processing as `grasp-cloud` on
-//! the CPU.
+//! → upload the condition image and camera vectors → ONE submission that records the reconstruction (by default
+//! only its point branch, `Record::Points`: the grasps read the dense cloud alone), maps the dense cloud into the
+//! camera (or world) frame at metric scale and centres it on the GPU (`transform_points`, writing straight into
+//! Contact-GraspNet's input buffer), runs Contact-GraspNet, copies the grasps, their sample indices, the network's
+//! cloud and the frame's mean/scale into one result buffer, and copies that buffer to the host in the same
+//! submission → ONE readback → the same geometric post-processing as `grasp-cloud` on the CPU.
 //!
 //! `Pipeline::run_inner` is that list of steps, one method each: `prepare` → `upload_inputs` → `frame_transform`
 //! (the map and scale) → `record_reconstruction` → `record_frame_transform` → `record_grasp_network` →
@@ -14,10 +14,11 @@
 //! result buffer's parts (grasps, sample rows, cloud, mean/scale) are named by one `ResultLayout`, built with the
 //! buffer: its `Region`s give the copies' destinations and slice the readback.
 //!
-//! With `--depth` the scale and the offset along the viewing ray are fitted to the depth pixels, which needs the
-//! reconstructed cloud on the host first: that frame mode costs a second submission and readback, said in the
-//! counters. Every weight is uploaded by `Pipeline::new`; after the first frame a frame creates no buffer, bind
-//! group or pipeline (`Context::counts`).
+//! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback. With `--depth` the scale and
+//! the offset along the viewing ray are fitted to the depth pixels, which needs the reconstructed cloud on the host
+//! first: the reconstruction is submitted on its own and its cloud downloaded (a download is a copy submission and
+//! a readback), so a depth frame is 3 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`;
+//! after the first frame a frame creates no buffer, bind group or pipeline.
 
 use std::time::Instant;
 
@@ -29,7 +30,7 @@ use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
 use crate::models::contact_graspnet::{CgnOutput, CgnWeights, MAX_POINTS};
 use crate::models::tgs::camera::CondCamera;
 use crate::models::tgs::image::{cond_from_rgba, CondImage, Rgba8, COND_SIZE};
-use crate::models::tgs::model::{Tgs, TgsOutput, TgsWeights};
+use crate::models::tgs::model::{Record, Tgs, TgsOutput, TgsPoints, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
 use crate::outputs::OutputPlan;
@@ -53,6 +54,10 @@ pub struct PipelineOptions {
     pub gripper: GripperParams,
     /// Also read back the cloud in the output frame (for `--cloud` / drawing); it rides in the one readback.
     pub keep_cloud: bool,
+    /// What each frame records of the reconstruction. The grasps read the dense cloud alone, so the default is
+    /// [`Record::Points`] (the point branch: well under half of the whole forward's FLOPs, `bench pipeline`);
+    /// [`Record::Whole`] records the whole forward to the Gaussians (the same cloud, bit for bit).
+    pub record: Record,
 }
 
 impl Default for PipelineOptions {
@@ -61,6 +66,7 @@ impl Default for PipelineOptions {
             post: PostOptions::default(),
             gripper: GripperParams::default(),
             keep_cloud: true,
+            record: Record::Points,
         }
     }
 }
@@ -121,6 +127,50 @@ pub struct FrameGrasps {
     pub timings_ms: Vec<(String, f64)>,
     /// What the frame cost the GPU context.
     pub counts: Counts,
+    /// The stages the frame's submission recorded, in order.
+    pub stages: Vec<&'static str>,
+}
+
+/// The timing entry that holds the host's time recording the frame's one submission (part of the GPU entry).
+pub const RECORD_TIMING: &str = "  of which host recording";
+
+/// A frame's reconstruction on the GPU: the point branch or the whole forward.
+enum Recon {
+    Points(TgsPoints),
+    Whole(Box<TgsOutput>),
+}
+
+impl Recon {
+    fn points(&self) -> &Tensor {
+        match self {
+            Recon::Points(p) => p.points(),
+            Recon::Whole(o) => o.points(),
+        }
+    }
+}
+
+/// The stages a frame records for `record` (with `reconstruction` false when the cloud is injected).
+fn stages_for(record: Record, reconstruction: bool) -> Vec<&'static str> {
+    let mut v = Vec::new();
+    if reconstruction {
+        v.extend([
+            "point-generator DINOv2",
+            "point generator",
+            "SPD++ condition",
+            "SPD++ stages",
+        ]);
+        if record == Record::Whole {
+            v.extend([
+                "main DINOv2",
+                "projection",
+                "point encoder",
+                "triplane transformer",
+                "Gaussian decoder",
+            ]);
+        }
+    }
+    v.extend(["frame transform", "Contact-GraspNet", "result copy"]);
+    v
 }
 
 /// Weights on the GPU and the buffers a frame reuses.
@@ -365,6 +415,7 @@ impl Pipeline {
         let t = Instant::now();
         self.upload_inputs(ctx, &prep, injected)?;
         let (transform, early) = self.frame_transform(ctx, frame, &prep, injected)?;
+        let t_record = Instant::now();
         let mut st = ctx.stage("image → grasps");
         let recon = match (injected, early) {
             (Some(_), _) => None,
@@ -375,11 +426,13 @@ impl Pipeline {
         let net_in = self.record_frame_transform(&mut st, cloud_tgs, &transform.map)?;
         let g = self.record_grasp_network(&mut st)?;
         self.record_result_copy(&mut st, &g, &net_in)?;
+        let recorded = ms(t_record);
         let words = self.submit_and_read_back(ctx, st)?;
         timings.push((
             "GPU (reconstruction + grasp network + readback)".to_string(),
             ms(t),
         ));
+        timings.push((RECORD_TIMING.to_string(), recorded));
 
         let t = Instant::now();
         let (net, prepared, scale) = self.network_output(&words, transform.offset)?;
@@ -402,6 +455,7 @@ impl Pipeline {
             prepared,
             timings_ms: timings,
             counts: ctx.counts() - c0,
+            stages: stages_for(self.opts.record, injected.is_none()),
         })
     }
 
@@ -428,7 +482,9 @@ impl Pipeline {
     fn upload_inputs(&self, ctx: &Context, prep: &Prepped, injected: Option<&[f32]>) -> Result<()> {
         match injected {
             Some(c) => ctx.write(&self.injected, c),
-            None => self.tgs.write_inputs(ctx, &prep.image, &self.cond),
+            None => self
+                .tgs
+                .write_inputs_for(ctx, &prep.image, &self.cond, self.opts.record),
         }
     }
 
@@ -441,7 +497,7 @@ impl Pipeline {
         frame: &Frame,
         prep: &Prepped,
         injected: Option<&[f32]>,
-    ) -> Result<(FrameTransform, Option<TgsOutput>)> {
+    ) -> Result<(FrameTransform, Option<Recon>)> {
         let map = &prep.map;
         // The map is p ↦ s·(R·p + d_eff·axis) + offset·axis (camera frame); with a pose, world = R_w·cam + t_w.
         // The kernel applies s·(A·p + t0) and centres; the constant part c only moves the mean, which it takes out
@@ -456,7 +512,9 @@ impl Pipeline {
                 let cloud = match injected {
                     Some(c) => c.to_vec(),
                     None => {
-                        let out = ctx.run("tgs (for the depth fit)", |st| self.tgs.forward(st))?;
+                        let out = ctx.run("tgs (for the depth fit)", |st| {
+                            self.record_reconstruction(st)
+                        })?;
                         let cloud = ctx.download_f32(out.points())?;
                         early = Some(out);
                         cloud
@@ -486,9 +544,12 @@ impl Pipeline {
         Ok((FrameTransform { map, offset }, early))
     }
 
-    /// Step 4 (recorded): the TGS forward.
-    fn record_reconstruction(&self, st: &mut Stage) -> Result<TgsOutput> {
-        self.tgs.forward(st)
+    /// Step 4 (recorded): the reconstruction, as much of it as `PipelineOptions::record` asks for.
+    fn record_reconstruction(&self, st: &mut Stage) -> Result<Recon> {
+        Ok(match self.opts.record {
+            Record::Points => Recon::Points(self.tgs.forward_points(st)?),
+            Record::Whole => Recon::Whole(Box::new(self.tgs.forward(st)?)),
+        })
     }
 
     /// Step 5 (recorded): TGS's cloud → the output frame at metric scale, centred, written straight into

@@ -103,10 +103,7 @@ impl RenderJob {
         Ok((frames, outputs))
     }
 
-    fn frames(
-        &self,
-        frame: &dyn Fn(&Path, usize) -> PathBuf,
-    ) -> Result<Vec<View>> {
+    fn frames(&self, frame: &dyn Fn(&Path, usize) -> PathBuf) -> Result<Vec<View>> {
         match self.turntable {
             None => Ok(vec![(
                 Camera::orbit(self.width, self.height, &self.orbit)?,

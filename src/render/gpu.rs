@@ -1,7 +1,8 @@
 //! The GPU tile renderer: host side of `shaders/splat_*.wgsl`.
 //!
-//! Two stages per frame with one readback between them (the intersection count, needed to size the intersection
-//! list and its sort):
+//! Two recorded stages per frame, with the intersection total read back between them (it sizes the intersection
+//! list and its sort): 3 submissions and 2 readbacks a frame (stage 1; the total's copy and readback; stage 2 with
+//! the image's readback in it).
 //! 1. `project` (per Gaussian: cull, Σ₂D, conic, radius, tile rectangle, SH colour, depth key and tile count);
 //!    radix sort of (depth bits, index) over all 32 bits (culled Gaussians carry 0xFFFFFFFF and sort last; positive
 //!    f32 depths order like their bit patterns); `gather_counts` in depth order; exclusive scan → each Gaussian's
@@ -14,8 +15,10 @@
 //! 3DGS (64-bit keys) do not do. The stable tile sort of a depth-sorted list gives exact (tile, depth, index) order,
 //! the same order the CPU reference uses, and the tile pass needs only 3–4 digit passes.
 //!
-//! Every buffer comes from the context's pool, so rendering the same scene again with the same camera size creates
-//! no buffers. The scene itself ([`GpuScene`]) is uploaded once.
+//! Every buffer comes from the context's pool, so rendering the same scene again with the same camera creates no
+//! buffers. The intersection-sized buffers are sized by each frame's total, so a frame whose total differs (a
+//! moving camera, a turntable) takes buffers of a new size from the pool, which creates them when it has none that
+//! size. The scene itself ([`GpuScene`]) is uploaded once.
 
 use super::camera::Camera;
 use super::cpu::{self, tile_grid, RenderImage, RenderOptions};

@@ -99,7 +99,13 @@ pub fn run_all(adapter: Option<&str>) -> tg_gpu::Result<()> {
     crate::bench::grasp::print_report(&g, false);
     if !ctx.is_software() {
         let cgn = resolve(None, CGN_WEIGHTS);
-        let b = crate::bench::pipeline::bench_pipeline(&ctx, None, &cgn, 3)?;
+        let b = crate::bench::pipeline::bench_pipeline(
+            &ctx,
+            None,
+            &cgn,
+            3,
+            Some(&crate::alloc_count::allocations),
+        )?;
         let (p50, p99) = b.p50_p99();
         rows.extend(b.rows);
         println!("# pipeline: p50 {p50:.1} ms, p99 {p99:.1} ms per frame");
@@ -125,7 +131,13 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
         } => {
             let cgn = resolve(cgn.as_deref(), CGN_WEIGHTS);
             let files = weights.as_deref().zip(dinov2.as_deref());
-            let mut b = crate::bench::pipeline::bench_pipeline(&ctx, files, &cgn, *frames)?;
+            let mut b = crate::bench::pipeline::bench_pipeline(
+                &ctx,
+                files,
+                &cgn,
+                *frames,
+                Some(&crate::alloc_count::allocations),
+            )?;
             let mut rows = std::mem::take(&mut b.rows);
             let k = tg_gpu::ops::matmul::MatmulKernel::auto(&ctx, 1024, 1024, 1024);
             rows.push(crate::bench::bench_matmul(
@@ -140,6 +152,20 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
             println!(
                 "per frame: {} submissions, {} readbacks, {} allocations",
                 b.per_frame.submissions, b.per_frame.readbacks, b.per_frame.buffers
+            );
+            println!(
+                "per frame host: {} allocations, {} dispatches, {:.1} ms recording, {} bytes read back",
+                b.host_allocations
+                    .map(|a| a.to_string())
+                    .unwrap_or_else(|| "?".into()),
+                b.per_frame.dispatches,
+                b.record_ms,
+                b.readback_bytes
+            );
+            println!("stages recorded: {}", b.stages.join(", "));
+            println!(
+                "GFLOP per frame: {:.1} (whole reconstruction {:.1})",
+                b.gflop_frame, b.gflop_whole_reconstruction
             );
             println!(
                 "model on the device: {:.1} MiB uploaded once",

@@ -1,5 +1,6 @@
 //! The `tg-gpu` command line. Every failure prints one clear error and exits non-zero; nothing panics.
 
+mod alloc_count;
 mod bench;
 mod bench_cmd;
 mod bench_grasp;
@@ -11,6 +12,9 @@ mod reconstruct;
 mod render;
 
 use clap::{Parser, Subcommand};
+
+#[global_allocator]
+static ALLOC: alloc_count::Counting = alloc_count::Counting;
 use tg_gpu::gpu::Context;
 
 #[derive(Parser)]

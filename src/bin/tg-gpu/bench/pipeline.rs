@@ -6,12 +6,14 @@
 use std::path::Path;
 use std::time::Instant;
 
-use crate::bench::tgs::{bench_image, stage_flops};
+use crate::bench::tgs::{bench_image, reconstruction_flops, stage_flops};
 use crate::bench::Row;
 use tg_gpu::gpu::{Context, Counts};
 use tg_gpu::models::contact_graspnet::CgnWeights;
-use tg_gpu::models::tgs::model::TgsWeights;
-use tg_gpu::pipeline::image::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
+use tg_gpu::models::tgs::model::{Record, TgsWeights};
+use tg_gpu::pipeline::image::{
+    Frame, Pipeline, PipelineOptions, PipelineWeights, Scale, RECORD_TIMING,
+};
 use tg_gpu::weights::SafeTensors;
 use tg_gpu::{Error, Result};
 
@@ -22,6 +24,17 @@ pub struct PipelineBench {
     /// A steady-state frame's counts (the last one).
     pub per_frame: Counts,
     pub weight_bytes: usize,
+    /// Host allocations of the last steady-state frame (`None` where no counting allocator is installed).
+    pub host_allocations: Option<usize>,
+    /// Host milliseconds recording the last frame's submission.
+    pub record_ms: f64,
+    /// Bytes the frame's one readback carries.
+    pub readback_bytes: usize,
+    /// The stages the frame recorded.
+    pub stages: Vec<&'static str>,
+    /// GFLOP of one frame (the recorded reconstruction + Contact-GraspNet) and of the whole reconstruction alone.
+    pub gflop_frame: f64,
+    pub gflop_whole_reconstruction: f64,
 }
 
 impl PipelineBench {
@@ -38,11 +51,13 @@ impl PipelineBench {
 }
 
 /// Run `frames` steady-state frames (after one warm-up).
+/// `allocations` reads the host allocation counter of the process (the binary installs a counting allocator).
 pub fn bench_pipeline(
     ctx: &Context,
     files: Option<(&Path, &Path)>,
     cgn: &Path,
     frames: usize,
+    allocations: Option<&dyn Fn() -> usize>,
 ) -> Result<PipelineBench> {
     if frames == 0 {
         return Err(Error::input("--frames must be at least 1"));
@@ -68,9 +83,13 @@ pub fn bench_pipeline(
     };
     let tgs = SafeTensors::open(&tgs_path)?;
     let dino = SafeTensors::open(&dino_path)?;
+    let cgn_w = CgnWeights::from_safetensors(&SafeTensors::open(cgn)?)?;
+    let tgs_w = TgsWeights::load(&tgs, &dino)?;
+    // The grasp network sees the whole dense cloud (it is below Contact-GraspNet's 20000-point subsampling).
+    let cgn_gflop = crate::bench::grasp::forward_gflop(&cgn_w, tgs_w.dense_points());
     let w = PipelineWeights {
-        tgs: TgsWeights::load(&tgs, &dino)?,
-        cgn: CgnWeights::from_safetensors(&SafeTensors::open(cgn)?)?,
+        tgs: tgs_w,
+        cgn: cgn_w,
     };
     let before = ctx.counts();
     let pipe = Pipeline::new(ctx, &w, PipelineOptions::default())?;
@@ -97,17 +116,33 @@ pub fn bench_pipeline(
     pipe.run(ctx, &frame)?; // warm-up: pipelines compiled, pool filled
     let mut latencies_ms = Vec::with_capacity(frames);
     let mut per_frame = Counts::default();
+    let mut host_allocations = None;
+    let mut record_ms = 0.0;
+    let mut stages = Vec::new();
     for _ in 0..frames {
+        let a0 = allocations.map(|f| f());
         let t = Instant::now();
         let r = pipe.run(ctx, &frame)?;
         latencies_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        // The result is dropped before counting, so what the frame allocated for its own output counts too.
         per_frame = r.counts;
+        record_ms = r
+            .timings_ms
+            .iter()
+            .find(|(k, _)| k == RECORD_TIMING)
+            .map(|(_, v)| *v)
+            .unwrap_or(f64::NAN);
+        stages = r.stages.clone();
+        drop(r);
+        host_allocations = allocations.zip(a0).map(|(f, a0)| f() - a0);
     }
     // The reconstruction stage by stage (each submitted and waited for on its own).
     let (out, times) = pipe.tgs().forward_timed(ctx)?;
     let dense: Vec<usize> = out.points_up.iter().map(|p| p.numel() / 3).collect();
     drop(out);
     let flops = stage_flops(&tgs, &dino, &dense);
+    let recorded = reconstruction_flops(&tgs, &dino, &dense, PipelineOptions::default().record);
+    let whole = reconstruction_flops(&tgs, &dino, &dense, Record::Whole);
     let mut rows: Vec<Row> = times
         .iter()
         .map(|(name, ms)| Row {
@@ -123,7 +158,7 @@ pub fn bench_pipeline(
             cpu_ms: None,
         })
         .collect();
-    let total: f64 = flops.iter().map(|(_, f)| f).sum();
+    let total = recorded + cgn_gflop * 1e9;
     rows.push(Row {
         kernel: "frame: image → grasps (1 submission)".into(),
         size: format!("{} points", pipe.points()),
@@ -137,5 +172,11 @@ pub fn bench_pipeline(
         latencies_ms,
         per_frame,
         weight_bytes,
+        host_allocations,
+        record_ms,
+        readback_bytes: 4 * pipe.result_layout().total,
+        stages,
+        gflop_frame: total / 1e9,
+        gflop_whole_reconstruction: whole / 1e9,
     })
 }

@@ -180,12 +180,14 @@ pub fn reconstruction_flops(
     let whole: f64 = stages.iter().map(|(_, f)| f).sum();
     match record {
         Record::Whole => whole,
-        Record::Points => stages
-            .iter()
-            .filter(|(n, _)| n.starts_with("coarse") || n.starts_with("spd++"))
-            .map(|(_, f)| f)
-            .sum::<f64>()
-            - main_tokenizer,
+        Record::Points => {
+            stages
+                .iter()
+                .filter(|(n, _)| n.starts_with("coarse") || n.starts_with("spd++"))
+                .map(|(_, f)| f)
+                .sum::<f64>()
+                - main_tokenizer
+        }
     }
 }
 
