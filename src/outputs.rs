@@ -50,7 +50,7 @@ pub fn resolve_target(path: &Path) -> Result<PathBuf> {
                 path,
                 format!(
                     "is {}, not a regular file: refusing to replace it",
-                    describe(&ft)
+                    crate::io::input::file_kind(&ft)
                 ),
             ));
         }
@@ -63,27 +63,6 @@ pub fn resolve_target(path: &Path) -> Result<PathBuf> {
         return Ok(p);
     }
     Err(Error::file(path, "too many levels of symbolic links"))
-}
-
-fn describe(ft: &std::fs::FileType) -> &'static str {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt;
-        if ft.is_fifo() {
-            return "a FIFO";
-        }
-        if ft.is_char_device() || ft.is_block_device() {
-            return "a device";
-        }
-        if ft.is_socket() {
-            return "a socket";
-        }
-    }
-    if ft.is_dir() {
-        "a directory"
-    } else {
-        "not a regular file"
-    }
 }
 
 fn dir_of(p: &Path) -> &Path {

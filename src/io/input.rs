@@ -22,8 +22,9 @@ pub struct InputFile {
     len: u64,
 }
 
-/// What a non-regular file is, in words.
-fn describe(ft: &std::fs::FileType) -> &'static str {
+/// What a file that is not a regular one is, in words ("a FIFO (named pipe)", "a directory", ...): the one
+/// description inputs and outputs both give.
+pub fn file_kind(ft: &std::fs::FileType) -> &'static str {
     #[cfg(unix)]
     {
         use std::os::unix::fs::FileTypeExt;
@@ -60,7 +61,7 @@ pub fn open_input(path: &Path, what: &str) -> Result<InputFile> {
         };
         Error::file(
             path,
-            format!("the {what} is {}{via}, not a regular file", describe(ft)),
+            format!("the {what} is {}{via}, not a regular file", file_kind(ft)),
         )
     };
     let md = std::fs::metadata(path).map_err(|e| {
