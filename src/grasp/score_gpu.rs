@@ -27,7 +27,7 @@ const MIN_POINTS: usize = 1024;
 pub struct ScoredTensors {
     /// [n, CAND_STRIDE] candidate frames (rotation, uncentred t, x_seed).
     pub candidates: Tensor,
-    /// [n] u32 `Status`.
+    /// \[n\] u32 `Status`.
     pub status: Tensor,
     /// [n, SCORE_STRIDE] t (centred), width, x_min, x_max, antipodal, support, centroid, upright, contact_x.
     pub values: Tensor,

@@ -303,7 +303,7 @@ pub struct PointEncoder {
 }
 
 impl PointEncoder {
-    /// points [N,3], feats [N,F] → planes [3, c_dim, R, R] (the golden `planes_encoded` layout).
+    /// points \[N,3\], feats \[N,F\] → planes \[3, c_dim, R, R\] (the golden `planes_encoded` layout).
     pub fn forward(
         &self,
         st: &mut Stage,

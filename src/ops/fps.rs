@@ -113,7 +113,7 @@ pub struct FpsParams {
 /// Picks per dispatch (see shaders/fps.wgsl).
 pub const FPS_CHUNK: usize = 64;
 
-/// GPU FPS over the first `n` rows of `pts` (n×3 f32): returns (indices [m] u32, picked points [m, 3] f32).
+/// GPU FPS over the first `n` rows of `pts` (n×3 f32): returns (indices \[m\] u32, picked points \[m, 3\] f32).
 pub fn fps(
     st: &mut Stage,
     pts: &Tensor,

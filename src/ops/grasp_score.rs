@@ -3,7 +3,7 @@
 //! the refusal of an opening wider than the open hand, the re-centring, the open-hand collision test
 //! (`geometry::grasp::hand_collides`) and the terms (`geometry::grasp::terms`) — with the failing step named.
 //!
-//! Output: `status` [n] u32 (`Status`), `values` [n, SCORE_STRIDE] f32 = t (3), width, x_min, x_max, antipodal,
+//! Output: `status` \[n\] u32 (`Status`), `values` \[n, SCORE_STRIDE\] f32 = t (3), width, x_min, x_max, antipodal,
 //! support, centroid, upright, contact_x (the near surface, as `Fitted::contact_x`), level. What each status fills: `NoOpening` the candidate's own t and zeros; `TooWide` its own t,
 //! the measured width and extent (candidate frame, not centred), zero terms; `Collides` the centred t, width and
 //! extent (centred frame when `centre`), zero terms; `Ok` everything, as `evaluate_frame` returns it.
@@ -271,7 +271,7 @@ pub fn auto_wg(ctx: &crate::gpu::Context) -> u32 {
     }
 }
 
-/// GPU scoring of `cand` [n, CAND_STRIDE] → (status [n] u32, values [n, SCORE_STRIDE] f32), `auto_wg` threads
+/// GPU scoring of `cand` \[n, CAND_STRIDE\] → (status \[n\] u32, values \[n, SCORE_STRIDE\] f32), `auto_wg` threads
 /// per candidate.
 pub fn grasp_score(
     st: &mut Stage,

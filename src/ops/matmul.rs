@@ -403,7 +403,7 @@ fn dispatch_blocked(st: &mut Stage, p: &Params, t: [&Tensor; 4], block: MatmulBl
     st.dispatch(&k_, p, &t, [gx, gy, gz])
 }
 
-/// CPU reference: y[m, n] = act(Σ_k x[m, k]·w[n, k] + b[n]), accumulated in f64.
+/// CPU reference: y\[m, n\] = act(Σ_k x\[m, k\]·w\[n, k\] + b\[n\]), accumulated in f64.
 pub fn matmul_cpu(
     x: &[f32],
     w: &[f32],

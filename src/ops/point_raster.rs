@@ -8,7 +8,7 @@
 //!   dx² + dy² < r² in f32 (r = 0.0075 NDC);
 //! - the winner is the smallest z, ties to the lowest point index → `pix_to_point` [S·S] i32, −1 empty;
 //! - TGS's feature assignment `feat[idx] = pixel_feat` on CPU leaves each point the largest pixel index it wins →
-//!   `src_pixel` [N] i32, −1 when it wins none.
+//!   `src_pixel` \[N\] i32, −1 when it wins none.
 //!
 //! CPU references: the literal all-pairs rule (every pixel tests every point) and the per-point window form the
 //! kernel uses; they agree exactly (tested).
@@ -46,7 +46,7 @@ pub struct RasterCamera {
 /// The numbers the kernel evaluates, in f32 as PyTorch3D holds them.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RasterTransform {
-    /// Row j of the world→view map: view_j = ((p0·m[j][0] + p1·m[j][1]) + p2·m[j][2]) + m[j][3], i.e. column j of
+    /// Row j of the world→view map: view_j = ((p0·m\[j\]\[0\] + p1·m\[j\]\[1\]) + p2·m\[j\]\[2\]) + m\[j\]\[3\], i.e. column j of
     /// PyTorch3D's row-vector matrix [[R_p3d, 0], [T_p3d, 1]] (the w column is (0, 0, 0, 1), so w = 1 exactly).
     pub view: [[f32; 4]; 3],
     /// NDC focal lengths and principal point (fx, fy, px, py).
@@ -239,7 +239,7 @@ pub struct RasterParams {
     radius: [f32; 4],
 }
 
-/// GPU rasterization of `points` [N, 3] f32: (`pix_to_point` [S·S] i32 row-major, −1 empty; `src_pixel` [N] i32,
+/// GPU rasterization of `points` \[N, 3\] f32: (`pix_to_point` \[S·S\] i32 row-major, −1 empty; `src_pixel` \[N\] i32,
 /// −1 for points that win no pixel).
 pub fn point_raster(
     st: &mut Stage,

@@ -21,7 +21,7 @@ pub static PREFIX_SUM: Shader<Params> = Shader::new(ShaderSpec {
 });
 
 /// Exclusive prefix sum of the first `n` elements of `input` (u32, saturating at `u32::MAX` so that an overflow is
-/// visible). Returns (sums [n], total [1]).
+/// visible). Returns (sums \[n\], total \[1\]).
 pub fn exclusive_scan(
     st: &mut Stage,
     input: &Tensor,

@@ -98,7 +98,7 @@ pub struct FeatParams {
     _p0: u32,
 }
 
-/// GPU gather: `src_pixel` [N] i32, `tokens` [1 + grid², C] f32, optional `image` [5, size, size] f32 →
+/// GPU gather: `src_pixel` \[N\] i32, `tokens` \[1 + grid², C\] f32, optional `image` \[5, size, size\] f32 →
 /// [N, C] or [N, 3 + C + 2] f32.
 pub fn project_features(
     st: &mut Stage,

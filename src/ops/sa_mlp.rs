@@ -32,14 +32,14 @@ impl Dense {
         }
     }
 
-    /// y = b + Σ_k W[:, k]·x[k], summed in k order (the GPU kernels use the same order).
+    /// y = b + Σ_k W\[:, k\]·x\[k\], summed in k order (the GPU kernels use the same order).
     #[inline]
     pub fn apply(&self, x: &[f32], y: &mut [f32]) {
         y.copy_from_slice(&self.b);
         self.accumulate(x, y);
     }
 
-    /// y += Σ_k W[:, k]·x[k] (no bias).
+    /// y += Σ_k W\[:, k\]·x\[k\] (no bias).
     #[inline]
     pub fn accumulate(&self, x: &[f32], y: &mut [f32]) {
         for (k, &xk) in x.iter().enumerate() {

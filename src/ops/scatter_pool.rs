@@ -187,11 +187,11 @@ pub struct PlaneCells {
     pub res: usize,
     /// [3, n] slots (plane-major), u32.
     pub slots: Tensor,
-    /// [3R²] points per slot, u32.
+    /// \[3R²\] points per slot, u32.
     pub counts: Tensor,
-    /// [3R²] exclusive prefix sum of `counts`, u32.
+    /// \[3R²\] exclusive prefix sum of `counts`, u32.
     pub offsets: Tensor,
-    /// [3n] point indices sorted by slot, ascending within a slot, u32.
+    /// \[3n\] point indices sorted by slot, ascending within a slot, u32.
     pub order: Tensor,
     params: Params,
 }

@@ -1,6 +1,6 @@
 //! Small row kernels of the Snowflake SPD stage (`shaders/spd_ops.wgsl`), all on row-major `[rows, C]` tensors:
 //! channel concatenation with row repetition or broadcast (`pack_into`), the per-channel max over all rows
-//! (`colmax`), and the child points X[n] + tanh(δ[n·r + j]) / radius^s (`child_points`). CPU references beside.
+//! (`colmax`), and the child points X\[n\] + tanh(δ\[n·r + j\]) / radius^s (`child_points`). CPU references beside.
 
 use crate::gpu::{Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
@@ -123,7 +123,7 @@ pub fn colmax(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
     Ok(out)
 }
 
-/// Child points `[n·r, 3]`: row n·r + j = parent[n] + tanh(delta[n·r + j]) / scale.
+/// Child points `[n·r, 3]`: row n·r + j = parent\[n\] + tanh(delta\[n·r + j\]) / scale.
 pub fn child_points(
     st: &mut Stage,
     parent: &Tensor,

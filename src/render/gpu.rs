@@ -174,7 +174,7 @@ pub struct RasterParams {
     _p: u32,
 }
 
-/// One uploaded range of Gaussians: 3 vec4 each ([mean, opacity], [scale, 0], [q]) and their SH coefficients.
+/// One uploaded range of Gaussians: 3 vec4 each (\[mean, opacity\], \[scale, 0\], \[q\]) and their SH coefficients.
 pub struct SceneChunk {
     pub start: usize,
     pub len: usize,

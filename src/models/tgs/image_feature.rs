@@ -129,7 +129,7 @@ pub fn upload_image_planes(ctx: &Context, img: &CondImage) -> Result<Tensor> {
     ctx.upload_f32(&image_planes(img), &[IMAGE_PLANES, img.size, img.size])
 }
 
-/// Rasterize `points` [N, 3] into the `size`² z-buffer: (`pix_to_point` [S·S] i32, `src_pixel` [N] i32).
+/// Rasterize `points` \[N, 3\] into the `size`² z-buffer: (`pix_to_point` \[S·S\] i32, `src_pixel` \[N\] i32).
 pub fn project_points(
     st: &mut Stage,
     points: &Tensor,
