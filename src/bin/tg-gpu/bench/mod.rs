@@ -19,6 +19,38 @@ use tg_gpu::ops::matmul::{matmul_cpu, matmul_into, Act, MatmulKernel, MatmulTile
 use tg_gpu::rng::Rng;
 use tg_gpu::Result;
 
+/// The seeded full-size checkpoint written as two files in a fresh directory under the temp dir, removed with
+/// everything in it when dropped, so a bench leaves no 1.4 GB behind, on success or error (the files are mapped
+/// while the weights load; removing a mapped file is safe on unix).
+pub struct SeededFiles {
+    pub dir: std::path::PathBuf,
+    pub tgs: std::path::PathBuf,
+    pub dinov2: std::path::PathBuf,
+}
+
+impl SeededFiles {
+    /// Write the seeded checkpoint (seed 7, the one every bench uses) under `<temp>/<tag>-<pid>`.
+    pub fn write(tag: &str) -> Result<SeededFiles> {
+        let dir = std::env::temp_dir().join(format!("{tag}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).map_err(|e| tg_gpu::Error::file(&dir, e.to_string()))?;
+        let files = SeededFiles {
+            tgs: dir.join("tgs.safetensors"),
+            dinov2: dir.join("dinov2.safetensors"),
+            dir,
+        };
+        let (tgs, dino) = crate::bench::seeded::seeded_checkpoint(7)?;
+        tg_gpu::outputs::write_atomic(&files.tgs, &tgs)?;
+        tg_gpu::outputs::write_atomic(&files.dinov2, &dino)?;
+        Ok(files)
+    }
+}
+
+impl Drop for SeededFiles {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
 /// One row of a bench table.
 pub struct Row {
     pub kernel: String,
@@ -599,4 +631,18 @@ fn bench_transformer_kernels(ctx: &Context, quick: bool, reps: usize) -> Result<
         }
     }
     Ok(rows)
+}
+
+#[cfg(test)]
+mod seeded_files_tests {
+    /// The benches' seeded checkpoint leaves nothing in the temp dir once dropped.
+    #[test]
+    fn seeded_files_are_removed_when_dropped() {
+        let f = super::SeededFiles::write("tg-gpu-test-seeded-files").unwrap();
+        let dir = f.dir.clone();
+        assert!(f.tgs.is_file() && f.dinov2.is_file());
+        assert!(std::fs::metadata(&f.tgs).unwrap().len() > 100 << 20);
+        drop(f);
+        assert!(!dir.exists(), "{} was left behind", dir.display());
+    }
 }

@@ -62,18 +62,12 @@ pub fn bench_pipeline(
     if frames == 0 {
         return Err(Error::input("--frames must be at least 1"));
     }
-    let tmp;
+    let seeded;
     let (tgs_path, dino_path) = match files {
         Some((a, b)) => (a.to_path_buf(), b.to_path_buf()),
         None => {
-            let (tgs, dino) = crate::bench::seeded::seeded_checkpoint(7)?;
-            tmp =
-                std::env::temp_dir().join(format!("tg-gpu-bench-pipeline-{}", std::process::id()));
-            std::fs::create_dir_all(&tmp).map_err(|e| Error::file(&tmp, e.to_string()))?;
-            let (a, b) = (tmp.join("tgs.safetensors"), tmp.join("dinov2.safetensors"));
-            tg_gpu::outputs::write_atomic(&a, &tgs)?;
-            tg_gpu::outputs::write_atomic(&b, &dino)?;
-            (a, b)
+            seeded = crate::bench::SeededFiles::write("tg-gpu-bench-pipeline")?;
+            (seeded.tgs.clone(), seeded.dinov2.clone())
         }
     };
     let weights_label = if files.is_some() {

@@ -356,17 +356,12 @@ pub fn bench_tgs_forward(
 ) -> Result<(Vec<Row>, f64)> {
     use tg_gpu::models::tgs::camera::CondCamera;
     use tg_gpu::models::tgs::model::TgsWeights;
-    let tmp;
+    let seeded;
     let (tgs_path, dino_path) = match files {
         Some((a, b)) => (a.to_path_buf(), b.to_path_buf()),
         None => {
-            let (tgs, dino) = crate::bench::seeded::seeded_checkpoint(7)?;
-            tmp = std::env::temp_dir().join(format!("tg-gpu-bench-{}", std::process::id()));
-            std::fs::create_dir_all(&tmp).map_err(|e| tg_gpu::Error::file(&tmp, e.to_string()))?;
-            let (a, b) = (tmp.join("tgs.safetensors"), tmp.join("dinov2.safetensors"));
-            tg_gpu::outputs::write_atomic(&a, &tgs)?;
-            tg_gpu::outputs::write_atomic(&b, &dino)?;
-            (a, b)
+            seeded = crate::bench::SeededFiles::write("tg-gpu-bench")?;
+            (seeded.tgs.clone(), seeded.dinov2.clone())
         }
     };
     let tgs = SafeTensors::open(&tgs_path)?;
