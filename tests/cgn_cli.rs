@@ -758,10 +758,12 @@ fn cgn_cli_gpu_scoring_equals_cpu_checks() {
     let (ok, msg) = tg(&a);
     assert!(ok, "{msg}");
     assert!(msg.contains("grasp checks: GPU"), "{msg}");
+    // The same network (the WGSL kernels, forced where the adapter is a software one) with the checks on the CPU.
     let mut b = base.to_vec();
-    b.extend(["--out", &b_out]);
+    b.extend(["--out", &b_out, "--gpu-kernels"]);
     let (ok, msg) = tg(&b);
     assert!(ok, "{msg}");
+    assert!(msg.contains("backend: GPU"), "{msg}");
     let read = |p: &str| -> serde_json::Value {
         serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()
     };
@@ -791,6 +793,48 @@ fn cgn_cli_gpu_scoring_equals_cpu_checks() {
         assert!(d <= 1e-6, "pose off by {d}");
         let ds = (x["score"].as_f64().unwrap() - y["score"].as_f64().unwrap()).abs();
         assert!(ds <= 1e-4, "score off by {ds}");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// `auto` runs the network where this machine runs it faster: the CPU reference on a software adapter (the banner
+/// says so and names the adapter), the kernels on a hardware one; `--gpu-kernels` forces the kernels. The default
+/// run on a software adapter gives `--cpu`'s grasps exactly.
+#[test]
+fn cgn_cli_auto_backend_follows_the_adapter() {
+    let d = tmp("auto_backend");
+    let ex = root().join("examples/cgn_005274");
+    let (cloud, mask) = (ex.join("cloud.npy"), ex.join("mask.npy"));
+    let out = |name: &str| d.join(name).to_str().unwrap().to_string();
+    let base = [
+        "grasp-cloud",
+        cloud.to_str().unwrap(),
+        "--mask",
+        mask.to_str().unwrap(),
+        "--deterministic",
+    ];
+    let (auto_out, cpu_out) = (out("auto.json"), out("cpu.json"));
+    let mut a = base.to_vec();
+    a.extend(["--out", &auto_out]);
+    let (ok, auto_msg) = tg(&a);
+    assert!(ok, "{auto_msg}");
+    let software = tg_gpu::gpu::Context::from_env().unwrap().is_software();
+    if software {
+        assert!(
+            auto_msg.contains("backend: CPU reference (auto:") && auto_msg.contains("--gpu-kernels"),
+            "{auto_msg}"
+        );
+        let mut c = base.to_vec();
+        c.extend(["--out", &cpu_out, "--cpu"]);
+        let (ok, msg) = tg(&c);
+        assert!(ok, "{msg}");
+        assert_eq!(
+            std::fs::read(&auto_out).unwrap(),
+            std::fs::read(&cpu_out).unwrap(),
+            "auto on a software adapter is the CPU reference"
+        );
+    } else {
+        assert!(auto_msg.contains("backend: GPU"), "{auto_msg}");
     }
     std::fs::remove_dir_all(&d).ok();
 }

@@ -19,13 +19,17 @@ def test_context_info(ctx):
     assert info["name"] in repr(ctx)
 
 
-def test_shipped_scene_matches_cli_bit_for_bit(tmp_path, ctx, grasp_cloud, scene):
+@pytest.mark.parametrize("backend,flags", [("auto", []), ("gpu", ["--gpu-kernels"])])
+def test_shipped_scene_matches_cli_bit_for_bit(tmp_path, ctx, scene, backend, flags):
+    # "auto" follows the CLI's default rule (the CPU reference on a software adapter); "gpu" forces the kernels on
+    # both sides.
+    grasp_cloud = tg_gpu.GraspCloud(ctx, backend=backend, quiet=True)
     points, mask = scene
     assert points.dtype == np.float32 and mask.dtype == bool
     out, npy = tmp_path / "cli.json", tmp_path / "cli.npy"
     # The CLI takes the adapter the Context took: $TG_GPU_ADAPTER when set (the same rule on both sides).
     cmd = [str(cli_path()), "grasp-cloud", str(SCENE / "cloud.npy"), "--mask", str(SCENE / "mask.npy"),
-           "--deterministic", "--out", str(out), "--npy", str(npy)]
+           "--deterministic", "--out", str(out), "--npy", str(npy)] + flags
     subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=str(tmp_path))
     cli = json.loads(out.read_text())
     g = grasp_cloud.run(points, mask=mask, top_k=10, seed=0)

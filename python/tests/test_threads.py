@@ -36,6 +36,11 @@ def test_software_note_printed(capsys):
     tg_gpu.GraspCloud(ctx)
     out = capsys.readouterr().out
     if ctx.is_software:
+        # The default ("auto") runs the CPU reference there and says so, as the CLI does.
+        assert "backend: CPU reference (auto:" in out and "software adapter" in out
+        assert ctx.info["description"] in out
+        tg_gpu.GraspCloud(ctx, backend="gpu")
+        out = capsys.readouterr().out
         assert "(software adapter: the network runs far slower than on a GPU;" in out
         assert ctx.info["description"] in out
     else:

@@ -94,7 +94,7 @@ class GraspCloud:
         ctx: Optional[Context] = None,
         weights: Optional[_Path] = None,
         gripper: str = "panda",
-        backend: str = "gpu",
+        backend: str = "auto",
         gpu_scoring: Optional[bool] = None,
         whole_cloud: bool = False,
         quiet: bool = False,

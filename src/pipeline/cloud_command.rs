@@ -72,8 +72,12 @@ pub struct GraspCloudOptions {
     pub weights: Option<PathBuf>,
     /// Run the CPU reference instead of the GPU.
     pub cpu: bool,
-    /// Run the geometric grasp checks on the GPU even on a software adapter (where the CPU is faster).
+    /// Run the geometric grasp checks on the GPU even on a software adapter (where the CPU is faster); implies
+    /// `gpu_kernels`.
     pub gpu_scoring: bool,
+    /// Run the network's WGSL kernels even on a software adapter, where the CPU reference is faster
+    /// ([`software_adapter_runs_network_on_cpu`]).
+    pub gpu_kernels: bool,
 }
 
 impl GraspCloudOptions {
@@ -160,21 +164,42 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     let seed = if a.deterministic { Some(0) } else { a.seed };
     let gripper = GripperParams::default();
     let ctx;
+    let mut ctx_open: Option<Context> = None;
     let engine;
     let scorer;
     let mut setup = vec![
         ("load input".to_string(), t_load),
         ("load + fold weights".to_string(), t_weights),
     ];
-    let backend = if a.cpu {
-        println!("backend: CPU reference");
+    // `auto` on a software adapter: the adapter is opened to be named, and the network runs where this machine
+    // runs it faster (the CPU reference), unless the kernels are forced.
+    let mut auto_cpu = None;
+    if !a.cpu && !(a.gpu_kernels || a.gpu_scoring) {
+        let c = Context::open(adapter)?;
+        if software_adapter_runs_network_on_cpu(&c) {
+            auto_cpu = Some(c.describe());
+        } else {
+            ctx_open = Some(c);
+        }
+    }
+    let backend = if a.cpu || auto_cpu.is_some() {
+        match &auto_cpu {
+            Some(name) => println!(
+                "backend: CPU reference (auto: {name} is a software adapter, where the CPU reference runs this \
+                 network about 3× faster than its kernels, `tg-gpu bench grasp`; --gpu-kernels runs the WGSL path)"
+            ),
+            None => println!("backend: CPU reference"),
+        }
         Backend::Cpu {
             weights: &weights,
             gripper,
         }
     } else {
         let t = Instant::now();
-        ctx = Context::open(adapter)?;
+        ctx = match ctx_open.take() {
+            Some(c) => c,
+            None => Context::open(adapter)?,
+        };
         engine = CgnEngine::new(&ctx, &weights, gripper)?;
         scorer = RefCell::new(GraspScorer::new(&ctx)?);
         setup.push((
@@ -186,7 +211,7 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
         // (`bench grasp`: 3.5 s against 0.7 s on llvmpipe), so they run there only on a GPU.
         let gpu_scoring = !ctx.is_software() || a.gpu_scoring;
         if ctx.is_software() {
-            println!("  (software adapter: the network runs far slower than on a GPU; --cpu runs the CPU reference)");
+            println!("  (software adapter, kernels forced: the network runs far slower than on a GPU or the CPU reference)");
         }
         println!(
             "  grasp checks: {}",
@@ -315,4 +340,13 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
         println!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// Where `grasp-cloud`'s `auto` runs Contact-GraspNet on an adapter: on a software adapter the CPU reference, on
+/// anything else the WGSL kernels. The rule is measured, in one run of `tg-gpu bench grasp` on llvmpipe (2 cores):
+/// the forward on 20000 points took 2.95 s through the kernels against 1.1 s for the single-thread CPU reference,
+/// and the geometric checks 3.5 s against 0.7 s (the checks already ran on the CPU there). A hardware GPU runs the
+/// kernels orders of magnitude faster than either.
+pub fn software_adapter_runs_network_on_cpu(ctx: &Context) -> bool {
+    ctx.is_software()
 }

@@ -76,9 +76,14 @@ pub struct GraspCloudArgs {
     /// Run the CPU reference instead of the GPU.
     #[arg(long)]
     pub cpu: bool,
-    /// Run the geometric grasp checks on the GPU even on a software adapter (where the CPU is faster).
+    /// Run the geometric grasp checks on the GPU even on a software adapter (where the CPU is faster); implies
+    /// --gpu-kernels.
     #[arg(long, conflicts_with = "cpu")]
     pub gpu_scoring: bool,
+    /// Run the network's WGSL kernels even on a software adapter (by default a software adapter runs the CPU
+    /// reference, which is about 3× faster there).
+    #[arg(long, conflicts_with = "cpu")]
+    pub gpu_kernels: bool,
 }
 
 impl GraspCloudArgs {
@@ -109,6 +114,7 @@ impl GraspCloudArgs {
             weights: self.weights,
             cpu: self.cpu,
             gpu_scoring: self.gpu_scoring,
+            gpu_kernels: self.gpu_kernels,
         }
     }
 }
