@@ -821,7 +821,8 @@ fn cgn_cli_auto_backend_follows_the_adapter() {
     let software = tg_gpu::gpu::Context::from_env().unwrap().is_software();
     if software {
         assert!(
-            auto_msg.contains("backend: CPU reference (auto:") && auto_msg.contains("--gpu-kernels"),
+            auto_msg.contains("backend: CPU reference (auto:")
+                && auto_msg.contains("--gpu-kernels"),
             "{auto_msg}"
         );
         let mut c = base.to_vec();

@@ -39,3 +39,25 @@ fn bad_tiles_exit_nonzero() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("--tiles"));
 }
+
+/// With XDG_RUNTIME_DIR unset and TMPDIR naming a directory that does not exist, the binary creates nothing there
+/// (it used to `create_dir_all` the missing TMPDIR and its parents).
+#[test]
+fn a_missing_tmpdir_is_never_created() {
+    let base = std::env::temp_dir().join(format!("tg_gpu_cli_tmpdir_{}", std::process::id()));
+    std::fs::create_dir_all(&base).unwrap();
+    let missing = base.join("not").join("there");
+    let out = tg()
+        .args(["convert", "/nonexistent.pth", "/nonexistent.safetensors"])
+        .env_remove("XDG_RUNTIME_DIR")
+        .env("TMPDIR", &missing)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(
+        !base.join("not").exists(),
+        "the binary created {}",
+        missing.display()
+    );
+    std::fs::remove_dir_all(&base).ok();
+}

@@ -83,9 +83,16 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
 
 fn main() {
     // Mesa's software drivers print an error per device when XDG_RUNTIME_DIR is unset (headless CI, containers).
+    // Only inside a temp dir that exists: a missing TMPDIR is never created (nor its parents).
     if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-        let dir = std::env::temp_dir().join("tg-gpu-runtime");
-        if std::fs::create_dir_all(&dir).is_ok() {
+        let tmp = std::env::temp_dir();
+        let dir = tmp.join("tg-gpu-runtime");
+        let made = tmp.is_dir()
+            && match std::fs::create_dir(&dir) {
+                Ok(()) => true,
+                Err(e) => e.kind() == std::io::ErrorKind::AlreadyExists && dir.is_dir(),
+            };
+        if made {
             std::env::set_var("XDG_RUNTIME_DIR", dir);
         }
     }
