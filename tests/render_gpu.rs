@@ -2,6 +2,10 @@
 //! degenerate and culled Gaussians (PSNR ≥ 45 dB), the TGS fixture scene, determinism and buffer reuse.
 //! Every test runs with pool poisoning on (fresh buffers are NaN-filled), so unwritten outputs fail.
 
+// `common` and the bench module below both include the seeded-checkpoint source file; two copies in one test
+// binary are harmless.
+#![allow(clippy::duplicate_mod)]
+
 mod common;
 
 // The bench code sits beside the binary, not in the library; this test builds the same module.

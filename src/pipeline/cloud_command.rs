@@ -174,7 +174,7 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     // `auto` on a software adapter: the adapter is opened to be named, and the network runs where this machine
     // runs it faster (the CPU reference), unless the kernels are forced.
     let mut auto_cpu = None;
-    if !a.cpu && !(a.gpu_kernels || a.gpu_scoring) {
+    if !(a.cpu || a.gpu_kernels || a.gpu_scoring) {
         let c = Context::open(adapter)?;
         if software_adapter_runs_network_on_cpu(&c) {
             auto_cpu = Some(c.describe());

@@ -309,6 +309,8 @@ pub fn run_bench_grasp(ctx: &Context, a: &BenchGraspOptions) -> Result<()> {
 
 #[cfg(test)]
 mod tests {
+    #[allow(unused_imports)]
+    // unused where a harness-less target (benches/kernels.rs) drops the #[test]
     use super::*;
 
     /// The count reproduces the spec's §8 lean worst case (21.1 GFLOP at 20000 points) from the committed weights'
