@@ -164,67 +164,68 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
     let seed = if a.deterministic { Some(0) } else { a.seed };
     let gripper = GripperParams::default();
     let ctx;
-    let mut ctx_open: Option<Context> = None;
     let engine;
     let scorer;
     let mut setup = vec![
         ("load input".to_string(), t_load),
         ("load + fold weights".to_string(), t_weights),
     ];
-    // `auto` on a software adapter: the adapter is opened to be named, and the network runs where this machine
-    // runs it faster (the CPU reference), unless the kernels are forced.
-    let mut auto_cpu = None;
-    if !(a.cpu || a.gpu_kernels || a.gpu_scoring) {
-        let c = Context::open(adapter)?;
-        if software_adapter_runs_network_on_cpu(&c) {
-            auto_cpu = Some(c.describe());
-        } else {
-            ctx_open = Some(c);
-        }
-    }
-    let backend = if a.cpu || auto_cpu.is_some() {
-        match &auto_cpu {
-            Some(name) => println!(
-                "backend: CPU reference (auto: {name} is a software adapter, where the CPU reference runs this \
-                 network about 3× faster than its kernels, `tg-gpu bench grasp`; --gpu-kernels runs the WGSL path)"
-            ),
-            None => println!("backend: CPU reference"),
-        }
-        Backend::Cpu {
-            weights: &weights,
-            gripper,
-        }
+    // The adapter is opened once unless `--cpu`; `auto` then runs the network where this machine runs it faster
+    // (the CPU reference on a software adapter) unless the kernels are forced.
+    let t_gpu = Instant::now();
+    let opened = if a.cpu {
+        None
     } else {
-        let t = Instant::now();
-        ctx = match ctx_open.take() {
-            Some(c) => c,
-            None => Context::open(adapter)?,
-        };
-        engine = CgnEngine::new(&ctx, &weights, gripper)?;
-        scorer = RefCell::new(GraspScorer::new(&ctx)?);
-        setup.push((
-            "GPU init + weight upload".to_string(),
-            t.elapsed().as_secs_f64() * 1e3,
-        ));
-        println!("backend: GPU, {}", ctx.describe());
-        // On a software adapter the scoring kernels are several times slower than the same checks on the CPU
-        // (`bench grasp`: 3.5 s against 0.7 s on llvmpipe), so they run there only on a GPU.
-        let gpu_scoring = !ctx.is_software() || a.gpu_scoring;
-        if ctx.is_software() {
-            println!("  (software adapter, kernels forced: the network runs far slower than on a GPU or the CPU reference)");
-        }
-        println!(
-            "  grasp checks: {}",
-            if gpu_scoring {
-                "GPU, in the network's submission"
-            } else {
-                "CPU, after the network (software adapter; --gpu-scoring to force the kernels)"
+        Some(Context::open(adapter)?)
+    };
+    let forced = a.gpu_kernels || a.gpu_scoring;
+    let auto_cpu = opened
+        .as_ref()
+        .filter(|c| !forced && software_adapter_runs_network_on_cpu(c))
+        .map(|c| c.describe());
+    let backend = match (opened, &auto_cpu) {
+        (None, _) | (Some(_), Some(_)) => {
+            match &auto_cpu {
+                Some(name) => println!(
+                    "backend: CPU reference (auto: {name} is a software adapter, where the CPU reference runs this \
+                     network about 3× faster than its kernels, `tg-gpu bench grasp`; --gpu-kernels runs the WGSL path)"
+                ),
+                None => println!("backend: CPU reference"),
             }
-        );
-        Backend::Gpu {
-            ctx: &ctx,
-            engine: &engine,
-            scorer: gpu_scoring.then_some(&scorer),
+            Backend::Cpu {
+                weights: &weights,
+                gripper,
+            }
+        }
+        (Some(c), None) => {
+            let t = t_gpu;
+            ctx = c;
+            engine = CgnEngine::new(&ctx, &weights, gripper)?;
+            scorer = RefCell::new(GraspScorer::new(&ctx)?);
+            setup.push((
+                "GPU init + weight upload".to_string(),
+                t.elapsed().as_secs_f64() * 1e3,
+            ));
+            println!("backend: GPU, {}", ctx.describe());
+            // On a software adapter the scoring kernels are several times slower than the same checks on the CPU
+            // (`bench grasp`: 3.5 s against 0.7 s on llvmpipe), so they run there only on a GPU.
+            let gpu_scoring = !ctx.is_software() || a.gpu_scoring;
+            if ctx.is_software() {
+                println!("  (software adapter, kernels forced: the network runs far slower than on a GPU or the CPU reference)");
+            }
+            println!(
+                "  grasp checks: {}",
+                if gpu_scoring {
+                    "GPU, in the network's submission"
+                } else {
+                    "CPU, after the network (software adapter; --gpu-scoring to force the kernels)"
+                }
+            );
+            Backend::Gpu {
+                ctx: &ctx,
+                engine: &engine,
+                scorer: gpu_scoring.then_some(&scorer),
+            }
         }
     };
     let region = if a.whole_cloud {
