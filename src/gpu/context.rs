@@ -37,6 +37,56 @@ impl std::str::FromStr for AdapterChoice {
 /// Environment variable that forces the adapter choice (same values as `--adapter`).
 pub const ADAPTER_ENV: &str = "TG_GPU_ADAPTER";
 
+/// Environment variable that chooses the kernel forms (same values as [`KernelForms`]): `hardware` makes a
+/// software adapter compile and run the forms a GPU gets, so CI exercises them end to end on lavapipe.
+pub const KERNEL_FORMS_ENV: &str = "TG_GPU_KERNEL_FORMS";
+
+/// Which shapes of kernels a context picks where a kernel has a software-adapter form (register-blocked matmul
+/// and attention, subgroup rows, smaller workgroups) and a GPU form. `Auto` follows the adapter. Forcing the other
+/// one changes speed, never results beyond each kernel's tested tolerance.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KernelForms {
+    Auto,
+    Hardware,
+    Software,
+}
+
+impl std::str::FromStr for KernelForms {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "auto" | "" => Ok(KernelForms::Auto),
+            "hardware" | "gpu" => Ok(KernelForms::Hardware),
+            "software" | "cpu" => Ok(KernelForms::Software),
+            other => Err(Error::input(format!(
+                "{KERNEL_FORMS_ENV}=`{other}`: expected auto, hardware or software"
+            ))),
+        }
+    }
+}
+
+impl KernelForms {
+    /// Whether this choice means the software forms on this adapter.
+    fn software(self, info: &wgpu::AdapterInfo) -> bool {
+        match self {
+            KernelForms::Auto => is_software(info),
+            KernelForms::Hardware => false,
+            KernelForms::Software => true,
+        }
+    }
+
+    /// The choice in `TG_GPU_KERNEL_FORMS` (unset or empty: auto).
+    pub fn from_env() -> Result<KernelForms> {
+        match std::env::var(KERNEL_FORMS_ENV) {
+            Ok(v) => v.parse(),
+            Err(std::env::VarError::NotPresent) => Ok(KernelForms::Auto),
+            Err(std::env::VarError::NotUnicode(_)) => Err(Error::input(format!(
+                "{KERNEL_FORMS_ENV} is not UTF-8: expected auto, hardware or software"
+            ))),
+        }
+    }
+}
+
 pub struct Context {
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,
@@ -48,6 +98,8 @@ pub struct Context {
     /// Errors wgpu reported outside any error scope (normally none); surfaced at the next `submit`.
     uncaptured: Arc<Mutex<Vec<String>>>,
     pub(crate) counters: Counters,
+    /// Whether kernels take their software-adapter forms (see [`KernelForms`]).
+    software_forms: bool,
 }
 
 /// Running totals of the work a context has done, for steady-state checks: a loop that repeats a frame must
@@ -216,6 +268,7 @@ impl Context {
 
     fn from_adapter(adapter: wgpu::Adapter) -> Result<Context> {
         let info = adapter.get_info();
+        let software_forms = KernelForms::from_env()?.software(&info);
         let offered = adapter.features();
         // Only what the kernels use, and only when offered: every user of these has a fallback.
         let wanted = wgpu::Features::SHADER_F16
@@ -268,6 +321,7 @@ impl Context {
             pool: BufferPool::default(),
             uncaptured,
             counters: Counters::default(),
+            software_forms,
         })
     }
 
@@ -280,14 +334,27 @@ impl Context {
     pub fn has_timestamps(&self) -> bool {
         self.features.contains(wgpu::Features::TIMESTAMP_QUERY)
     }
+    /// Whether the adapter runs on the CPU. Decides where stages run and what the banners say; kernel shapes
+    /// follow [`Context::software_forms`] instead.
     pub fn is_software(&self) -> bool {
         is_software(&self.info)
+    }
+
+    /// Whether kernels pick their software-adapter forms: the adapter's kind unless `TG_GPU_KERNEL_FORMS` or
+    /// [`Context::set_kernel_forms`] says otherwise.
+    pub fn software_forms(&self) -> bool {
+        self.software_forms
+    }
+
+    /// Choose the kernel forms for kernels picked from now on (those already built keep theirs).
+    pub fn set_kernel_forms(&mut self, forms: KernelForms) {
+        self.software_forms = forms.software(&self.info);
     }
 
     /// One line naming the adapter, for logs and bench headers.
     pub fn describe(&self) -> String {
         format!(
-            "{} ({:?}, {:?}{}{})",
+            "{} ({:?}, {:?}{}{}){}",
             self.info.name,
             self.info.backend,
             self.info.device_type,
@@ -300,6 +367,12 @@ impl Context {
                 String::new()
             } else {
                 format!(" {}", self.info.driver_info)
+            },
+            // Say so when the kernel forms are not the adapter's own, so no bench figure is misread.
+            match (self.software_forms, self.is_software()) {
+                (false, true) => " [hardware kernel forms]",
+                (true, false) => " [software kernel forms]",
+                _ => "",
             },
         )
     }

@@ -7,7 +7,9 @@ pub mod registry;
 pub mod stage;
 pub mod tensor;
 
-pub use context::{list_adapters, AdapterChoice, Context, Counts, ADAPTER_ENV};
+pub use context::{
+    list_adapters, AdapterChoice, Context, Counts, KernelForms, ADAPTER_ENV, KERNEL_FORMS_ENV,
+};
 pub use registry::{CompiledKernel, Kernel, ParamsLayout, Shader, ShaderSpec, Slot};
 pub use stage::{split_groups, Readback, Stage, MAX_GROUPS_PER_DIM};
 pub use tensor::{DType, Tensor};

@@ -153,7 +153,7 @@ impl AttnKernel {
     /// The kernel `attention` runs on `ctx` for these operands: register-blocked on software adapters when every
     /// operand can be read as vec4 (`AttnInput::vec4_ok`), tiled otherwise.
     pub fn auto(ctx: &Context, q: &AttnInput, k: &AttnInput, v: &AttnInput) -> AttnKernel {
-        if ctx.is_software() && [q, k, v].iter().all(|a| a.vec4_ok()) {
+        if ctx.software_forms() && [q, k, v].iter().all(|a| a.vec4_ok()) {
             AttnKernel::Blocked(AttnBlock::for_ctx(ctx))
         } else {
             AttnKernel::Tiled(AttnTiles::default())

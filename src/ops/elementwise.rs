@@ -41,7 +41,7 @@ impl EwKernel {
     /// scalar 410 ms, vec4×1 180, vec4×4 180, vec4×8 188); one on GPUs (plain 128-bit accesses, a quarter of the
     /// threads). Not measured on a GPU.
     pub fn auto(ctx: &Context, vec4_ok: bool) -> EwKernel {
-        match (vec4_ok, ctx.is_software()) {
+        match (vec4_ok, ctx.software_forms()) {
             (false, _) => EwKernel::Scalar,
             (true, true) => EwKernel::Vec4 { per_invocation: 4 },
             (true, false) => EwKernel::Vec4 { per_invocation: 1 },

@@ -88,7 +88,7 @@ impl FpsConfig {
     /// there are shared by the resident threads); rounded up to a multiple of 8 so few variants compile.
     /// Subgroup argmax wherever the device has subgroups (another 2.5x on lavapipe: 2 barriers per pick, not 9).
     pub fn auto(ctx: &crate::gpu::Context, n: usize) -> FpsConfig {
-        let cap = if ctx.is_software() { 128 } else { 16 };
+        let cap = if ctx.software_forms() { 128 } else { 16 };
         let need = n.div_ceil(FPS_WG as usize).div_ceil(8) * 8;
         FpsConfig {
             cached: need.min(cap) as u32,

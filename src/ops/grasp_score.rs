@@ -283,7 +283,7 @@ pub struct ScoreScene<'a> {
 /// Threads per candidate for this adapter: `WG` on a GPU; fewer on a software adapter, where every workgroup
 /// barrier is costly (llvmpipe, the shipped scene: about 0.35 s at 16 against 0.55 s at 64).
 pub fn auto_wg(ctx: &crate::gpu::Context) -> u32 {
-    if ctx.is_software() {
+    if ctx.software_forms() {
         16
     } else {
         WG

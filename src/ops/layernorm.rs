@@ -67,7 +67,7 @@ impl RowKernel {
     /// the tree is a coroutine switch per SIMD vector. Elsewhere the tree with `tree_wg` invocations per row.
     pub fn auto(ctx: &crate::gpu::Context, vec4_ok: bool, tree_wg: u32) -> RowKernel {
         match Self::subgroup_width(ctx) {
-            Some(wg) if ctx.is_software() && vec4_ok => RowKernel::Subgroup { wg },
+            Some(wg) if ctx.software_forms() && vec4_ok => RowKernel::Subgroup { wg },
             _ => RowKernel::Tree { wg: tree_wg },
         }
     }
@@ -121,7 +121,7 @@ pub(crate) fn aligned16(ts: &[&Tensor]) -> bool {
 /// Workgroup size for one-row-per-workgroup reductions on this adapter: 256 on GPUs; 64 on software adapters, which
 /// run a workgroup as SIMD-8 chunks and pay for every barrier in every chunk (the 70 001-row test runs ~3× faster).
 pub fn row_workgroup(ctx: &crate::gpu::Context) -> u32 {
-    if ctx.is_software() {
+    if ctx.software_forms() {
         64
     } else {
         WG

@@ -218,7 +218,7 @@ impl MatmulKernel {
     /// The kernel `matmul` runs on `ctx` for an m×n×k product: register-blocked on software adapters when k and
     /// n are multiples of 4 (it reads vec4 along k and writes vec4 along n), tiled otherwise.
     pub fn auto(ctx: &Context, m: usize, n: usize, k: usize) -> MatmulKernel {
-        if ctx.is_software() && k.is_multiple_of(4) && n.is_multiple_of(4) {
+        if ctx.software_forms() && k.is_multiple_of(4) && n.is_multiple_of(4) {
             MatmulKernel::Blocked(MatmulBlock::fit(m, n))
         } else {
             MatmulKernel::Tiled(MatmulTiles::default())

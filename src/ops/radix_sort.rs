@@ -46,7 +46,7 @@ impl SortConfig {
     /// barrier is emulated: a 4M-pair 16-bit sort took 5.4 s at 256×4 and 2.2 s at 64×32 (2 shared cores). On
     /// hardware the default 256×4 keeps reads close to coalesced; it has not been measured on a GPU here.
     pub fn for_adapter(ctx: &crate::gpu::Context) -> SortConfig {
-        if ctx.is_software() {
+        if ctx.software_forms() {
             SortConfig { wg: 64, ept: 32 }
         } else {
             SortConfig::default()

@@ -50,7 +50,7 @@ impl ResampleKernel {
     /// ms); per element elsewhere, and for bicubic, where the row form measured no faster (768×37² → 18²: 12.0 vs
     /// 12.0 ms, then 12.5 vs 7.3 ms on a loaded machine: 18-wide rows leave most of each 32-lane workgroup idle).
     pub fn auto(ctx: &crate::gpu::Context, filter: Filter) -> ResampleKernel {
-        if ctx.is_software() && filter == Filter::Bilinear {
+        if ctx.software_forms() && filter == Filter::Bilinear {
             ResampleKernel::Rows { rows: 16 }
         } else {
             ResampleKernel::PerElement
