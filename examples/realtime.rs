@@ -1,12 +1,14 @@
-//! The loop a robot runs: weights uploaded once, then one image → grasps per frame through `Pipeline::run`,
-//! with per-frame latency, p50/p99 and the GPU counters (submissions, readbacks, buffer creations per frame).
+//! The loop a robot runs: weights uploaded once, then one image → grasps per frame through `Pipeline::submit`
+//! and `Pipeline::collect` with N frames in flight (default 2; 1 is the blocking `run`), with per-frame latency,
+//! p50/p99, throughput and the GPU counters (submissions, readbacks, buffer creations per frame).
 //!
 //! ```sh
-//! cargo run --release --example realtime -- IMAGE_OR_DIR [--frames N] [--weights W --dinov2 D --cgn C]
+//! cargo run --release --example realtime -- IMAGE_OR_DIR [--frames N] [--in-flight N] [--weights W --dinov2 D --cgn C]
 //!     [--object-size METRES | --camera-distance METRES]
 //! ```
 //! A directory is read in name order (PNG/JPEG/WebP) and cycled until N frames have run; one image is repeated.
 
+use std::borrow::Cow;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -38,14 +40,21 @@ fn run() -> tg_gpu::Result<()> {
         .map(PathBuf::from)
         .ok_or_else(|| {
             tg_gpu::Error::input(
-                "usage: realtime IMAGE_OR_DIR [--frames N] [--weights W --dinov2 D --cgn C]",
+                "usage: realtime IMAGE_OR_DIR [--frames N] [--in-flight N] [--weights W --dinov2 D --cgn C]",
             )
         })?;
-    let frames: usize = match value(&args, "--frames") {
-        Some(v) => v
-            .parse()
-            .map_err(|_| tg_gpu::Error::input(format!("--frames `{v}`: expected a count")))?,
-        None => 10,
+    let frames: usize =
+        match value(&args, "--frames") {
+            Some(v) => v.parse().ok().filter(|&n| n >= 1).ok_or_else(|| {
+                tg_gpu::Error::input(format!("--frames `{v}`: expected a count ≥ 1"))
+            })?,
+            None => 10,
+        };
+    let in_flight: usize = match value(&args, "--in-flight") {
+        Some(v) => v.parse().ok().filter(|&n| n >= 1).ok_or_else(|| {
+            tg_gpu::Error::input(format!("--in-flight `{v}`: expected a count ≥ 1"))
+        })?,
+        None => 2,
     };
     let num = |flag: &str| -> tg_gpu::Result<Option<f64>> {
         value(&args, flag)
@@ -110,22 +119,34 @@ fn run() -> tg_gpu::Result<()> {
         t.elapsed().as_secs_f64() * 1e3
     );
 
+    // Frames in flight: submit frame i, then collect the oldest once `in_flight` are out, so the host prepares
+    // and post-processes one frame while the GPU runs the next. Latency is submit → grasps, per frame.
     let mut lat = Vec::with_capacity(frames);
-    for i in 0..frames {
-        let frame = Frame {
-            image: images[i % images.len()].clone(),
-            mask: None,
-            intrinsics: None,
-            camera_pose: None,
-            scale: match &scale {
-                Scale::ObjectSize(m) => Scale::ObjectSize(*m),
-                Scale::CameraDistance(d) => Scale::CameraDistance(*d),
-                _ => Scale::Nominal,
-            },
-            segmap: None,
+    let mut out = std::collections::VecDeque::with_capacity(in_flight);
+    let t_all = Instant::now();
+    for i in 0..frames + in_flight {
+        if i < frames {
+            let frame = Frame {
+                image: Cow::Borrowed(&images[i % images.len()]),
+                mask: None,
+                intrinsics: None,
+                camera_pose: None,
+                scale: match &scale {
+                    Scale::ObjectSize(m) => Scale::ObjectSize(*m),
+                    Scale::CameraDistance(d) => Scale::CameraDistance(*d),
+                    _ => Scale::Nominal,
+                },
+                segmap: None,
+            };
+            out.push_back((i, Instant::now(), pipe.submit(&ctx, &frame)?));
+        }
+        if out.len() < in_flight && i < frames {
+            continue;
+        }
+        let Some((k, t, ticket)) = out.pop_front() else {
+            break;
         };
-        let t = Instant::now();
-        let r = pipe.run(&ctx, &frame)?;
+        let r = pipe.collect(&ctx, ticket)?;
         let ms = t.elapsed().as_secs_f64() * 1e3;
         lat.push(ms);
         let best = r
@@ -138,22 +159,25 @@ fn run() -> tg_gpu::Result<()> {
                 )
             })
             .unwrap_or_else(|| "no grasp above the threshold".into());
+        // With frames in flight a frame's counter window overlaps its neighbours'; the totals stay exact.
         println!(
-            "frame {i:>4}: {ms:>9.1} ms  {} grasps, {best}; {} submissions, {} readbacks, {} allocations",
+            "frame {k:>4}: {ms:>9.1} ms  {} grasps, {best}; {} submissions, {} readbacks, {} allocations",
             r.grasps.len(),
             r.counts.submissions,
             r.counts.readbacks,
             r.counts.buffers
         );
     }
+    let wall = t_all.elapsed().as_secs_f64();
     let mut s = lat.clone();
     s.sort_by(|a, b| a.total_cmp(b));
     let q = |p: f64| s[((s.len() - 1) as f64 * p).round() as usize];
     println!(
-        "latency over {} frames: p50 {:.1} ms, p99 {:.1} ms",
+        "latency over {} frames, {in_flight} in flight: p50 {:.1} ms, p99 {:.1} ms; throughput {:.2} frames/s",
         s.len(),
         q(0.5),
-        q(0.99)
+        q(0.99),
+        s.len() as f64 / wall
     );
     Ok(())
 }

@@ -150,7 +150,7 @@ fn known_box_lands_where_the_frame_map_says() {
         };
         let map = map.with_scale(s, 0.0).unwrap();
         let frame = Frame {
-            image: image.clone(),
+            image: std::borrow::Cow::Borrowed(&image),
             mask: None,
             intrinsics: k_given,
             camera_pose: with_pose.then_some(pose),
@@ -207,7 +207,7 @@ fn steady_state_frames_allocate_nothing_and_read_back_once() {
     let ctx = test_context();
     let pipe = Pipeline::new(&ctx, &weights(), PipelineOptions::default()).unwrap();
     let frame = Frame {
-        image: tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap(),
+        image: std::borrow::Cow::Owned(tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap()),
         mask: None,
         intrinsics: None,
         camera_pose: None,
@@ -461,7 +461,7 @@ fn grasps_only_frame_equals_the_whole_forward_frame() {
     let ctx = test_context();
     let w = weights();
     let frame = Frame {
-        image: tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap(),
+        image: std::borrow::Cow::Owned(tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap()),
         mask: None,
         intrinsics: None,
         camera_pose: None,
@@ -531,7 +531,7 @@ fn frame_segmap_selects_the_object_mask() {
         })
         .collect();
     let frame = |mask: Option<Mask>, segmap: Option<FrameSegmap>| Frame {
-        image: image.clone(),
+        image: std::borrow::Cow::Borrowed(&image),
         mask,
         intrinsics: None,
         camera_pose: None,
@@ -754,4 +754,76 @@ fn grasp_png_with_a_camera_pose_projects_world_grasps_back() {
         [0.0, 0.0, 0.0, 1.0],
     ];
     check_photo_png("photo-world", [280.0, 300.0, 130.5, 121.25], Some(pose));
+}
+
+/// Frames in flight (`submit` several, `collect` in any order) give exactly the grasps of blocking frames on the
+/// same inputs, and after the first round the same pattern creates no buffer: each ticket's staging buffer comes
+/// back to the pool.
+#[test]
+fn frames_in_flight_equal_blocking_frames() {
+    use tg_gpu::pipeline::image::FrameGrasps;
+    let ctx = test_context();
+    let pipe = Pipeline::new(&ctx, &weights(), PipelineOptions::default()).unwrap();
+    let image = tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap();
+    // A second, different picture: the first mirrored left to right.
+    let mut mirrored = image.clone();
+    for v in 0..image.height {
+        for u in 0..image.width {
+            let (a, b) = (
+                4 * (v * image.width + u),
+                4 * (v * image.width + image.width - 1 - u),
+            );
+            mirrored.data[a..a + 4].copy_from_slice(&image.data[b..b + 4]);
+        }
+    }
+    let frame = |img: &Rgba8, d: f64| Frame {
+        image: std::borrow::Cow::Owned(img.clone()),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale: Scale::CameraDistance(d),
+        segmap: None,
+    };
+    let frames = [
+        frame(&image, 0.6),
+        frame(&mirrored, 0.6),
+        frame(&image, 0.9),
+    ];
+    let blocking: Vec<FrameGrasps> = frames.iter().map(|f| pipe.run(&ctx, f).unwrap()).collect();
+    assert_ne!(
+        blocking[0].net.grasps, blocking[1].net.grasps,
+        "the frames differ"
+    );
+    assert_ne!(
+        blocking[0].net.grasps, blocking[2].net.grasps,
+        "the frames differ"
+    );
+    let same = |a: &FrameGrasps, b: &FrameGrasps, what: &str| {
+        assert_eq!(a.net.grasps, b.net.grasps, "{what}: network output");
+        assert_eq!(a.cloud, b.cloud, "{what}: cloud");
+        assert_eq!(a.grasps.len(), b.grasps.len(), "{what}: grasp count");
+        for (x, y) in a.grasps.iter().zip(&b.grasps) {
+            assert_eq!(x.pose, y.pose, "{what}: pose");
+            assert_eq!(x.score, y.score, "{what}: score");
+        }
+    };
+    for round in 0..2 {
+        let c0 = ctx.counts();
+        let tickets: Vec<_> = frames
+            .iter()
+            .map(|f| pipe.submit(&ctx, f).unwrap())
+            .collect();
+        let mut tickets: Vec<Option<_>> = tickets.into_iter().map(Some).collect();
+        // Out of order: the newest first, then the oldest.
+        for i in [2, 0, 1] {
+            let r = pipe.collect(&ctx, tickets[i].take().unwrap()).unwrap();
+            same(&r, &blocking[i], &format!("round {round}, frame {i}"));
+        }
+        let c = ctx.counts() - c0;
+        assert_eq!((c.submissions, c.readbacks), (3, 3), "round {round}: {c:?}");
+        if round == 1 {
+            assert_eq!(c.buffers, 0, "round {round} created buffers: {c:?}");
+            assert_eq!(c.bind_groups, 0, "round {round} created bind groups: {c:?}");
+        }
+    }
 }

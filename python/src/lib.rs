@@ -1021,7 +1021,7 @@ impl PyPipeline {
             Scale::Nominal
         };
         let frame = Frame {
-            image,
+            image: std::borrow::Cow::Owned(image),
             mask,
             intrinsics,
             camera_pose: pose,

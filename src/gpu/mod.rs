@@ -11,5 +11,5 @@ pub use context::{
     list_adapters, AdapterChoice, Context, Counts, KernelForms, ADAPTER_ENV, KERNEL_FORMS_ENV,
 };
 pub use registry::{CompiledKernel, Kernel, ParamsLayout, Shader, ShaderSpec, Slot};
-pub use stage::{split_groups, Readback, Stage, MAX_GROUPS_PER_DIM};
+pub use stage::{split_groups, PendingReadback, Readback, Stage, MAX_GROUPS_PER_DIM};
 pub use tensor::{DType, Tensor};

@@ -62,24 +62,60 @@ pub struct Readback {
     pub(crate) bytes: usize,
 }
 
+/// A readback whose submission is in flight: its map is requested, and [`Context::wait_readback`] waits for that
+/// submission alone (not for later ones), so frames submitted after it keep running.
+pub struct PendingReadback {
+    r: Readback,
+    index: Option<wgpu::SubmissionIndex>,
+    mapped: std::sync::mpsc::Receiver<std::result::Result<(), wgpu::BufferAsyncError>>,
+}
+
 impl Context {
-    /// Map a readback whose stage was submitted (waits for the GPU); one readback in the counters.
-    pub fn finish_readback(&self, r: Readback) -> Result<Vec<u8>> {
+    /// Ask for `r`'s staging buffer to be mapped once submission `index` (its stage's) completes; no wait.
+    pub fn start_readback(&self, r: Readback, index: wgpu::SubmissionIndex) -> PendingReadback {
+        self.map_readback(r, Some(index))
+    }
+
+    /// Request the map; `index` None: the wait covers every submission so far.
+    fn map_readback(&self, r: Readback, index: Option<wgpu::SubmissionIndex>) -> PendingReadback {
+        let (tx, rx) = std::sync::mpsc::channel();
+        if r.size == 0 {
+            let _ = tx.send(Ok(()));
+        } else {
+            r.staging
+                .slice(0..r.size)
+                .map_async(wgpu::MapMode::Read, move |res| {
+                    let _ = tx.send(res);
+                });
+        }
+        PendingReadback {
+            r,
+            index,
+            mapped: rx,
+        }
+    }
+
+    /// Wait for a pending readback's submission (only that one) and copy its bytes out; one readback in the
+    /// counters.
+    pub fn wait_readback(&self, p: PendingReadback) -> Result<Vec<u8>> {
         crate::gpu::context::Counters::bump(&self.counters.readbacks);
+        let PendingReadback { r, index, mapped } = p;
+        if r.size > 0 {
+            self.device
+                .poll(wgpu::PollType::Wait {
+                    submission_index: index,
+                    timeout: None,
+                })
+                .map_err(|e| Error::Device(format!("poll: {e}")))?;
+        }
         let out = if r.size == 0 {
             Vec::new()
         } else {
-            let slice = r.staging.slice(0..r.size);
-            let (tx, rx) = std::sync::mpsc::channel();
-            slice.map_async(wgpu::MapMode::Read, move |res| {
-                let _ = tx.send(res);
-            });
-            self.device
-                .poll(wgpu::PollType::wait_indefinitely())
-                .map_err(|e| Error::Device(format!("poll: {e}")))?;
-            rx.recv()
+            mapped
+                .recv()
                 .map_err(|_| Error::Device("map callback dropped".into()))?
                 .map_err(|e| Error::Device(format!("map_async: {e}")))?;
+            let slice = r.staging.slice(0..r.size);
             let mut v = slice
                 .get_mapped_range()
                 .map_err(|e| Error::Device(format!("map range: {e:?}")))?
@@ -90,6 +126,11 @@ impl Context {
         r.staging.unmap();
         self.pool.return_staging(r.staging);
         Ok(out)
+    }
+
+    /// Map a readback whose stage was submitted (waits for the GPU); one readback in the counters.
+    pub fn finish_readback(&self, r: Readback) -> Result<Vec<u8>> {
+        self.wait_readback(self.map_readback(r, None))
     }
 
     pub fn stage(&self, label: &str) -> Stage<'_> {
@@ -413,8 +454,19 @@ impl<'a> Stage<'a> {
         self.submit_profiled().map(|_| ())
     }
 
+    /// Submit without waiting and return the submission's index, for a readback collected later
+    /// ([`Context::start_readback`]): frames in flight. A profiled stage's timestamps are not read.
+    pub fn submit_indexed(mut self) -> Result<wgpu::SubmissionIndex> {
+        self.profile = None;
+        self.submit_inner().map(|(i, _)| i)
+    }
+
     /// Submit and, for a profiled stage, wait and return (kernel name, GPU milliseconds) per dispatch.
-    pub fn submit_profiled(mut self) -> Result<Vec<(String, f64)>> {
+    pub fn submit_profiled(self) -> Result<Vec<(String, f64)>> {
+        self.submit_inner().map(|(_, t)| t)
+    }
+
+    fn submit_inner(mut self) -> Result<(wgpu::SubmissionIndex, Vec<(String, f64)>)> {
         let mut resolve = None;
         if let Some(Profile {
             set: Some((_, set)),
@@ -442,7 +494,7 @@ impl<'a> Stage<'a> {
         }
         let cmd = self.enc.finish();
         crate::gpu::context::Counters::bump(&self.ctx.counters.submissions);
-        self.ctx.queue.submit(Some(cmd));
+        let index = self.ctx.queue.submit(Some(cmd));
         if let Some((val, oom)) = self.scope.take() {
             let e1 = pollster::block_on(val.pop());
             let e2 = pollster::block_on(oom.pop());
@@ -453,7 +505,7 @@ impl<'a> Stage<'a> {
         self.ctx.take_uncaptured(&self.label)?;
         self.keep.clear();
         let Some(t) = resolve else {
-            return Ok(Vec::new());
+            return Ok((index, Vec::new()));
         };
         let raw = self.ctx.download_bytes(&t)?;
         let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(&raw);
@@ -463,7 +515,7 @@ impl<'a> Stage<'a> {
             .take()
             .map(|mut p| std::mem::take(&mut p.labels))
             .unwrap_or_default();
-        Ok(labels
+        let times = labels
             .into_iter()
             .enumerate()
             .map(|(i, l)| {
@@ -472,6 +524,7 @@ impl<'a> Stage<'a> {
                     ticks[2 * i + 1].saturating_sub(ticks[2 * i]) as f64 * period * 1e-6,
                 )
             })
-            .collect())
+            .collect();
+        Ok((index, times))
     }
 }

@@ -8,9 +8,11 @@
 //! cloud and the frame's mean/scale into one result buffer, and copies that buffer to the host in the same
 //! submission → ONE readback → the same geometric post-processing as `grasp-cloud` on the CPU.
 //!
-//! `Pipeline::run_inner` is that list of steps, one method each: `prepare` → `upload_inputs` → `frame_transform`
-//! (the map and scale) → `record_reconstruction` → `record_frame_transform` → `record_grasp_network` →
-//! `record_result_copy` → `submit_and_read_back` → `network_output` → `postprocess` → the `FrameGrasps`. The
+//! `Pipeline::submit_inner` and `Pipeline::collect` are that list of steps, one method each: `prepare` →
+//! `upload_inputs` → `frame_transform` (the map and scale) → `record_reconstruction` → `record_frame_transform` →
+//! `record_grasp_network` → `record_result_copy` → `submit_with_read_back` (the `Ticket`) … `collect`:
+//! `network_output` → `postprocess` → the `FrameGrasps`. `run` is submit + collect; a loop keeps N tickets in
+//! flight (`examples/realtime.rs --in-flight N`). The
 //! result buffer's parts (grasps, sample rows, cloud, mean/scale) are named by one `ResultLayout`, built with the
 //! buffer: its `Region`s give the copies' destinations and slice the readback.
 //!
@@ -20,9 +22,10 @@
 //! a readback), so a depth frame is 3 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`;
 //! after the first frame a frame creates no buffer, bind group or pipeline.
 
+use std::borrow::Cow;
 use std::time::Instant;
 
-use crate::gpu::{Context, Counts, DType, Stage, Tensor};
+use crate::gpu::{Context, Counts, DType, PendingReadback, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
@@ -97,10 +100,11 @@ impl Scale {
     }
 }
 
-/// One frame's inputs.
-pub struct Frame {
+/// One frame's inputs. The image is borrowed in a loop (`Cow::Borrowed`: no copy per frame) or owned by a
+/// one-shot job.
+pub struct Frame<'a> {
     /// The camera image (RGBA: object on transparent, or RGB).
-    pub image: Rgba8,
+    pub image: Cow<'a, Rgba8>,
     /// Object mask of the image's size; None: the image's alpha if it has transparency, else the whole frame.
     pub mask: Option<Mask>,
     /// The real camera's intrinsics for `image`; None: TGS's condition camera over the crop.
@@ -190,6 +194,21 @@ pub struct FrameGrasps {
     pub counts: Counts,
     /// The stages the frame's submission recorded, in order.
     pub stages: Vec<&'static str>,
+}
+
+/// A frame in flight: submitted by [`Pipeline::submit`], turned into grasps by [`Pipeline::collect`]. Dropping
+/// one uncollected is safe (its staging buffer is freed instead of pooled).
+pub struct Ticket {
+    pending: PendingReadback,
+    timings: Vec<(String, f64)>,
+    c0: Counts,
+    gpu_start: Instant,
+    offset: [f64; 3],
+    pre: Preprocessed,
+    intrinsics: Intrinsics,
+    world: bool,
+    scale_source: &'static str,
+    injected: bool,
 }
 
 /// The timing entry that holds the host's time recording the frame's one submission (part of the GPU entry).
@@ -436,9 +455,10 @@ impl Pipeline {
         &self.layout
     }
 
-    /// Run one frame.
+    /// Run one frame: [`Pipeline::submit`] then [`Pipeline::collect`].
     pub fn run(&self, ctx: &Context, frame: &Frame) -> Result<FrameGrasps> {
-        self.run_inner(ctx, frame, None)
+        let t = self.submit(ctx, frame)?;
+        self.collect(ctx, t)
     }
 
     /// Run one frame with `cloud` (`[n, 3]` in TGS's object frame) in place of the reconstruction: everything
@@ -456,26 +476,84 @@ impl Pipeline {
                 self.n
             )));
         }
-        self.run_inner(ctx, frame, Some(cloud))
+        let t = self.submit_inner(ctx, frame, Some(cloud))?;
+        self.collect(ctx, t)
+    }
+
+    /// Preprocess, upload and submit a frame without waiting for it: the returned ticket is collected later
+    /// ([`Pipeline::collect`]), so a loop can keep N frames in flight and prepare frame k+1 while the GPU runs
+    /// frame k. Frames in flight share the pipeline's intermediates and result buffer safely (the queue runs
+    /// submissions in order, and each frame's result is copied into its own staging buffer in its submission);
+    /// each ticket holds that staging buffer, so N tickets in flight hold N (pooled: after the first N frames,
+    /// none is created). With `Scale::Depth` the depth fit needs the reconstruction on the host first, so
+    /// `submit` waits for that part.
+    pub fn submit(&self, ctx: &Context, frame: &Frame) -> Result<Ticket> {
+        self.submit_inner(ctx, frame, None)
+    }
+
+    /// Wait for a submitted frame (only for its own submission, not for frames submitted after it), then
+    /// post-process it on the CPU. Tickets may be collected in any order.
+    pub fn collect(&self, ctx: &Context, t: Ticket) -> Result<FrameGrasps> {
+        let Ticket {
+            pending,
+            mut timings,
+            c0,
+            gpu_start,
+            offset,
+            pre,
+            intrinsics,
+            world,
+            scale_source,
+            injected,
+        } = t;
+        let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.wait_readback(pending)?);
+        timings.insert(
+            1,
+            (
+                "GPU (reconstruction + grasp network + readback)".to_string(),
+                ms(gpu_start),
+            ),
+        );
+        let t = Instant::now();
+        let (net, prepared, scale) = self.network_output(&words, offset)?;
+        let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+        timings.push(("post-processing".to_string(), ms(t)));
+        Ok(FrameGrasps {
+            grasps,
+            stats,
+            frame: if world { "world" } else { "camera" },
+            scale,
+            scale_source,
+            mask_source: pre.mask_source,
+            crop: pre.crop,
+            intrinsics,
+            mask: pre.mask,
+            cloud,
+            net,
+            prepared,
+            timings_ms: timings,
+            counts: ctx.counts() - c0,
+            stages: stages_for(self.opts.record, !injected),
+        })
     }
 
     /// A frame, step by step: CPU preprocessing → upload the inputs → the frame transform (its scale may need the
     /// reconstruction first: `--depth`) → ONE submission recording the reconstruction, the frame transform,
-    /// Contact-GraspNet and the copies into the result buffer, with its readback → post-processing on the CPU →
-    /// the result.
-    fn run_inner(
+    /// Contact-GraspNet and the copies into the result buffer, with its readback requested → the ticket;
+    /// `collect` then waits, post-processes on the CPU and builds the result.
+    fn submit_inner(
         &self,
         ctx: &Context,
         frame: &Frame,
         injected: Option<&[f32]>,
-    ) -> Result<FrameGrasps> {
+    ) -> Result<Ticket> {
         let c0 = ctx.counts();
         let mut timings = Vec::new();
         let t = Instant::now();
         let prep = self.prepare(frame)?;
         timings.push(("preprocess".to_string(), ms(t)));
 
-        let t = Instant::now();
+        let gpu_start = Instant::now();
         self.upload_inputs(ctx, &prep, injected)?;
         let (transform, early) = self.frame_transform(ctx, frame, &prep, injected)?;
         let t_record = Instant::now();
@@ -490,37 +568,19 @@ impl Pipeline {
         let g = self.record_grasp_network(&mut st)?;
         self.record_result_copy(&mut st, &g, &net_in)?;
         let recorded = ms(t_record);
-        let words = self.submit_and_read_back(ctx, st)?;
-        timings.push((
-            "GPU (reconstruction + grasp network + readback)".to_string(),
-            ms(t),
-        ));
+        let pending = self.submit_with_read_back(ctx, st)?;
         timings.push((RECORD_TIMING.to_string(), recorded));
-
-        let t = Instant::now();
-        let (net, prepared, scale) = self.network_output(&words, transform.offset)?;
-        let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
-        timings.push(("post-processing".to_string(), ms(t)));
-        Ok(FrameGrasps {
-            grasps,
-            stats,
-            frame: if prep.pose.is_some() {
-                "world"
-            } else {
-                "camera"
-            },
-            scale,
-            scale_source: frame.scale.name(),
-            mask_source: prep.pre.mask_source,
-            crop: prep.pre.crop,
+        Ok(Ticket {
+            pending,
+            timings,
+            c0,
+            gpu_start,
+            offset: transform.offset,
+            world: prep.pose.is_some(),
+            pre: prep.pre,
             intrinsics: prep.intrinsics,
-            mask: prep.pre.mask,
-            cloud,
-            net,
-            prepared,
-            timings_ms: timings,
-            counts: ctx.counts() - c0,
-            stages: stages_for(self.opts.record, injected.is_none()),
+            scale_source: frame.scale.name(),
+            injected: injected.is_some(),
         })
     }
 
@@ -653,11 +713,12 @@ impl Pipeline {
         st.copy(net_in, &l.cloud.view(&self.result))
     }
 
-    /// Step 8: the result buffer's copy to the host rides in the same submission; one readback.
-    fn submit_and_read_back(&self, ctx: &Context, mut st: Stage) -> Result<Vec<u32>> {
+    /// Step 8: the result buffer's copy to the host rides in the same submission; its map is requested, and
+    /// `collect` waits for it (one readback).
+    fn submit_with_read_back(&self, ctx: &Context, mut st: Stage) -> Result<PendingReadback> {
         let rb = st.read_back(&self.result);
-        st.submit()?;
-        Ok(bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?))
+        let index = st.submit_indexed()?;
+        Ok(ctx.start_readback(rb, index))
     }
 
     /// Step 9a (CPU): the readback, checked, as the network's output, the cloud it saw (with the frame's mean)
@@ -834,7 +895,7 @@ impl GraspJob {
     }
 
     /// Read the inputs into a frame (before any weights are touched).
-    pub fn frame(&self) -> Result<Frame> {
+    pub fn frame(&self) -> Result<Frame<'static>> {
         let image = crate::io::image::decode_file(&self.image)?;
         let mask = match &self.mask {
             Some(m) => {
@@ -897,7 +958,7 @@ impl GraspJob {
             Scale::Nominal
         };
         Ok(Frame {
-            image,
+            image: Cow::Owned(image),
             mask,
             intrinsics: self.intrinsics,
             camera_pose,

@@ -97,11 +97,11 @@ pub fn bench_pipeline(
         })
         .collect();
     let frame = Frame {
-        image: tg_gpu::models::tgs::image::Rgba8 {
+        image: std::borrow::Cow::Owned(tg_gpu::models::tgs::image::Rgba8 {
             width: img.size,
             height: img.size,
             data: rgba,
-        },
+        }),
         mask: None,
         intrinsics: None,
         camera_pose: None,
