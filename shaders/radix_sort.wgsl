@@ -1,6 +1,9 @@
 // Stable LSD radix sort of (u32 key, u32 value) pairs, 4 bits per pass (the prefix sum it needs is prefix_sum.wgsl).
 // Host side: src/ops/radix_sort.rs. Consts prepended by the registry: WG (threads per workgroup), EPT (elements per
-// thread; a block is WG*EPT elements), RADIX (digits per pass, 16: the packing below assumes 4-bit digits).
+// thread; a block is WG*EPT elements), RADIX (digits per pass, 16: the packing below assumes 4-bit digits),
+// COUNTED (1: the element count is min(s_count[0], p.n), written on the device, and the dispatch is indirect over
+// that count's blocks; p.n and p.nblocks are then the capacity and its blocks, and hist keeps the capacity's
+// digit-major layout, its entries for blocks past the count left zero by the host).
 // Workgroups are linearised as wid.x + wid.y * nwg.x so that dispatches over
 // 65535 workgroups can be split into 2-D.
 //
@@ -25,13 +28,42 @@ struct Params {
 @group(0) @binding(4) var<storage, read_write> s_keys_out: array<u32>;
 @group(0) @binding(5) var<storage, read_write> s_vals_out: array<u32>;
 
+#if COUNTED
+@group(0) @binding(6) var<storage, read> s_count: array<u32>;
+
+fn live_n() -> u32 {
+    return min(s_count[0], p.n);
+}
+
+// The live count's blocks, through workgroup memory: a storage read is not provably uniform to WGSL, and the
+// early return it decides comes before barriers.
+var<workgroup> wg_blocks: u32;
+
+fn live_blocks(lid: u32) -> u32 {
+    if (lid == 0u) {
+        let n = live_n();
+        wg_blocks = n / (WG * EPT) + select(0u, 1u, n % (WG * EPT) != 0u);
+    }
+    return workgroupUniformLoad(&wg_blocks);
+}
+#else
+fn live_n() -> u32 {
+    return p.n;
+}
+
+fn live_blocks(lid: u32) -> u32 {
+    return p.nblocks;
+}
+#end
+
 var<workgroup> local_hist: array<atomic<u32>, RADIX>;
 
 @compute @workgroup_size(WG)
 fn histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
     let b = wid.x + wid.y * nwg.x;
-    if (b >= p.nblocks) {
+    let n = live_n();
+    if (b >= live_blocks(lid)) {
         return;
     }
     // Strided so that workgroups narrower than the radix also cover every digit.
@@ -42,7 +74,7 @@ fn histogram(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
     let base = b * WG * EPT;
     for (var e = 0u; e < EPT; e++) {
         let i = base + lid * EPT + e;
-        if (i < p.n) {
+        if (i < n) {
             atomicAdd(&local_hist[(s_keys[i] >> p.shift) & 15u], 1u);
         }
     }
@@ -84,7 +116,8 @@ fn packed_get(lo: vec4<u32>, hi: vec4<u32>, d: u32) -> u32 {
 fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
            @builtin(local_invocation_index) lid: u32) {
     let b = wid.x + wid.y * nwg.x;
-    if (b >= p.nblocks) {
+    let n = live_n();
+    if (b >= live_blocks(lid)) {
         return;
     }
     let base = b * WG * EPT + lid * EPT;
@@ -94,7 +127,7 @@ fn scatter(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     for (var e = 0u; e < EPT; e++) {
         let i = base + e;
         var d = RADIX; // no digit: past the end
-        if (i < p.n) {
+        if (i < n) {
             d = (s_keys[i] >> p.shift) & 15u;
         }
         digits[e] = d;

@@ -420,6 +420,16 @@ fn render_gpu_bench_library_function_reports_rows() {
     assert_eq!((rows.len(), seen), (2, 2));
     assert!(rows[0].cpu_ms.is_some() && rows[1].cpu_ms.is_none());
     assert!(rows.iter().all(|r| r.frame_ms > 0.0 && r.intersections > 0));
+    // The timed lap of the moving camera: one submission and one readback a frame, no buffer created.
+    for r in &rows {
+        assert_eq!(r.frames, 2);
+        assert_eq!(
+            (r.lap.submissions, r.lap.readbacks, r.lap.buffers),
+            (2, 2, 0),
+            "{r:?}"
+        );
+        assert!(r.max_intersections >= r.intersections && r.capacity >= r.max_intersections);
+    }
     if ctx.has_timestamps() {
         assert!(
             rows[0].stages.iter().any(|(k, _)| k.contains("rasterize")),
@@ -427,4 +437,236 @@ fn render_gpu_bench_library_function_reports_rows() {
             rows[0].stages
         );
     }
+}
+
+#[test]
+fn indirect_args_match_cpu() {
+    // Counts written on the device (here uploaded) → clamped count and workgroup counts, against the CPU reference;
+    // outputs are poisoned (pool poisoning), so an unwritten word fails.
+    use tg_gpu::ops::indirect_args::{indirect_args, indirect_args_cpu};
+    let ctx = test_context();
+    let mut rng = Rng::fresh("indirect_args");
+    let mut cases: Vec<(u32, u32, Vec<u32>)> = vec![
+        (0, 100, vec![256]),
+        (1, 1, vec![1, 2048]),
+        (u32::MAX, 1 << 30, vec![1, 256, 2048, 7]),
+        // Over 65535 groups of 1: the 2-D split.
+        (200_000, 300_000, vec![1, 3]),
+        (70_000, 65_535, vec![1]),
+    ];
+    for _ in 0..6 {
+        let cap = rng.below(1 << 24) as u32 + 1;
+        let total = rng.below(1 << 25) as u32;
+        let groups = (0..1 + rng.below(4))
+            .map(|_| rng.below(4096) as u32 + 1)
+            .collect();
+        cases.push((total, cap, groups));
+    }
+    for (total, cap, groups) in cases {
+        let t = ctx.upload_u32(&[total], &[1]).unwrap();
+        let ia = ctx
+            .run("indirect args test", |st| {
+                indirect_args(st, &t, cap, &groups)
+            })
+            .unwrap();
+        let (live, args) = indirect_args_cpu(total, cap, &groups);
+        assert_eq!(
+            ctx.download_u32(&ia.count).unwrap(),
+            [live],
+            "count {total} cap {cap}"
+        );
+        let want: Vec<u32> = args.concat();
+        same(
+            &ctx.download_u32(&ia.args).unwrap(),
+            &want,
+            &format!("args total {total} cap {cap} groups {groups:?}"),
+        );
+        // The split never exceeds the per-dimension limit and covers every group.
+        for (a, &g) in args.iter().zip(&groups) {
+            assert!(a[0] <= 65535 && a[1] <= 65535);
+            assert!(a[0] as u64 * a[1] as u64 >= live.div_ceil(g) as u64);
+        }
+    }
+    // Bad arguments are errors, not panics.
+    let t = ctx.upload_u32(&[1], &[1]).unwrap();
+    assert!(ctx
+        .run("bad", |st| indirect_args(st, &t, 1, &[]).map(|_| ()))
+        .is_err());
+    assert!(ctx
+        .run("bad", |st| indirect_args(st, &t, 1, &[0]).map(|_| ()))
+        .is_err());
+}
+
+#[test]
+fn sort_pairs_counted_matches_the_live_sized_sort() {
+    // The indirect sort over capacity buffers sorts exactly the first min(count, capacity) pairs, as the live-sized
+    // sort and the CPU reference do; the pairs past the count (random, non-zero) must not leak in.
+    use tg_gpu::ops::radix_sort::sort_pairs_counted;
+    let ctx = test_context();
+    let mut rng = Rng::fresh("sort_pairs_counted");
+    let cases: &[(usize, u32, u32, SortConfig)] = &[
+        // (capacity, count, bits, config)
+        (4096, 0, 12, SortConfig::default()),
+        (4096, 1, 12, SortConfig::default()),
+        (4096, 4096, 32, SortConfig::default()),
+        (50_000, 31_337, 11, SortConfig::default()),
+        // A count over the capacity is clamped to it.
+        (5000, 9000, 8, SortConfig { wg: 32, ept: 3 }),
+        (70_000, 40_000, 32, SortConfig { wg: 64, ept: 32 }),
+        (5000, 2999, 12, SortConfig { wg: 8, ept: 2 }),
+        // Over 65535 live blocks of 8: the indirect dispatch goes 2-D.
+        (600_000, 590_001, 8, SortConfig { wg: 8, ept: 1 }),
+    ];
+    for &(cap, count, bits, cfg) in cases {
+        let keys: Vec<u32> = (0..cap)
+            .map(|_| rng.next_u64() as u32 & if bits < 12 { 0xF0F } else { u32::MAX })
+            .collect();
+        let vals: Vec<u32> = (0..cap).map(|_| rng.next_u64() as u32 | 1).collect();
+        let tk = ctx.upload_u32(&keys, &[cap]).unwrap();
+        let tv = ctx.upload_u32(&vals, &[cap]).unwrap();
+        let tc = ctx.upload_u32(&[count], &[1]).unwrap();
+        let live = (count as usize).min(cap);
+        let (ck, cv, dk, dv) = ctx
+            .run("counted sort test", |st| {
+                let (a, b) = sort_pairs_counted(st, &tk, &tv, &tc, cap, bits, cfg)?;
+                let (c, d) = sort_pairs(st, &tk, &tv, live, bits, cfg)?;
+                Ok((a, b, c, d))
+            })
+            .unwrap();
+        let (wk, wv) = sort_pairs_cpu(&keys[..live], &vals[..live], bits);
+        let what = format!("cap {cap} count {count} bits {bits} {cfg:?}");
+        let got_k = ctx.download_u32(&ck).unwrap();
+        let got_v = ctx.download_u32(&cv).unwrap();
+        same(&got_k[..live], &wk, &format!("keys {what}"));
+        same(&got_v[..live], &wv, &format!("values {what}"));
+        if live > 0 {
+            same(
+                &got_k[..live],
+                &ctx.download_u32(&dk).unwrap()[..live],
+                "vs sort_pairs keys",
+            );
+            same(
+                &got_v[..live],
+                &ctx.download_u32(&dv).unwrap()[..live],
+                "vs sort_pairs values",
+            );
+        }
+    }
+}
+
+#[test]
+fn render_gpu_turntable_grows_capacity_log_times_one_submission_per_frame() {
+    // A 36-view turntable that zooms in (the intersection total grows about 4× over the run, and varies with the
+    // azimuth), from a capacity forced down to the minimum: frames that fit are 1 submission, 1 readback and no
+    // buffer; a frame that overflows is detected from its own readback and rendered again after one geometric
+    // growth, so buffers are created O(log) times; the pool's memory stays under twice the final capacity's; every
+    // image matches the CPU reference, retried frames included. Pool poisoning is on.
+    use tg_gpu::render::gpu::{grown_capacity, MIN_CAPACITY};
+    let ctx = test_context();
+    let g = Gaussians::read_ply(
+        "tests/data/render/tgs_subset4096.ply",
+        ShLayout::CoefficientMajor,
+    )
+    .unwrap();
+    let scene = GpuScene::upload(&ctx, &g).unwrap();
+    scene
+        .capacity
+        .store(MIN_CAPACITY, std::sync::atomic::Ordering::Relaxed);
+    let opts = RenderOptions {
+        background: [0.2, 0.3, 0.1],
+    };
+    let views: Vec<Camera> = (0..36)
+        .map(|k| {
+            let o = Orbit {
+                azimuth_deg: 10.0 * k as f32,
+                elevation_deg: 15.0,
+                distance: 3.2 - 1.8 * k as f32 / 35.0,
+                ..Orbit::default()
+            };
+            Camera::orbit(96, 80, &o).unwrap()
+        })
+        .collect();
+    let mut first_frame_buffers = 0;
+    let mut growths = 0u32;
+    let mut max_total = 0u32;
+    let mut totals = Vec::new();
+    let bytes0 = ctx.pool_bytes();
+    let start = ctx.counts();
+    for (k, c) in views.iter().enumerate() {
+        let before = ctx.counts();
+        let (got, stats, _) = render_gpu_ex(&ctx, &scene, c, &opts, false).unwrap();
+        let d = ctx.counts() - before;
+        let want = render_cpu(&g, c, &opts).unwrap();
+        let p = psnr(&got, &want);
+        assert!(p >= 45.0, "view {k}: PSNR {p:.2} dB < 45");
+        let dd = common::rel_l2(&got.depth, &want.depth);
+        assert!(dd < 1e-2, "view {k}: depth rel-L2 {dd}");
+        assert!(stats.intersections <= stats.capacity);
+        let r = stats.retries as usize;
+        assert!(r <= 1, "view {k}: {r} retries");
+        assert_eq!(
+            (d.submissions, d.readbacks),
+            (1 + r, 1 + r),
+            "view {k}: submissions/readbacks ({} retries)",
+            r
+        );
+        if k == 0 {
+            first_frame_buffers = d.buffers;
+        } else if r == 0 {
+            assert_eq!(
+                d.buffers, 0,
+                "view {k} fits its capacity but created buffers"
+            );
+        }
+        growths += stats.retries;
+        max_total = max_total.max(stats.intersections);
+        totals.push(stats.intersections);
+    }
+    let run = ctx.counts() - start;
+    let cap = scene.capacity.load(std::sync::atomic::Ordering::Relaxed);
+    eprintln!(
+        "turntable: totals {}..{max_total}, {growths} growths to {cap}, {} buffers ({first_frame_buffers} on the \
+         first frame), {} pool bytes",
+        totals.iter().min().unwrap(),
+        run.buffers,
+        ctx.pool_bytes() - bytes0
+    );
+    // The camera really changed the count, past the forced minimum: the test exercises growth.
+    assert!(max_total > 2 * totals.iter().min().unwrap() && max_total > MIN_CAPACITY);
+    assert!(growths >= 1);
+    // Growth is geometric: at most one per doubling from the minimum, and the capacity stays under twice the need.
+    let doublings = 32 - (max_total.div_ceil(MIN_CAPACITY)).leading_zeros();
+    assert!(
+        growths <= doublings,
+        "{growths} growths for {doublings} doublings"
+    );
+    assert_eq!(cap, grown_capacity(max_total));
+    // Buffers: the first frame's set, then only what each growth adds (at most the first frame's count again).
+    assert!(
+        run.buffers <= first_frame_buffers * (1 + growths as usize),
+        "{} buffers over the run",
+        run.buffers
+    );
+    // Memory: every intersection-sized buffer (2 lists, 4 sort buffers, the histogram and its scan, a few words a
+    // slot at most) over all capacities, a geometric series under twice the last, plus the frame-sized rest.
+    let per_slot = 4 * 8;
+    let frame_sized = 4 * (96 * 80 * 6 + 4096 * 40) as u64;
+    let held = ctx.pool_bytes() - bytes0;
+    assert!(
+        held <= 2 * per_slot * cap as u64 + 4 * frame_sized,
+        "the pool holds {held} bytes"
+    );
+    // A second lap: every frame 1 submission, 1 readback, no buffer.
+    let before = ctx.counts();
+    for c in &views {
+        let (_, stats, _) = render_gpu_ex(&ctx, &scene, c, &opts, false).unwrap();
+        assert_eq!(stats.retries, 0);
+    }
+    let d = ctx.counts() - before;
+    assert_eq!(
+        (d.submissions, d.readbacks, d.buffers),
+        (36, 36, 0),
+        "second lap"
+    );
+    assert_eq!(ctx.pool_bytes() - bytes0, held);
 }

@@ -314,6 +314,11 @@ impl Context {
         self.pool.allocations()
     }
 
+    /// Bytes of GPU memory the pool holds (every pooled and staging buffer it created; it frees none).
+    pub fn pool_bytes(&self) -> u64 {
+        self.pool.bytes()
+    }
+
     /// The running totals of submissions, dispatches, readbacks and object creations.
     pub fn counts(&self) -> Counts {
         use std::sync::atomic::Ordering::Relaxed;

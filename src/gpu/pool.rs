@@ -3,7 +3,7 @@
 //! again therefore finds every buffer it needs and creates none; `allocations()` lets tests prove it.
 
 use std::collections::HashMap;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 
 /// Free lists keyed by (rounded size, usage bits).
@@ -17,6 +17,8 @@ pub(crate) struct BufferPool {
     query_sets: Mutex<Vec<(u32, wgpu::QuerySet)>>,
     poison_src: Mutex<Option<wgpu::Buffer>>,
     allocations: AtomicUsize,
+    /// Bytes of every pooled and staging buffer created (the pool frees nothing, so this is what it holds).
+    bytes: AtomicU64,
     poison: AtomicBool,
 }
 
@@ -39,6 +41,9 @@ impl BufferPool {
     pub fn allocations(&self) -> usize {
         self.allocations.load(Ordering::Relaxed)
     }
+    pub fn bytes(&self) -> u64 {
+        self.bytes.load(Ordering::Relaxed)
+    }
 
     pub fn acquire(
         &self,
@@ -53,6 +58,7 @@ impl BufferPool {
             return b.clone();
         }
         self.allocations.fetch_add(1, Ordering::Relaxed);
+        self.bytes.fetch_add(size, Ordering::Relaxed);
         let b = Arc::new(device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("pooled"),
             size,
@@ -94,6 +100,7 @@ impl BufferPool {
             return v.swap_remove(i);
         }
         self.allocations.fetch_add(1, Ordering::Relaxed);
+        self.bytes.fetch_add(bucket(size), Ordering::Relaxed);
         device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("staging"),
             size: bucket(size),

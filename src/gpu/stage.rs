@@ -54,6 +54,13 @@ pub struct Stage<'a> {
     scope: Option<(wgpu::ErrorScopeGuard, wgpu::ErrorScopeGuard)>,
 }
 
+/// Where a dispatch's workgroup counts come from.
+enum Groups {
+    Direct([u32; 3]),
+    /// (buffer, byte offset) of three u32 written on the device.
+    Indirect(Arc<wgpu::Buffer>, u64),
+}
+
 /// A copy recorded by [`Stage::read_back`], waiting for its stage's submission.
 pub struct Readback {
     pub(crate) staging: wgpu::Buffer,
@@ -368,7 +375,51 @@ impl<'a> Stage<'a> {
         if groups.contains(&0) {
             return Ok(());
         }
-        let bg = self.bind_group(k, bytemuck::bytes_of(params), tensors)?;
+        self.record(
+            k,
+            bytemuck::bytes_of(params),
+            tensors,
+            Groups::Direct(groups),
+        )
+    }
+
+    /// Record one dispatch of `k` whose workgroup counts the GPU reads, when the dispatch runs, from `args`
+    /// (three u32 x, y, z starting at element `at`), as written by an earlier dispatch of this stage: a size known
+    /// only on the device (`ops::indirect_args`) needs no readback. The kernel must still bound its own indices.
+    pub fn dispatch_indirect<P: bytemuck::Pod>(
+        &mut self,
+        k: &Kernel<P>,
+        params: &P,
+        tensors: &[&Tensor],
+        args: &Tensor,
+        at: usize,
+    ) -> Result<()> {
+        if args.dtype != DType::U32 || args.numel() < at + 3 {
+            return Err(Error::kernel(
+                &k.name,
+                format!(
+                    "indirect args need 3 u32 at element {at}, got {:?} {:?}",
+                    args.shape, args.dtype
+                ),
+            ));
+        }
+        let offset = args.offset + 4 * at as u64;
+        self.record(
+            k,
+            bytemuck::bytes_of(params),
+            tensors,
+            Groups::Indirect(args.buf.clone(), offset),
+        )
+    }
+
+    fn record<P>(
+        &mut self,
+        k: &Kernel<P>,
+        params: &[u8],
+        tensors: &[&Tensor],
+        groups: Groups,
+    ) -> Result<()> {
+        let bg = self.bind_group(k, params, tensors)?;
         let ts = match &mut self.profile {
             Some(Profile {
                 set: Some((_, set)),
@@ -393,7 +444,10 @@ impl<'a> Stage<'a> {
         });
         pass.set_pipeline(&k.pipeline);
         pass.set_bind_group(0, &bg, &[]);
-        pass.dispatch_workgroups(groups[0], groups[1], groups[2]);
+        match groups {
+            Groups::Direct(g) => pass.dispatch_workgroups(g[0], g[1], g[2]),
+            Groups::Indirect(buf, offset) => pass.dispatch_workgroups_indirect(&buf, offset),
+        }
         Ok(())
     }
 

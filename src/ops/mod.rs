@@ -14,6 +14,7 @@ pub mod gaussian_mlp;
 pub mod grasp_candidates;
 pub mod grasp_heads;
 pub mod grasp_score;
+pub mod indirect_args;
 pub mod knn;
 pub mod layernorm;
 pub mod matmul;
@@ -47,6 +48,7 @@ pub static SHADERS: &[&ShaderSpec] = &[
     build_grasps::BUILD_GRASPS.spec(),
     radix_sort::RADIX_SORT.spec(),
     prefix_sum::PREFIX_SUM.spec(),
+    indirect_args::INDIRECT_ARGS.spec(),
     layernorm::LAYERNORM.spec(),
     layernorm::LAYERNORM_BLOCKED.spec(),
     softmax::SOFTMAX.spec(),

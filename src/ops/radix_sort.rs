@@ -5,8 +5,10 @@
 //! histogram → stable scatter), over only the low `bits` bits of the key, so a key known to be < 2¹¹ costs 3 passes
 //! rather than 8. Stability makes two sorts compose: sorting by depth and then stably by tile gives (tile, depth)
 //! order without a 64-bit key. Blocks are `WG·EPT` elements; dispatches over 65535 workgroups go 2-D.
+//! `sort_pairs_counted` sorts a count that lives on the device (indirect dispatch over capacity-sized buffers).
 
 use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
+use crate::ops::indirect_args::{indirect_args, IndirectArgs};
 use crate::ops::prefix_sum::exclusive_scan;
 use crate::params_layout;
 use crate::{Error, Result};
@@ -17,7 +19,7 @@ pub const RADIX: u32 = 16;
 pub static RADIX_SORT: Shader<Params> = Shader::new(ShaderSpec {
     name: "radix_sort",
     source: include_str!("../../shaders/radix_sort.wgsl"),
-    consts: &[("WG", 256), ("EPT", 4), ("RADIX", RADIX)],
+    consts: &[("WG", 256), ("EPT", 4), ("RADIX", RADIX), ("COUNTED", 0)],
     floats: &[],
     params: params_layout!(Params {
         n,
@@ -57,6 +59,9 @@ impl SortConfig {
     }
     pub(crate) fn consts(self) -> [(&'static str, u32); 2] {
         [("WG", self.wg), ("EPT", self.ept)]
+    }
+    fn counted_consts(self) -> [(&'static str, u32); 3] {
+        [("WG", self.wg), ("EPT", self.ept), ("COUNTED", 1)]
     }
 }
 
@@ -144,6 +149,89 @@ pub fn sort_pairs(
         st.dispatch_linear(&kh, &p, &[src_k, src_v, &hist, dk, dv], nblocks)?;
         let (offsets, _) = exclusive_scan(st, &hist, RADIX as usize * nblocks as usize, cfg)?;
         st.dispatch_linear(&ks, &p, &[src_k, src_v, &offsets, dk, dv], nblocks)?;
+    }
+    let [a, b] = bufs;
+    Ok(if (passes - 1).is_multiple_of(2) { a } else { b })
+}
+
+/// [`sort_pairs`] over the first min(`count[0]`, `capacity`) pairs, where `count` is a one-element u32 tensor
+/// written earlier in the same submission (the number is never on the host): the histogram and scatter passes are
+/// dispatched indirectly over that count's blocks and read it to bound their indices, so the work follows the live
+/// count while every buffer is sized by `capacity` (the same buffers frame after frame). The first live pairs of the
+/// result are exactly those [`sort_pairs`] gives for that count; the pairs past it are unspecified.
+///
+/// The per-pass scan runs over the capacity's whole digit-major histogram, whose entries for blocks past the count
+/// stay zero (cleared once here, written by no pass), so every live pair lands where the live-sized sort puts it;
+/// that scan is `RADIX / (wg·ept)` of the capacity (1/64 at the software shape).
+pub fn sort_pairs_counted(
+    st: &mut Stage,
+    keys: &Tensor,
+    vals: &Tensor,
+    count: &Tensor,
+    capacity: usize,
+    bits: u32,
+    cfg: SortConfig,
+) -> Result<(Tensor, Tensor)> {
+    check_u32("sort_pairs_counted keys", keys, capacity)?;
+    check_u32("sort_pairs_counted values", vals, capacity)?;
+    check_u32("sort_pairs_counted count", count, 1)?;
+    if bits > 32 || capacity > u32::MAX as usize {
+        return Err(Error::shape(
+            "sort_pairs_counted",
+            format!("bits {bits} > 32 or a capacity of {capacity} over u32"),
+        ));
+    }
+    if cfg.block() > 65535 {
+        return Err(Error::shape(
+            "sort_pairs_counted",
+            "block of more than 65535 elements overflows the packed counters",
+        ));
+    }
+    let ctx = st.ctx();
+    let len = [capacity.max(1)];
+    let bufs = [
+        (st.alloc(&len, DType::U32)?, st.alloc(&len, DType::U32)?),
+        (st.alloc(&len, DType::U32)?, st.alloc(&len, DType::U32)?),
+    ];
+    let passes = bits.div_ceil(4).max(1);
+    let nblocks = (capacity as u32).div_ceil(cfg.block()).max(1);
+    let hist = st.alloc(&[RADIX as usize * nblocks as usize], DType::U32)?;
+    st.zero(&hist);
+    let ia = indirect_args(st, count, capacity as u32, &[cfg.block()])?;
+    let kh = ctx.kernel(&RADIX_SORT, "histogram", &cfg.counted_consts())?;
+    let ks = ctx.kernel(&RADIX_SORT, "scatter", &cfg.counted_consts())?;
+    for pass in 0..passes {
+        let p = Params {
+            n: capacity as u32,
+            shift: 4 * pass,
+            nblocks,
+            _pad: 0,
+        };
+        let (src_k, src_v) = if pass == 0 {
+            (keys, vals)
+        } else {
+            (
+                &bufs[(pass as usize + 1) % 2].0,
+                &bufs[(pass as usize + 1) % 2].1,
+            )
+        };
+        let (dk, dv) = (&bufs[pass as usize % 2].0, &bufs[pass as usize % 2].1);
+        let at = IndirectArgs::at(0);
+        st.dispatch_indirect(
+            &kh,
+            &p,
+            &[src_k, src_v, &hist, dk, dv, &ia.count],
+            &ia.args,
+            at,
+        )?;
+        let (offsets, _) = exclusive_scan(st, &hist, RADIX as usize * nblocks as usize, cfg)?;
+        st.dispatch_indirect(
+            &ks,
+            &p,
+            &[src_k, src_v, &offsets, dk, dv, &ia.count],
+            &ia.args,
+            at,
+        )?;
     }
     let [a, b] = bufs;
     Ok(if (passes - 1).is_multiple_of(2) { a } else { b })

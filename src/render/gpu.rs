@@ -1,33 +1,39 @@
 //! The GPU tile renderer: host side of `shaders/splat_*.wgsl`.
 //!
-//! Two recorded stages per frame, with the intersection total read back between them (it sizes the intersection
-//! list and its sort): 3 submissions and 2 readbacks a frame (stage 1; the total's copy and readback; stage 2 with
-//! the image's readback in it).
+//! A frame is one submission and one readback: the intersection total never comes to the host mid-frame.
 //! 1. `project` (per Gaussian: cull, Σ₂D, conic, radius, tile rectangle, SH colour, depth key and tile count);
 //!    radix sort of (depth bits, index) over all 32 bits (culled Gaussians carry 0xFFFFFFFF and sort last; positive
 //!    f32 depths order like their bit patterns); `gather_counts` in depth order; exclusive scan → each Gaussian's
-//!    first intersection slot and the total.
-//! 2. `emit` (tile id, index) pairs in depth order; a *stable* radix sort by tile id over only ⌈log₂(tiles + 1)⌉ bits;
-//!    `clear_ranges` + `tile_ranges`; `rasterize` (one 16×16 workgroup per tile).
+//!    first intersection slot and the total, which stays on the device: `ops::indirect_args` clamps it to the
+//!    capacity and writes the dispatch sizes of the stages sized by it.
+//! 2. `emit` (tile id, index) pairs in depth order into capacity-sized lists (per Gaussian; slots past the capacity
+//!    are dropped); a *stable* radix sort by tile id over only ⌈log₂(tiles + 1)⌉ bits of the live count
+//!    (`sort_pairs_counted`, indirect); `clear_ranges` + `tile_ranges` (indirect over the live count);
+//!    `rasterize` (one 16×16 workgroup per tile); the total is copied beside the image and both come back together.
 //!
 //! Why two 32-bit sorts rather than one packed key: a packed (tile | depth) key has only 32 − 13 = 19 bits of depth
 //! at 1080p, so nearby splats would tie and blend in index order rather than depth order, which the CPU reference and
 //! 3DGS (64-bit keys) do not do. The stable tile sort of a depth-sorted list gives exact (tile, depth, index) order,
 //! the same order the CPU reference uses, and the tile pass needs only 3–4 digit passes.
 //!
-//! Every buffer comes from the context's pool, so rendering the same scene again with the same camera creates no
-//! buffers. The intersection-sized buffers are sized by each frame's total, so a frame whose total differs (a
-//! moving camera, a turntable) takes buffers of a new size from the pool, which creates them when it has none that
-//! size. The scene itself ([`GpuScene`]) is uploaded once.
+//! Capacity: the scene ([`GpuScene`], uploaded once) carries the number of intersection slots its frames are
+//! recorded with. Every buffer comes from the context's pool and every size depends only on the scene, the image
+//! size and that capacity, so frames that fit create no buffers, whatever their totals. A frame whose total
+//! overflows the capacity is detected from its own readback; the capacity grows to the next power of two of the
+//! total ([`grown_capacity`]) and the frame is recorded again. A turntable or a moving camera therefore creates
+//! buffers O(log) times, and the pool, which keeps every size it made, holds under twice the largest capacity's
+//! buffers.
 
 use super::camera::Camera;
 use super::cpu::{self, tile_grid, RenderImage, RenderOptions};
 use super::gaussian_ply::Gaussians;
 use crate::gpu::{Context, DType, Shader, ShaderSpec, Tensor};
+use crate::ops::indirect_args::{indirect_args, IndirectArgs};
 use crate::ops::prefix_sum::exclusive_scan;
-use crate::ops::radix_sort::{sort_pairs, SortConfig};
+use crate::ops::radix_sort::{sort_pairs, sort_pairs_counted, SortConfig};
 use crate::params_layout;
 use crate::{Error, Result};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 pub static SPLAT_PROJECT: Shader<ProjectParams> = Shader::new(ShaderSpec {
     name: "splat_project",
@@ -188,6 +194,8 @@ pub struct GpuScene {
     pub chunks: Vec<SceneChunk>,
     pub n: usize,
     pub sh_degree: u32,
+    /// Intersection slots the next frame is recorded with: grows (never shrinks) when a frame overflows it.
+    pub capacity: AtomicU32,
 }
 
 impl GpuScene {
@@ -246,10 +254,13 @@ impl GpuScene {
                 break;
             }
         }
+        // A first guess of 4 tiles per Gaussian; a scene that needs more pays one retry on its first frame.
+        let capacity = grown_capacity(n.saturating_mul(4).min(1 << 30) as u32);
         Ok(GpuScene {
             chunks,
             n,
             sh_degree: g.sh_degree,
+            capacity: AtomicU32::new(capacity),
         })
     }
 }
@@ -260,8 +271,25 @@ pub type StageTimes = Vec<(String, f64)>;
 /// Per-frame counters, for tests and the bench.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FrameStats {
+    /// Tile–Gaussian intersections of the frame (the prefix sum's total, read back with the image).
     pub intersections: u32,
     pub tiles: u32,
+    /// Intersection slots of the buffers the frame was rendered with (the scene's capacity after the frame).
+    pub capacity: u32,
+    /// Times the frame was recorded again because its intersections overflowed the capacity (0 in steady state).
+    pub retries: u32,
+}
+
+/// Smallest intersection capacity: below it the buffers' size is noise and a retry would cost more than it saves.
+pub const MIN_CAPACITY: u32 = 1 << 12;
+
+/// The capacity that holds `total` intersections: the next power of two (at least [`MIN_CAPACITY`]), so a run whose
+/// totals grow to T grows ⌈log₂(T / first capacity)⌉ times at most and holds under 2·T slots per buffer.
+pub fn grown_capacity(total: u32) -> u32 {
+    total
+        .max(MIN_CAPACITY)
+        .checked_next_power_of_two()
+        .unwrap_or(1 << 31)
 }
 
 /// Renders `scene` from `cam` on the GPU.
@@ -275,7 +303,12 @@ pub fn render_gpu(
 }
 
 /// Like [`render_gpu`]; with `profile`, also returns GPU milliseconds per kernel (summed over its dispatches, where
-/// the adapter has timestamps).
+/// the adapter has timestamps; a profiled frame reads its timestamps back in a submission and readback of their own).
+///
+/// A frame is one submission and one readback. When its intersections exceed the scene's capacity (the first frame
+/// of a scene, or a view that covers more of the screen than any before), the image is discarded, the capacity
+/// grows to [`grown_capacity`] of the total read back with it, and the frame is recorded again: a second submission
+/// and readback, O(log) times over a run (`FrameStats::retries`).
 pub fn render_gpu_ex(
     ctx: &Context,
     scene: &GpuScene,
@@ -290,29 +323,72 @@ pub fn render_gpu_ex(
             opts.background
         )));
     }
-    let (gx, gy) = tile_grid(cam.width, cam.height);
-    let num_tiles = gx * gy;
-    let n = scene.n as u32;
-    let mk = |label: &str| {
-        if profile {
-            ctx.stage_profiled(label, 256)
-        } else {
-            ctx.stage(label)
-        }
-    };
-    let mut times: Vec<(String, f64)> = Vec::new();
-    let mut add_times = |t: Vec<(String, f64)>| {
+    let max_elems = (ctx.limits.max_storage_buffer_binding_size / 4).min(u32::MAX as u64) as u32;
+    let mut times: StageTimes = Vec::new();
+    let mut retries = 0;
+    loop {
+        let capacity = scene.capacity.load(Ordering::Relaxed).clamp(1, max_elems);
+        let (img, n_isect, t) = record_frame(ctx, scene, cam, opts, profile, capacity)?;
         for (name, ms) in t {
             match times.iter_mut().find(|(k, _)| *k == name) {
                 Some(e) => e.1 += ms,
                 None => times.push((name, ms)),
             }
         }
-    };
-    let cfg = SortConfig::for_adapter(ctx);
+        if n_isect <= capacity {
+            let (gx, gy) = tile_grid(cam.width, cam.height);
+            let stats = FrameStats {
+                intersections: n_isect,
+                tiles: gx * gy,
+                capacity,
+                retries,
+            };
+            return Ok((img, stats, times));
+        }
+        // (A saturated scan reads u32::MAX and lands here too.)
+        if n_isect > max_elems {
+            return Err(Error::input(format!(
+                "{n_isect} tile intersections exceed the adapter's buffer limit ({max_elems} elements); render \
+                 smaller or with fewer/smaller Gaussians"
+            )));
+        }
+        // After one growth the capacity holds this camera's total: a second retry would mean the GPU counted
+        // differently for the same input.
+        if retries > 0 {
+            return Err(Error::Device(format!(
+                "the renderer counted {n_isect} intersections after growing to {capacity}"
+            )));
+        }
+        scene
+            .capacity
+            .fetch_max(grown_capacity(n_isect).min(max_elems), Ordering::Relaxed);
+        retries += 1;
+    }
+}
 
-    // ---- stage 1: project, depth sort, intersection offsets
-    let mut st = mk("render: project + depth sort");
+/// Records and submits one frame over intersection buffers of `capacity` slots; returns the image, the frame's
+/// intersection total (which may exceed `capacity`: then the image is wrong and the caller renders again) and the
+/// profile.
+fn record_frame(
+    ctx: &Context,
+    scene: &GpuScene,
+    cam: &Camera,
+    opts: &RenderOptions,
+    profile: bool,
+    capacity: u32,
+) -> Result<(RenderImage, u32, StageTimes)> {
+    let (gx, gy) = tile_grid(cam.width, cam.height);
+    let num_tiles = gx * gy;
+    let n = scene.n as u32;
+    let cfg = SortConfig::for_adapter(ctx);
+    // Every dispatch of the frame: about 60 for the depth sort, 30 for the tile sort, a dozen others.
+    let mut st = if profile {
+        ctx.stage_profiled("render", 512)
+    } else {
+        ctx.stage("render")
+    };
+
+    // ---- project, depth sort, intersection offsets
     let nn = scene.n.max(1);
     let splats = st.alloc(&[nn, 12], DType::F32)?;
     let rects = st.alloc(&[nn, 4], DType::U32)?;
@@ -370,34 +446,17 @@ pub fn render_gpu_ex(
         n.div_ceil(WG),
     )?;
     let (offsets, total) = exclusive_scan(&mut st, &sorted_counts, scene.n, cfg)?;
-    add_times(if profile {
-        st.submit_profiled()?
-    } else {
-        st.submit().map(|_| Vec::new())?
-    });
-    // The one readback: the number of intersections.
-    let n_isect = if scene.n == 0 {
-        0
-    } else {
-        ctx.download_u32(&total)?[0]
-    };
-    let max_elems = ctx.limits.max_storage_buffer_binding_size / 4;
-    // (A saturated scan reads u32::MAX and lands here too.)
-    if n_isect as u64 > max_elems {
-        return Err(Error::input(format!(
-            "{n_isect} tile intersections exceed the adapter's buffer limit ({max_elems} elements); render smaller \
-             or with fewer/smaller Gaussians"
-        )));
-    }
+    // The total stays on the device: clamped to the capacity it sizes the tile-range dispatch (and, inside the
+    // counted sort, the sort's).
+    let live = indirect_args(&mut st, &total, capacity, &[WG])?;
 
-    // ---- stage 2: emit, tile sort, ranges, rasterize
-    let mut st = mk("render: emit + tile sort + rasterize");
-    let m = n_isect as usize;
-    let isect_keys = st.alloc(&[m.max(1)], DType::U32)?;
-    let isect_vals = st.alloc(&[m.max(1)], DType::U32)?;
+    // ---- emit (per Gaussian, writes past the capacity dropped), tile sort of the live count, ranges, rasterize
+    let cap = capacity as usize;
+    let isect_keys = st.alloc(&[cap], DType::U32)?;
+    let isect_vals = st.alloc(&[cap], DType::U32)?;
     let ep = EmitParams {
         n,
-        capacity: n_isect,
+        capacity,
         num_tiles,
         grid_x: gx,
     };
@@ -417,25 +476,33 @@ pub fn render_gpu_ex(
     )?;
     // Tile ids go up to num_tiles (the sentinel).
     let tile_bits = 32 - num_tiles.leading_zeros();
-    let (tile_keys, tile_vals) = sort_pairs(&mut st, &isect_keys, &isect_vals, m, tile_bits, cfg)?;
+    let (tile_keys, tile_vals) = sort_pairs_counted(
+        &mut st,
+        &isect_keys,
+        &isect_vals,
+        &live.count,
+        cap,
+        tile_bits,
+        cfg,
+    )?;
     let ranges = st.alloc(&[num_tiles as usize, 2], DType::U32)?;
     let rp = RangeParams {
-        n: n_isect,
+        n: capacity,
         num_tiles,
         _p: [0; 2],
     };
+    let bufs = [&tile_keys, &ranges, &live.count];
     let k = ctx.kernel(&SPLAT_TILE_RANGES, "clear_ranges", &[("WG", WG)])?;
-    st.dispatch_linear(&k, &rp, &[&tile_keys, &ranges], num_tiles.div_ceil(WG))?;
-    if m > 0 {
-        let k = ctx.kernel(&SPLAT_TILE_RANGES, "tile_ranges", &[("WG", WG)])?;
-        st.dispatch_linear(&k, &rp, &[&tile_keys, &ranges], n_isect.div_ceil(WG))?;
-    }
+    st.dispatch_linear(&k, &rp, &bufs, num_tiles.div_ceil(WG))?;
+    let k = ctx.kernel(&SPLAT_TILE_RANGES, "tile_ranges", &[("WG", WG)])?;
+    st.dispatch_indirect(&k, &rp, &bufs, &live.args, IndirectArgs::at(0))?;
     let npx = (cam.width * cam.height) as usize;
-    // Colour and depth in one allocation, so the frame's image comes back in one transfer; depth starts at the
-    // adapter's storage-offset alignment.
+    // Colour, depth and the intersection total in one allocation, so the frame comes back in one transfer; depth
+    // starts at the adapter's storage-offset alignment, the total is the last word.
     let align = (ctx.limits.min_storage_buffer_offset_alignment as usize).max(4) / 4;
     let depth_at = (4 * npx).div_ceil(align) * align;
-    let image = st.alloc(&[depth_at + npx], DType::F32)?;
+    let total_at = depth_at + npx;
+    let image = st.alloc(&[total_at + 1], DType::F32)?;
     let rgba = Tensor {
         shape: vec![npx, 4],
         ..image.clone()
@@ -460,15 +527,24 @@ pub fn render_gpu_ex(
         &[&tile_vals, &ranges, &splats, &rgba, &depth],
         [gx, gy, 1],
     )?;
-    // The image's copy to the host rides in this submission.
+    let total_slot = Tensor {
+        shape: vec![1],
+        dtype: DType::U32,
+        offset: image.offset + 4 * total_at as u64,
+        ..image.clone()
+    };
+    st.copy(&total, &total_slot)?;
+    // The frame's one readback rides in its one submission.
     let rb = st.read_back(&image);
-    add_times(if profile {
+    let times = if profile {
         st.submit_profiled()?
     } else {
-        st.submit().map(|_| Vec::new())?
-    });
+        st.submit()?;
+        Vec::new()
+    };
 
     let words: Vec<f32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
+    let n_isect = words[total_at].to_bits();
     let rgba = &words[..4 * npx];
     let depth = words[depth_at..depth_at + npx].to_vec();
     let mut img = RenderImage {
@@ -482,12 +558,5 @@ pub fn render_gpu_ex(
         img.rgb.extend_from_slice(&px[..3]);
         img.alpha.push(px[3]);
     }
-    Ok((
-        img,
-        FrameStats {
-            intersections: n_isect,
-            tiles: num_tiles,
-        },
-        times,
-    ))
+    Ok((img, n_isect, times))
 }

@@ -1,10 +1,12 @@
-//! `tg-gpu bench render`: the GPU tile renderer on synthetic TGS-like scenes, median ms per frame and per stage
-//! (GPU timestamps), the CPU reference in the same run for small scenes.
+//! `tg-gpu bench render`: the GPU tile renderer on synthetic TGS-like scenes over a moving camera (an orbit that
+//! zooms in and out, so the intersection count changes every frame): median ms per frame and per stage (GPU
+//! timestamps), what a steady-state frame costs (submissions, readbacks, buffers created), and the CPU reference in
+//! the same run for small scenes.
 
 use std::time::Instant;
 
 use crate::bench::median;
-use tg_gpu::gpu::Context;
+use tg_gpu::gpu::{Context, Counts};
 use tg_gpu::render::camera::{Camera, Orbit};
 use tg_gpu::render::cpu::{render_cpu, RenderImage, RenderOptions};
 use tg_gpu::render::gaussian_ply::Gaussians;
@@ -49,13 +51,37 @@ pub struct RenderBenchRow {
     pub gaussians: usize,
     pub width: u32,
     pub height: u32,
-    /// Median wall-clock ms per frame (both submissions, the readback of the count and the image download).
+    /// Median wall-clock ms per frame over the second lap of the camera path (recording, the submission, the wait
+    /// and the image's readback).
     pub frame_ms: f64,
     /// Median GPU ms per kernel (timestamp queries; empty where the adapter has none).
     pub stages: Vec<(String, f64)>,
+    /// Smallest and largest intersection totals over the path.
     pub intersections: u32,
-    /// CPU reference time for the same frame (small cases only).
+    pub max_intersections: u32,
+    /// Submissions, readbacks and buffers created over the timed lap (`frames` frames).
+    pub lap: Counts,
+    pub frames: usize,
+    /// Capacity growths (frames rendered twice) during the first lap, and the capacity after it.
+    pub warmup_growths: u32,
+    pub capacity: u32,
+    /// CPU reference time for the first view (small cases only).
     pub cpu_ms: Option<f64>,
+}
+
+/// View `k` of `frames` on the bench's camera path: one orbit, elevation 15° ± 10°, distance 1.9 × (1 ± 0.25).
+pub fn moving_camera(w: u32, h: u32, k: usize, frames: usize) -> Result<Camera> {
+    let t = k as f32 / frames.max(1) as f32 * std::f32::consts::TAU;
+    Camera::orbit(
+        w,
+        h,
+        &Orbit {
+            azimuth_deg: 30.0 + t.to_degrees(),
+            elevation_deg: 15.0 + 10.0 * t.sin(),
+            distance: 1.9 * (1.0 + 0.25 * (2.0 * t).cos()),
+            ..Orbit::default()
+        },
+    )
 }
 
 /// Benchmarks the GPU renderer on synthetic scenes: `sizes` × `resolutions`, median of `reps` frames after a warm-up;
@@ -75,27 +101,33 @@ pub fn bench_render(
         let g = synthetic_scene(n, &mut rng);
         let scene = GpuScene::upload(ctx, &g)?;
         for (ri, &(w, h)) in resolutions.iter().enumerate() {
-            let cam = Camera::orbit(
-                w,
-                h,
-                &Orbit {
-                    azimuth_deg: 30.0,
-                    elevation_deg: 15.0,
-                    ..Orbit::default()
-                },
-            )?;
+            let frames = reps.max(2);
+            let path: Vec<Camera> = (0..frames)
+                .map(|k| moving_camera(w, h, k, frames))
+                .collect::<Result<_>>()?;
             let opts = RenderOptions::default();
-            let (_, stats, _) = render_gpu_ex(ctx, &scene, &cam, &opts, false)?;
-            let mut frame = Vec::with_capacity(reps);
-            for _ in 0..reps.max(1) {
+            // Lap 1 (warm-up): pipelines, the frame-sized buffers, and the capacity growths this path needs.
+            let mut warmup_growths = 0;
+            let (mut lo, mut hi) = (u32::MAX, 0);
+            for cam in &path {
+                let (_, stats, _) = render_gpu_ex(ctx, &scene, cam, &opts, false)?;
+                warmup_growths += stats.retries;
+                lo = lo.min(stats.intersections);
+                hi = hi.max(stats.intersections);
+            }
+            // Lap 2, timed and counted.
+            let before = ctx.counts();
+            let mut frame = Vec::with_capacity(frames);
+            for cam in &path {
                 let t = Instant::now();
-                let _img: RenderImage = render_gpu(ctx, &scene, &cam, &opts)?;
+                let _img: RenderImage = render_gpu(ctx, &scene, cam, &opts)?;
                 frame.push(t.elapsed().as_secs_f64() * 1e3);
             }
+            let lap = ctx.counts() - before;
             // Per-stage GPU times from separate profiled frames, so the timestamps do not slow the timed ones.
             let mut per: Vec<(String, Vec<f64>)> = Vec::new();
-            for _ in 0..reps.clamp(1, 5) {
-                let (_, _, t) = render_gpu_ex(ctx, &scene, &cam, &opts, true)?;
+            for cam in path.iter().take(5) {
+                let (_, _, t) = render_gpu_ex(ctx, &scene, cam, &opts, true)?;
                 for (k, ms) in t {
                     match per.iter_mut().find(|(n, _)| *n == k) {
                         Some(e) => e.1.push(ms),
@@ -105,7 +137,7 @@ pub fn bench_render(
             }
             let cpu_ms = if n <= cpu_max && ri == 0 {
                 let t = Instant::now();
-                render_cpu(&g, &cam, &opts)?;
+                render_cpu(&g, &path[0], &opts)?;
                 Some(t.elapsed().as_secs_f64() * 1e3)
             } else {
                 None
@@ -116,7 +148,12 @@ pub fn bench_render(
                 height: h,
                 frame_ms: median(frame),
                 stages: per.into_iter().map(|(k, v)| (k, median(v))).collect(),
-                intersections: stats.intersections,
+                intersections: lo,
+                max_intersections: hi,
+                lap,
+                frames,
+                warmup_growths,
+                capacity: scene.capacity.load(std::sync::atomic::Ordering::Relaxed),
                 cpu_ms,
             };
             on_row(&row);
@@ -128,10 +165,13 @@ pub fn bench_render(
 
 /// The header of the `tg-gpu bench render` table.
 pub fn print_render_bench_header(ctx: &Context) {
-    println!("# tg-gpu bench render (median ms; stages are GPU timestamps summed per kernel)");
+    println!(
+        "# tg-gpu bench render (median ms over a moving camera's second lap; stages are GPU timestamps summed per \
+         kernel; cpu ms is the CPU reference on the path's first view)"
+    );
     println!("# adapter: {}", ctx.describe());
     println!(
-        "{:>9} {:>11} {:>10} {:>10} {:>10}  stages",
+        "{:>9} {:>11} {:>17} {:>10} {:>10}  stages",
         "gaussians", "image", "isects", "frame ms", "cpu ms"
     );
 }
@@ -144,10 +184,10 @@ pub fn print_render_bench_row(r: &RenderBenchRow) {
         .map(|(k, v)| format!("{}={v:.3}", k.trim_start_matches("splat_")))
         .collect();
     println!(
-        "{:>9} {:>11} {:>10} {:>10.3} {:>10}  {}",
+        "{:>9} {:>11} {:>17} {:>10.3} {:>10}  {}",
         r.gaussians,
         format!("{}x{}", r.width, r.height),
-        r.intersections,
+        format!("{}..{}", r.intersections, r.max_intersections),
         r.frame_ms,
         r.cpu_ms
             .map(|c| format!("{c:.1}"))
@@ -157,5 +197,24 @@ pub fn print_render_bench_row(r: &RenderBenchRow) {
         } else {
             stages.join(" ")
         }
+    );
+    let per = |v: usize| {
+        let x = v as f64 / r.frames as f64;
+        if x.fract() == 0.0 {
+            format!("{x}")
+        } else {
+            format!("{x:.2}")
+        }
+    };
+    println!(
+        "per frame: {} submissions, {} readbacks, {} allocations",
+        per(r.lap.submissions),
+        per(r.lap.readbacks),
+        per(r.lap.buffers)
+    );
+    println!(
+        "# over {} frames of the moving camera after a warm-up lap with {} capacity growth(s) (capacity {} \
+         intersections)",
+        r.frames, r.warmup_growths, r.capacity
     );
 }
