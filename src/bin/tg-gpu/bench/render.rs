@@ -8,9 +8,9 @@ use std::time::Instant;
 use crate::bench::median;
 use tg_gpu::gpu::{Context, Counts};
 use tg_gpu::render::camera::{Camera, Orbit};
-use tg_gpu::render::cpu::{render_cpu, RenderImage, RenderOptions};
+use tg_gpu::render::cpu::{render_cpu, RenderOptions};
 use tg_gpu::render::gaussian_ply::Gaussians;
-use tg_gpu::render::gpu::{render_gpu, render_gpu_ex, GpuScene};
+use tg_gpu::render::gpu::{render_gpu_ex, GpuScene};
 use tg_gpu::rng::Rng;
 use tg_gpu::Result;
 
@@ -56,22 +56,24 @@ pub struct RenderBenchRow {
     pub frame_ms: f64,
     /// Median GPU ms per kernel (timestamp queries; empty where the adapter has none).
     pub stages: Vec<(String, f64)>,
-    /// Smallest and largest intersection totals over the path.
+    /// Smallest and largest intersection totals over both laps.
     pub intersections: u32,
     pub max_intersections: u32,
-    /// Submissions, readbacks and buffers created over the timed lap (`frames` frames).
+    /// Submissions, readbacks and buffers created over the timed lap and over the warm-up lap (`frames` each).
     pub lap: Counts,
+    pub warmup: Counts,
     pub frames: usize,
-    /// Capacity growths (frames rendered twice) during the first lap, and the capacity after it.
-    pub warmup_growths: u32,
+    /// Capacity growths (frames rendered twice) during the warm-up and the timed lap, and the capacity after both.
+    pub growths: [u32; 2],
     pub capacity: u32,
     /// CPU reference time for the first view (small cases only).
     pub cpu_ms: Option<f64>,
 }
 
-/// View `k` of `frames` on the bench's camera path: one orbit, elevation 15° ± 10°, distance 1.9 × (1 ± 0.25).
-pub fn moving_camera(w: u32, h: u32, k: usize, frames: usize) -> Result<Camera> {
-    let t = k as f32 / frames.max(1) as f32 * std::f32::consts::TAU;
+/// The bench's camera path at `phase` (one orbit per unit): elevation 15° ± 10°, distance 1.9 × (1 ± 0.25), so the
+/// intersection count changes with every view.
+pub fn moving_camera(w: u32, h: u32, phase: f32) -> Result<Camera> {
+    let t = phase * std::f32::consts::TAU;
     Camera::orbit(
         w,
         h,
@@ -102,26 +104,35 @@ pub fn bench_render(
         let scene = GpuScene::upload(ctx, &g)?;
         for (ri, &(w, h)) in resolutions.iter().enumerate() {
             let frames = reps.max(2);
-            let path: Vec<Camera> = (0..frames)
-                .map(|k| moving_camera(w, h, k, frames))
-                .collect::<Result<_>>()?;
+            // Lap 2 sees views between lap 1's, so no view (and no intersection total) repeats.
+            let lap = |offset: f32| -> Result<Vec<Camera>> {
+                (0..frames)
+                    .map(|k| moving_camera(w, h, (k as f32 + offset) / frames as f32))
+                    .collect()
+            };
+            let (path, timed) = (lap(0.0)?, lap(0.5)?);
             let opts = RenderOptions::default();
             // Lap 1 (warm-up): pipelines, the frame-sized buffers, and the capacity growths this path needs.
-            let mut warmup_growths = 0;
+            let mut growths = [0; 2];
             let (mut lo, mut hi) = (u32::MAX, 0);
+            let before = ctx.counts();
             for cam in &path {
                 let (_, stats, _) = render_gpu_ex(ctx, &scene, cam, &opts, false)?;
-                warmup_growths += stats.retries;
+                growths[0] += stats.retries;
                 lo = lo.min(stats.intersections);
                 hi = hi.max(stats.intersections);
             }
+            let warmup = ctx.counts() - before;
             // Lap 2, timed and counted.
             let before = ctx.counts();
             let mut frame = Vec::with_capacity(frames);
-            for cam in &path {
+            for cam in &timed {
                 let t = Instant::now();
-                let _img: RenderImage = render_gpu(ctx, &scene, cam, &opts)?;
+                let (_, stats, _) = render_gpu_ex(ctx, &scene, cam, &opts, false)?;
                 frame.push(t.elapsed().as_secs_f64() * 1e3);
+                growths[1] += stats.retries;
+                lo = lo.min(stats.intersections);
+                hi = hi.max(stats.intersections);
             }
             let lap = ctx.counts() - before;
             // Per-stage GPU times from separate profiled frames, so the timestamps do not slow the timed ones.
@@ -151,8 +162,9 @@ pub fn bench_render(
                 intersections: lo,
                 max_intersections: hi,
                 lap,
+                warmup,
                 frames,
-                warmup_growths,
+                growths,
                 capacity: scene.capacity.load(std::sync::atomic::Ordering::Relaxed),
                 cpu_ms,
             };
@@ -213,8 +225,15 @@ pub fn print_render_bench_row(r: &RenderBenchRow) {
         per(r.lap.buffers)
     );
     println!(
-        "# over {} frames of the moving camera after a warm-up lap with {} capacity growth(s) (capacity {} \
-         intersections)",
-        r.frames, r.warmup_growths, r.capacity
+        "# over {} frames of the moving camera (a second lap, between the first one's views) with {} capacity \
+         growth(s); warm-up lap: {} submissions, {} readbacks, {} allocations, {} growth(s); capacity {} \
+         intersections",
+        r.frames,
+        r.growths[1],
+        per(r.warmup.submissions),
+        per(r.warmup.readbacks),
+        per(r.warmup.buffers),
+        r.growths[0],
+        r.capacity
     );
 }
