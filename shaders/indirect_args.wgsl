@@ -1,5 +1,6 @@
 // Indirect dispatch arguments from a count that lives on the device (host side: src/ops/indirect_args.rs).
-// One thread: live = min(total[0], p.capacity) goes to count[0], and for each of the first p.n_args group sizes
+// One thread: live = min(total[0], p.capacity) goes to count[0] (0 instead when p.empty_on_overflow is set and the
+// total is over the capacity: a frame that will be recorded again skips its work), and for each of the first p.n_args group sizes
 // per_group[k] the workgroup counts of ceil(live / per_group[k]) groups, split into 2-D past MAX_GROUPS per
 // dimension exactly as the host's `split_groups` does (kernels linearise wid.x + wid.y * nwg.x), go to
 // args[3k .. 3k + 3]. No groups at all is (0, 1, 1): a dispatch that does nothing.
@@ -8,7 +9,8 @@
 struct Params {
     capacity: u32,
     n_args: u32,
-    _p: vec2<u32>,
+    empty_on_overflow: u32,
+    _p: u32,
     per_group: vec4<u32>,
 }
 
@@ -19,7 +21,8 @@ struct Params {
 
 @compute @workgroup_size(1)
 fn indirect_args() {
-    let live = min(a_total[0], p.capacity);
+    let total = a_total[0];
+    let live = select(min(total, p.capacity), 0u, p.empty_on_overflow != 0u && total > p.capacity);
     a_count[0] = live;
     for (var k = 0u; k < p.n_args; k++) {
         let per = p.per_group[k];

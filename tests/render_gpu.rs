@@ -443,7 +443,7 @@ fn render_gpu_bench_library_function_reports_rows() {
 fn indirect_args_match_cpu() {
     // Counts written on the device (here uploaded) → clamped count and workgroup counts, against the CPU reference;
     // outputs are poisoned (pool poisoning), so an unwritten word fails.
-    use tg_gpu::ops::indirect_args::{indirect_args, indirect_args_cpu};
+    use tg_gpu::ops::indirect_args::{indirect_args, indirect_args_cpu, OnOverflow};
     let ctx = test_context();
     let mut rng = Rng::fresh("indirect_args");
     let mut cases: Vec<(u32, u32, Vec<u32>)> = vec![
@@ -462,18 +462,27 @@ fn indirect_args_match_cpu() {
             .collect();
         cases.push((total, cap, groups));
     }
-    for (total, cap, groups) in cases {
+    let both = cases
+        .into_iter()
+        .flat_map(|c| [(c.clone(), OnOverflow::Clamp), (c, OnOverflow::Empty)]);
+    for ((total, cap, groups), overflow) in both {
         let t = ctx.upload_u32(&[total], &[1]).unwrap();
         let ia = ctx
             .run("indirect args test", |st| {
-                indirect_args(st, &t, cap, &groups)
+                indirect_args(st, &t, cap, overflow, &groups)
             })
             .unwrap();
-        let (live, args) = indirect_args_cpu(total, cap, &groups);
+        let (live, args) = indirect_args_cpu(total, cap, overflow, &groups);
+        // Over the capacity: the capacity, or nothing at all.
+        let want_live = match overflow {
+            OnOverflow::Empty if total > cap => 0,
+            _ => total.min(cap),
+        };
+        assert_eq!(live, want_live, "the reference itself");
         assert_eq!(
             ctx.download_u32(&ia.count).unwrap(),
             [live],
-            "count {total} cap {cap}"
+            "count {total} cap {cap} {overflow:?}"
         );
         let want: Vec<u32> = args.concat();
         same(
@@ -490,10 +499,18 @@ fn indirect_args_match_cpu() {
     // Bad arguments are errors, not panics.
     let t = ctx.upload_u32(&[1], &[1]).unwrap();
     assert!(ctx
-        .run("bad", |st| indirect_args(st, &t, 1, &[]).map(|_| ()))
+        .run("bad", |st| indirect_args(st, &t, 1, OnOverflow::Clamp, &[])
+            .map(|_| ()))
         .is_err());
     assert!(ctx
-        .run("bad", |st| indirect_args(st, &t, 1, &[0]).map(|_| ()))
+        .run("bad", |st| indirect_args(
+            st,
+            &t,
+            1,
+            OnOverflow::Clamp,
+            &[0]
+        )
+        .map(|_| ()))
         .is_err());
 }
 

@@ -18,6 +18,7 @@ pub static INDIRECT_ARGS: Shader<Params> = Shader::new(ShaderSpec {
     params: params_layout!(Params {
         capacity,
         n_args,
+        empty_on_overflow,
         _p,
         per_group
     }),
@@ -31,8 +32,18 @@ pub const MAX_ARGS: usize = 4;
 pub struct Params {
     capacity: u32,
     n_args: u32,
-    _p: [u32; 2],
+    empty_on_overflow: u32,
+    _p: u32,
     per_group: [u32; 4],
+}
+
+/// What a total over the capacity becomes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OnOverflow {
+    /// The capacity: the stages run over as much as the buffers hold.
+    Clamp,
+    /// Zero: the stages do nothing (the caller detects the overflow from the total and records the work again).
+    Empty,
 }
 
 /// What [`indirect_args`] wrote: the clamped count (\[1\] u32) and 3 u32 of workgroup counts per group size.
@@ -48,12 +59,13 @@ impl IndirectArgs {
     }
 }
 
-/// Records the dispatch that turns `total[0]` (u32, on the device) into min(total, `capacity`) and the workgroup
-/// counts of ⌈that / g⌉ groups for each `g` in `per_group`.
+/// Records the dispatch that turns `total[0]` (u32, on the device) into min(total, `capacity`) (or 0 over the
+/// capacity, with [`OnOverflow::Empty`]) and the workgroup counts of ⌈that / g⌉ groups for each `g` in `per_group`.
 pub fn indirect_args(
     st: &mut Stage,
     total: &Tensor,
     capacity: u32,
+    overflow: OnOverflow,
     per_group: &[u32],
 ) -> Result<IndirectArgs> {
     if total.dtype != DType::U32 || total.numel() < 1 {
@@ -78,7 +90,8 @@ pub fn indirect_args(
     let p = Params {
         capacity,
         n_args: per_group.len() as u32,
-        _p: [0; 2],
+        empty_on_overflow: (overflow == OnOverflow::Empty) as u32,
+        _p: 0,
         per_group: pg,
     };
     let k = st.ctx().kernel(&INDIRECT_ARGS, "indirect_args", &[])?;
@@ -86,9 +99,18 @@ pub fn indirect_args(
     Ok(IndirectArgs { count, args })
 }
 
-/// CPU reference: (min(total, capacity), the workgroup counts per group size; (0, 1, 1) for none).
-pub fn indirect_args_cpu(total: u32, capacity: u32, per_group: &[u32]) -> (u32, Vec<[u32; 3]>) {
-    let live = total.min(capacity);
+/// CPU reference: (the live count, the workgroup counts per group size; (0, 1, 1) for none).
+pub fn indirect_args_cpu(
+    total: u32,
+    capacity: u32,
+    overflow: OnOverflow,
+    per_group: &[u32],
+) -> (u32, Vec<[u32; 3]>) {
+    let live = if overflow == OnOverflow::Empty && total > capacity {
+        0
+    } else {
+        total.min(capacity)
+    };
     let args = per_group
         .iter()
         .map(|&g| match live.div_ceil(g) {

@@ -8,7 +8,7 @@
 //! `sort_pairs_counted` sorts a count that lives on the device (indirect dispatch over capacity-sized buffers).
 
 use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
-use crate::ops::indirect_args::{indirect_args, IndirectArgs};
+use crate::ops::indirect_args::{indirect_args, IndirectArgs, OnOverflow};
 use crate::ops::prefix_sum::exclusive_scan;
 use crate::params_layout;
 use crate::{Error, Result};
@@ -197,7 +197,13 @@ pub fn sort_pairs_counted(
     let nblocks = (capacity as u32).div_ceil(cfg.block()).max(1);
     let hist = st.alloc(&[RADIX as usize * nblocks as usize], DType::U32)?;
     st.zero(&hist);
-    let ia = indirect_args(st, count, capacity as u32, &[cfg.block()])?;
+    let ia = indirect_args(
+        st,
+        count,
+        capacity as u32,
+        OnOverflow::Clamp,
+        &[cfg.block()],
+    )?;
     let kh = ctx.kernel(&RADIX_SORT, "histogram", &cfg.counted_consts())?;
     let ks = ctx.kernel(&RADIX_SORT, "scatter", &cfg.counted_consts())?;
     for pass in 0..passes {

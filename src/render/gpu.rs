@@ -4,8 +4,8 @@
 //! 1. `project` (per Gaussian: cull, Σ₂D, conic, radius, tile rectangle, SH colour, depth key and tile count);
 //!    radix sort of (depth bits, index) over all 32 bits (culled Gaussians carry 0xFFFFFFFF and sort last; positive
 //!    f32 depths order like their bit patterns); `gather_counts` in depth order; exclusive scan → each Gaussian's
-//!    first intersection slot and the total, which stays on the device: `ops::indirect_args` clamps it to the
-//!    capacity and writes the dispatch sizes of the stages sized by it.
+//!    first intersection slot and the total, which stays on the device: `ops::indirect_args` writes the dispatch
+//!    sizes of the stages sized by it (all empty when it overflows the capacity).
 //! 2. `emit` (tile id, index) pairs in depth order into capacity-sized lists (per Gaussian; slots past the capacity
 //!    are dropped); a *stable* radix sort by tile id over only ⌈log₂(tiles + 1)⌉ bits of the live count
 //!    (`sort_pairs_counted`, indirect); `clear_ranges` + `tile_ranges` (indirect over the live count);
@@ -28,7 +28,7 @@ use super::camera::Camera;
 use super::cpu::{self, tile_grid, RenderImage, RenderOptions};
 use super::gaussian_ply::Gaussians;
 use crate::gpu::{Context, DType, Shader, ShaderSpec, Tensor};
-use crate::ops::indirect_args::{indirect_args, IndirectArgs};
+use crate::ops::indirect_args::{indirect_args, IndirectArgs, OnOverflow};
 use crate::ops::prefix_sum::exclusive_scan;
 use crate::ops::radix_sort::{sort_pairs, sort_pairs_counted, SortConfig};
 use crate::params_layout;
@@ -367,8 +367,8 @@ pub fn render_gpu_ex(
 }
 
 /// Records and submits one frame over intersection buffers of `capacity` slots; returns the image, the frame's
-/// intersection total (which may exceed `capacity`: then the image is wrong and the caller renders again) and the
-/// profile.
+/// intersection total (which may exceed `capacity`: then the tile stages were skipped, the image is the background
+/// and the caller renders again) and the profile.
 fn record_frame(
     ctx: &Context,
     scene: &GpuScene,
@@ -446,9 +446,10 @@ fn record_frame(
         n.div_ceil(WG),
     )?;
     let (offsets, total) = exclusive_scan(&mut st, &sorted_counts, scene.n, cfg)?;
-    // The total stays on the device: clamped to the capacity it sizes the tile-range dispatch (and, inside the
-    // counted sort, the sort's).
-    let live = indirect_args(&mut st, &total, capacity, &[WG])?;
+    // The total stays on the device and sizes the tile sort and the tile ranges. Over the capacity it becomes 0:
+    // this frame will be recorded again, so it sorts nothing and rasterises empty tiles (the background) rather
+    // than a clipped list.
+    let live = indirect_args(&mut st, &total, capacity, OnOverflow::Empty, &[WG])?;
 
     // ---- emit (per Gaussian, writes past the capacity dropped), tile sort of the live count, ranges, rasterize
     let cap = capacity as usize;
