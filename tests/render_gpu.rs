@@ -1,5 +1,6 @@
-//! GPU splatting against the CPU reference: radix sort and scan (incl. a 2-D dispatch size), random scenes with
-//! degenerate and culled Gaussians (PSNR ≥ 45 dB), the TGS fixture scene, determinism and buffer reuse.
+//! GPU splatting against the CPU reference: radix sort and scan (incl. a 2-D dispatch size), the indirect arguments
+//! and the counted (indirect) sort, random scenes with degenerate and culled Gaussians (PSNR ≥ 45 dB), the TGS
+//! fixture scene, determinism and buffer reuse, and a 36-view turntable's capacity growth, counters and memory.
 //! Every test runs with pool poisoning on (fresh buffers are NaN-filled), so unwritten outputs fail.
 
 // `common` and the bench module below both include the seeded-checkpoint source file; two copies in one test
