@@ -188,6 +188,17 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
             crate::bench::render::bench_render(&ctx, sizes, res, reps, 16_384, &mut |r| {
                 crate::bench::render::print_render_bench_row(r)
             })?;
+            // The adapter's own rate, measured in the same run, beside the CPU reference column.
+            let k = tg_gpu::ops::matmul::MatmulKernel::auto(&ctx, 1024, 1024, 1024);
+            let m = crate::bench::bench_matmul(&ctx, 1024, 1024, 1024, k, 3, false)?;
+            println!(
+                "# baseline in the same run: {} {} {:.1} ms, {:.1} {}",
+                m.kernel,
+                m.size,
+                m.gpu_ms,
+                m.rate(m.gpu_ms),
+                m.unit
+            );
             Ok(())
         }
         BenchWhat::Kernels { quick } => {
