@@ -1,5 +1,6 @@
 //! `Stage`: one command encoder for a whole stage of the pipeline. Ops record dispatches into it; `submit` sends
-//! them as one submission and checks the stage's error scope. Nothing is read back inside a stage.
+//! them as one submission and checks the stage's error scope. Nothing is read back inside a stage: a size known only
+//! on the device is dispatched indirectly (`dispatch_indirect`, arguments from `ops::indirect_args`).
 //! A profiled stage also writes a timestamp pair around every dispatch (where the adapter has timestamp queries).
 
 use std::sync::Arc;

@@ -303,7 +303,8 @@ pub fn render_gpu(
 }
 
 /// Like [`render_gpu`]; with `profile`, also returns GPU milliseconds per kernel (summed over its dispatches, where
-/// the adapter has timestamps; a profiled frame reads its timestamps back in a submission and readback of their own).
+/// the adapter has timestamps, over both tries of a retried frame; a profiled frame reads its timestamps back in a
+/// submission and readback of their own).
 ///
 /// A frame is one submission and one readback. When its intersections exceed the scene's capacity (the first frame
 /// of a scene, or a view that covers more of the screen than any before), the image is discarded, the capacity
