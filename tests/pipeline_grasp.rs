@@ -827,3 +827,104 @@ fn frames_in_flight_equal_blocking_frames() {
         }
     }
 }
+
+/// A successful depth frame: the depth image is rendered (z-buffer, holes filled from neighbours) from the cloud
+/// of a frame at a known camera distance, so the depth fit must recover that frame's scale; the frame is 2
+/// submissions and 2 readbacks (the reconstruction with its cloud's readback, then the rest) and, repeated,
+/// creates no buffer.
+#[test]
+fn depth_frame_recovers_the_scale_of_the_depth() {
+    use tg_gpu::io::depth::DepthImage;
+    let ctx = test_context();
+    let opts = PipelineOptions {
+        keep_cloud: true,
+        ..Default::default()
+    };
+    let pipe = Pipeline::new(&ctx, &weights(), opts).unwrap();
+    // Opaque, so the mask is the whole frame: the fixture's seeded weights reconstruct a shape unrelated to the
+    // picture's silhouette, and the depth fit only reads depth under the mask.
+    let mut image = tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap();
+    image.data.chunks_exact_mut(4).for_each(|p| p[3] = 255);
+    let (w, h) = (image.width, image.height);
+    let frame = |scale| Frame {
+        image: std::borrow::Cow::Borrowed(&image),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale,
+        segmap: None,
+    };
+    let known = pipe.run(&ctx, &frame(Scale::CameraDistance(0.6))).unwrap();
+    let k = known.intrinsics;
+    let mut z = vec![f32::INFINITY; w * h];
+    for p in known.cloud.chunks_exact(3) {
+        let (u, v) = (
+            k.fx * p[0] as f64 / p[2] as f64 + k.cx,
+            k.fy * p[1] as f64 / p[2] as f64 + k.cy,
+        );
+        let (c, r) = (u.round(), v.round());
+        if c >= 0.0 && r >= 0.0 && (c as usize) < w && (r as usize) < h {
+            let i = r as usize * w + c as usize;
+            z[i] = z[i].min(p[2]);
+        }
+    }
+    // Fill the gaps between projected points with the nearest surface (the smallest depth around), twice.
+    for _ in 0..2 {
+        let prev = z.clone();
+        for r in 0..h {
+            for c in 0..w {
+                if prev[r * w + c].is_finite() {
+                    continue;
+                }
+                let mut best = f32::INFINITY;
+                for rr in r.saturating_sub(2)..(r + 3).min(h) {
+                    for cc in c.saturating_sub(2)..(c + 3).min(w) {
+                        best = best.min(prev[rr * w + cc]);
+                    }
+                }
+                z[r * w + c] = best;
+            }
+        }
+    }
+    let metres: Vec<f32> = z
+        .iter()
+        .map(|&v| if v.is_finite() { v } else { 0.0 })
+        .collect();
+    for round in 0..2 {
+        let depth = DepthImage {
+            width: w,
+            height: h,
+            metres: metres.clone(),
+        };
+        let r = pipe.run(&ctx, &frame(Scale::Depth(depth))).unwrap();
+        let rel = (r.scale - known.scale).abs() / known.scale;
+        eprintln!(
+            "depth frame {round}: scale {:.5} against {:.5} ({:.3} %), {} grasps, {:?}",
+            r.scale,
+            known.scale,
+            100.0 * rel,
+            r.grasps.len(),
+            r.counts
+        );
+        assert_eq!(r.scale_source, "depth");
+        // Rendered from the frame's own cloud: only each point's pixel rounding and the filled gaps separate the
+        // depth from the cloud, and the robust fit's inliers average those out (measured 0.004 %); a fit that
+        // traded scale for offset along the ray would be off by tens of per cent.
+        assert!(rel < 0.005, "scale {} against {}", r.scale, known.scale);
+        assert_eq!(
+            (r.counts.submissions, r.counts.readbacks),
+            (2, 2),
+            "{:?}",
+            r.counts
+        );
+        if round == 1 {
+            assert_eq!(
+                r.counts.buffers, 0,
+                "a repeated depth frame created buffers"
+            );
+        }
+        for g in &r.grasps {
+            assert!(rigid_ok(&g.pose), "pose {:?}", g.pose);
+        }
+    }
+}

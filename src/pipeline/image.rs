@@ -17,9 +17,9 @@
 //! buffer: its `Region`s give the copies' destinations and slice the readback.
 //!
 //! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback. With `--depth` the scale and
-//! the offset along the viewing ray are fitted to the depth pixels, which needs the reconstructed cloud on the host
-//! first: the reconstruction is submitted on its own and its cloud downloaded (a download is a copy submission and
-//! a readback), so a depth frame is 3 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`;
+//! the offset along the viewing ray are fitted to the depth pixels (a robust search in f64 on the CPU), which
+//! needs the reconstructed cloud on the host first: the reconstruction is submitted on its own with its cloud's
+//! readback, the rest of the frame in a second submission, so a depth frame is 2 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`;
 //! after the first frame a frame creates no buffer, bind group or pipeline.
 
 use std::borrow::Cow;
@@ -646,10 +646,13 @@ impl Pipeline {
                 let cloud = match injected {
                     Some(c) => c.to_vec(),
                     None => {
-                        let out = ctx.run("tgs (for the depth fit)", |st| {
-                            self.record_reconstruction(st)
-                        })?;
-                        let cloud = ctx.download_f32(out.points())?;
+                        // The cloud's copy to the host rides in the reconstruction's own submission.
+                        let mut st = ctx.stage("tgs (for the depth fit)");
+                        let out = self.record_reconstruction(&mut st)?;
+                        let rb = st.read_back(out.points());
+                        st.submit()?;
+                        let cloud: Vec<f32> =
+                            bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
                         early = Some(out);
                         cloud
                     }
