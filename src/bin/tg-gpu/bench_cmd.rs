@@ -149,6 +149,16 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
                 "frame latency over {} frames: p50 {p50:.1} ms, p99 {p99:.1} ms",
                 b.latencies_ms.len()
             );
+            let f = &b.in_flight;
+            let (i50, i99) = crate::bench::pipeline::p50_p99(&f.latencies_ms);
+            println!(
+                "frames in flight: {} over {} frames, latency p50 {i50:.1} ms, p99 {i99:.1} ms, {:.2} frames/s \
+                 (blocking {:.2} frames/s)",
+                f.depth,
+                f.latencies_ms.len(),
+                f.frames_per_s,
+                b.blocking_frames_per_s()
+            );
             println!(
                 "per frame: {} submissions, {} readbacks, {} allocations",
                 b.per_frame.submissions, b.per_frame.readbacks, b.per_frame.buffers

@@ -35,18 +35,71 @@ pub struct PipelineBench {
     /// GFLOP of one frame (the recorded reconstruction + Contact-GraspNet) and of the whole reconstruction alone.
     pub gflop_frame: f64,
     pub gflop_whole_reconstruction: f64,
+    /// The same frames with `IN_FLIGHT` in flight.
+    pub in_flight: InFlight,
+}
+
+/// Frames kept in flight by the bench: submit frame k+1 before collecting frame k.
+pub const IN_FLIGHT: usize = 2;
+
+/// Frames run with several in flight: submit → grasps latency per frame, and frames per second over the run.
+pub struct InFlight {
+    pub depth: usize,
+    pub latencies_ms: Vec<f64>,
+    pub frames_per_s: f64,
+}
+
+/// (p50, p99) of `v` (NaN when empty).
+pub fn p50_p99(v: &[f64]) -> (f64, f64) {
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    if s.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let q = |p: f64| s[((s.len() - 1) as f64 * p).round() as usize];
+    (q(0.5), q(0.99))
+}
+
+/// `frames` frames with `depth` in flight.
+fn run_in_flight(
+    ctx: &Context,
+    pipe: &Pipeline,
+    frame: &Frame,
+    frames: usize,
+    depth: usize,
+) -> Result<InFlight> {
+    let mut latencies_ms = Vec::with_capacity(frames);
+    let mut out = std::collections::VecDeque::with_capacity(depth);
+    let t_all = Instant::now();
+    for i in 0..frames + depth {
+        if i < frames {
+            out.push_back((Instant::now(), pipe.submit(ctx, frame)?));
+        }
+        if out.len() < depth && i < frames {
+            continue;
+        }
+        let Some((t, ticket)) = out.pop_front() else {
+            break;
+        };
+        pipe.collect(ctx, ticket)?;
+        latencies_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok(InFlight {
+        depth,
+        frames_per_s: frames as f64 / t_all.elapsed().as_secs_f64(),
+        latencies_ms,
+    })
 }
 
 impl PipelineBench {
-    /// (p50, p99) of the frame latencies.
+    /// (p50, p99) of the blocking frames' latencies.
     pub fn p50_p99(&self) -> (f64, f64) {
-        let mut s = self.latencies_ms.clone();
-        s.sort_by(|a, b| a.total_cmp(b));
-        if s.is_empty() {
-            return (f64::NAN, f64::NAN);
-        }
-        let q = |p: f64| s[((s.len() - 1) as f64 * p).round() as usize];
-        (q(0.5), q(0.99))
+        p50_p99(&self.latencies_ms)
+    }
+
+    /// Frames per second of the blocking frames (one after another).
+    pub fn blocking_frames_per_s(&self) -> f64 {
+        self.latencies_ms.len() as f64 * 1e3 / self.latencies_ms.iter().sum::<f64>()
     }
 }
 
@@ -131,6 +184,7 @@ pub fn bench_pipeline(
         drop(r);
         host_allocations = allocations.zip(a0).map(|(f, a0)| f() - a0);
     }
+    let in_flight = run_in_flight(ctx, &pipe, &frame, frames, IN_FLIGHT)?;
     // The reconstruction stage by stage (each submitted and waited for on its own).
     let (out, times) = pipe.tgs().forward_timed(ctx)?;
     let dense: Vec<usize> = out.points_up.iter().map(|p| p.numel() / 3).collect();
@@ -173,5 +227,6 @@ pub fn bench_pipeline(
         stages,
         gflop_frame: total / 1e9,
         gflop_whole_reconstruction: whole / 1e9,
+        in_flight,
     })
 }
