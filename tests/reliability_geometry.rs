@@ -276,9 +276,7 @@ fn npz_members_follow_the_npy_rules_and_are_never_dropped() {
     let bool_mask: Vec<u8> = std::fs::read(example_mask()).unwrap();
     // arr_2 of object dtype (a pickled None), corrupt bytes, all false, fractions, NaN, ids.
     let object = {
-        let mut h = format!(
-            "{{'descr': '|O', 'fortran_order': False, 'shape': ({n}, 1), }}"
-        );
+        let mut h = format!("{{'descr': '|O', 'fortran_order': False, 'shape': ({n}, 1), }}");
         while (10 + h.len() + 1) % 64 != 0 {
             h.push(' ');
         }
@@ -290,7 +288,9 @@ fn npz_members_follow_the_npy_rules_and_are_never_dropped() {
         b
     };
     let half: Vec<f32> = (0..n).map(|i| if i % 2 == 0 { 0.5 } else { 0.0 }).collect();
-    let nan: Vec<f32> = (0..n).map(|i| if i == 7 { f32::NAN } else { 1.0 }).collect();
+    let nan: Vec<f32> = (0..n)
+        .map(|i| if i == 7 { f32::NAN } else { 1.0 })
+        .collect();
     let ids: Vec<i64> = (0..n as i64).map(|i| i % 8).collect();
     let cases: Vec<(&str, Vec<u8>, &[&str])> = vec![
         ("object", object, &["arr_2", "object"]),
@@ -300,11 +300,7 @@ fn npz_members_follow_the_npy_rules_and_are_never_dropped() {
             npy(PtDType::Bool, &[n, 1], &vec![0u8; n]),
             &["arr_2", "selects no point"],
         ),
-        (
-            "half",
-            f32_npy(&[n, 1], &half),
-            &["arr_2", "0/1"],
-        ),
+        ("half", f32_npy(&[n, 1], &half), &["arr_2", "0/1"]),
         ("nan", f32_npy(&[n, 1], &nan), &["arr_2", "0/1"]),
         (
             "ids",
@@ -337,7 +333,13 @@ fn npz_members_follow_the_npy_rules_and_are_never_dropped() {
         let y = d.join(format!("c_{tag}.npy"));
         std::fs::write(&y, &b).unwrap();
         let my = cloud_fails(&d, &y, &[], &["dtype", "float32"]);
-        let rule = |m: &str| m[m.find("dtype").unwrap()..].lines().next().unwrap().to_string();
+        let rule = |m: &str| {
+            m[m.find("dtype").unwrap()..]
+                .lines()
+                .next()
+                .unwrap()
+                .to_string()
+        };
         assert_eq!(rule(&mz), rule(&my), "one dtype rule for .npz and .npy");
     }
     // arr_3 (the world offset the scene was centred by, reported in the JSON): non-finite, absurd, misshapen.
@@ -428,7 +430,11 @@ fn grasp_scales_must_be_plausible() {
         grasp_fails_first(&d, &["--object-size", v], &["--object-size", "[0.01, 3]"]);
     }
     for v in ["1e-300", "500", "inf"] {
-        grasp_fails_first(&d, &["--camera-distance", v], &["--camera-distance", "[0.01, 20]"]);
+        grasp_fails_first(
+            &d,
+            &["--camera-distance", v],
+            &["--camera-distance", "[0.01, 20]"],
+        );
     }
     std::fs::remove_dir_all(&d).ok();
 }
@@ -446,7 +452,11 @@ fn every_grasp_input_is_checked_before_the_weights() {
     image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::new(w as u32, h as u32)
         .save(&dzero)
         .unwrap();
-    grasp_fails_first(&d, &["--depth", s(&dzero)], &["dzero.png", "no valid pixel"]);
+    grasp_fails_first(
+        &d,
+        &["--depth", s(&dzero)],
+        &["dzero.png", "no valid pixel"],
+    );
     // A plausible depth made 1e-40 m by --depth-scale.
     let dok = d.join("dok.npy");
     write_npy(&dok, &[h, w], &vec![0.8; w * h]);
@@ -474,7 +484,9 @@ fn every_grasp_input_is_checked_before_the_weights() {
     );
     // An all-zero object mask.
     let empty = d.join("empty.png");
-    image::GrayImage::new(w as u32, h as u32).save(&empty).unwrap();
+    image::GrayImage::new(w as u32, h as u32)
+        .save(&empty)
+        .unwrap();
     grasp_fails_first(&d, &["--mask", s(&empty)], &["empty.png", "empty"]);
     // A camera pose that is not rigid.
     let pose = d.join("pose.npy");
@@ -493,9 +505,11 @@ fn every_grasp_input_is_checked_before_the_weights() {
 fn a_jpeg_cut_anywhere_is_an_error() {
     let d = tmp("jpeg");
     let full = d.join("full.jpg");
-    image::RgbImage::from_fn(80, 64, |x, y| image::Rgb([(x * 3) as u8, (y * 4) as u8, 90]))
-        .save(&full)
-        .unwrap();
+    image::RgbImage::from_fn(80, 64, |x, y| {
+        image::Rgb([(x * 3) as u8, (y * 4) as u8, 90])
+    })
+    .save(&full)
+    .unwrap();
     tg_gpu::io::image::decode_file(&full).unwrap();
     let b = std::fs::read(&full).unwrap();
     for k in 1..20 {

@@ -7,6 +7,8 @@
 //! - `hand`: the one hand model (`HandModel`, `hand::PANDA`): finger and body boxes, opening, TCP depth.
 //! - `grasp`: the grasp frame, the opening along the baseline, the open-hand collision test, the quality terms,
 //!   their options (`GeoOptions`), what a passing grasp is (`Fitted`) and what they read (`SceneGeometry`).
+//! - `plausible`: whether an input is geometry a gripper can act on (cloud extent in metres, distinct points,
+//!   depth range, scale bounds, a non-empty target), checked before any network.
 //!
 //! Vectors are glam's (`Vec3` here, f32 like the kernels); public structs keep `[f32; 3]` where they are rows
 //! of GPU buffers.
@@ -15,6 +17,7 @@ pub mod cloud;
 pub mod grasp;
 pub mod hand;
 pub mod plane;
+pub mod plausible;
 
 use glam::Vec3;
 

@@ -311,20 +311,33 @@ pub fn read_npy_capped(path: &Path, what: &str, max: u64) -> Result<Array> {
 
 /// Read one member (`arr_0`, with or without `.npy`) of a `.npz`.
 pub fn read_npz_member(path: &Path, member: &str) -> Result<Npy> {
-    let f = crate::io::input::open_input(path, "NumPy archive")?;
-    let mut z = zip::ZipArchive::new(f.into_file())
-        .map_err(|e| Error::file(path, format!("not a .npz (zip) file: {e}")))?;
-    let name = if member.ends_with(".npy") {
+    read_npz_optional(path, member)?
+        .ok_or_else(|| Error::file(path, format!("has no member `{}`", npz_member_name(member))))
+}
+
+fn npz_member_name(member: &str) -> String {
+    if member.ends_with(".npy") {
         member.to_string()
     } else {
         format!("{member}.npy")
+    }
+}
+
+/// `read_npz_member`, with None only when the archive has no such member: a member that is there but corrupt,
+/// truncated or unreadable is an error (never taken for an absent one).
+pub fn read_npz_optional(path: &Path, member: &str) -> Result<Option<Npy>> {
+    let f = crate::io::input::open_input(path, "NumPy archive")?;
+    let mut z = zip::ZipArchive::new(f.into_file())
+        .map_err(|e| Error::file(path, format!("not a .npz (zip) file: {e}")))?;
+    let name = npz_member_name(member);
+    let e = match z.by_name(&name) {
+        Ok(e) => e,
+        Err(zip::result::ZipError::FileNotFound) => return Ok(None),
+        Err(e) => return Err(Error::file(path, format!("member `{name}`: {e}"))),
     };
-    let e = z
-        .by_name(&name)
-        .map_err(|_| Error::file(path, format!("has no member `{name}`")))?;
     let bytes = crate::io::input::read_zip_member(e, path, &name, crate::io::input::caps::NPY)?;
     let what = std::path::PathBuf::from(format!("{}:{}", path.display(), name));
-    parse_npy(&bytes, &what)
+    parse_npy(&bytes, &what).map(Some)
 }
 
 pub fn read_npz_array(path: &Path, member: &str) -> Result<Array> {
@@ -333,6 +346,19 @@ pub fn read_npz_array(path: &Path, member: &str) -> Result<Array> {
         Npy::Object(_) => Err(Error::file(
             path,
             format!("member `{member}` is an object array"),
+        )),
+    }
+}
+
+/// `read_npz_array` for an optional member: None when absent; an object array, corrupt or truncated member is
+/// an error naming it.
+pub fn read_npz_array_optional(path: &Path, member: &str) -> Result<Option<Array>> {
+    match read_npz_optional(path, member)? {
+        None => Ok(None),
+        Some(Npy::Array(a)) => Ok(Some(a)),
+        Some(Npy::Object(_)) => Err(Error::file(
+            path,
+            format!("member `{member}` is an object array, expected a numeric array"),
         )),
     }
 }

@@ -27,6 +27,7 @@ use std::time::Instant;
 
 use crate::geometry::grasp::{GeoOptions, SceneGeometry};
 use crate::geometry::hand::Gripper;
+use crate::geometry::plausible::{check_cloud, check_depth_range, check_target};
 use crate::gpu::Context;
 use crate::grasp::postprocess::{
     postprocess_cloud, postprocess_geometry, scene_geometry, Fallback, Kept, PostOptions, PostStats,
@@ -35,7 +36,7 @@ use crate::grasp::score_gpu::{postprocess_scored, GraspScorer};
 use crate::io::depth::{
     depth_to_cloud, read_depth, read_mask_image, valid_pixels, DepthImage, Intrinsics,
 };
-use crate::io::npy::{read_npy, read_npz_array, Array};
+use crate::io::npy::{read_npy, read_npz_array, read_npz_array_optional, Array};
 use crate::io::pose::read_camera_pose;
 use crate::io::segmap::{read_labels, read_segmap};
 use crate::models::contact_graspnet::gpu::CgnEngine;
@@ -126,23 +127,83 @@ fn user_mask(a: &Array, n: usize, path: &Path) -> Result<Vec<bool>> {
     mask_from_array(a, n, path)
 }
 
-fn cloud_from_array(a: &Array, path: &Path) -> Result<Vec<f32>> {
+/// The one rule for a cloud array, `.npy` or a `.npz`'s `arr_0` (`what` names it): float coordinates in metres,
+/// N×3, or with `batched` B×N×3 of which the first cloud is taken (the cgn-pytorch scenes).
+fn cloud_from_array(a: &Array, path: &Path, what: &str, batched: bool) -> Result<Vec<f32>> {
     if !matches!(a.dtype, PtDType::F32 | PtDType::F64 | PtDType::F16) {
         return Err(Error::file(
             path,
             format!(
-                "point cloud dtype is {:?}; expected float32 or float64 coordinates in metres",
+                "{what}: point cloud dtype is {:?}; expected float32 or float64 coordinates in metres",
                 a.dtype
             ),
         ));
     }
-    if a.shape.len() != 2 || a.shape[1] != 3 {
+    let n = match a.shape.as_slice() {
+        [n, 3] => *n,
+        [b, n, 3] if batched && *b > 0 => *n,
+        s => {
+            return Err(Error::file(
+                path,
+                format!(
+                    "{what}: point cloud must be an N×3 array{} (xyz only; the network takes exactly 3 columns), \
+                     found shape {s:?}",
+                    if batched { " or B×N×3" } else { "" }
+                ),
+            ))
+        }
+    };
+    if n == 0 {
         return Err(Error::file(
             path,
-            format!("point cloud must be an N×3 array (xyz only; the network takes exactly 3 columns), found shape {:?}", a.shape),
+            format!("{what} has shape {:?}: the point cloud is empty", a.shape),
         ));
     }
-    Ok(a.to_f32())
+    let mut v = a.to_f32();
+    v.truncate(3 * n);
+    Ok(v)
+}
+
+/// A `.npz`'s `arr_3`: the world offset (3 floats, metres) its cloud was centred by, only reported in the JSON,
+/// so it must be a real offset: finite and within the `MAX_COORD_M` every coordinate obeys.
+fn world_offset_from(a: &Array, what: &Path) -> Result<[f64; 3]> {
+    let v = a.to_f64();
+    let float = matches!(a.dtype, PtDType::F32 | PtDType::F64 | PtDType::F16);
+    if !float || v.len() != 3 {
+        return Err(Error::file(
+            what,
+            format!(
+                "the world offset (arr_3) is {:?} of shape {:?}; expected 3 float coordinates in metres",
+                a.dtype, a.shape
+            ),
+        ));
+    }
+    if let Some(x) = v
+        .iter()
+        .find(|x| !(x.is_finite() && x.abs() <= MAX_COORD_M as f64))
+    {
+        return Err(Error::file(
+            what,
+            format!(
+                "the world offset (arr_3) has coordinate {x}; expected finite metres within ±{MAX_COORD_M} m"
+            ),
+        ));
+    }
+    Ok([v[0], v[1], v[2]])
+}
+
+/// A target mask read from `what` must select at least one point (`geometry::plausible::check_target`).
+fn nonempty_target(mask: Vec<bool>, what: &Path, prefix: &str) -> Result<Vec<bool>> {
+    check_target(&mask, "point")
+        .map_err(|e| Error::file(what, format!("{prefix}{}", input_msg(e))))?;
+    Ok(mask)
+}
+
+fn input_msg(e: Error) -> String {
+    match e {
+        Error::Input(m) => m,
+        e => e.to_string(),
+    }
 }
 
 /// Load `.npy` (N×3), PLY (vertex x, y, z; `mask_property` names a vertex scalar used as the mask), a cgn-pytorch
@@ -249,8 +310,13 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
     }
     let mut scene = if let Some(k) = &o.intrinsics {
         let d = read_depth(path)?;
+        check_depth_range(&d.metres, d.width).map_err(|e| Error::file(path, input_msg(e)))?;
         let mimg = match &o.mask_image {
-            Some(m) => Some(read_mask_image(m, d.width, d.height)?),
+            Some(m) => {
+                let mi = read_mask_image(m, d.width, d.height)?;
+                check_target(&mi, "pixel").map_err(|e| Error::file(m, input_msg(e)))?;
+                Some(mi)
+            }
             None => None,
         };
         let pose = match &o.camera_pose {
@@ -272,7 +338,18 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
                 Error::Input(msg) => Error::file(path, msg),
                 e => e,
             })?;
-        if let Some(m) = &mimg {
+        if let (Some(m), Some(mp), Some(file)) = (&mimg, &mask, &o.mask_image) {
+            if !mp.contains(&true) {
+                return Err(Error::file(
+                    file,
+                    format!(
+                        "none of its {} target pixels has a valid depth in {} (every one is 0, negative or not \
+                         finite there); expected the mask to cover measured pixels",
+                        m.iter().filter(|&&b| b).count(),
+                        path.display()
+                    ),
+                ));
+            }
             pixel_ids = Some(m.iter().map(|&b| b as u32).collect());
         }
         depth = Some(LoadedDepth {
@@ -291,27 +368,25 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
         match ext.as_str() {
             "npy" => {
                 let a = read_npy(path)?;
-                Scene { points: cloud_from_array(&a, path)?, mask: None, source, world_offset: None }
+                Scene { points: cloud_from_array(&a, path, "the cloud", false)?, mask: None, source, world_offset: None }
             }
             "npz" => {
                 let a0 = read_npz_array(path, "arr_0")?;
-                let n = match a0.shape.as_slice() {
-                    [b, n, 3] if *b > 0 => *n,
-                    [n, 3] => *n,
-                    s => return Err(Error::file(path, format!("arr_0 has shape {s:?}; expected (2, N, 3) or (N, 3)"))),
+                let points = cloud_from_array(&a0, path, "arr_0", true)?;
+                let n = points.len() / 3;
+                let member = |m: &str| PathBuf::from(format!("{}:{m}", path.display()));
+                // A member that is there is read by the same rules as a file would be: never dropped.
+                let mask = match read_npz_array_optional(path, "arr_2")? {
+                    Some(m) => {
+                        let what = member("arr_2");
+                        Some(nonempty_target(user_mask(&m, n, &what)?, &what, "")?)
+                    }
+                    None => None,
                 };
-                if n == 0 {
-                    return Err(Error::file(path, format!("arr_0 has shape {:?}: the point cloud is empty", a0.shape)));
-                }
-                let points = a0.to_f32()[..3 * n].to_vec();
-                let mask = match read_npz_array(path, "arr_2") {
-                    Ok(m) => Some(mask_from_array(&m, n, path)?),
-                    Err(_) => None,
+                let world_offset = match read_npz_array_optional(path, "arr_3")? {
+                    Some(m) => Some(world_offset_from(&m, &member("arr_3"))?),
+                    None => None,
                 };
-                let world_offset = read_npz_array(path, "arr_3").ok().and_then(|m| {
-                    let v = m.to_f64();
-                    (v.len() == 3).then(|| [v[0], v[1], v[2]])
-                });
                 Scene { points, mask, source, world_offset }
             }
             "png" => return Err(Error::file(path, "a depth PNG needs --intrinsics fx,fy,cx,cy")),
@@ -330,7 +405,11 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
                         let m = v.scalar_f32(name).map_err(named)?;
                         let mv: Vec<f64> = m.iter().map(|&x| x as f64).collect();
                         strict_mask(&mv, &format!("--mask-property `{name}`"), path)?;
-                        Some(m.iter().map(|&m| m != 0.0).collect())
+                        Some(nonempty_target(
+                            m.iter().map(|&m| m != 0.0).collect(),
+                            path,
+                            &format!("--mask-property `{name}`: "),
+                        )?)
                     }
                     None => None,
                 };
@@ -351,7 +430,11 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
             ));
         }
         let a = read_npy(m)?;
-        scene.mask = Some(user_mask(&a, scene.points.len() / 3, m)?);
+        scene.mask = Some(nonempty_target(
+            user_mask(&a, scene.points.len() / 3, m)?,
+            m,
+            "",
+        )?);
     }
     validate_cloud(&scene.points)
         .and_then(|_| check_physical(&scene.points))
@@ -371,10 +454,14 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
 
 /// Largest coordinate magnitude accepted, metres. Contact-GraspNet works on tabletop scenes of about a metre; far
 /// beyond this the f32 squared distances of sampling and grouping lose all precision (and overflow to inf past
-/// ~1e19), so the network would silently return nothing. A cloud in millimetres trips this too, which is wanted.
+/// ~1e19), so the network would silently return nothing. The scene's extent has its own, tighter bound
+/// (`geometry::plausible::MAX_SCENE_EXTENT_M`): a world frame may sit far from the origin, a scene is not wide.
 pub const MAX_COORD_M: f32 = 1000.0;
 
-/// Refuse non-physical coordinates before the network (non-finite ones are `validate_cloud`'s).
+/// Refuse geometry no gripper can act on, before the network: coordinates within ±`MAX_COORD_M`, and
+/// `geometry::plausible::check_cloud` (distinct points, an extent in metres, not a line). Every cloud source goes
+/// through here: `load` for the files, `prepare_masked` for every caller of the library (the Python package's).
+/// Non-finite coordinates are `validate_cloud`'s.
 pub fn check_physical(points: &[f32]) -> Result<()> {
     if let Some(p) = points
         .iter()
@@ -387,6 +474,7 @@ pub fn check_physical(points: &[f32]) -> Result<()> {
             points[p]
         )));
     }
+    check_cloud(points, NPOINT0)?;
     Ok(())
 }
 
@@ -438,8 +526,9 @@ pub enum Region {
     /// Contact-GraspNet's `local_regions` for a segmented target (its `extract_3d_cam_boxes`): the axis-aligned
     /// cube around the target mask (mask points farther than `MEDIAN_OUTLIER` (L1) from the mask's median ignored),
     /// of side 2 × the target's largest extent clamped to [`REGION_MIN`, `REGION_MAX`]. The network then spends its
-    /// 20000 points on the target and its surroundings instead of the whole table. Without a mask (or with an
-    /// empty one), or when the cube holds fewer points than the network's first sampling level, this is `Full`.
+    /// 20000 points on the target and its surroundings instead of the whole table. Without a mask, or when the
+    /// cube holds fewer points than the network's first sampling level, this is `Full` (an empty mask is an error:
+    /// `prepare_masked`).
     #[default]
     Local,
     /// The whole cloud (cgn-pytorch's inference).
@@ -522,6 +611,15 @@ pub fn prepare_masked(
 ) -> Result<Prepared> {
     let n = validate_cloud(points)?;
     check_physical(points)?;
+    if let Some(m) = mask {
+        if m.len() != n {
+            return Err(Error::input(format!(
+                "the target mask has {} values for {n} points",
+                m.len()
+            )));
+        }
+        check_target(m, "point")?;
+    }
     let candidates: Vec<usize> = match (region, mask) {
         // A region too sparse for the network's first sampling level falls back to the whole cloud.
         (Region::Local, Some(m)) => local_region_rows(points, m)

@@ -22,6 +22,9 @@
 
 use std::time::Instant;
 
+use crate::geometry::plausible::{
+    check_depth_range, check_scale, CAMERA_DISTANCE_M, OBJECT_SIZE_M,
+};
 use crate::gpu::{Context, Counts, DType, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
@@ -38,7 +41,9 @@ use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
 use crate::pipeline::frames::{
     camera_to_world, default_intrinsics, fit_scale, FrameMap, Rigid, ScaleSource,
 };
-use crate::pipeline::preprocess::{preprocess, CropBox, Mask, MaskSource, Preprocessed};
+use crate::pipeline::preprocess::{
+    object_mask, preprocess, CropBox, Mask, MaskSource, Preprocessed,
+};
 use crate::{Error, Result};
 
 /// Every weight the pipeline needs, on the host.
@@ -161,6 +166,81 @@ impl FrameSegmap {
             &name,
         )
     }
+}
+
+impl Frame {
+    /// The object mask the frame selects: the segment of `segmap`, else `mask` (exclusive).
+    fn selected_mask(&self) -> Result<Option<Mask>> {
+        match (&self.segmap, &self.mask) {
+            (Some(_), Some(_)) => Err(Error::input(
+                "a frame takes an object mask or a segmentation map with a segment, not both",
+            )),
+            (Some(sm), None) => Some(sm.mask()).transpose(),
+            _ => Ok(None),
+        }
+    }
+
+    /// Every input of the frame checked, on the CPU, before any GPU work or weight is needed: the object mask
+    /// (or segment, or alpha) selects pixels, the camera pose is rigid, and the scale is one a gripper can act
+    /// on (`geometry::plausible`: an object size or camera distance in range; a depth image of the image's
+    /// size whose measured depths a sensor can give, with at least one under the object mask). `Pipeline::run`
+    /// runs these checks itself; `tg-gpu grasp` calls this before it opens the weights.
+    pub fn validate(&self) -> Result<()> {
+        self.validate_named("the depth image")
+    }
+
+    /// `validate`, calling the depth image `depth_name` in errors (its file, for the command line).
+    pub fn validate_named(&self, depth_name: &str) -> Result<()> {
+        let sel = self.selected_mask()?;
+        let (mask, _, _) = object_mask(&self.image, sel.as_ref().or(self.mask.as_ref()))?;
+        check_frame_inputs(self, &mask, depth_name)
+    }
+}
+
+/// The checks of `Frame::validate` given the frame's object mask (full resolution).
+fn check_frame_inputs(frame: &Frame, mask: &[bool], depth_name: &str) -> Result<()> {
+    if let Some(p) = frame.camera_pose {
+        camera_to_world(p)?;
+    }
+    match &frame.scale {
+        Scale::ObjectSize(m) => check_scale(
+            "object size",
+            *m,
+            OBJECT_SIZE_M,
+            "the object's largest extent",
+        )?,
+        Scale::CameraDistance(d) => check_scale(
+            "camera distance",
+            *d,
+            CAMERA_DISTANCE_M,
+            "the camera–object distance",
+        )?,
+        Scale::Depth(d) => {
+            let (w, h) = (frame.image.width, frame.image.height);
+            if (d.width, d.height) != (w, h) || d.metres.len() != w * h {
+                return Err(Error::input(format!(
+                    "{depth_name} is {}×{} ({} values), expected the image's size {w}×{h}",
+                    d.width,
+                    d.height,
+                    d.metres.len()
+                )));
+            }
+            check_depth_range(&d.metres, d.width).map_err(|e| match e {
+                Error::Input(m) => Error::input(format!("{depth_name}: {m}")),
+                e => e,
+            })?;
+            let measured = |z: f32| z.is_finite() && z > 0.0;
+            if !mask.iter().zip(&d.metres).any(|(&m, &z)| m && measured(z)) {
+                return Err(Error::input(format!(
+                    "{depth_name}: no valid depth pixel (finite, > 0) under the object mask ({} object pixels); \
+                     expected the depth to cover the object",
+                    mask.iter().filter(|&&m| m).count()
+                )));
+            }
+        }
+        Scale::Nominal => {}
+    }
+    Ok(())
 }
 
 /// What a frame produced.
@@ -527,15 +607,10 @@ impl Pipeline {
     /// Step 1 (CPU): crop, pad and resize the image to TGS's condition image; the map from TGS's frame to the
     /// real camera (and the world, with a pose).
     fn prepare(&self, frame: &Frame) -> Result<Prepped> {
-        let seg_mask =
-            match (&frame.segmap, &frame.mask) {
-                (Some(_), Some(_)) => return Err(Error::input(
-                    "a frame takes an object mask or a segmentation map with a segment, not both",
-                )),
-                (Some(sm), None) => Some(sm.mask()?),
-                _ => None,
-            };
+        let seg_mask = frame.selected_mask()?;
         let pre = preprocess(&frame.image, seg_mask.as_ref().or(frame.mask.as_ref()))?;
+        // Every input is checked before the frame's first upload (`Frame::validate`).
+        check_frame_inputs(frame, &pre.mask, "the depth image")?;
         let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
         let k = match frame.intrinsics {
             Some(k) => k,
@@ -811,17 +886,21 @@ impl GraspJob {
                 "give at most one of --depth, --object-size, --camera-distance (each sets the metric scale)",
             ));
         }
-        for (v, what) in [
-            (self.object_size, "--object-size"),
-            (self.camera_distance, "--camera-distance"),
-        ] {
-            if let Some(v) = v {
-                if !(v.is_finite() && v > 0.0 && v < 1e3) {
-                    return Err(Error::input(format!(
-                        "{what} {v}: expected metres in (0, 1000)"
-                    )));
-                }
-            }
+        if let Some(v) = self.object_size {
+            check_scale(
+                "--object-size",
+                v,
+                OBJECT_SIZE_M,
+                "the object's largest extent",
+            )?;
+        }
+        if let Some(v) = self.camera_distance {
+            check_scale(
+                "--camera-distance",
+                v,
+                CAMERA_DISTANCE_M,
+                "the camera–object distance",
+            )?;
         }
         if !(self.depth_scale.is_finite() && self.depth_scale > 0.0) {
             return Err(Error::input(format!(
@@ -833,7 +912,8 @@ impl GraspJob {
         Ok(set)
     }
 
-    /// Read the inputs into a frame (before any weights are touched).
+    /// Read the inputs into a frame and check every one of them (`Frame::validate`): before any weight is
+    /// opened or any GPU work, so a bad input is refused at once.
     pub fn frame(&self) -> Result<Frame> {
         let image = crate::io::image::decode_file(&self.image)?;
         let mask = match &self.mask {
@@ -888,6 +968,17 @@ impl GraspJob {
                     .iter_mut()
                     .for_each(|v| *v = (*v as f64 * self.depth_scale) as f32);
             }
+            check_depth_range(&depth.metres, depth.width).map_err(|e| {
+                let m = match e {
+                    Error::Input(m) => m,
+                    e => e.to_string(),
+                };
+                if self.depth_scale != 1.0 {
+                    Error::file(d, format!("{m} (after --depth-scale {})", self.depth_scale))
+                } else {
+                    Error::file(d, m)
+                }
+            })?;
             Scale::Depth(depth)
         } else if let Some(m) = self.object_size {
             Scale::ObjectSize(m)
@@ -896,14 +987,21 @@ impl GraspJob {
         } else {
             Scale::Nominal
         };
-        Ok(Frame {
+        let frame = Frame {
             image,
             mask,
             intrinsics: self.intrinsics,
             camera_pose,
             scale,
             segmap: None,
-        })
+        };
+        let depth_name = self
+            .depth
+            .as_ref()
+            .map(|d| d.display().to_string())
+            .unwrap_or_default();
+        frame.validate_named(&depth_name)?;
+        Ok(frame)
     }
 }
 
@@ -933,12 +1031,19 @@ pub fn photo_png(
     crate::grasp::draw::draw_on(photo, &camera, Some(&outline), &[&r.grasps], hand)
 }
 
-/// Run `tg-gpu grasp`: plan the outputs, read the inputs, load and upload the weights, one frame, write.
+/// Run `tg-gpu grasp`: plan the outputs, read and check the inputs, load and upload the weights, one frame, write.
 pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
+    job.plan()?;
+    let frame = job.frame()?;
+    run_job_frame(ctx, job, frame)
+}
+
+/// `run_job` on a frame already read and checked by `job.frame()` (the command line reads it before it opens
+/// the GPU adapter).
+pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<GraspJobReport> {
     use crate::pipeline::reconstruct::open_weights;
     let mut set = job.plan()?;
     let t = Instant::now();
-    let frame = job.frame()?;
     let tgs = open_weights(&job.weights, "TGS")?;
     let dino = open_weights(&job.dinov2, "DINOv2 (point generator)")?;
     let weights = PipelineWeights {

@@ -199,9 +199,13 @@ fn bbox(
     (x0 != usize::MAX).then(|| (x0, y0, x1 - x0 + 1, y1 - y0 + 1))
 }
 
-/// Preprocess the user's image (and optional mask of the same size) into TGS's condition RGBA plus the crop box.
-/// Errors: a mask of another size than the image, an empty mask (or a fully transparent image), a malformed image.
-pub fn preprocess(img: &Rgba8, mask: Option<&Mask>) -> Result<Preprocessed> {
+/// The object mask step of `preprocess` alone: (the mask at full resolution, its bounding box x, y, w, h, where it
+/// came from); an empty mask or a fully transparent image is an error. What `preprocess` crops to, and what the
+/// up-front input checks (`pipeline::image::Frame::validate`) read the depth under.
+pub fn object_mask(
+    img: &Rgba8,
+    mask: Option<&Mask>,
+) -> Result<(Vec<bool>, (usize, usize, usize, usize), MaskSource)> {
     let (w, h) = (img.width, img.height);
     if w == 0 || h == 0 || img.data.len() != w * h * 4 {
         return Err(Error::input(format!(
@@ -211,8 +215,7 @@ pub fn preprocess(img: &Rgba8, mask: Option<&Mask>) -> Result<Preprocessed> {
         )));
     }
     let transparent = img.data.chunks(4).any(|p| p[3] < 255);
-    // (object mask at full resolution, bounding box, source)
-    let (object, bb, source) = match mask {
+    Ok(match mask {
         Some(m) => {
             if (m.width, m.height) != (w, h) || m.object.len() != w * h {
                 return Err(m.err(format!(
@@ -237,7 +240,14 @@ pub fn preprocess(img: &Rgba8, mask: Option<&Mask>) -> Result<Preprocessed> {
             (object, bb, MaskSource::Alpha)
         }
         None => (vec![true; w * h], (0, 0, w, h), MaskSource::WholeFrame),
-    };
+    })
+}
+
+/// Preprocess the user's image (and optional mask of the same size) into TGS's condition RGBA plus the crop box.
+/// Errors: a mask of another size than the image, an empty mask (or a fully transparent image), a malformed image.
+pub fn preprocess(img: &Rgba8, mask: Option<&Mask>) -> Result<Preprocessed> {
+    let (w, h) = (img.width, img.height);
+    let (object, bb, source) = object_mask(img, mask)?;
     let (bx, by, bw, bh) = bb;
     let side = bw.max(bh) * FILL_RATIO_DEN / FILL_RATIO_NUM;
     let (ox, oy) = (side / 2 - bw / 2, side / 2 - bh / 2);
