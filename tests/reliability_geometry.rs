@@ -369,16 +369,13 @@ fn library_scenes_get_the_same_checks() {
     };
     let n = cloud().len() / 3;
     let e = prepare(&scene(scaled(1000.0), None), None, Region::Local)
-        .err()
-        .expect("a cloud in millimetres was prepared");
+        .expect_err("a cloud in millimetres was prepared");
     assert!(e.to_string().contains("millimetres"), "{e}");
     let e = prepare(&scene(vec![0.0; 3 * n], None), None, Region::Local)
-        .err()
-        .expect("an all-zero cloud was prepared");
+        .expect_err("an all-zero cloud was prepared");
     assert!(e.to_string().contains("same point"), "{e}");
     let e = prepare(&scene(cloud(), Some(vec![false; n])), None, Region::Local)
-        .err()
-        .expect("an empty target mask was prepared");
+        .expect_err("an empty target mask was prepared");
     assert!(e.to_string().contains("selects no point"), "{e}");
     // The real scene with its mask still passes.
     let m: Vec<bool> = tg_gpu::io::npy::read_npy(&example_mask())
@@ -521,5 +518,56 @@ fn a_jpeg_cut_anywhere_is_an_error() {
             .unwrap_or_else(|| panic!("a JPEG cut to {keep} of {} bytes was accepted", b.len()));
         assert!(e.to_string().contains(s(&t)), "{e}");
     }
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// `--no-collision` does what its help says on the geometric path too (it used to change nothing there): the
+/// open-hand test refuses some of the shipped scene's grasps, so more pass the checks without it, and the GPU
+/// scorer (whose kernels always test the hand) hands the checks to the CPU.
+#[test]
+fn no_collision_skips_the_open_hand_test_on_every_path() {
+    let d = tmp("nocoll");
+    let input = root().join("examples/cgn_005274/cloud.npy");
+    let mask = example_mask();
+    let run = |tag: &str, extra: &[&str]| -> (serde_json::Value, String) {
+        let out = d.join(format!("{tag}.json"));
+        let mut a = vec![
+            "grasp-cloud",
+            s(&input),
+            "--mask",
+            s(&mask),
+            "--out",
+            s(&out),
+            "--deterministic",
+        ];
+        a.extend_from_slice(extra);
+        let (code, msg) = tg(&a);
+        assert_eq!(code, Some(0), "{a:?}\n{msg}");
+        let doc = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        (doc, msg)
+    };
+    let ok = |v: &serde_json::Value| v["post"]["geometric_ok"].as_u64().unwrap();
+    let (with, _) = run("with", &["--cpu"]);
+    let (without, _) = run("without", &["--cpu", "--no-collision"]);
+    assert!(
+        ok(&without) > ok(&with),
+        "--no-collision: {} grasps passed the checks, {} with the collision test",
+        ok(&without),
+        ok(&with)
+    );
+    // Forcing the GPU scorer: the checks still skip the hand test (on the CPU), with the same counts as the CPU
+    // checks on the same network output up to the network's float differences between the two backends.
+    let (gpu, msg) = run("gpu", &["--gpu-scoring", "--no-collision"]);
+    assert!(
+        msg.contains("without the open-hand collision test"),
+        "{msg}"
+    );
+    let (gpu_with, _) = run("gpu_with", &["--gpu-scoring"]);
+    assert!(
+        ok(&gpu) > ok(&gpu_with),
+        "{} vs {}",
+        ok(&gpu),
+        ok(&gpu_with)
+    );
     std::fs::remove_dir_all(&d).ok();
 }

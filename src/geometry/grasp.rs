@@ -417,6 +417,10 @@ pub struct GeoOptions {
     pub centre: bool,
     /// Refuse grasps whose measured opening does not fit the open hand (minus the clearance on both sides).
     pub refuse_wide: bool,
+    /// Refuse grasps whose open hand comes within the clearances of the scene (`hand_collides`). Set from
+    /// `grasp::postprocess::PostOptions::collision` (`--no-collision`) by the post-processing; the GPU scorer's
+    /// kernels always test the hand, so with this off the checks run on the CPU.
+    pub collision: bool,
     /// Ranking score = conf^w_conf · antipodal^w_antipodal · support^w_support · centroid^w_centroid ·
     /// upright^w_upright · level^w_level · narrow^w_narrow.
     pub w_conf: f32,
@@ -441,6 +445,7 @@ impl Default for GeoOptions {
             plane_clearance: 0.004,
             centre: true,
             refuse_wide: true,
+            collision: true,
             w_conf: 1.0,
             w_antipodal: 1.0,
             w_support: 1.0,

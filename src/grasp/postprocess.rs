@@ -61,7 +61,10 @@ pub struct PostOptions {
     pub threshold: Option<f32>,
     /// Drop grasps whose contact point is off the target mask (only when a mask is given).
     pub mask_filter: bool,
-    /// Collision check against the cloud with the hand open to its `max_opening` (`collides`).
+    /// Check the open hand against the scene, on every path: the network-only path's `collides` (the hand open
+    /// to its `max_opening` against the cloud) and the geometric checks' open-hand test (`GeoOptions::collision`,
+    /// which `postprocess_geometry` sets from this). Off, the grasps may collide; the geometric checks then run
+    /// on the CPU (the GPU scorer's kernels always test the hand).
     pub collision: bool,
     /// NMS: a grasp is suppressed when a better one lies within `nms_dist` m and `nms_angle_deg` degrees.
     pub nms: bool,
@@ -414,6 +417,16 @@ pub fn postprocess_geometry(
     o: &PostOptions,
     go: &GeoOptions,
 ) -> (Vec<Kept>, PostStats) {
+    let unchecked;
+    let go = if o.collision || !go.collision {
+        go
+    } else {
+        unchecked = GeoOptions {
+            collision: false,
+            ..go.clone()
+        };
+        &unchecked
+    };
     postprocess_ranked(grasps, sample_mask, o, go, |i| {
         best_variant(grasps, i, geo, go)
     })

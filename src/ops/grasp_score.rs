@@ -135,14 +135,16 @@ pub fn score_candidate_cpu(
     out.x_min = op.x_min;
     out.x_max = op.x_max;
     out.contact_x = near(&op);
-    if hand_collides(
-        &f,
-        hand,
-        &g.obstacles,
-        g.plane.as_ref(),
-        o.clearance,
-        o.plane_clearance,
-    ) {
+    if o.collision
+        && hand_collides(
+            &f,
+            hand,
+            &g.obstacles,
+            g.plane.as_ref(),
+            o.clearance,
+            o.plane_clearance,
+        )
+    {
         out.status = Status::Collides;
         return out;
     }

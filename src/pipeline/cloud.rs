@@ -812,10 +812,13 @@ pub fn run_masked(
         .as_ref()
         .map(|_| scene_geometry(&scene.points, mask, prepared.mean));
     let t_geo = t.elapsed().as_secs_f64() * 1e3;
+    // The GPU scorer always tests the open hand: without the collision check the CPU checks run instead.
     let (net, scores) = network(
         backend,
         &prepared.points,
-        geo.as_ref().zip(post.geometric.as_ref()),
+        geo.as_ref()
+            .zip(post.geometric.as_ref())
+            .filter(|_| post.collision),
         &mut timings,
     )?;
     rank_grasps(
@@ -931,7 +934,7 @@ pub fn rank_grasps(
         .map(|m| net.fps_idx0.iter().map(|&i| m[i as usize]).collect());
     let sm = sample_mask.as_deref();
     let (keep, stats) = match (&scores, geo, &post.geometric) {
-        (Some((scores, nv)), _, Some(go)) => {
+        (Some((scores, nv)), _, Some(go)) if post.collision => {
             postprocess_scored(scores, *nv, &net.grasps, sm, post, go)
         }
         (None, Some(geo), Some(go)) => postprocess_geometry(&net.grasps, sm, geo, post, go),

@@ -66,7 +66,7 @@ pub struct GraspCloudOptions {
     pub gripper: String,
     /// Keep grasps whose contact lies off the target mask.
     pub no_mask_filter: bool,
-    /// Skip the collision check with the hand (the network-only path's; the geometric path always checks).
+    /// Skip the check of the open hand against the scene, on every path (`PostOptions::collision`).
     pub no_collision: bool,
     /// Skip grasp NMS.
     pub no_nms: bool,
@@ -285,7 +285,8 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
             println!("backend: GPU, {}", ctx.describe());
             // On a software adapter the scoring kernels are several times slower than the same checks on the CPU
             // (`bench grasp`: 3.5 s against 0.7 s on llvmpipe), so they run there only on a GPU.
-            let gpu_scoring = !ctx.is_software() || a.gpu_scoring;
+            // The scoring kernels always test the open hand: `--no-collision` runs the checks on the CPU.
+            let gpu_scoring = (!ctx.is_software() || a.gpu_scoring) && !a.no_collision;
             if ctx.is_software() {
                 println!("  (software adapter, kernels forced: the network runs far slower than on a GPU or the CPU reference)");
             }
@@ -293,6 +294,8 @@ pub fn run_grasp_cloud(adapter: Option<&str>, a: &GraspCloudOptions) -> Result<(
                 "  grasp checks: {}",
                 if gpu_scoring {
                     "GPU, in the network's submission"
+                } else if a.no_collision {
+                    "CPU, after the network, without the open-hand collision test (--no-collision)"
                 } else {
                     "CPU, after the network (software adapter; --gpu-scoring to force the kernels)"
                 }

@@ -199,13 +199,13 @@ fn bbox(
     (x0 != usize::MAX).then(|| (x0, y0, x1 - x0 + 1, y1 - y0 + 1))
 }
 
+/// A pixel box: x, y, width, height.
+pub type PixelBox = (usize, usize, usize, usize);
+
 /// The object mask step of `preprocess` alone: (the mask at full resolution, its bounding box x, y, w, h, where it
 /// came from); an empty mask or a fully transparent image is an error. What `preprocess` crops to, and what the
 /// up-front input checks (`pipeline::image::Frame::validate`) read the depth under.
-pub fn object_mask(
-    img: &Rgba8,
-    mask: Option<&Mask>,
-) -> Result<(Vec<bool>, (usize, usize, usize, usize), MaskSource)> {
+pub fn object_mask(img: &Rgba8, mask: Option<&Mask>) -> Result<(Vec<bool>, PixelBox, MaskSource)> {
     let (w, h) = (img.width, img.height);
     if w == 0 || h == 0 || img.data.len() != w * h * 4 {
         return Err(Error::input(format!(

@@ -187,7 +187,7 @@ pub fn run_segments(
                         },
                         Some(geo),
                         Some(go),
-                    ) => {
+                    ) if post.collision => {
                         let t = Instant::now();
                         let s = score_on_gpu(ctx, scorer, &net, geo, go)?;
                         timings.push((

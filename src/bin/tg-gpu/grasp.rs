@@ -63,6 +63,7 @@ pub struct GraspArgs {
     /// Keep every grasp whatever its confidence.
     #[arg(long, conflicts_with = "threshold")]
     pub no_threshold: bool,
+    /// Skip the check of the open hand against the reconstructed cloud (the grasps may collide).
     #[arg(long)]
     pub no_collision: bool,
     #[command(flatten)]

@@ -106,8 +106,8 @@ pub struct GraspCloudArgs {
     /// Keep grasps whose contact lies off the target mask.
     #[arg(long)]
     pub no_mask_filter: bool,
-    /// Skip the network-only path's collision check; no effect on the geometric checks this command runs, which
-    /// always test the gripper.
+    /// Skip the check of the open hand against the cloud and the support plane, on every path (the geometric
+    /// checks then run on the CPU: the GPU scorer always tests the hand). The grasps may collide.
     #[arg(long)]
     pub no_collision: bool,
     /// Skip grasp NMS.
