@@ -192,6 +192,15 @@ fn depths_no_sensor_measures_are_refused() {
     let p = d.join("dmm.npy");
     write_npy(&p, &[64, 64], &vec![800.0; 64 * 64]);
     cloud_fails(&d, &p, &k, &["millimetres"]);
+    // A plausible depth through focal lengths that shrink the scene to micrometres: blamed on both.
+    let p = d.join("d08.npy");
+    write_npy(&p, &[64, 64], &vec![0.8; 64 * 64]);
+    cloud_fails(
+        &d,
+        &p,
+        &["--intrinsics", "1e8,1e8,32,32"],
+        &["too small", "--intrinsics"],
+    );
     // All NaN.
     let p = d.join("dnan.npy");
     write_npy(&p, &[64, 64], &vec![f32::NAN; 64 * 64]);

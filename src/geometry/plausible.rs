@@ -141,16 +141,20 @@ fn thickness(points: &[f32]) -> f64 {
     }
     let trace = c[0][0] + c[1][1] + c[2][2];
     let cm = glam::DMat3::from_cols_array_2d(&c);
-    let mut v = glam::DVec3::new(1.0, 0.7, 0.3);
-    let mut l1 = 0.0;
-    for _ in 0..100 {
-        let w = cm * v;
-        let l = w.length();
-        if !(l > 0.0 && l.is_finite()) {
-            break;
+    // Power iteration from each axis (one of them is never orthogonal to the main axis); the largest Rayleigh
+    // quotient is λ₁ (an underestimate only makes the cloud look thicker, never refuses a good one).
+    let mut l1 = 0f64;
+    for start in [glam::DVec3::X, glam::DVec3::Y, glam::DVec3::Z] {
+        let mut v = start;
+        for _ in 0..100 {
+            let w = cm * v;
+            let l = w.length();
+            if !(l > 0.0 && l.is_finite()) {
+                break;
+            }
+            l1 = l1.max(v.dot(w) / v.length_squared());
+            v = w / l;
         }
-        l1 = v.dot(w) / v.length_squared();
-        v = w / l;
     }
     (trace - l1).max(0.0).sqrt()
 }
@@ -253,11 +257,14 @@ mod tests {
         let few = table(100, 1.0).repeat(50);
         let m = check_cloud(&few, 2048).unwrap_err().to_string();
         assert!(m.contains("only 100 distinct"), "{m}");
-        let line: Vec<f32> = (0..5000)
-            .flat_map(|i| [i as f32 * 1e-4, 2.0 * i as f32 * 1e-4, 0.5])
-            .collect();
-        let m = check_cloud(&line, 2048).unwrap_err().to_string();
-        assert!(m.contains("line"), "{m}");
+        // Lines along an axis and along diagonals.
+        for d in [[1.0f32, 0.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.6, -0.8]] {
+            let line: Vec<f32> = (0..5000)
+                .flat_map(|i| d.map(|c| c * i as f32 * 1e-4 + 0.5))
+                .collect();
+            let m = check_cloud(&line, 2048).unwrap_err().to_string();
+            assert!(m.contains("line"), "{d:?}: {m}");
+        }
     }
 
     #[test]

@@ -438,9 +438,17 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
     }
     validate_cloud(&scene.points)
         .and_then(|_| check_physical(&scene.points))
-        .map_err(|e| match e {
-            Error::Input(msg) => Error::file(path, msg),
-            e => e,
+        .map_err(|e| match (e, &o.intrinsics) {
+            // The cloud of a depth image is the depth through the intrinsics: name both.
+            (Error::Input(msg), Some(k)) => Error::file(
+                path,
+                format!(
+                    "{msg} (the cloud of this depth image through --intrinsics {},{},{},{})",
+                    k.fx, k.fy, k.cx, k.cy
+                ),
+            ),
+            (Error::Input(msg), None) => Error::file(path, msg),
+            (e, _) => e,
         })?;
     if let Some(l) = &o.labels {
         labels = Some(read_labels(l, scene.points.len() / 3)?);
