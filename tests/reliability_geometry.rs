@@ -503,6 +503,15 @@ fn every_grasp_input_is_checked_before_the_weights() {
     m[15] = 1.0;
     write_npy(&pose, &[4, 4], &m);
     grasp_fails_first(&d, &["--camera-pose", s(&pose)], &["pose.npy", "rigid"]);
+    // A rigid pose 1e6 m from the origin (grasp-cloud refuses it; grasp used to take it).
+    let far = d.join("far.npy");
+    let mut m = [0f32; 16];
+    for i in 0..4 {
+        m[5 * i] = 1.0;
+    }
+    m[3] = 1e6;
+    write_npy(&far, &[4, 4], &m);
+    grasp_fails_first(&d, &["--camera-pose", s(&far)], &["far.npy", "1000 m"]);
     std::fs::remove_dir_all(&d).ok();
 }
 

@@ -488,7 +488,7 @@ pub fn check_physical(points: &[f32]) -> Result<()> {
 
 /// A camera pose (already rigid, `io::pose::read_camera_pose`) must also sit within ±`MAX_COORD_M` of the
 /// origin, as every cloud coordinate must.
-fn check_pose_translation(m: &DMat4, path: &Path) -> Result<()> {
+pub fn check_pose_translation(m: &DMat4, path: &Path) -> Result<()> {
     if m.w_axis.truncate().abs().max_element() > MAX_COORD_M as f64 {
         return Err(Error::file(
             path,

@@ -200,7 +200,15 @@ impl Frame {
 /// The checks of `Frame::validate` given the frame's object mask (full resolution).
 fn check_frame_inputs(frame: &Frame, mask: &[bool], depth_name: &str) -> Result<()> {
     if let Some(p) = frame.camera_pose {
-        camera_to_world(p)?;
+        let r = camera_to_world(p)?;
+        // As `grasp-cloud` requires of its poses: every output coordinate stays within the network's range.
+        let lim = crate::pipeline::cloud::MAX_COORD_M as f64;
+        if r.t.iter().any(|v| v.abs() > lim) {
+            return Err(Error::input(format!(
+                "camera pose: translation {:?} beyond ±{lim} m; expected a camera within the scene, in metres",
+                r.t
+            )));
+        }
     }
     match &frame.scale {
         Scale::ObjectSize(m) => check_scale(
@@ -942,9 +950,11 @@ impl GraspJob {
             )?;
         }
         let camera_pose = match &self.camera_pose {
-            Some(p) => Some(crate::io::pose::to_rows(
-                &crate::io::pose::read_camera_pose(p)?,
-            )),
+            Some(p) => {
+                let m = crate::io::pose::read_camera_pose(p)?;
+                crate::pipeline::cloud::check_pose_translation(&m, p)?;
+                Some(crate::io::pose::to_rows(&m))
+            }
             None => None,
         };
         let scale = if let Some(d) = &self.depth {
