@@ -63,6 +63,7 @@ pub struct GraspArgs {
     /// Keep every grasp whatever its confidence.
     #[arg(long, conflicts_with = "threshold")]
     pub no_threshold: bool,
+    /// Skip the check of the open hand against the reconstructed cloud (the grasps may collide).
     #[arg(long)]
     pub no_collision: bool,
     #[command(flatten)]
@@ -93,7 +94,7 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         gripper,
     } = a;
 
-    use tg_gpu::pipeline::image::{run_job, GraspJob};
+    use tg_gpu::pipeline::image::{run_job_frame, GraspJob};
     if !(threshold.is_finite() && (0.0..=1.0).contains(threshold)) {
         return Err(tg_gpu::Error::input(format!(
             "--threshold {threshold}: expected a confidence threshold in [0, 1]"
@@ -135,8 +136,10 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         cloud: cloud.clone(),
     };
     job.plan()?;
+    // Every input is read and checked before the adapter opens or any weight loads.
+    let frame = job.frame()?;
     let ctx = context(adapter)?;
-    let r = run_job(&ctx, &job)?;
+    let r = run_job_frame(&ctx, &job, frame)?;
     let g = &r.result;
     println!("adapter: {}", ctx.describe());
     println!(
