@@ -130,7 +130,16 @@ impl RenderJob {
 
     /// Runs the job; returns the PNG paths written. `ctx` is needed unless `cpu` is set.
     pub fn run(&self, ctx: Option<&Context>) -> Result<Vec<PathBuf>> {
-        let (plan, mut outputs) = self.plan()?;
+        self.run_planned(self.plan()?, ctx)
+    }
+
+    /// Runs the job on what `plan` returned (its output set stays claimed from the check to the commit, so a
+    /// second writer is refused before either does any work); returns the PNG paths written.
+    pub fn run_planned(
+        &self,
+        (plan, mut outputs): (Vec<View>, OutputPlan),
+        ctx: Option<&Context>,
+    ) -> Result<Vec<PathBuf>> {
         if self.cpu {
             // The CPU image (RGB, alpha, depth as f32: 20 bytes a pixel) and its 8-bit PNG form with the encoder's
             // buffers (about 12 bytes a pixel more): checked before the scene is even read.

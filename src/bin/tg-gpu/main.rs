@@ -10,6 +10,7 @@ mod grasp_cloud;
 mod info;
 mod reconstruct;
 mod render;
+mod signals;
 
 use clap::{Parser, Subcommand};
 
@@ -82,24 +83,30 @@ fn run(cli: Cli) -> tg_gpu::Result<()> {
 }
 
 fn main() {
-    // Mesa's software drivers print an error per device when XDG_RUNTIME_DIR is unset (headless CI, containers).
-    // Only inside a temp dir that exists: a missing TMPDIR is never created (nor its parents).
-    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
-        let tmp = std::env::temp_dir();
-        let dir = tmp.join("tg-gpu-runtime");
-        let made = tmp.is_dir()
-            && match std::fs::create_dir(&dir) {
-                Ok(()) => true,
-                Err(e) => e.kind() == std::io::ErrorKind::AlreadyExists && dir.is_dir(),
-            };
-        if made {
-            std::env::set_var("XDG_RUNTIME_DIR", dir);
-        }
-    }
+    quiet_wayland_probe();
+    signals::install();
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn")).init();
     let cli = Cli::parse();
     if let Err(e) = run(cli) {
         eprintln!("error: {e}");
         std::process::exit(1);
+    }
+}
+
+/// Mesa's drivers probe for a Wayland display (libwayland-client's `wl_display_connect`), which prints
+/// "error: XDG_RUNTIME_DIR is invalid or not set" when that variable is unset (headless CI, containers). A display
+/// named by an absolute path needs no runtime directory: point the probe at one that cannot exist, so it fails
+/// quietly, without creating any directory (an earlier version made `$TMPDIR/tg-gpu-runtime`) and without
+/// depending on TMPDIR at all. Without XDG_RUNTIME_DIR a relative WAYLAND_DISPLAY cannot be reached anyway; an
+/// absolute one, or WAYLAND_SOCKET, the user set is kept.
+fn quiet_wayland_probe() {
+    let absolute =
+        std::env::var_os("WAYLAND_DISPLAY").is_some_and(|d| std::path::Path::new(&d).is_absolute());
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none()
+        && std::env::var_os("WAYLAND_SOCKET").is_none()
+        && !absolute
+    {
+        // Set first thing in main, before any thread exists.
+        std::env::set_var("WAYLAND_DISPLAY", "/nonexistent/tg-gpu-no-wayland-display");
     }
 }

@@ -84,9 +84,9 @@ pub fn run(adapter: Option<&str>, a: &RenderArgs) -> tg_gpu::Result<()> {
         job.layout = tg_gpu::render::ShLayout::CoefficientMajor;
     }
     // Check the options before starting a device.
-    job.plan()?;
+    let planned = job.plan()?;
     let ctx = if *cpu { None } else { Some(context(adapter)?) };
-    for p in job.run(ctx.as_ref())? {
+    for p in job.run_planned(planned, ctx.as_ref())? {
         println!("{}", p.display());
     }
     Ok(())

@@ -19,35 +19,32 @@ use tg_gpu::ops::matmul::{matmul_cpu, matmul_into, Act, MatmulKernel, MatmulTile
 use tg_gpu::rng::Rng;
 use tg_gpu::Result;
 
-/// The seeded full-size checkpoint written as two files in a fresh directory under the temp dir, removed with
-/// everything in it when dropped, so a bench leaves no 1.4 GB behind, on success or error (the files are mapped
-/// while the weights load; removing a mapped file is safe on unix).
+/// The seeded full-size checkpoint written as two files in a private directory under the temp dir
+/// (`outputs::ScratchDir`), deleted when the bench is done rather than cached: regenerating takes seconds, and a
+/// cache would keep 1.4 GB in the user's home for a bench. Removed with everything in it when dropped (on success
+/// or error), by the signal thread on SIGINT/SIGTERM, and, after a SIGKILL, by the next bench (the files are
+/// mapped while the weights load; removing a mapped file is safe on unix).
 pub struct SeededFiles {
-    pub dir: std::path::PathBuf,
+    /// Held for its `Drop`, which removes the files.
+    #[allow(dead_code)]
+    pub dir: tg_gpu::outputs::ScratchDir,
     pub tgs: std::path::PathBuf,
     pub dinov2: std::path::PathBuf,
 }
 
 impl SeededFiles {
-    /// Write the seeded checkpoint (seed 7, the one every bench uses) under `<temp>/<tag>-<pid>`.
+    /// Write the seeded checkpoint (seed 7, the one every bench uses) under `<temp>/.<tag>-<pid>.tg-gpu-staging`.
     pub fn write(tag: &str) -> Result<SeededFiles> {
-        let dir = std::env::temp_dir().join(format!("{tag}-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).map_err(|e| tg_gpu::Error::file(&dir, e.to_string()))?;
+        let dir = tg_gpu::outputs::ScratchDir::create(&std::env::temp_dir(), tag)?;
         let files = SeededFiles {
-            tgs: dir.join("tgs.safetensors"),
-            dinov2: dir.join("dinov2.safetensors"),
+            tgs: dir.path().join("tgs.safetensors"),
+            dinov2: dir.path().join("dinov2.safetensors"),
             dir,
         };
         let (tgs, dino) = crate::bench::seeded::seeded_checkpoint(7)?;
         tg_gpu::outputs::write_atomic(&files.tgs, &tgs)?;
         tg_gpu::outputs::write_atomic(&files.dinov2, &dino)?;
         Ok(files)
-    }
-}
-
-impl Drop for SeededFiles {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
 
@@ -639,7 +636,7 @@ mod seeded_files_tests {
     #[test]
     fn seeded_files_are_removed_when_dropped() {
         let f = super::SeededFiles::write("tg-gpu-test-seeded-files").unwrap();
-        let dir = f.dir.clone();
+        let dir = f.dir.path().to_path_buf();
         assert!(f.tgs.is_file() && f.dinov2.is_file());
         assert!(std::fs::metadata(&f.tgs).unwrap().len() > 100 << 20);
         drop(f);
