@@ -1,14 +1,19 @@
 //! Issue 13 item 10 on stable Rust: a mutation fuzzer over every file parser (`.npy`, `.npz`, PLY ascii and binary,
-//! the pickle / `.pth` reader, safetensors, depth images, the image loader), and a replay of every committed crash
-//! input under `tests/data/fuzz/<target>/`. Each input must give `Ok` or `Err` — never a panic.
+//! the pickle / `.pth` reader, safetensors, depth images, the image loader, gripper JSON, segmentation maps and
+//! labels, camera poses), and a replay of every committed crash or hang input under `tests/data/fuzz/<target>/`
+//! (the cargo-fuzz targets in `fuzz/` have the same names and run the same calls). Each input must give `Ok` or
+//! `Err` — never a panic — within a time budget: every execution runs in its own thread, and one that has not
+//! returned after `TG_GPU_FUZZ_BUDGET_MS` (default 5000; a seed input takes milliseconds) is reported as a hang.
 //!
-//! The mutations are seeded (the seed is printed), so a failure reproduces; a panicking input is saved to
-//! `target/fuzz-crashes/<target>-<n>.bin` to be committed under `tests/data/fuzz/<target>/`. Iterations per target:
-//! `TG_GPU_FUZZ_ITERS` (default 300, a few seconds in all); `TG_GPU_FUZZ_SEED` picks the seed.
+//! The mutations are seeded (the seed is printed), so a failure reproduces; a panicking or hanging input is saved
+//! to `target/fuzz-crashes/<target>-<n>.bin` to be committed under `tests/data/fuzz/<target>/`. Iterations per
+//! target: `TG_GPU_FUZZ_ITERS` (default 300, a few seconds in all); `TG_GPU_FUZZ_SEED` picks the seed.
 
 use std::io::Write;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use tg_gpu::io::npy::npy_bytes;
 use tg_gpu::io::ply::{Ply, PlyElement, PlyFormat, PlyProperty, ScalarType};
@@ -84,7 +89,7 @@ fn mutate(seed: &[u8], r: &mut Xs) -> Vec<u8> {
     b
 }
 
-type Parser = Box<dyn Fn(&[u8]) + Sync>;
+type Parser = Arc<dyn Fn(&[u8]) + Send + Sync>;
 type Target = (&'static str, Parser);
 
 fn tmpfile(tag: &str, ext: &str) -> PathBuf {
@@ -97,7 +102,7 @@ fn tmpfile(tag: &str, ext: &str) -> PathBuf {
 
 /// Run a parser that reads a file: write `b` to a temp file with extension `ext` first.
 fn via_file(tag: &'static str, ext: &'static str, f: fn(&Path)) -> Parser {
-    Box::new(move |b: &[u8]| {
+    Arc::new(move |b: &[u8]| {
         let p = tmpfile(tag, ext);
         std::fs::write(&p, b).unwrap();
         f(&p);
@@ -109,7 +114,7 @@ fn targets() -> Vec<Target> {
     vec![
         (
             "npy",
-            Box::new(|b: &[u8]| {
+            Arc::new(|b: &[u8]| {
                 let _ = tg_gpu::io::npy::parse_npy(b, Path::new("f.npy")).map(|n| match n {
                     tg_gpu::io::npy::Npy::Array(a) => {
                         let _ = a.to_f64();
@@ -129,7 +134,7 @@ fn targets() -> Vec<Target> {
         ),
         (
             "ply",
-            Box::new(|b: &[u8]| {
+            Arc::new(|b: &[u8]| {
                 if let Ok(p) = Ply::parse(b, Path::new("f.ply")) {
                     let _ = p.to_bytes();
                 }
@@ -146,7 +151,7 @@ fn targets() -> Vec<Target> {
         ),
         (
             "pickle",
-            Box::new(|b: &[u8]| {
+            Arc::new(|b: &[u8]| {
                 for placeholders in [false, true] {
                     for allow_numpy in [false, true] {
                         let o = UnpickleOptions {
@@ -163,7 +168,7 @@ fn targets() -> Vec<Target> {
         ),
         (
             "pth",
-            Box::new(|b: &[u8]| {
+            Arc::new(|b: &[u8]| {
                 if let Ok(c) = Checkpoint::from_bytes(b, Path::new("f.pth")) {
                     if let Ok(r) = c.weights_root(None) {
                         let _ = c.tensors_dedup(r);
@@ -187,13 +192,49 @@ fn targets() -> Vec<Target> {
         (
             "depth",
             via_file("depth", "png", |p| {
-                let _ = tg_gpu::io::depth::read_depth(p);
+                if let Ok(d) = tg_gpu::io::depth::read_depth(p) {
+                    let _ = tg_gpu::io::depth::read_mask_image(p, d.width, d.height);
+                }
             }),
         ),
         (
             "image",
-            via_file("img", "png", |p| {
-                let _ = tg_gpu::pipeline::reconstruct::load_cond_image(p);
+            // The first byte picks the extension the loader is told (the decoder still sniffs the content).
+            Arc::new(|b: &[u8]| {
+                if let Some((&k, rest)) = b.split_first() {
+                    let ext = ["png", "jpg", "webp"][k as usize % 3];
+                    let p = tmpfile("img", ext);
+                    std::fs::write(&p, rest).unwrap();
+                    let _ = tg_gpu::pipeline::reconstruct::load_cond_image(&p);
+                    let _ = std::fs::remove_file(&p);
+                }
+            }),
+        ),
+        (
+            "gripper",
+            Arc::new(|b: &[u8]| {
+                if let Ok(t) = std::str::from_utf8(b) {
+                    let _ = tg_gpu::geometry::hand::Gripper::from_json(t);
+                }
+            }),
+        ),
+        (
+            "segmap",
+            // The first byte picks the format (PNG image or .npy array); 4×4 pixels / 16 labels are asked for.
+            Arc::new(|b: &[u8]| {
+                if let Some((&k, rest)) = b.split_first() {
+                    let p = tmpfile("seg", if k % 2 == 0 { "png" } else { "npy" });
+                    std::fs::write(&p, rest).unwrap();
+                    let _ = tg_gpu::io::segmap::read_segmap(&p, 4, 4);
+                    let _ = tg_gpu::io::segmap::read_labels(&p, 16);
+                    let _ = std::fs::remove_file(&p);
+                }
+            }),
+        ),
+        (
+            "pose",
+            via_file("pose", "npy", |p| {
+                let _ = tg_gpu::io::pose::read_camera_pose(p);
             }),
         ),
     ]
@@ -313,18 +354,102 @@ fn seeds(name: &str) -> Vec<Vec<u8>> {
         )
         .unwrap()],
         "depth" => vec![png16],
-        "image" => vec![png_rgba],
+        "image" => vec![[&[0u8][..], &png_rgba].concat()],
+        "gripper" => ["panda.json", "robotiq-2f85.json"]
+            .iter()
+            .map(|f| std::fs::read(root().join("grippers").join(f)).unwrap())
+            .collect(),
+        "segmap" => {
+            let mut png8 = Vec::new();
+            use image::ImageEncoder;
+            image::codecs::png::PngEncoder::new(&mut png8)
+                .write_image(
+                    &[0u8, 1, 1, 2].repeat(4),
+                    4,
+                    4,
+                    image::ExtendedColorType::L8,
+                )
+                .unwrap();
+            let labels = npy_bytes(PtDType::U8, &[16], &[0, 1, 2, 3].repeat(4)).unwrap();
+            vec![[&[0u8][..], &png8].concat(), [&[1u8][..], &labels].concat()]
+        }
+        "pose" => {
+            let eye: Vec<u8> = (0..16)
+                .flat_map(|i| if i % 5 == 0 { 1f64 } else { 0f64 }.to_le_bytes())
+                .collect();
+            vec![npy_bytes(PtDType::F64, &[4, 4], &eye).unwrap()]
+        }
         _ => vec![],
     }
 }
 
-fn run_one(f: &(dyn Fn(&[u8]) + Sync), b: &[u8]) -> bool {
-    catch_unwind(AssertUnwindSafe(|| f(b))).is_ok()
+/// What one execution did.
+#[derive(Debug, PartialEq)]
+enum Outcome {
+    Returned,
+    Panicked,
+    /// Still running when the budget ran out: an infinite loop, or a read or allocation the format's header does
+    /// not bound. Its thread is left behind (a thread cannot be killed); the test process ends with it.
+    Hung,
+}
+
+/// The per-execution time budget.
+fn budget() -> Duration {
+    Duration::from_millis(
+        std::env::var("TG_GPU_FUZZ_BUDGET_MS")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(5000),
+    )
+}
+
+/// Run `f(b)` in its own thread and wait at most `budget` for it.
+fn run_one(f: &Parser, b: &[u8], budget: Duration) -> Outcome {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let (f, b) = (f.clone(), b.to_vec());
+    std::thread::spawn(move || {
+        let ok = catch_unwind(AssertUnwindSafe(|| f(&b))).is_ok();
+        let _ = tx.send(ok);
+    });
+    match rx.recv_timeout(budget) {
+        Ok(true) => Outcome::Returned,
+        Ok(false) => Outcome::Panicked,
+        // The sender went away without a word only if the thread itself died, which catch_unwind prevents.
+        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => Outcome::Panicked,
+        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => Outcome::Hung,
+    }
+}
+
+/// The harness reports a parser that does not return as a hang, and a panicking one as a panic, without waiting
+/// for either.
+#[test]
+fn the_harness_reports_hangs_and_panics() {
+    let spin: Parser = Arc::new(|_: &[u8]| loop {
+        std::thread::sleep(Duration::from_millis(50));
+    });
+    let t = Instant::now();
+    assert_eq!(
+        run_one(&spin, b"x", Duration::from_millis(200)),
+        Outcome::Hung
+    );
+    assert!(t.elapsed() < Duration::from_secs(2));
+    let hook = std::panic::take_hook();
+    std::panic::set_hook(Box::new(|_| {}));
+    let boom: Parser = Arc::new(|_: &[u8]| panic!("boom"));
+    let r = run_one(&boom, b"x", Duration::from_secs(5));
+    std::panic::set_hook(hook);
+    assert_eq!(r, Outcome::Panicked);
+    let fine: Parser = Arc::new(|_: &[u8]| {});
+    assert_eq!(
+        run_one(&fine, b"x", Duration::from_secs(5)),
+        Outcome::Returned
+    );
 }
 
 #[test]
 fn replay_committed_crash_inputs() {
     let dir = root().join("tests/data/fuzz");
+    let budget = budget();
     let mut n = 0;
     for (name, f) in targets() {
         let d = dir.join(name);
@@ -334,8 +459,15 @@ fn replay_committed_crash_inputs() {
         for e in rd {
             let p = e.unwrap().path();
             let b = std::fs::read(&p).unwrap();
-            let t = std::time::Instant::now();
-            assert!(run_one(f.as_ref(), &b), "{name}: {} panics", p.display());
+            let t = Instant::now();
+            let r = run_one(&f, &b, budget);
+            assert_eq!(
+                r,
+                Outcome::Returned,
+                "{name}: {} ({:?} budget)",
+                p.display(),
+                budget
+            );
             eprintln!(
                 "{name}: {} ok in {:.3} s",
                 p.display(),
@@ -345,6 +477,16 @@ fn replay_committed_crash_inputs() {
         }
     }
     eprintln!("replayed {n} committed fuzz inputs");
+    // A directory no target replays would be a regression input that is never run.
+    let names: Vec<&str> = targets().iter().map(|t| t.0).collect();
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let e = e.unwrap().file_name();
+        let e = e.to_string_lossy();
+        assert!(
+            names.contains(&e.as_ref()),
+            "tests/data/fuzz/{e}: no such target"
+        );
+    }
 }
 
 #[test]
@@ -362,35 +504,46 @@ fn mutation_fuzz_every_parser() {
     let hook = std::panic::take_hook();
     std::panic::set_hook(Box::new(|_| {}));
     let crash_dir = root().join("target/fuzz-crashes");
+    let budget = budget();
     let mut crashes = Vec::new();
     for (name, f) in targets() {
         let seeds = seeds(name);
         assert!(!seeds.is_empty(), "{name}: no seed");
         let mut r = Xs(seed ^ (name.len() as u64 * 0x9E37_79B9));
-        let t = std::time::Instant::now();
+        let t = Instant::now();
         let mut ran = 0;
+        let mut slowest = Duration::ZERO;
         for s in &seeds {
-            if !run_one(f.as_ref(), s) {
-                crashes.push(format!("{name}: seed input panics"));
+            let r = run_one(&f, s, budget);
+            if r != Outcome::Returned {
+                crashes.push(format!("{name}: seed input {r:?}"));
             }
         }
         for i in 0..iters {
             let s = &seeds[r.below(seeds.len())];
             let m = mutate(s, &mut r);
             ran += 1;
-            if !run_one(f.as_ref(), &m) {
+            let t1 = Instant::now();
+            let out = run_one(&f, &m, budget);
+            slowest = slowest.max(t1.elapsed());
+            if out != Outcome::Returned {
                 std::fs::create_dir_all(&crash_dir).unwrap();
                 let p = crash_dir.join(format!("{name}-{i}.bin"));
                 std::fs::write(&p, &m).unwrap();
                 crashes.push(format!(
-                    "{name}: mutation {i} panics, saved to {}",
+                    "{name}: mutation {i} {out:?} (budget {budget:?}), saved to {}",
                     p.display()
                 ));
+                // A hung thread keeps its core busy: later timings of this target would mean nothing.
+                if out == Outcome::Hung {
+                    break;
+                }
             }
         }
         eprintln!(
-            "{name}: {ran} executions in {:.2} s",
-            t.elapsed().as_secs_f64()
+            "{name}: {ran} executions in {:.2} s, slowest {:.1} ms",
+            t.elapsed().as_secs_f64(),
+            slowest.as_secs_f64() * 1e3
         );
     }
     std::panic::set_hook(hook);
