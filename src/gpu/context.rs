@@ -47,6 +47,8 @@ pub struct Context {
     pub(crate) pool: BufferPool,
     /// Errors wgpu reported outside any error scope (normally none); surfaced at the next `submit`.
     uncaptured: Arc<Mutex<Vec<String>>>,
+    /// Why the device was lost, once it was (set by wgpu's device-lost callback).
+    lost: Arc<Mutex<Option<String>>>,
     pub(crate) counters: Counters,
 }
 
@@ -119,6 +121,27 @@ fn instance() -> wgpu::Instance {
         desc.backends = backends();
     }
     wgpu::Instance::new(desc)
+}
+
+/// The bytes of a tensor of `shape` and `dtype`, or None when the count overflows.
+pub(crate) fn checked_numel(shape: &[usize], dtype: DType) -> Option<usize> {
+    shape
+        .iter()
+        .try_fold(dtype.size(), |acc, &d| acc.checked_mul(d))
+}
+
+/// An error from a stage's scope, naming the stage; out-of-memory says so in words and what to do.
+pub(crate) fn scope_error(what: &str, e: wgpu::Error) -> Error {
+    match e {
+        wgpu::Error::OutOfMemory { .. } => Error::kernel(
+            what,
+            format!(
+                "the GPU device ran out of memory ({e}): use smaller inputs, fewer frames at once, or an adapter \
+                 with more memory"
+            ),
+        ),
+        e => Error::kernel(what, e.to_string()),
+    }
 }
 
 /// Every adapter this machine offers on the backends tg-gpu uses.
@@ -258,6 +281,16 @@ impl Context {
                 v.push(e.to_string());
             }
         }));
+        let lost = Arc::new(Mutex::new(None));
+        let why = lost.clone();
+        device.set_device_lost_callback(move |reason, msg| {
+            if let Ok(mut w) = why.lock() {
+                *w = Some(match reason {
+                    wgpu::DeviceLostReason::Destroyed => format!("destroyed: {msg}"),
+                    wgpu::DeviceLostReason::Unknown => msg,
+                });
+            }
+        });
         Ok(Context {
             device,
             queue,
@@ -267,6 +300,7 @@ impl Context {
             registry: Registry::default(),
             pool: BufferPool::default(),
             uncaptured,
+            lost,
             counters: Counters::default(),
         })
     }
@@ -337,13 +371,30 @@ impl Context {
         let e1 = pollster::block_on(val.pop());
         let e2 = pollster::block_on(oom.pop());
         if let Some(e) = e1.or(e2) {
-            return Err(Error::kernel(what, e.to_string()));
+            return Err(scope_error(what, e));
         }
         self.take_uncaptured(what)?;
         Ok(out)
     }
 
+    /// An error once the device is lost (a driver reset, `Device::destroy`): wgpu then does nothing and reports
+    /// nothing, so every submission asks. The non-blocking poll runs wgpu's maintenance, which is where it calls
+    /// the lost callback after a `destroy` (a loss the driver reports calls it at once).
+    pub fn check_lost(&self, what: &str) -> Result<()> {
+        let _ = self.device.poll(wgpu::PollType::Poll);
+        let why = self.lost.lock().ok().and_then(|w| w.clone());
+        match why {
+            Some(why) => Err(Error::Device(format!(
+                "{what}: the GPU device was lost ({why}); this and any later work was not done: open a new \
+                 context (restart the command)"
+            ))),
+            None => Ok(()),
+        }
+    }
+
+    /// Errors reported outside the error scopes since the last call, and device loss, as one error naming `what`.
     pub(crate) fn take_uncaptured(&self, what: &str) -> Result<()> {
+        self.check_lost(what)?;
         let mut v = self
             .uncaptured
             .lock()
@@ -377,7 +428,14 @@ impl Context {
         shape: &[usize],
         dtype: DType,
     ) -> Result<Tensor> {
-        let numel: usize = shape.iter().product();
+        let numel = checked_numel(shape, dtype).ok_or_else(|| {
+            Error::shape(
+                "upload",
+                format!(
+                    "shape {shape:?} of {dtype:?} overflows the address space (over any limit)"
+                ),
+            )
+        })? / dtype.size();
         let bytes: &[u8] = bytemuck::cast_slice(data);
         if bytes.len() != numel * dtype.size() {
             return Err(Error::shape(

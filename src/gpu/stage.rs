@@ -146,9 +146,14 @@ impl<'a> Stage<'a> {
 
     /// A pooled tensor (poisoned with 0xFF bytes when the context's poison flag is on).
     pub fn alloc(&mut self, shape: &[usize], dtype: DType) -> Result<Tensor> {
-        let numel: usize = shape.iter().product();
-        let bytes = (numel * dtype.size()).max(4).div_ceil(4) as u64 * 4;
         let max = self.ctx.limits.max_storage_buffer_binding_size;
+        let Some(bytes) = crate::gpu::context::checked_numel(shape, dtype) else {
+            return Err(Error::shape(
+                &self.label,
+                format!("tensor {shape:?} of {dtype:?}: its size overflows, far over the adapter's binding limit of {max}"),
+            ));
+        };
+        let bytes = bytes.max(4).div_ceil(4) as u64 * 4;
         if bytes > max {
             return Err(Error::shape(
                 &self.label,
@@ -447,7 +452,7 @@ impl<'a> Stage<'a> {
             let e1 = pollster::block_on(val.pop());
             let e2 = pollster::block_on(oom.pop());
             if let Some(e) = e1.or(e2) {
-                return Err(Error::kernel(&self.label, e.to_string()));
+                return Err(crate::gpu::context::scope_error(&self.label, e));
             }
         }
         self.ctx.take_uncaptured(&self.label)?;
