@@ -537,7 +537,8 @@ struct Planned {
 pub struct OutputPlan {
     inputs: Vec<PathBuf>,
     outputs: Vec<Planned>,
-    staging: Vec<StagingDir>,
+    /// (canonical target directory, its claimed staging directory)
+    staging: Vec<(PathBuf, StagingDir)>,
     checked: bool,
 }
 
@@ -631,49 +632,52 @@ impl OutputPlan {
             targets.push(target);
         }
         // One staging directory per target directory, named after the set's first file there.
-        self.staging.clear();
-        let mut dirs: Vec<PathBuf> = Vec::new();
-        for (o, target) in self.outputs.iter_mut().zip(targets) {
-            let dir = dir_of(&target).to_path_buf();
-            let key = std::fs::canonicalize(&dir).unwrap_or_else(|_| dir.clone());
-            let k = match dirs.iter().position(|d| *d == key) {
-                Some(k) => k,
-                None => {
-                    reap_stale(&dir);
-                    let name = target
-                        .file_name()
-                        .map(|n| n.to_string_lossy().into_owned())
-                        .unwrap_or_else(|| "out".into());
-                    self.staging
-                        .push(claim_staging(&dir, &name, &o.path, &o.option)?);
-                    dirs.push(key);
-                    dirs.len() - 1
-                }
-            };
-            o.staging = k;
-            o.target = Some(target);
-            o.staged = false;
+        for (k, target) in targets.into_iter().enumerate() {
+            self.assign(k, target)?;
         }
         self.checked = true;
         Ok(())
     }
 
+    /// Give output `k` its resolved target and the staging directory of the target's directory, claiming that
+    /// directory (after reaping stale ones there) if no output of this plan has yet.
+    fn assign(&mut self, k: usize, target: PathBuf) -> Result<()> {
+        let dir = dir_of(&target).to_path_buf();
+        let key = std::fs::canonicalize(&dir).unwrap_or_else(|_| dir.clone());
+        let i = match self.staging.iter().position(|(d, _)| *d == key) {
+            Some(i) => i,
+            None => {
+                reap_stale(&dir);
+                let name = target
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_else(|| "out".into());
+                let o = &self.outputs[k];
+                let claimed = claim_staging(&dir, &name, &o.path, &o.option)?;
+                self.staging.push((key, claimed));
+                self.staging.len() - 1
+            }
+        };
+        self.outputs[k].staging = i;
+        self.outputs[k].target = Some(target);
+        Ok(())
+    }
+
     /// The contents of a planned output, written now into its staging directory (synced; nothing visible under
-    /// its name yet). Putting the same output again replaces what was staged. Checks the plan first if `check`
-    /// has not run.
+    /// its name yet). Putting the same output again replaces what was staged. Without a `check`, the output's
+    /// own target is resolved and its directory claimed here.
     pub fn put(&mut self, path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
-        if !self.outputs.iter().any(|o| o.path == path) {
-            return Err(Error::file(path, "internal: output was not planned"));
-        }
-        self.check()?;
         let k = self
             .outputs
             .iter()
             .position(|o| o.path == path)
-            .expect("planned output");
+            .ok_or_else(|| Error::file(path, "internal: output was not planned"))?;
+        if self.outputs[k].target.is_none() {
+            self.assign(k, resolve_target(path)?)?;
+        }
         let slot = &mut self.outputs[k];
         let target = slot.target.as_ref().expect("checked output has a target");
-        let file = staged_file(&self.staging[slot.staging], k);
+        let file = staged_file(&self.staging[slot.staging].1, k);
         // Written under the registry's lock: a signal handler waits for it, then removes the whole directory.
         let _reg = staged_paths();
         let write = || -> std::io::Result<()> {
@@ -712,7 +716,7 @@ impl OutputPlan {
         let mut result = Ok(());
         for (k, o) in self.outputs.iter().enumerate() {
             let target = o.target.as_ref().expect("checked output has a target");
-            let file = staged_file(&self.staging[o.staging], k);
+            let file = staged_file(&self.staging[o.staging].1, k);
             if let Err(e) = std::fs::rename(&file, target) {
                 result = Err(Error::file(
                     &o.path,
@@ -721,7 +725,7 @@ impl OutputPlan {
                 break;
             }
         }
-        for d in &mut self.staging {
+        for (_, d) in &mut self.staging {
             d.remove_now();
             deregister(&mut reg, &d.path);
         }
