@@ -599,3 +599,18 @@ fn seeds_parse() {
     tg_gpu::io::depth::read_depth(&d).unwrap();
     let _ = std::fs::remove_file(&d);
 }
+
+/// Writes every target's seeds to `fuzz/seeds/<target>/seed-<k>.bin`, the valid half of the cargo-fuzz corpus
+/// (the other half is `tests/data/fuzz/<target>/`): `cargo test --release --test reliability_fuzz -- --ignored
+/// write_seed_corpus`.
+#[test]
+#[ignore]
+fn write_seed_corpus() {
+    for (name, _) in targets() {
+        let d = root().join("fuzz/seeds").join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        for (k, s) in seeds(name).iter().enumerate() {
+            std::fs::write(d.join(format!("seed-{k}.bin")), s).unwrap();
+        }
+    }
+}
