@@ -604,10 +604,14 @@ impl OutputPlan {
                 return Err(named("not a file name".into()));
             }
             let target = resolve_target(p).map_err(|e| named(strip_path(&e, p)))?;
-            // The directory must exist and take a new file: probe with a real temp file.
-            let (probe, f) = create_temp(&target, p).map_err(|e| named(strip_path(&e, p)))?;
-            drop(f);
-            let _ = std::fs::remove_file(probe);
+            // The directory must exist and take a new file: probe with a real temp file (under the registry's
+            // lock, so a signal's cleanup waits for it to be gone again).
+            {
+                let _reg = staged_paths();
+                let (probe, f) = create_temp(&target, p).map_err(|e| named(strip_path(&e, p)))?;
+                drop(f);
+                let _ = std::fs::remove_file(probe);
+            }
             let canon = normalised(&target);
             let id = file_id(&target);
             for (ip, ic, iid) in &inputs {
