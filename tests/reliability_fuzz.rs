@@ -336,11 +336,18 @@ fn seeds(name: &str) -> Vec<Vec<u8>> {
             ),
         ])],
         "ply" => vec![ascii, binary],
-        "gaussian_ply" => vec![
-            std::fs::read(root().join("tests/data/render/tgs_subset4096.ply"))
-                .map(|b| b[..b.len().min(4096)].to_vec())
-                .unwrap_or_default(),
-        ],
+        "gaussian_ply" => {
+            let full = std::fs::read(root().join("tests/data/render/tgs_subset4096.ply")).unwrap();
+            // The same header and the first two Gaussians (all float properties): a valid small scene.
+            let end = full.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
+            let head = String::from_utf8(full[..end].to_vec()).unwrap();
+            let row = 4 * head.matches("property float").count();
+            let mut two = head
+                .replace("element vertex 4096", "element vertex 2")
+                .into_bytes();
+            two.extend_from_slice(&full[end..end + 2 * row]);
+            vec![full[..full.len().min(4096)].to_vec(), two]
+        }
         "pickle" => vec![pkl],
         "pth" => vec![pth],
         "safetensors" => vec![tg_gpu::weights::pth::safetensors_bytes(
@@ -593,6 +600,15 @@ fn seeds_parse() {
             .unwrap()[0],
         1.0
     );
+    let _ = std::fs::remove_file(&d);
+    let d = tmpfile("seedgply", "ply");
+    std::fs::write(&d, &seeds("gaussian_ply")[1]).unwrap();
+    let g = tg_gpu::render::gaussian_ply::Gaussians::read_ply(
+        &d,
+        tg_gpu::render::gaussian_ply::ShLayout::ChannelMajor,
+    )
+    .unwrap();
+    assert_eq!(g.len(), 2);
     let _ = std::fs::remove_file(&d);
     let d = tmpfile("seeddepth", "png");
     std::fs::write(&d, &seeds("depth")[0]).unwrap();
