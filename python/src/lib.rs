@@ -922,112 +922,7 @@ impl PyPipeline {
         object_size: Option<f64>,
         camera_distance: Option<f64>,
     ) -> PyResult<PyGrasps> {
-        let img = array_arg(py, rgb, "rgb", &[Kind::U8], "H×W×3 RGB or H×W×4 RGBA")?;
-        let (h, w, c) = match img.shape.as_slice() {
-            [h, w, c] if (*c == 3 || *c == 4) && *h > 0 && *w > 0 => (*h, *w, *c),
-            s => return Err(shape_err("rgb", "(H, W, 3) or (H, W, 4)", s)),
-        };
-        let px = copy_out::<u8>(&img)?;
-        let data = if c == 4 {
-            px
-        } else {
-            px.chunks_exact(3)
-                .flat_map(|p| [p[0], p[1], p[2], 255])
-                .collect()
-        };
-        let image = Rgba8 {
-            width: w,
-            height: h,
-            data,
-        };
-        let mask = match mask {
-            Some(m) => {
-                let a = array_arg(py, m, "mask", &[Kind::Bool, Kind::U8], "H×W, true = object")?;
-                if a.shape != [h, w] {
-                    return Err(shape_err("mask", &format!("({h}, {w}), the image's"), &a.shape));
-                }
-                Some(work(Mask::from_bools(w, h, bool_arg(&a)?, "mask"))?)
-            }
-            None => None,
-        };
-        let intrinsics = match intrinsics {
-            Some(k) => {
-                let (fx, fy, cx, cy): (f64, f64, f64, f64) = k.extract().map_err(|_| {
-                    PyValueError::new_err(format!(
-                        "intrinsics: expected (fx, fy, cx, cy), four numbers in pixels, got {}",
-                        k.repr().map(|r| r.to_string()).unwrap_or_default()
-                    ))
-                })?;
-                let k = Intrinsics { fx, fy, cx, cy };
-                work(tg_gpu::pipeline::frames::check_intrinsics(&k, w, h))
-                    .map_err(|e| InputError::new_err(format!("intrinsics: {e}")))?;
-                Some(k)
-            }
-            None => None,
-        };
-        let pose = match camera_pose {
-            Some(p) => {
-                let a = array_arg(py, p, "camera_pose", &[Kind::F64, Kind::F32], "4×4 camera-to-world")?;
-                if a.shape != [4, 4] {
-                    return Err(shape_err("camera_pose", "(4, 4)", &a.shape));
-                }
-                let v: Vec<f64> = match a.kind {
-                    Kind::F64 => copy_out::<f64>(&a)?,
-                    _ => copy_out::<f32>(&a)?.into_iter().map(f64::from).collect(),
-                };
-                let mut m = [[0f64; 4]; 4];
-                for r in 0..4 {
-                    m[r].copy_from_slice(&v[4 * r..4 * r + 4]);
-                }
-                tg_gpu::pipeline::frames::camera_to_world(m)
-                    .map_err(|e| InputError::new_err(format!("camera_pose: {e}")))?;
-                Some(m)
-            }
-            None => None,
-        };
-        let n_scales = [depth.is_some(), object_size.is_some(), camera_distance.is_some()]
-            .iter()
-            .filter(|&&b| b)
-            .count();
-        if n_scales > 1 {
-            return Err(InputError::new_err(
-                "give at most one of depth, object_size, camera_distance (each sets the metric scale)",
-            ));
-        }
-        for (v, what) in [(object_size, "object_size"), (camera_distance, "camera_distance")] {
-            if let Some(v) = v {
-                if !(v.is_finite() && v > 0.0 && v < 1e3) {
-                    return Err(InputError::new_err(format!(
-                        "{what} {v}: expected metres in (0, 1000)"
-                    )));
-                }
-            }
-        }
-        let scale = if let Some(d) = depth {
-            let a = array_arg(py, d, "depth", &[Kind::F32], "H×W metres")?;
-            if a.shape != [h, w] {
-                return Err(shape_err("depth", &format!("({h}, {w}), the image's"), &a.shape));
-            }
-            Scale::Depth(DepthImage {
-                width: w,
-                height: h,
-                metres: f32_arg(&a)?,
-            })
-        } else if let Some(m) = object_size {
-            Scale::ObjectSize(m)
-        } else if let Some(d) = camera_distance {
-            Scale::CameraDistance(d)
-        } else {
-            Scale::Nominal
-        };
-        let frame = Frame {
-            image: std::borrow::Cow::Owned(image),
-            mask,
-            intrinsics,
-            camera_pose: pose,
-            scale,
-            segmap: None,
-        };
+        let frame = frame_from_args(py, rgb, mask, intrinsics, depth, camera_pose, object_size, camera_distance)?;
         let ctx = &*self.ctx;
         let pipe = &self.pipe;
         let r = py.detach(|| {
@@ -1036,7 +931,73 @@ impl PyPipeline {
                 .map_err(|_| tg_gpu::Error::Device("a previous run panicked".into()))?;
             p.run(ctx, &frame)
         });
-        let r = work(r)?;
+        self.grasps(py, work(r)?)
+    }
+
+    /// Submit a frame without waiting (the same arguments as `run`) and return a `Ticket`; `collect(ticket)`
+    /// gives its Grasps. Keep two or more frames in flight so the host prepares one while the GPU runs another;
+    /// tickets may be collected in any order, each once. The GIL is released while the frame is prepared.
+    #[pyo3(signature = (rgb, mask = None, intrinsics = None, depth = None, camera_pose = None, object_size = None, camera_distance = None))]
+    #[allow(clippy::too_many_arguments)]
+    fn submit(
+        &self,
+        py: Python<'_>,
+        rgb: &Bound<'_, PyAny>,
+        mask: Option<&Bound<'_, PyAny>>,
+        intrinsics: Option<&Bound<'_, PyAny>>,
+        depth: Option<&Bound<'_, PyAny>>,
+        camera_pose: Option<&Bound<'_, PyAny>>,
+        object_size: Option<f64>,
+        camera_distance: Option<f64>,
+    ) -> PyResult<PyTicket> {
+        let frame = frame_from_args(py, rgb, mask, intrinsics, depth, camera_pose, object_size, camera_distance)?;
+        let ctx = &*self.ctx;
+        let pipe = &self.pipe;
+        let t = py.detach(|| {
+            let p = pipe
+                .lock()
+                .map_err(|_| tg_gpu::Error::Device("a previous run panicked".into()))?;
+            p.submit(ctx, &frame)
+        });
+        Ok(PyTicket {
+            ticket: std::sync::Mutex::new(Some(work(t)?)),
+        })
+    }
+
+    /// Wait for a submitted frame (its own submission only) and return its Grasps, as `run` does. A ticket is
+    /// collected once: a second collect raises InputError.
+    fn collect(&self, py: Python<'_>, ticket: &PyTicket) -> PyResult<PyGrasps> {
+        let t = ticket
+            .ticket
+            .lock()
+            .map_err(|_| DeviceError::new_err("a previous collect panicked"))?
+            .take()
+            .ok_or_else(|| InputError::new_err("ticket: this frame was already collected"))?;
+        let ctx = &*self.ctx;
+        let pipe = &self.pipe;
+        let r = py.detach(|| {
+            let p = pipe
+                .lock()
+                .map_err(|_| tg_gpu::Error::Device("a previous run panicked".into()))?;
+            p.collect(ctx, t)
+        });
+        self.grasps(py, work(r)?)
+    }
+
+    /// Points of the dense reconstruction the grasp network sees each frame.
+    #[getter]
+    fn points(&self) -> PyResult<usize> {
+        Ok(self
+            .pipe
+            .lock()
+            .map_err(|_| DeviceError::new_err("a previous run panicked"))?
+            .points())
+    }
+}
+
+impl PyPipeline {
+    /// A frame's result as the Python Grasps object.
+    fn grasps(&self, py: Python<'_>, r: tg_gpu::pipeline::image::FrameGrasps) -> PyResult<PyGrasps> {
         let n = r.prepared.points.len() / 3;
         let result = GraspResult {
             scene_source: "<numpy>".to_string(),
@@ -1069,16 +1030,142 @@ impl PyPipeline {
         Ok(g)
     }
 
-    /// Points of the dense reconstruction the grasp network sees each frame.
-    #[getter]
-    fn points(&self) -> PyResult<usize> {
-        Ok(self
-            .pipe
-            .lock()
-            .map_err(|_| DeviceError::new_err("a previous run panicked"))?
-            .points())
+}
+
+/// A frame in flight: from `Pipeline.submit`, turned into Grasps by `Pipeline.collect`.
+#[pyclass(name = "Ticket", module = "tg_gpu", frozen)]
+struct PyTicket {
+    ticket: std::sync::Mutex<Option<tg_gpu::pipeline::image::Ticket>>,
+}
+
+#[pymethods]
+impl PyTicket {
+    fn __repr__(&self) -> String {
+        let done = self.ticket.lock().map(|t| t.is_none()).unwrap_or(true);
+        format!("Ticket({})", if done { "collected" } else { "in flight" })
     }
 }
+
+/// The frame `Pipeline.run`/`submit` take, from their arguments (checked, with errors naming the argument).
+#[allow(clippy::too_many_arguments)]
+fn frame_from_args(
+    py: Python<'_>,
+        rgb: &Bound<'_, PyAny>,
+        mask: Option<&Bound<'_, PyAny>>,
+        intrinsics: Option<&Bound<'_, PyAny>>,
+        depth: Option<&Bound<'_, PyAny>>,
+        camera_pose: Option<&Bound<'_, PyAny>>,
+        object_size: Option<f64>,
+        camera_distance: Option<f64>,
+) -> PyResult<Frame<'static>> {
+    let img = array_arg(py, rgb, "rgb", &[Kind::U8], "H×W×3 RGB or H×W×4 RGBA")?;
+    let (h, w, c) = match img.shape.as_slice() {
+        [h, w, c] if (*c == 3 || *c == 4) && *h > 0 && *w > 0 => (*h, *w, *c),
+        s => return Err(shape_err("rgb", "(H, W, 3) or (H, W, 4)", s)),
+    };
+    let px = copy_out::<u8>(&img)?;
+    let data = if c == 4 {
+        px
+    } else {
+        px.chunks_exact(3)
+            .flat_map(|p| [p[0], p[1], p[2], 255])
+            .collect()
+    };
+    let image = Rgba8 {
+        width: w,
+        height: h,
+        data,
+    };
+    let mask = match mask {
+        Some(m) => {
+            let a = array_arg(py, m, "mask", &[Kind::Bool, Kind::U8], "H×W, true = object")?;
+            if a.shape != [h, w] {
+                return Err(shape_err("mask", &format!("({h}, {w}), the image's"), &a.shape));
+            }
+            Some(work(Mask::from_bools(w, h, bool_arg(&a)?, "mask"))?)
+        }
+        None => None,
+    };
+    let intrinsics = match intrinsics {
+        Some(k) => {
+            let (fx, fy, cx, cy): (f64, f64, f64, f64) = k.extract().map_err(|_| {
+                PyValueError::new_err(format!(
+                    "intrinsics: expected (fx, fy, cx, cy), four numbers in pixels, got {}",
+                    k.repr().map(|r| r.to_string()).unwrap_or_default()
+                ))
+            })?;
+            let k = Intrinsics { fx, fy, cx, cy };
+            work(tg_gpu::pipeline::frames::check_intrinsics(&k, w, h))
+                .map_err(|e| InputError::new_err(format!("intrinsics: {e}")))?;
+            Some(k)
+        }
+        None => None,
+    };
+    let pose = match camera_pose {
+        Some(p) => {
+            let a = array_arg(py, p, "camera_pose", &[Kind::F64, Kind::F32], "4×4 camera-to-world")?;
+            if a.shape != [4, 4] {
+                return Err(shape_err("camera_pose", "(4, 4)", &a.shape));
+            }
+            let v: Vec<f64> = match a.kind {
+                Kind::F64 => copy_out::<f64>(&a)?,
+                _ => copy_out::<f32>(&a)?.into_iter().map(f64::from).collect(),
+            };
+            let mut m = [[0f64; 4]; 4];
+            for r in 0..4 {
+                m[r].copy_from_slice(&v[4 * r..4 * r + 4]);
+            }
+            tg_gpu::pipeline::frames::camera_to_world(m)
+                .map_err(|e| InputError::new_err(format!("camera_pose: {e}")))?;
+            Some(m)
+        }
+        None => None,
+    };
+    let n_scales = [depth.is_some(), object_size.is_some(), camera_distance.is_some()]
+        .iter()
+        .filter(|&&b| b)
+        .count();
+    if n_scales > 1 {
+        return Err(InputError::new_err(
+            "give at most one of depth, object_size, camera_distance (each sets the metric scale)",
+        ));
+    }
+    for (v, what) in [(object_size, "object_size"), (camera_distance, "camera_distance")] {
+        if let Some(v) = v {
+            if !(v.is_finite() && v > 0.0 && v < 1e3) {
+                return Err(InputError::new_err(format!(
+                    "{what} {v}: expected metres in (0, 1000)"
+                )));
+            }
+        }
+    }
+    let scale = if let Some(d) = depth {
+        let a = array_arg(py, d, "depth", &[Kind::F32], "H×W metres")?;
+        if a.shape != [h, w] {
+            return Err(shape_err("depth", &format!("({h}, {w}), the image's"), &a.shape));
+        }
+        Scale::Depth(DepthImage {
+            width: w,
+            height: h,
+            metres: f32_arg(&a)?,
+        })
+    } else if let Some(m) = object_size {
+        Scale::ObjectSize(m)
+    } else if let Some(d) = camera_distance {
+        Scale::CameraDistance(d)
+    } else {
+        Scale::Nominal
+    };
+    Ok(Frame {
+        image: std::borrow::Cow::Owned(image),
+        mask,
+        intrinsics,
+        camera_pose: pose,
+        scale,
+        segmap: None,
+    })
+}
+
 
 // ---------------------------------------------------------------------------------------------------------------
 
@@ -1100,6 +1187,7 @@ fn _tg_gpu(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PyContext>()?;
     m.add_class::<PyGraspCloud>()?;
     m.add_class::<PyPipeline>()?;
+    m.add_class::<PyTicket>()?;
     m.add_class::<PyGrasps>()?;
     m.add("FLAG_ABOVE_THRESHOLD", FLAG_ABOVE_THRESHOLD)?;
     m.add("FLAG_CHECKED", FLAG_CHECKED)?;

@@ -51,3 +51,23 @@ def test_tiny_fixture_frames(pipe):
     assert g.to_graspnet().shape == (len(g), 17)
     png = g.to_png()
     assert png[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_frames_in_flight_equal_run(pipe):
+    """Two frames submitted before either is collected, collected newest first, give the grasps `run` gives; a
+    ticket is collected once."""
+    rgba = tg_gpu.read_image(TINY / "input.png")
+    mirrored = np.ascontiguousarray(rgba[:, ::-1])
+    want = [pipe.run(rgba, camera_distance=0.6), pipe.run(mirrored, camera_distance=0.6)]
+    tickets = [pipe.submit(rgba, camera_distance=0.6), pipe.submit(mirrored, camera_distance=0.6)]
+    assert "in flight" in repr(tickets[0])
+    got = [None, None]
+    for i in (1, 0):
+        got[i] = pipe.collect(tickets[i])
+    for g, w in zip(got, want):
+        assert len(g) == len(w) and len(g) > 0
+        assert np.array_equal(g.poses, w.poses)
+        assert np.array_equal(g.scores, w.scores)
+    assert not np.array_equal(got[0].poses, got[1].poses)
+    with pytest.raises(tg_gpu.InputError, match="already collected"):
+        pipe.collect(tickets[0])

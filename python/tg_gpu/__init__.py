@@ -12,17 +12,14 @@ weights shipped inside the wheel and sets up the environment the way the ``tg-gp
 """
 
 import os as _os
-import tempfile as _tempfile
 
-# Mesa's software drivers print an error per device when XDG_RUNTIME_DIR is unset (headless CI, containers);
-# the CLI sets it the same way before opening a device.
-if "XDG_RUNTIME_DIR" not in _os.environ:
-    _dir = _os.path.join(_tempfile.gettempdir(), "tg-gpu-runtime")
-    try:
-        _os.makedirs(_dir, exist_ok=True)
-        _os.environ["XDG_RUNTIME_DIR"] = _dir
-    except OSError:
-        pass
+# Mesa's Wayland probe prints "XDG_RUNTIME_DIR is invalid or not set" when that variable is unset (headless CI,
+# containers). A display named by an absolute path needs no runtime directory, so point the probe at one that
+# cannot exist: it fails quietly and nothing is created (the CLI does the same, `quiet_wayland_probe`). Without
+# XDG_RUNTIME_DIR a relative WAYLAND_DISPLAY cannot be reached anyway; an absolute one or WAYLAND_SOCKET is kept.
+if ("XDG_RUNTIME_DIR" not in _os.environ and "WAYLAND_SOCKET" not in _os.environ
+        and not _os.path.isabs(_os.environ.get("WAYLAND_DISPLAY", ""))):
+    _os.environ["WAYLAND_DISPLAY"] = "/nonexistent/tg-gpu-no-wayland-display"
 
 from . import _tg_gpu
 from ._tg_gpu import (  # noqa: F401
@@ -36,6 +33,7 @@ from ._tg_gpu import (  # noqa: F401
     Grasps,
     InputError,
     Pipeline,
+    Ticket,
     WeightsError,
     read_image,
 )
@@ -53,6 +51,7 @@ __all__ = [
     "Context",
     "GraspCloud",
     "Pipeline",
+    "Ticket",
     "Grasps",
     "Error",
     "InputError",

@@ -149,6 +149,22 @@ class Pipeline:
     ) -> Grasps:
         """rgb: (H, W, 3|4) uint8; mask: (H, W) bool; intrinsics: fx, fy, cx, cy pixels; depth: (H, W) float32
         metres; camera_pose: (4, 4) camera-to-world (OpenCV axes). Poses in the camera or world frame, metres."""
+    def submit(
+        self,
+        rgb: npt.NDArray[np.uint8],
+        mask: Optional[npt.NDArray[Union[np.bool_, np.uint8]]] = None,
+        intrinsics: Optional[Tuple[float, float, float, float]] = None,
+        depth: Optional[npt.NDArray[np.float32]] = None,
+        camera_pose: Optional[npt.NDArray[Union[np.float64, np.float32]]] = None,
+        object_size: Optional[float] = None,
+        camera_distance: Optional[float] = None,
+    ) -> Ticket:
+        """The same arguments as run; returns at once with the frame in flight (collect gives its Grasps)."""
+    def collect(self, ticket: Ticket) -> Grasps:
+        """Wait for that frame's own submission and return its Grasps; each ticket is collected once."""
+
+class Ticket:
+    """A frame in flight, from Pipeline.submit."""
 
 def read_image(path: _Path) -> npt.NDArray[np.uint8]:
     """PNG / JPEG / WebP file -> (H, W, 4) uint8 RGBA (RGB gets alpha 255)."""
