@@ -538,12 +538,7 @@ fn frame_segmap_selects_the_object_mask() {
         scale: Scale::CameraDistance(0.6),
         segmap,
     };
-    let seg = |segment: u32| FrameSegmap {
-        width: w,
-        height: h,
-        ids: ids.clone(),
-        segment,
-    };
+    let seg = |segment: u32| FrameSegmap::one(w, h, ids.clone(), segment);
     let by_map = pipe.run(&ctx, &frame(None, Some(seg(8)))).unwrap();
     let mask8 = Mask::from_bools(w, h, ids.iter().map(|&i| i == 8).collect(), "segment 8").unwrap();
     let by_mask = pipe.run(&ctx, &frame(Some(mask8.clone()), None)).unwrap();

@@ -33,7 +33,7 @@ use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
 use crate::models::contact_graspnet::{CgnOutput, CgnWeights, MAX_POINTS};
 use crate::models::tgs::camera::CondCamera;
 use crate::models::tgs::image::{cond_from_rgba, CondImage, Rgba8, COND_SIZE};
-use crate::models::tgs::model::{Record, Tgs, TgsOutput, TgsPoints, TgsWeights};
+use crate::models::tgs::model::{Record, Tgs, TgsInputs, TgsOutput, TgsPoints, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
 use crate::outputs::OutputPlan;
@@ -42,6 +42,7 @@ use crate::pipeline::frames::{
     camera_to_world, default_intrinsics, fit_scale, FrameMap, Rigid, ScaleSource,
 };
 use crate::pipeline::preprocess::{preprocess, CropBox, Mask, MaskSource, Preprocessed};
+pub use crate::pipeline::scene::SegmentChoice;
 use crate::{Error, Result};
 
 /// Every weight the pipeline needs, on the host.
@@ -112,59 +113,129 @@ pub struct Frame<'a> {
     /// Camera-to-world, OpenCV axes; with it, the cloud and grasps are given in the world frame.
     pub camera_pose: Option<[[f64; 4]; 4]>,
     pub scale: Scale,
-    /// An instance segmentation map of the image and the one segment to grasp: its pixels are the object mask
-    /// (exclusive with `mask`). One segment per frame: reconstructing every segment of a frame is not done yet.
+    /// An instance segmentation map of the image and the segments to grasp (exclusive with `mask`). With one
+    /// segment selected the frame is [`Pipeline::run`]'s (its pixels are the object mask); with several,
+    /// [`Pipeline::run_segments`] reconstructs each (one crop per segment) in the frame's one submission.
     pub segmap: Option<FrameSegmap>,
 }
 
-/// A frame's instance segmentation map (0 = background, k = object k), row-major, and the segment to grasp.
+/// Fewest pixels a segment may have: 18² — the condition image is 252² pixels in 18×18 DINOv2 patches, and a
+/// smaller segment cannot give every patch row and column of its crop one source pixel of the object.
+pub const MIN_SEGMENT_PIXELS: usize = (COND_SIZE / 14) * (COND_SIZE / 14);
+
+/// A frame's instance segmentation map (0 = background, k = object k), row-major, and the segments to grasp.
 #[derive(Clone, Debug)]
 pub struct FrameSegmap {
     pub width: usize,
     pub height: usize,
     pub ids: Vec<u32>,
-    pub segment: u32,
+    /// Which segments: every non-zero id (`All`, ascending) or these, in this order.
+    pub segments: SegmentChoice,
 }
 
 impl FrameSegmap {
-    /// The object mask of `segment`: an error naming the ids present when it is absent (or 0, the background).
-    pub fn mask(&self) -> Result<Mask> {
-        let name = format!("segmentation map, segment {}", self.segment);
+    /// A map with one segment selected.
+    pub fn one(width: usize, height: usize, ids: Vec<u32>, segment: u32) -> FrameSegmap {
+        FrameSegmap {
+            width,
+            height,
+            ids,
+            segments: SegmentChoice::Ids(vec![segment]),
+        }
+    }
+
+    /// The selected segments with their pixel counts, checked: one id per pixel, every id present (an absent one
+    /// or 0 is an error naming the ids present) and no segment under [`MIN_SEGMENT_PIXELS`] (saying which id and
+    /// how many pixels it has).
+    pub fn selected(&self) -> Result<Vec<(u32, usize)>> {
         if self.ids.len() != self.width * self.height {
             return Err(Error::input(format!(
-                "{name}: {} ids for {}×{}",
+                "segmentation map: {} ids for {}×{}",
                 self.ids.len(),
                 self.width,
                 self.height
             )));
         }
-        if self.segment == 0 || !self.ids.contains(&self.segment) {
-            let present: Vec<String> = crate::pipeline::scene::segment_ids(&self.ids)
-                .iter()
-                .map(|(id, n)| format!("{id} ({n} pixels)"))
-                .collect();
-            return Err(Error::input(format!(
-                "{name}: no pixel has id {}{}; the ids present are {}",
-                self.segment,
-                if self.segment == 0 {
-                    " (0 is the background)"
-                } else {
-                    ""
-                },
+        let present = crate::pipeline::scene::segment_ids(&self.ids);
+        let listed = || {
+            if present.is_empty() {
+                "none".to_string()
+            } else {
+                present
+                    .iter()
+                    .map(|(id, n)| format!("{id} ({n} pixels)"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
+        };
+        let chosen: Vec<(u32, usize)> = match &self.segments {
+            SegmentChoice::All => {
                 if present.is_empty() {
-                    "none".to_string()
-                } else {
-                    present.join(", ")
+                    return Err(Error::input(
+                        "segmentation map: every pixel is 0 (background); no object to grasp",
+                    ));
                 }
+                present.clone()
+            }
+            SegmentChoice::Ids(ids) => {
+                if ids.is_empty() {
+                    return Err(Error::input("segmentation map: no segment selected"));
+                }
+                let mut out: Vec<(u32, usize)> = Vec::new();
+                for &id in ids {
+                    if out.iter().any(|&(k, _)| k == id) {
+                        return Err(Error::input(format!("segment {id} is selected twice")));
+                    }
+                    match present.iter().find(|&&(k, _)| k == id) {
+                        Some(&s) => out.push(s),
+                        None => {
+                            return Err(Error::input(format!(
+                                "segmentation map, segment {id}: no pixel has id {id}{}; the ids present are {}",
+                                if id == 0 { " (0 is the background)" } else { "" },
+                                listed()
+                            )))
+                        }
+                    }
+                }
+                out
+            }
+        };
+        if let Some(&(id, n)) = chosen.iter().find(|&&(_, n)| n < MIN_SEGMENT_PIXELS) {
+            return Err(Error::input(format!(
+                "segmentation map: segment {id} has {n} pixels, fewer than the {MIN_SEGMENT_PIXELS} a \
+                 reconstruction needs (one per DINOv2 patch row and column); the ids present are {}",
+                listed()
             )));
         }
+        Ok(chosen)
+    }
+
+    /// The object mask of segment `id`.
+    pub fn mask_of(&self, id: u32) -> Result<Mask> {
         Mask::from_bools(
             self.width,
             self.height,
-            self.ids.iter().map(|&i| i == self.segment).collect(),
-            &name,
+            self.ids.iter().map(|&i| i == id).collect(),
+            &format!("segmentation map, segment {id}"),
         )
     }
+}
+
+/// Every selected segment of a frame ([`Pipeline::run_segments`]), in the order selected.
+pub struct SegmentsGrasps {
+    pub segments: Vec<SegmentGrasps>,
+    /// What the whole frame cost the GPU context (each segment's `FrameGrasps::counts` holds the same).
+    pub counts: Counts,
+    /// The whole frame's timings (each segment's `FrameGrasps::timings_ms` holds the same).
+    pub timings_ms: Vec<(String, f64)>,
+}
+
+/// One segment's grasps: its own crop, reconstruction, scale and post-processing.
+pub struct SegmentGrasps {
+    pub id: u32,
+    /// Pixels of the map with this id.
+    pub pixels: usize,
+    pub result: FrameGrasps,
 }
 
 /// What a frame produced.
@@ -203,12 +274,20 @@ pub struct Ticket {
     timings: Vec<(String, f64)>,
     c0: Counts,
     gpu_start: Instant,
-    offset: [f64; 3],
-    pre: Preprocessed,
-    intrinsics: Intrinsics,
     world: bool,
     scale_source: &'static str,
     injected: bool,
+    /// One per reconstructed crop, in result-slot order (one for a frame without a segmentation map).
+    segments: Vec<SegmentTicket>,
+}
+
+/// What `collect` needs of one crop of a frame in flight.
+struct SegmentTicket {
+    /// The segment id and its pixels (None: a frame without a segmentation map).
+    id: Option<(u32, usize)>,
+    offset: [f64; 3],
+    pre: Preprocessed,
+    intrinsics: Intrinsics,
 }
 
 /// The timing entry that holds the host's time recording the frame's one submission (part of the GPU entry).
@@ -261,10 +340,14 @@ pub struct Pipeline {
     cgn: CgnEngine,
     /// Points of the dense cloud (from the weights: coarse points × SPD up factors).
     n: usize,
-    /// Where each part of `result` lives (built once, with `result`).
+    /// Where each part of one crop's result lives (built once; crop k's starts at word `k · layout.total`).
     layout: ResultLayout,
-    /// The frame's one readback, packed as 32-bit words (`layout`).
-    result: Tensor,
+    /// The frame's one readback, packed as 32-bit words: one `layout` per crop, for as many crops as the largest
+    /// frame so far had (grown, never per frame).
+    result: std::cell::RefCell<Tensor>,
+    /// One input set (condition image, camera) per crop, as many as the largest frame so far had: the crops of one
+    /// frame are recorded into one submission, and every `queue.write_buffer` lands before the whole of it.
+    slots: std::cell::RefCell<Vec<TgsInputs>>,
     /// `[n, 3]` a cloud given in place of the reconstruction (`run_with_cloud`: geometry tests, known objects).
     injected: Tensor,
 }
@@ -428,6 +511,7 @@ impl Pipeline {
         let samples = crate::models::contact_graspnet::level_sizes(n)[0];
         let layout = ResultLayout::new(samples, n);
         let result = ctx.upload(&vec![0u32; layout.total], &[layout.total], DType::U32)?;
+        let slot = tgs.new_inputs(ctx)?;
         Ok(Pipeline {
             opts,
             cond: CondCamera::default(),
@@ -435,9 +519,34 @@ impl Pipeline {
             cgn,
             n,
             layout,
-            result,
+            result: std::cell::RefCell::new(result),
+            slots: std::cell::RefCell::new(vec![slot]),
             injected: ctx.upload_f32(&vec![0f32; 3 * n], &[n, 3])?,
         })
+    }
+
+    /// Input sets and result space for `k` crops per frame: created only when `k` exceeds every earlier frame's.
+    fn reserve(&self, ctx: &Context, k: usize) -> Result<()> {
+        let mut slots = self.slots.borrow_mut();
+        while slots.len() < k {
+            slots.push(self.tgs.new_inputs(ctx)?);
+        }
+        let words = k * self.layout.total;
+        if self.result.borrow().numel() < words {
+            *self.result.borrow_mut() = ctx.upload(&vec![0u32; words], &[words], DType::U32)?;
+        }
+        Ok(())
+    }
+
+    /// Crop `k`'s part of the result buffer (`[layout.total]` words).
+    fn result_slot(&self, k: usize) -> Tensor {
+        let r = self.result.borrow();
+        Tensor {
+            buf: r.buf.clone(),
+            shape: vec![self.layout.total],
+            dtype: DType::U32,
+            offset: r.offset + 4 * (k * self.layout.total) as u64,
+        }
     }
 
     /// The uploaded reconstruction model (for benches that time it stage by stage).
@@ -461,6 +570,13 @@ impl Pipeline {
         self.collect(ctx, t)
     }
 
+    /// Run every selected segment of a frame with a segmentation map: [`Pipeline::submit_segments`] then
+    /// [`Pipeline::collect_segments`].
+    pub fn run_segments(&self, ctx: &Context, frame: &Frame) -> Result<SegmentsGrasps> {
+        let t = self.submit_segments(ctx, frame)?;
+        self.collect_segments(ctx, t)
+    }
+
     /// Run one frame with `cloud` (`[n, 3]` in TGS's object frame) in place of the reconstruction: everything
     /// after it — frames, scale, the grasp network, post-processing — is the same path.
     pub fn run_with_cloud(
@@ -476,7 +592,7 @@ impl Pipeline {
                 self.n
             )));
         }
-        let t = self.submit_inner(ctx, frame, Some(cloud))?;
+        let t = self.submit_inner(ctx, frame, Some(cloud), false)?;
         self.collect(ctx, t)
     }
 
@@ -486,25 +602,79 @@ impl Pipeline {
     /// submissions in order, and each frame's result is copied into its own staging buffer in its submission);
     /// each ticket holds that staging buffer, so N tickets in flight hold N (pooled: after the first N frames,
     /// none is created). With `Scale::Depth` the depth fit needs the reconstruction on the host first, so
-    /// `submit` waits for that part.
+    /// `submit` waits for that part. A frame whose segmentation map selects several segments is an error here:
+    /// [`Pipeline::submit_segments`] takes it.
     pub fn submit(&self, ctx: &Context, frame: &Frame) -> Result<Ticket> {
-        self.submit_inner(ctx, frame, None)
+        self.submit_inner(ctx, frame, None, false)
+    }
+
+    /// [`Pipeline::submit`] for a frame with a segmentation map, every selected segment at once: each segment is
+    /// cropped (its own box), preprocessed and written into its own input set, and ONE submission records, per
+    /// segment in turn, its reconstruction, its frame transform (its own scale), Contact-GraspNet and the copy
+    /// into its own part of the result buffer; one readback. The intermediates are the pool's, reused from one
+    /// segment to the next in command order. Input sets and result space grow to the largest segment count seen,
+    /// so a steady loop allocates nothing. Collect with [`Pipeline::collect_segments`].
+    pub fn submit_segments(&self, ctx: &Context, frame: &Frame) -> Result<Ticket> {
+        if frame.segmap.is_none() {
+            return Err(Error::input(
+                "submit_segments needs a frame with a segmentation map (Frame::segmap)",
+            ));
+        }
+        self.submit_inner(ctx, frame, None, true)
     }
 
     /// Wait for a submitted frame (only for its own submission, not for frames submitted after it), then
     /// post-process it on the CPU. Tickets may be collected in any order.
     pub fn collect(&self, ctx: &Context, t: Ticket) -> Result<FrameGrasps> {
+        if t.segments.len() != 1 {
+            return Err(Error::input(format!(
+                "the ticket holds {} segments: collect it with collect_segments",
+                t.segments.len()
+            )));
+        }
+        let mut all = self.collect_all(ctx, t)?;
+        Ok(all.pop().expect("one segment").1)
+    }
+
+    /// [`Pipeline::collect`] for every segment of a ticket, in the order selected (id 0 for a frame without a
+    /// segmentation map, with the object mask's pixels). Each segment is post-processed on its own cloud.
+    pub fn collect_segments(&self, ctx: &Context, t: Ticket) -> Result<SegmentsGrasps> {
+        let all = self.collect_all(ctx, t)?;
+        let counts = all.first().map(|(_, r)| r.counts).unwrap_or_default();
+        let timings_ms = all
+            .first()
+            .map(|(_, r)| r.timings_ms.clone())
+            .unwrap_or_default();
+        Ok(SegmentsGrasps {
+            segments: all
+                .into_iter()
+                .map(|(id, result)| {
+                    let (id, pixels) =
+                        id.unwrap_or((0, result.mask.iter().filter(|&&m| m).count()));
+                    SegmentGrasps { id, pixels, result }
+                })
+                .collect(),
+            counts,
+            timings_ms,
+        })
+    }
+
+    /// The readback, split per segment, checked and post-processed.
+    #[allow(clippy::type_complexity)]
+    fn collect_all(
+        &self,
+        ctx: &Context,
+        t: Ticket,
+    ) -> Result<Vec<(Option<(u32, usize)>, FrameGrasps)>> {
         let Ticket {
             pending,
             mut timings,
             c0,
             gpu_start,
-            offset,
-            pre,
-            intrinsics,
             world,
             scale_source,
             injected,
+            segments,
         } = t;
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.wait_readback(pending)?);
         timings.insert(
@@ -514,88 +684,165 @@ impl Pipeline {
                 ms(gpu_start),
             ),
         );
+        let total = self.layout.total;
+        if words.len() != segments.len() * total {
+            return Err(Error::Device(format!(
+                "the frame's readback has {} words, {} segments of {total}",
+                words.len(),
+                segments.len()
+            )));
+        }
         let t = Instant::now();
-        let (net, prepared, scale) = self.network_output(&words, offset)?;
-        let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+        let mut out = Vec::with_capacity(segments.len());
+        for (k, seg) in segments.into_iter().enumerate() {
+            let (net, prepared, scale) =
+                self.network_output(&words[k * total..(k + 1) * total], seg.offset)?;
+            let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+            out.push((
+                seg.id,
+                FrameGrasps {
+                    grasps,
+                    stats,
+                    frame: if world { "world" } else { "camera" },
+                    scale,
+                    scale_source,
+                    mask_source: seg.pre.mask_source,
+                    crop: seg.pre.crop,
+                    intrinsics: seg.intrinsics,
+                    mask: seg.pre.mask,
+                    cloud,
+                    net,
+                    prepared,
+                    timings_ms: Vec::new(),
+                    counts: Counts::default(),
+                    stages: stages_for(self.opts.record, !injected),
+                },
+            ));
+        }
         timings.push(("post-processing".to_string(), ms(t)));
-        Ok(FrameGrasps {
-            grasps,
-            stats,
-            frame: if world { "world" } else { "camera" },
-            scale,
-            scale_source,
-            mask_source: pre.mask_source,
-            crop: pre.crop,
-            intrinsics,
-            mask: pre.mask,
-            cloud,
-            net,
-            prepared,
-            timings_ms: timings,
-            counts: ctx.counts() - c0,
-            stages: stages_for(self.opts.record, !injected),
-        })
+        let counts = ctx.counts() - c0;
+        for (_, r) in &mut out {
+            r.timings_ms = timings.clone();
+            r.counts = counts;
+        }
+        Ok(out)
     }
 
-    /// A frame, step by step: CPU preprocessing → upload the inputs → the frame transform (its scale may need the
-    /// reconstruction first: `--depth`) → ONE submission recording the reconstruction, the frame transform,
-    /// Contact-GraspNet and the copies into the result buffer, with its readback requested → the ticket;
-    /// `collect` then waits, post-processes on the CPU and builds the result.
+    /// A frame, step by step: CPU preprocessing (one crop per selected segment) → upload each crop's inputs into
+    /// its own set → the frame transforms (their scale may need the reconstructions first: `--depth`) → ONE
+    /// submission recording, crop by crop, the reconstruction, the frame transform, Contact-GraspNet and the
+    /// copies into the crop's part of the result buffer, with its readback requested → the ticket; `collect`
+    /// then waits, post-processes on the CPU and builds the result.
     fn submit_inner(
         &self,
         ctx: &Context,
         frame: &Frame,
         injected: Option<&[f32]>,
+        many: bool,
     ) -> Result<Ticket> {
         let c0 = ctx.counts();
         let mut timings = Vec::new();
         let t = Instant::now();
-        let prep = self.prepare(frame)?;
+        let preps = self.prepare(frame)?;
+        if preps.len() != 1 && (!many || injected.is_some()) {
+            return Err(Error::input(format!(
+                "the frame's segmentation map selects {} segments; Pipeline::run / submit take one (use \
+                 run_segments / submit_segments)",
+                preps.len()
+            )));
+        }
         timings.push(("preprocess".to_string(), ms(t)));
 
+        let k = preps.len();
+        self.reserve(ctx, k)?;
         let gpu_start = Instant::now();
-        self.upload_inputs(ctx, &prep, injected)?;
-        let (transform, early) = self.frame_transform(ctx, frame, &prep, injected)?;
+        let slots = self.slots.borrow();
+        self.upload_inputs(ctx, &slots, &preps, injected)?;
+        let (transforms, early) = self.frame_transforms(ctx, frame, &slots, &preps, injected)?;
         let t_record = Instant::now();
         let mut st = ctx.stage("image → grasps");
-        let recon = match (injected, early) {
-            (Some(_), _) => None,
-            (None, Some(out)) => Some(out),
-            (None, None) => Some(self.record_reconstruction(&mut st)?),
-        };
-        let cloud_tgs = recon.as_ref().map(|o| o.points()).unwrap_or(&self.injected);
-        let net_in = self.record_frame_transform(&mut st, cloud_tgs, &transform.map)?;
-        let g = self.record_grasp_network(&mut st)?;
-        self.record_result_copy(&mut st, &g, &net_in)?;
+        for (i, transform) in transforms.iter().enumerate() {
+            let res = self.result_slot(i);
+            // This crop's reconstruction is dropped at the end of its turn, so the next crop's reuses its buffers.
+            let recon;
+            let cloud_tgs = match (injected, &early) {
+                (Some(_), _) => &self.injected,
+                (None, Some(clouds)) => &self.cloud_slot(clouds, i),
+                (None, None) => {
+                    recon = self.record_reconstruction(&mut st, &slots[i])?;
+                    recon.points()
+                }
+            };
+            let net_in = self.record_frame_transform(&mut st, cloud_tgs, &transform.map, &res)?;
+            let g = self.record_grasp_network(&mut st)?;
+            self.record_result_copy(&mut st, &g, &net_in, &res)?;
+        }
         let recorded = ms(t_record);
-        let pending = self.submit_with_read_back(ctx, st)?;
+        let pending = self.submit_with_read_back(ctx, st, k)?;
         timings.push((RECORD_TIMING.to_string(), recorded));
+        let world = preps[0].1.pose.is_some();
         Ok(Ticket {
             pending,
             timings,
             c0,
             gpu_start,
-            offset: transform.offset,
-            world: prep.pose.is_some(),
-            pre: prep.pre,
-            intrinsics: prep.intrinsics,
+            world,
             scale_source: frame.scale.name(),
             injected: injected.is_some(),
+            segments: preps
+                .into_iter()
+                .zip(transforms)
+                .map(|((id, prep), tr)| SegmentTicket {
+                    id,
+                    offset: tr.offset,
+                    pre: prep.pre,
+                    intrinsics: prep.intrinsics,
+                })
+                .collect(),
         })
     }
 
-    /// Step 1 (CPU): crop, pad and resize the image to TGS's condition image; the map from TGS's frame to the
-    /// real camera (and the world, with a pose).
-    fn prepare(&self, frame: &Frame) -> Result<Prepped> {
-        let seg_mask =
-            match (&frame.segmap, &frame.mask) {
-                (Some(_), Some(_)) => return Err(Error::input(
-                    "a frame takes an object mask or a segmentation map with a segment, not both",
-                )),
-                (Some(sm), None) => Some(sm.mask()?),
-                _ => None,
-            };
-        let pre = preprocess(&frame.image, seg_mask.as_ref().or(frame.mask.as_ref()))?;
+    /// Crop `i`'s `[n, 3]` rows of the `[k, n, 3]` clouds of a depth frame's first submission.
+    fn cloud_slot(&self, clouds: &Tensor, i: usize) -> Tensor {
+        Tensor {
+            buf: clouds.buf.clone(),
+            shape: vec![self.n, 3],
+            dtype: DType::F32,
+            offset: clouds.offset + (4 * 3 * self.n * i) as u64,
+        }
+    }
+
+    /// Step 1 (CPU): the frame's crops — one per selected segment of its segmentation map (checked: the map's
+    /// size, the ids, each segment's pixels), else one for its mask — each preprocessed.
+    #[allow(clippy::type_complexity)]
+    fn prepare(&self, frame: &Frame) -> Result<Vec<(Option<(u32, usize)>, Prepped)>> {
+        match (&frame.segmap, &frame.mask) {
+            (Some(_), Some(_)) => Err(Error::input(
+                "a frame takes an object mask or a segmentation map with a segment, not both",
+            )),
+            (Some(sm), None) => {
+                if (sm.width, sm.height) != (frame.image.width, frame.image.height) {
+                    return Err(Error::input(format!(
+                        "segmentation map is {}×{}, the image is {}×{}",
+                        sm.width, sm.height, frame.image.width, frame.image.height
+                    )));
+                }
+                sm.selected()?
+                    .into_iter()
+                    .map(|(id, n)| {
+                        let m = sm.mask_of(id)?;
+                        Ok((Some((id, n)), self.prepare_one(frame, Some(&m))?))
+                    })
+                    .collect()
+            }
+            (None, m) => Ok(vec![(None, self.prepare_one(frame, m.as_ref())?)]),
+        }
+    }
+
+    /// One crop: crop, pad and resize the image to TGS's condition image; the map from TGS's frame to the real
+    /// camera (and the world, with a pose).
+    fn prepare_one(&self, frame: &Frame, mask: Option<&Mask>) -> Result<Prepped> {
+        let pre = preprocess(&frame.image, mask)?;
         let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
         let k = match frame.intrinsics {
             Some(k) => k,
@@ -612,51 +859,94 @@ impl Pipeline {
         })
     }
 
-    /// Step 2: the condition image and camera (or the injected cloud) into their GPU buffers.
-    fn upload_inputs(&self, ctx: &Context, prep: &Prepped, injected: Option<&[f32]>) -> Result<()> {
+    /// Step 2: each crop's condition image and camera into its own input set (or the injected cloud into its
+    /// buffer).
+    #[allow(clippy::type_complexity)]
+    fn upload_inputs(
+        &self,
+        ctx: &Context,
+        slots: &[TgsInputs],
+        preps: &[(Option<(u32, usize)>, Prepped)],
+        injected: Option<&[f32]>,
+    ) -> Result<()> {
         match injected {
             Some(c) => ctx.write(&self.injected, c),
-            None => self
-                .tgs
-                .write_inputs_for(ctx, &prep.image, &self.cond, self.opts.record),
+            None => preps.iter().zip(slots).try_for_each(|((_, p), slot)| {
+                self.tgs
+                    .write_inputs_into(ctx, slot, &p.image, &self.cond, self.opts.record)
+            }),
         }
     }
 
-    /// Step 3: the frame transform's map and scale. With `--depth` the scale is fitted to the reconstructed
-    /// cloud, so the reconstruction runs first in its own submission and readback; its output is returned to feed
-    /// the grasp stage (it is not recomputed).
-    fn frame_transform(
+    /// Step 3: each crop's frame transform (map and scale). With `--depth` the scales are fitted to the
+    /// reconstructed clouds, so every crop's reconstruction runs first in one submission of its own, its cloud
+    /// copied into a `[k, n, 3]` buffer read back once; that buffer is returned to feed the grasp stage (nothing is
+    /// recomputed).
+    #[allow(clippy::type_complexity)]
+    fn frame_transforms(
         &self,
         ctx: &Context,
         frame: &Frame,
-        prep: &Prepped,
+        slots: &[TgsInputs],
+        preps: &[(Option<(u32, usize)>, Prepped)],
         injected: Option<&[f32]>,
-    ) -> Result<(FrameTransform, Option<Recon>)> {
+    ) -> Result<(Vec<FrameTransform>, Option<Tensor>)> {
+        let Scale::Depth(_) = &frame.scale else {
+            let t = preps
+                .iter()
+                .map(|(_, p)| self.frame_transform(frame, p, None))
+                .collect::<Result<Vec<_>>>()?;
+            return Ok((t, None));
+        };
+        if let Some(c) = injected {
+            return Ok((
+                vec![self.frame_transform(frame, &preps[0].1, Some(c))?],
+                None,
+            ));
+        }
+        let k = preps.len();
+        let mut st = ctx.stage("tgs (for the depth fit)");
+        let clouds = st.alloc_f32(&[k, self.n, 3])?;
+        for (i, slot) in slots.iter().enumerate().take(k) {
+            let out = self.record_reconstruction(&mut st, slot)?;
+            st.copy(out.points(), &self.cloud_slot(&clouds, i))?;
+        }
+        let rb = st.read_back(&clouds);
+        st.submit()?;
+        let host: Vec<f32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
+        let t = preps
+            .iter()
+            .enumerate()
+            .map(|(i, (_, p))| {
+                self.frame_transform(frame, p, Some(&host[3 * self.n * i..3 * self.n * (i + 1)]))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((t, Some(clouds)))
+    }
+
+    /// One crop's frame transform; `cloud` is its reconstruction (TGS frame) when the scale is fitted to depth.
+    fn frame_transform(
+        &self,
+        frame: &Frame,
+        prep: &Prepped,
+        cloud: Option<&[f32]>,
+    ) -> Result<FrameTransform> {
         let map = &prep.map;
         // The map is p ↦ s·(R·p + d_eff·axis) + offset·axis (camera frame); with a pose, world = R_w·cam + t_w.
         // The kernel applies s·(A·p + t0) and centres; the constant part c only moves the mean, which it takes out
         // again, so c is added back to the mean on the host.
         let t1 = map.axis.map(|v| v * map.distance_per_scale);
-        let mut early = None;
         let (scale, offset_m) = match &frame.scale {
             Scale::Nominal => (MapScale::Fixed(1.0), 0.0),
             Scale::CameraDistance(d) => (MapScale::Fixed((d / map.distance_per_scale) as f32), 0.0),
             Scale::ObjectSize(m) => (MapScale::FitExtent(*m as f32), 0.0),
             Scale::Depth(depth) => {
-                let cloud = match injected {
-                    Some(c) => c.to_vec(),
-                    None => {
-                        let out = ctx.run("tgs (for the depth fit)", |st| {
-                            self.record_reconstruction(st)
-                        })?;
-                        let cloud = ctx.download_f32(out.points())?;
-                        early = Some(out);
-                        cloud
-                    }
-                };
+                let cloud = cloud.ok_or_else(|| {
+                    Error::Device("the depth fit needs the reconstruction on the host".into())
+                })?;
                 let fit = fit_scale(
                     map,
-                    &cloud,
+                    cloud,
                     &ScaleSource::Depth {
                         depth,
                         mask: &prep.pre.mask,
@@ -675,27 +965,29 @@ impl Pipeline {
             t0: t0.map(|v| v as f32),
             scale,
         };
-        Ok((FrameTransform { map, offset }, early))
+        Ok(FrameTransform { map, offset })
     }
 
     /// Step 4 (recorded): the reconstruction, as much of it as `PipelineOptions::record` asks for.
-    fn record_reconstruction(&self, st: &mut Stage) -> Result<Recon> {
+    fn record_reconstruction(&self, st: &mut Stage, inp: &TgsInputs) -> Result<Recon> {
         Ok(match self.opts.record {
-            Record::Points => Recon::Points(self.tgs.forward_points(st)?),
-            Record::Whole => Recon::Whole(Box::new(self.tgs.forward(st)?)),
+            Record::Points => Recon::Points(self.tgs.forward_points_from(st, inp)?),
+            Record::Whole => Recon::Whole(Box::new(self.tgs.forward_from(st, inp)?)),
         })
     }
 
     /// Step 5 (recorded): TGS's cloud → the output frame at metric scale, centred, written straight into
-    /// Contact-GraspNet's input buffer (returned); the mean and scale go to the result buffer.
+    /// Contact-GraspNet's input buffer (returned); the mean and scale go to the crop's part `res` of the result
+    /// buffer.
     fn record_frame_transform(
         &self,
         st: &mut Stage,
         cloud_tgs: &Tensor,
         map: &PointMap,
+        res: &Tensor,
     ) -> Result<Tensor> {
         let net_in = self.cgn.input_view(self.n);
-        let mean_scale = self.layout.mean_scale.view(&self.result);
+        let mean_scale = self.layout.mean_scale.view(res);
         transform_points(st, cloud_tgs, map, &net_in, &mean_scale)?;
         Ok(net_in)
     }
@@ -706,17 +998,35 @@ impl Pipeline {
     }
 
     /// Step 7 (recorded): the parts the host needs into the result buffer (the mean and scale are already there).
-    fn record_result_copy(&self, st: &mut Stage, g: &GpuForward, net_in: &Tensor) -> Result<()> {
+    fn record_result_copy(
+        &self,
+        st: &mut Stage,
+        g: &GpuForward,
+        net_in: &Tensor,
+        res: &Tensor,
+    ) -> Result<()> {
         let l = &self.layout;
-        st.copy(&g.grasps, &l.grasps.view(&self.result))?;
-        st.copy(&g.idx0, &l.sample_rows.view(&self.result))?;
-        st.copy(net_in, &l.cloud.view(&self.result))
+        st.copy(&g.grasps, &l.grasps.view(res))?;
+        st.copy(&g.idx0, &l.sample_rows.view(res))?;
+        st.copy(net_in, &l.cloud.view(res))
     }
 
     /// Step 8: the result buffer's copy to the host rides in the same submission; its map is requested, and
     /// `collect` waits for it (one readback).
-    fn submit_with_read_back(&self, ctx: &Context, mut st: Stage) -> Result<PendingReadback> {
-        let rb = st.read_back(&self.result);
+    fn submit_with_read_back(
+        &self,
+        ctx: &Context,
+        mut st: Stage,
+        crops: usize,
+    ) -> Result<PendingReadback> {
+        let r = self.result.borrow();
+        let used = Tensor {
+            buf: r.buf.clone(),
+            shape: vec![crops * self.layout.total],
+            dtype: DType::U32,
+            offset: r.offset,
+        };
+        let rb = st.read_back(&used);
         let index = st.submit_indexed()?;
         Ok(ctx.start_readback(rb, index))
     }

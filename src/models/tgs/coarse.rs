@@ -77,6 +77,26 @@ impl CoarseWeights {
             dino_pg: self.dino_pg.upload(ctx, size)?,
             main,
             pg: self.pg.upload(ctx)?,
+            inputs: CoarseInputs::new(ctx, size)?,
+        })
+    }
+}
+
+/// One image's persistent inputs (the condition image and both camera vectors). A model keeps one set; a caller
+/// that records several images into one submission gives each its own set (`queue.write_buffer` lands before the
+/// whole submission, so one set would leave every forward reading the last image).
+pub struct CoarseInputs {
+    size: usize,
+    image_in: Tensor,
+    cam_pg_in: Tensor,
+    cam_main_in: Tensor,
+}
+
+impl CoarseInputs {
+    /// A zeroed set for `size`×`size` condition images.
+    pub fn new(ctx: &Context, size: usize) -> Result<CoarseInputs> {
+        Ok(CoarseInputs {
+            size,
             image_in: ctx.upload_f32(&vec![0f32; 3 * size * size], &[1, 3, size, size])?,
             cam_pg_in: ctx.upload_f32(&[0f32; 25], &[1, 25])?,
             cam_main_in: ctx.upload_f32(&[0f32; 25], &[1, 25])?,
@@ -91,9 +111,8 @@ pub struct Coarse {
     dino_pg: Dinov2,
     main: Option<(CameraEmbedder, Dinov2)>,
     pg: PointGenerator,
-    image_in: Tensor,
-    cam_pg_in: Tensor,
-    cam_main_in: Tensor,
+    /// The set [`Coarse::write_inputs`] and [`Coarse::forward`] use.
+    inputs: CoarseInputs,
 }
 
 /// GPU results of one run (download what is needed).
@@ -137,16 +156,28 @@ impl Coarse {
         camera: &CondCamera,
         main: bool,
     ) -> Result<()> {
-        if image.size != self.size || camera.size != self.size {
+        self.write_inputs_into(ctx, &self.inputs, image, camera, main)
+    }
+
+    /// [`Coarse::write_inputs_for`] into the set `inp`.
+    pub fn write_inputs_into(
+        &self,
+        ctx: &Context,
+        inp: &CoarseInputs,
+        image: &CondImage,
+        camera: &CondCamera,
+        main: bool,
+    ) -> Result<()> {
+        if image.size != self.size || camera.size != self.size || inp.size != self.size {
             return Err(Error::input(format!(
                 "image {}×{} / camera for {} px, the networks were set up for {}",
                 image.size, image.size, camera.size, self.size
             )));
         }
-        ctx.write(&self.image_in, &image.normalized)?;
-        ctx.write(&self.cam_pg_in, &camera.vec_pg())?;
+        ctx.write(&inp.image_in, &image.normalized)?;
+        ctx.write(&inp.cam_pg_in, &camera.vec_pg())?;
         if main {
-            ctx.write(&self.cam_main_in, &camera.vec_main())?;
+            ctx.write(&inp.cam_main_in, &camera.vec_main())?;
         }
         Ok(())
     }
@@ -159,12 +190,22 @@ impl Coarse {
     /// [`Coarse::forward`]; the main tokenizer (camera embedder + DINOv2) is recorded only when `main`: the coarse
     /// points depend on the point generator's tokens alone.
     pub fn forward_for(&self, st: &mut Stage, main: bool) -> Result<CoarseOutput> {
-        let c_pg = self.cam_pg.forward(st, &self.cam_pg_in)?;
-        let tokens_pg = self.dino_pg.forward(st, &self.image_in, &c_pg)?;
+        self.forward_from(st, &self.inputs, main)
+    }
+
+    /// [`Coarse::forward_for`] reading the set `inp`.
+    pub fn forward_from(
+        &self,
+        st: &mut Stage,
+        inp: &CoarseInputs,
+        main: bool,
+    ) -> Result<CoarseOutput> {
+        let c_pg = self.cam_pg.forward(st, &inp.cam_pg_in)?;
+        let tokens_pg = self.dino_pg.forward(st, &inp.image_in, &c_pg)?;
         let tokens_main = match self.main.as_ref().filter(|_| main) {
             Some((cam, dino)) => {
-                let c = cam.forward(st, &self.cam_main_in)?;
-                Some(dino.forward(st, &self.image_in, &c)?)
+                let c = cam.forward(st, &inp.cam_main_in)?;
+                Some(dino.forward(st, &inp.image_in, &c)?)
             }
             None => None,
         };

@@ -10,7 +10,7 @@ use crate::models::gaussian_decoder::{GaussianDecoder, GaussianDecoderWeights, G
 use crate::models::point_encoder::{PointEncoder, PointEncoderWeights};
 use crate::models::snowflake::{Snowflake, SnowflakeWeights};
 use crate::models::tgs::camera::CondCamera;
-use crate::models::tgs::coarse::{Coarse, CoarseWeights};
+use crate::models::tgs::coarse::{Coarse, CoarseInputs, CoarseWeights};
 use crate::models::tgs::image::CondImage;
 use crate::models::tgs::image_feature::{image_planes, ProjectionCamera};
 use crate::models::triplane::{Triplane, TriplaneWeights};
@@ -152,6 +152,26 @@ impl TgsWeights {
             encoder: self.encoder.upload(ctx)?,
             triplane: self.triplane.upload(ctx)?,
             decoder: self.decoder.upload(ctx)?,
+            inputs: TgsInputs::new(ctx, size)?,
+        })
+    }
+}
+
+/// One image's persistent inputs: the coarse stage's (condition image, camera vectors), the five feature planes
+/// and the projection camera. [`Tgs`] keeps one set for [`Tgs::write_inputs`] / [`Tgs::forward`]; recording
+/// several images into one submission needs one set per image ([`Tgs::new_inputs`], [`Tgs::write_inputs_into`],
+/// [`Tgs::forward_points_from`]), because every `queue.write_buffer` lands before the whole submission.
+pub struct TgsInputs {
+    coarse: CoarseInputs,
+    /// `[5, S, S]` rgb, mask, distance transform of the image.
+    planes_in: Tensor,
+    camera: std::cell::Cell<ProjectionCamera>,
+}
+
+impl TgsInputs {
+    fn new(ctx: &Context, size: usize) -> Result<TgsInputs> {
+        Ok(TgsInputs {
+            coarse: CoarseInputs::new(ctx, size)?,
             planes_in: ctx.upload_f32(
                 &vec![0f32; IMAGE_PLANES * size * size],
                 &[IMAGE_PLANES, size, size],
@@ -173,9 +193,8 @@ pub struct Tgs {
     encoder: PointEncoder,
     triplane: Triplane,
     decoder: GaussianDecoder,
-    /// `[5, S, S]` rgb, mask, distance transform of the current image.
-    planes_in: Tensor,
-    camera: std::cell::Cell<ProjectionCamera>,
+    /// The set the single-image methods write and read.
+    inputs: TgsInputs,
 }
 
 /// What one forward records: the grasps read the dense cloud alone, which depends on the point branch only.
@@ -261,6 +280,23 @@ impl Tgs {
         camera: &CondCamera,
         record: Record,
     ) -> Result<()> {
+        self.write_inputs_into(ctx, &self.inputs, image, camera, record)
+    }
+
+    /// A fresh input set for this model (zeroed; several images recorded into one submission need one each).
+    pub fn new_inputs(&self, ctx: &Context) -> Result<TgsInputs> {
+        TgsInputs::new(ctx, self.size)
+    }
+
+    /// [`Tgs::write_inputs_for`] into the set `inp`.
+    pub fn write_inputs_into(
+        &self,
+        ctx: &Context,
+        inp: &TgsInputs,
+        image: &CondImage,
+        camera: &CondCamera,
+        record: Record,
+    ) -> Result<()> {
         if image.size != self.size {
             return Err(Error::input(format!(
                 "image is {}×{}, the model was set up for {}",
@@ -274,30 +310,43 @@ impl Tgs {
             ));
         }
         let whole = record == Record::Whole;
-        self.coarse.write_inputs_for(ctx, image, camera, whole)?;
+        self.coarse
+            .write_inputs_into(ctx, &inp.coarse, image, camera, whole)?;
         if whole {
-            ctx.write(&self.planes_in, &image_planes(image))?;
+            ctx.write(&inp.planes_in, &image_planes(image))?;
         }
-        self.camera.set(ProjectionCamera::from_cond(camera));
+        inp.camera.set(ProjectionCamera::from_cond(camera));
         Ok(())
     }
 
     /// Record the whole forward from the last written inputs into `st`.
     pub fn forward(&self, st: &mut Stage) -> Result<TgsOutput> {
-        self.forward_steps(&mut Steps::One(st))
+        self.forward_steps(&mut Steps::One(st), &self.inputs)
+    }
+
+    /// [`Tgs::forward`] reading the set `inp` (written by [`Tgs::write_inputs_into`]).
+    pub fn forward_from(&self, st: &mut Stage, inp: &TgsInputs) -> Result<TgsOutput> {
+        self.forward_steps(&mut Steps::One(st), inp)
+    }
+
+    /// [`Tgs::forward_points`] reading the set `inp`.
+    pub fn forward_points_from(&self, st: &mut Stage, inp: &TgsInputs) -> Result<TgsPoints> {
+        Ok(self.points_steps(&mut Steps::One(st), inp, false)?.0)
     }
 
     /// Record the point branch alone from the last written inputs into `st`: the same dispatches, in the same
     /// order, as the whole forward's first part, so the dense cloud is bit for bit the one [`Tgs::forward`] gives.
     pub fn forward_points(&self, st: &mut Stage) -> Result<TgsPoints> {
-        Ok(self.points_steps(&mut Steps::One(st), false)?.0)
+        Ok(self
+            .points_steps(&mut Steps::One(st), &self.inputs, false)?
+            .0)
     }
 
     /// The forward with each stage submitted on its own and waited for: the per-stage wall times of `tg-gpu bench
     /// reconstruct` (the product path is [`Tgs::forward`], one submission).
     pub fn forward_timed(&self, ctx: &Context) -> Result<(TgsOutput, Vec<(&'static str, f64)>)> {
         let mut steps = Steps::Split(ctx, Vec::new());
-        let out = self.forward_steps(&mut steps)?;
+        let out = self.forward_steps(&mut steps, &self.inputs)?;
         match steps {
             Steps::Split(_, times) => Ok((out, times)),
             Steps::One(_) => unreachable!("constructed as Split"),
@@ -309,16 +358,17 @@ impl Tgs {
     fn points_steps(
         &self,
         steps: &mut Steps,
+        inp: &TgsInputs,
         main: bool,
     ) -> Result<(TgsPoints, Option<Tensor>, usize)> {
         let size = self.size;
-        let cam = self.camera.get();
+        let cam = inp.camera.get();
         let name = if main {
             "coarse (DINOv2 ×2 + point generator)"
         } else {
             "coarse (point-generator DINOv2 + point generator)"
         };
-        let coarse = steps.step(name, |st| self.coarse.forward_for(st, main))?;
+        let coarse = steps.step(name, |st| self.coarse.forward_from(st, &inp.coarse, main))?;
         let grid = ((coarse.tokens_pg.shape[0] - 1) as f64).sqrt().round() as usize;
 
         // SPD++: stage 0 is conditioned on the reduced T_pg tokens at each coarse point's pixel; later stages see the
@@ -353,17 +403,17 @@ impl Tgs {
         Ok((pts, coarse.tokens_main, grid))
     }
 
-    fn forward_steps(&self, steps: &mut Steps) -> Result<TgsOutput> {
+    fn forward_steps(&self, steps: &mut Steps, inp: &TgsInputs) -> Result<TgsOutput> {
         let size = self.size;
-        let cam = self.camera.get();
-        let (pts, tokens_main, grid) = self.points_steps(steps, true)?;
+        let cam = inp.camera.get();
+        let (pts, tokens_main, grid) = self.points_steps(steps, inp, true)?;
         let tokens_main = tokens_main
             .ok_or_else(|| Error::input("the checkpoint has no main image tokenizer"))?;
         let points = pts.points().clone();
 
         let (main_pix_to_point, proj_src_pixel, proj_feats) = steps.step("projection", |st| {
             let (pix, src) = point_raster(st, &points, &cam.raster(), size)?;
-            let f = project_features(st, &src, &tokens_main, grid, size, Some(&self.planes_in))?;
+            let f = project_features(st, &src, &tokens_main, grid, size, Some(&inp.planes_in))?;
             Ok((pix, src, f))
         })?;
         let planes_encoded = steps.step("point encoder", |st| {
