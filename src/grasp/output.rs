@@ -308,18 +308,26 @@ pub fn scene_npy_bytes(r: &SceneResult) -> Result<Vec<u8>> {
 /// The `grasp-cloud` JSON of a labelled scene (`--segmap` / `--labels`): the grasps grouped by segment.
 #[derive(Serialize, Debug, Clone)]
 pub struct SceneDoc<'a> {
+    /// Image path: what the whole frame (every segment) cost the GPU context.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub counts: Option<CountsDoc>,
     /// Returned grasps that are fallbacks, over all segments.
     pub fallback: usize,
     pub frame: &'a str,
+    /// Image path: `frame` in words.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub frame_doc: Option<&'a str>,
     /// The gripper the grasps were built and checked for (the same for every segment).
     pub gripper: Option<GripperDoc<'a>>,
     /// The segmentation map or label file.
     pub labels_source: &'a str,
     pub n_input_points: usize,
     pub n_segments: usize,
-    /// How many times the network ran (one per segment with local regions, once for the whole cloud).
+    /// How many times the network ran (one per segment with local regions, once for the whole cloud; on the image
+    /// path one reconstruction and one forward per segment).
     pub network_forwards: usize,
-    /// `local`: each segment's own local region; `whole cloud`: one forward, grasps filtered per segment.
+    /// `local`: each segment's own local region; `whole cloud`: one forward, grasps filtered per segment; `crop`
+    /// (image path): each segment cropped and reconstructed on its own.
     pub region: &'a str,
     pub scene_world_offset: Option<[f64; 3]>,
     /// One entry per segment, in the order run (ascending id by default).
@@ -332,6 +340,9 @@ pub struct SceneDoc<'a> {
 /// One segment of a `SceneDoc`.
 #[derive(Serialize, Debug, Clone)]
 pub struct SegmentDoc<'a> {
+    /// Image path: the square crop of the input image this segment's reconstruction saw.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub crop: Option<CropDoc>,
     /// This segment's returned grasps that are fallbacks.
     pub fallback: usize,
     pub grasps: Vec<GraspEntry>,
@@ -340,10 +351,13 @@ pub struct SegmentDoc<'a> {
     /// Grasps listed (after NMS and top-k).
     pub n_grasps: usize,
     pub n_network_points: usize,
-    /// Input points with this id.
+    /// Input points with this id (image path: pixels of the segmentation map).
     pub n_points: usize,
     /// The counts after each step and the fallback flags (`none_above_threshold`, `none_collision_free`).
     pub post: PostDoc,
+    /// Image path: this segment's metric scale and where it came from.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scale: Option<ScaleDoc<'a>>,
     pub subsample_seed: Option<u64>,
     pub timings_ms: BTreeMap<&'a str, f64>,
 }
@@ -359,8 +373,10 @@ impl<'a> SceneDoc<'a> {
     ) -> SceneDoc<'a> {
         let first = r.segments.first().map(|s| &s.result);
         SceneDoc {
+            counts: None,
             fallback: r.segments.iter().map(|s| fallbacks(&s.result.grasps)).sum(),
             frame: CLOUD_FRAME,
+            frame_doc: None,
             gripper: first.and_then(|f| f.gripper.as_ref()).map(GripperDoc::new),
             labels_source,
             n_input_points: first.map_or(0, |f| f.n_input),
@@ -377,6 +393,7 @@ impl<'a> SceneDoc<'a> {
                 .map(|s| {
                     let g = &s.result;
                     SegmentDoc {
+                        crop: None,
                         fallback: fallbacks(&g.grasps),
                         grasps: g
                             .grasps
@@ -390,6 +407,7 @@ impl<'a> SceneDoc<'a> {
                         n_network_points: g.prepared.points.len() / 3,
                         n_points: s.n_points,
                         post: PostDoc::new(&g.stats, g.fallback_enabled),
+                        scale: None,
                         subsample_seed: g.prepared.seed,
                         timings_ms: if per_segment {
                             g.timings_ms.iter().map(|(k, v)| (k.as_str(), *v)).collect()

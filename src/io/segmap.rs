@@ -48,6 +48,11 @@ fn ids_from_values(
 
 /// Read a segmentation map of `width`×`height` (the depth image's size): row-major ids.
 pub fn read_segmap(path: &Path, width: usize, height: usize) -> Result<Vec<u32>> {
+    read_segmap_of(path, width, height, "the depth image")
+}
+
+/// [`read_segmap`] for the image `of` (named in the size error: "the depth image", "the image `x.png`").
+pub fn read_segmap_of(path: &Path, width: usize, height: usize, of: &str) -> Result<Vec<u32>> {
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
@@ -85,7 +90,7 @@ pub fn read_segmap(path: &Path, width: usize, height: usize) -> Result<Vec<u32>>
     if (w, h) != (width, height) {
         return Err(Error::file(
             path,
-            format!("segmentation map is {w}×{h}, the depth image is {width}×{height}; they must be the same size"),
+            format!("segmentation map is {w}×{h}, {of} is {width}×{height}; they must be the same size"),
         ));
     }
     ids_from_values(&values, path, "segmentation map", |i| {

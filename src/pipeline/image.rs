@@ -332,6 +332,10 @@ fn stages_for(record: Record, reconstruction: bool) -> Vec<&'static str> {
     v
 }
 
+/// Words between the starts of two crops' parts of a buffer: a storage binding's offset must be a multiple of the
+/// device's `min_storage_buffer_offset_alignment`, which WebGPU caps at 256 bytes (64 words).
+const SLOT_ALIGN_WORDS: usize = 64;
+
 /// Weights on the GPU and the buffers a frame reuses.
 pub struct Pipeline {
     opts: PipelineOptions,
@@ -531,11 +535,16 @@ impl Pipeline {
         while slots.len() < k {
             slots.push(self.tgs.new_inputs(ctx)?);
         }
-        let words = k * self.layout.total;
+        let words = k * self.slot_words();
         if self.result.borrow().numel() < words {
             *self.result.borrow_mut() = ctx.upload(&vec![0u32; words], &[words], DType::U32)?;
         }
         Ok(())
+    }
+
+    /// Words from one crop's part of the result buffer to the next's (`layout.total`, aligned for binding).
+    fn slot_words(&self) -> usize {
+        self.layout.total.next_multiple_of(SLOT_ALIGN_WORDS)
     }
 
     /// Crop `k`'s part of the result buffer (`[layout.total]` words).
@@ -545,7 +554,7 @@ impl Pipeline {
             buf: r.buf.clone(),
             shape: vec![self.layout.total],
             dtype: DType::U32,
-            offset: r.offset + 4 * (k * self.layout.total) as u64,
+            offset: r.offset + 4 * (k * self.slot_words()) as u64,
         }
     }
 
@@ -684,10 +693,10 @@ impl Pipeline {
                 ms(gpu_start),
             ),
         );
-        let total = self.layout.total;
-        if words.len() != segments.len() * total {
+        let (total, stride) = (self.layout.total, self.slot_words());
+        if words.len() != segments.len() * stride {
             return Err(Error::Device(format!(
-                "the frame's readback has {} words, {} segments of {total}",
+                "the frame's readback has {} words, {} segments of {stride}",
                 words.len(),
                 segments.len()
             )));
@@ -696,7 +705,7 @@ impl Pipeline {
         let mut out = Vec::with_capacity(segments.len());
         for (k, seg) in segments.into_iter().enumerate() {
             let (net, prepared, scale) =
-                self.network_output(&words[k * total..(k + 1) * total], seg.offset)?;
+                self.network_output(&words[k * stride..k * stride + total], seg.offset)?;
             let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
             out.push((
                 seg.id,
@@ -802,13 +811,18 @@ impl Pipeline {
         })
     }
 
-    /// Crop `i`'s `[n, 3]` rows of the `[k, n, 3]` clouds of a depth frame's first submission.
+    /// Words from one crop's cloud to the next's in a depth frame's clouds buffer (aligned for binding).
+    fn cloud_words(&self) -> usize {
+        (3 * self.n).next_multiple_of(SLOT_ALIGN_WORDS)
+    }
+
+    /// Crop `i`'s `[n, 3]` cloud in the clouds buffer of a depth frame's first submission.
     fn cloud_slot(&self, clouds: &Tensor, i: usize) -> Tensor {
         Tensor {
             buf: clouds.buf.clone(),
             shape: vec![self.n, 3],
             dtype: DType::F32,
-            offset: clouds.offset + (4 * 3 * self.n * i) as u64,
+            offset: clouds.offset + (4 * self.cloud_words() * i) as u64,
         }
     }
 
@@ -827,24 +841,44 @@ impl Pipeline {
                         sm.width, sm.height, frame.image.width, frame.image.height
                     )));
                 }
-                sm.selected()?
+                let selected = sm.selected()?;
+                // Several objects must share one camera to sit in one frame: the given intrinsics, else TGS's
+                // camera over the whole image (one segment keeps the camera over its own crop, as a mask does).
+                let k = match (frame.intrinsics, selected.len()) {
+                    (Some(k), _) => Some(k),
+                    (None, 1) => None,
+                    (None, _) => Some(whole_image_intrinsics(
+                        frame.image.width,
+                        frame.image.height,
+                        &self.cond,
+                    )),
+                };
+                selected
                     .into_iter()
                     .map(|(id, n)| {
                         let m = sm.mask_of(id)?;
-                        Ok((Some((id, n)), self.prepare_one(frame, Some(&m))?))
+                        Ok((Some((id, n)), self.prepare_one(frame, Some(&m), k)?))
                     })
                     .collect()
             }
-            (None, m) => Ok(vec![(None, self.prepare_one(frame, m.as_ref())?)]),
+            (None, m) => Ok(vec![(
+                None,
+                self.prepare_one(frame, m.as_ref(), frame.intrinsics)?,
+            )]),
         }
     }
 
     /// One crop: crop, pad and resize the image to TGS's condition image; the map from TGS's frame to the real
     /// camera (and the world, with a pose).
-    fn prepare_one(&self, frame: &Frame, mask: Option<&Mask>) -> Result<Prepped> {
+    fn prepare_one(
+        &self,
+        frame: &Frame,
+        mask: Option<&Mask>,
+        intrinsics: Option<Intrinsics>,
+    ) -> Result<Prepped> {
         let pre = preprocess(&frame.image, mask)?;
         let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
-        let k = match frame.intrinsics {
+        let k = match intrinsics {
             Some(k) => k,
             None => default_intrinsics(&pre.crop, &self.cond),
         };
@@ -906,7 +940,7 @@ impl Pipeline {
         }
         let k = preps.len();
         let mut st = ctx.stage("tgs (for the depth fit)");
-        let clouds = st.alloc_f32(&[k, self.n, 3])?;
+        let clouds = st.alloc_f32(&[k * self.cloud_words()])?;
         for (i, slot) in slots.iter().enumerate().take(k) {
             let out = self.record_reconstruction(&mut st, slot)?;
             st.copy(out.points(), &self.cloud_slot(&clouds, i))?;
@@ -918,7 +952,8 @@ impl Pipeline {
             .iter()
             .enumerate()
             .map(|(i, (_, p))| {
-                self.frame_transform(frame, p, Some(&host[3 * self.n * i..3 * self.n * (i + 1)]))
+                let at = self.cloud_words() * i;
+                self.frame_transform(frame, p, Some(&host[at..at + 3 * self.n]))
             })
             .collect::<Result<Vec<_>>>()?;
         Ok((t, Some(clouds)))
@@ -1022,7 +1057,7 @@ impl Pipeline {
         let r = self.result.borrow();
         let used = Tensor {
             buf: r.buf.clone(),
-            shape: vec![crops * self.layout.total],
+            shape: vec![crops * self.slot_words()],
             dtype: DType::U32,
             offset: r.offset,
         };
@@ -1111,6 +1146,22 @@ impl Pipeline {
     }
 }
 
+/// TGS's condition camera over the whole `width`×`height` image (the square around it, centred): the one camera
+/// the segments of a frame share when no intrinsics are given.
+pub fn whole_image_intrinsics(width: usize, height: usize, cond: &CondCamera) -> Intrinsics {
+    let side = width.max(height) as f64;
+    default_intrinsics(
+        &CropBox {
+            x0: (width as f64 - side) / 2.0,
+            y0: (height as f64 - side) / 2.0,
+            side,
+            width,
+            height,
+        },
+        cond,
+    )
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -1120,6 +1171,11 @@ fn ms(t: Instant) -> f64 {
 pub struct GraspJob {
     pub image: std::path::PathBuf,
     pub mask: Option<std::path::PathBuf>,
+    /// Instance segmentation map of the image's size (`io::segmap`: 0 = background, k = object k); exclusive with
+    /// `mask`.
+    pub segmap: Option<std::path::PathBuf>,
+    /// With `segmap`: which segments (every one by default); each is cropped and reconstructed.
+    pub segments: SegmentChoice,
     pub weights: std::path::PathBuf,
     pub dinov2: std::path::PathBuf,
     pub cgn: std::path::PathBuf,
@@ -1143,8 +1199,12 @@ pub struct GraspJob {
 
 /// What a job did.
 pub struct GraspJobReport {
-    pub result: FrameGrasps,
+    /// One entry (id 0) without a segmentation map; else one per selected segment, in the order selected.
+    pub segments: Vec<SegmentGrasps>,
+    /// Whether the job had a segmentation map (the JSON is then grouped by segment).
+    pub segmented: bool,
     pub written: Vec<std::path::PathBuf>,
+    /// Points of each reconstruction.
     pub n_points: usize,
 }
 
@@ -1156,7 +1216,18 @@ impl GraspJob {
             .input(&self.weights)
             .input(&self.dinov2)
             .input(&self.cgn);
-        for p in [&self.mask, &self.camera_pose, &self.depth]
+        if self.mask.is_some() && self.segmap.is_some() {
+            return Err(Error::input(
+                "--mask and --segmap: give one (a mask is one object; a segmentation map selects its objects \
+                 with --segment K or --segments all)",
+            ));
+        }
+        if self.segmap.is_none() && self.segments != SegmentChoice::All {
+            return Err(Error::input(
+                "--segment picks a segment of --segmap, and no --segmap was given",
+            ));
+        }
+        for p in [&self.mask, &self.segmap, &self.camera_pose, &self.depth]
             .into_iter()
             .flatten()
         {
@@ -1227,6 +1298,26 @@ impl GraspJob {
             }
             None => None,
         };
+        let segmap = match &self.segmap {
+            Some(p) => {
+                let ids = crate::io::segmap::read_segmap_of(
+                    p,
+                    image.width,
+                    image.height,
+                    &format!("the image `{}`", self.image.display()),
+                )?;
+                let sm = FrameSegmap {
+                    width: image.width,
+                    height: image.height,
+                    ids,
+                    segments: self.segments.clone(),
+                };
+                // Absent ids and too small segments are refused here, before any weight is read.
+                sm.selected().map_err(|e| Error::file(p, e.to_string()))?;
+                Some(sm)
+            }
+            None => None,
+        };
         if let Some(k) = &self.intrinsics {
             crate::pipeline::frames::check_intrinsics(k, image.width, image.height).map_err(
                 |e| Error::input(format!("--intrinsics for `{}`: {e}", self.image.display())),
@@ -1273,7 +1364,7 @@ impl GraspJob {
             intrinsics: self.intrinsics,
             camera_pose,
             scale,
-            segmap: None,
+            segmap,
         })
     }
 }
@@ -1286,25 +1377,74 @@ pub fn photo_png(
     r: &FrameGrasps,
     hand: &crate::geometry::hand::HandModel,
 ) -> Result<Vec<u8>> {
+    let outline: Vec<u32> = r.mask.iter().map(|&m| m as u32).collect();
+    crate::grasp::draw::draw_on(
+        photo_rgb(frame),
+        &photo_camera(frame, r.intrinsics),
+        Some(&outline),
+        &[&r.grasps],
+        hand,
+    )
+}
+
+/// `--png` of a segmented frame: every segment's grasps (ranked within the segment) and the outlines of the
+/// selected segments, each in its colour, drawn through the one camera the segments share.
+pub fn segments_photo_png(
+    frame: &Frame,
+    r: &SegmentsGrasps,
+    hand: &crate::geometry::hand::HandModel,
+) -> Result<Vec<u8>> {
+    let first = r
+        .segments
+        .first()
+        .ok_or_else(|| Error::input("no segment to draw"))?;
+    let k = first.result.intrinsics;
+    if r.segments.iter().any(|s| s.result.intrinsics != k) {
+        return Err(Error::input(
+            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
+        ));
+    }
+    let outline: Vec<u32> = match &frame.segmap {
+        Some(sm) => sm
+            .ids
+            .iter()
+            .map(|&i| if r.segments.iter().any(|s| s.id == i) { i } else { 0 })
+            .collect(),
+        None => first.result.mask.iter().map(|&m| m as u32).collect(),
+    };
+    let groups: Vec<&[Grasp]> = r.segments.iter().map(|s| s.result.grasps.as_slice()).collect();
+    crate::grasp::draw::draw_on(
+        photo_rgb(frame),
+        &photo_camera(frame, k),
+        Some(&outline),
+        &groups,
+        hand,
+    )
+}
+
+/// The input photo, alpha composited over white.
+fn photo_rgb(frame: &Frame) -> image::RgbImage {
     let img = &frame.image;
-    let photo = image::RgbImage::from_fn(img.width as u32, img.height as u32, |u, v| {
+    image::RgbImage::from_fn(img.width as u32, img.height as u32, |u, v| {
         let i = 4 * (v as usize * img.width + u as usize);
         let a = img.data[i + 3] as u32;
         image::Rgb(
             [0, 1, 2].map(|k| ((img.data[i + k] as u32 * a + 255 * (255 - a) + 127) / 255) as u8),
         )
-    });
-    let outline: Vec<u32> = r.mask.iter().map(|&m| m as u32).collect();
-    let camera = crate::grasp::draw::Pinhole {
-        intrinsics: r.intrinsics,
+    })
+}
+
+fn photo_camera(frame: &Frame, intrinsics: Intrinsics) -> crate::grasp::draw::Pinhole {
+    crate::grasp::draw::Pinhole {
+        intrinsics,
         cam_to_world: frame
             .camera_pose
             .map(|m| std::array::from_fn(|i| m[i / 4][i % 4])),
-    };
-    crate::grasp::draw::draw_on(photo, &camera, Some(&outline), &[&r.grasps], hand)
+    }
 }
 
-/// Run `tg-gpu grasp`: plan the outputs, read the inputs, load and upload the weights, one frame, write.
+/// Run `tg-gpu grasp`: plan the outputs, read the inputs (a segmentation map checked: its size, ids and segment
+/// sizes), load and upload the weights, one frame (every selected segment in its one submission), write.
 pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
     use crate::pipeline::reconstruct::open_weights;
     let mut set = job.plan()?;
@@ -1326,17 +1466,170 @@ pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
         PipelineOptions {
             post,
             gripper: GripperParams::of_hand(&job.gripper.hand),
+            keep_cloud: job.cloud.is_some(),
             ..Default::default()
         },
     )?;
     let setup = ms(t);
-    let mut r = pipe.run(ctx, &frame)?;
-    r.timings_ms
+    let segmented = frame.segmap.is_some();
+    let mut all = if segmented {
+        pipe.run_segments(ctx, &frame)?
+    } else {
+        let r = pipe.run(ctx, &frame)?;
+        let pixels = r.mask.iter().filter(|&&m| m).count();
+        SegmentsGrasps {
+            counts: r.counts,
+            timings_ms: r.timings_ms.clone(),
+            segments: vec![SegmentGrasps {
+                id: 0,
+                pixels,
+                result: r,
+            }],
+        }
+    };
+    all.timings_ms
         .insert(0, ("load + upload weights".to_string(), setup));
-    let n_points = r.prepared.points.len() / 3;
-    let result = crate::pipeline::cloud::GraspResult {
-        scene_source: job.image.display().to_string(),
-        n_input: n_points,
+    for s in &mut all.segments {
+        s.result.timings_ms = all.timings_ms.clone();
+    }
+    let n_points = pipe.points();
+    let frame_doc = match all.segments[0].result.frame {
+        "world" => "world frame through --camera-pose (camera-to-world, OpenCV axes), metres",
+        _ => "camera frame of the input image (OpenCV axes: x right, y down, z forward), metres",
+    };
+    let source = job.image.display().to_string();
+    let results: Vec<crate::pipeline::cloud::GraspResult> = all
+        .segments
+        .iter()
+        .map(|s| grasp_result(job, &source, &s.result))
+        .collect();
+    let counts_doc = CountsDoc {
+        buffers_created: all.counts.buffers,
+        readbacks: all.counts.readbacks,
+        submissions: all.counts.submissions,
+    };
+    let scale_doc = |r: &FrameGrasps| ScaleDoc {
+        metres_per_tgs_unit: r.scale,
+        nominal: r.scale_source == "nominal",
+        source: r.scale_source,
+    };
+    let crop_doc = |r: &FrameGrasps| CropDoc {
+        side: r.crop.side,
+        x0: r.crop.x0,
+        y0: r.crop.y0,
+    };
+    if segmented {
+        let scene = crate::pipeline::scene::SceneResult {
+            segments: all
+                .segments
+                .iter()
+                .zip(results)
+                .map(|(s, result)| crate::pipeline::scene::SegmentResult {
+                    id: s.id,
+                    n_points: s.pixels,
+                    result,
+                })
+                .collect(),
+            region: crate::pipeline::cloud::Region::Local,
+            forwards: all.segments.len(),
+            shared_timings_ms: all.timings_ms.clone(),
+        };
+        let segmap_source = job
+            .segmap
+            .as_deref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        let mut doc = crate::grasp::output::SceneDoc::new(
+            &scene,
+            &segmap_source,
+            &all.timings_ms,
+            false,
+        );
+        doc.frame = all.segments[0].result.frame;
+        doc.frame_doc = Some(frame_doc);
+        doc.region = "crop";
+        doc.counts = Some(counts_doc);
+        for (d, s) in doc.segments.iter_mut().zip(&all.segments) {
+            d.scale = Some(scale_doc(&s.result));
+            d.crop = Some(crop_doc(&s.result));
+        }
+        set.put(&job.out, doc.to_json(&job.out)?)?;
+        if let Some(p) = &job.npy {
+            set.put(p, crate::grasp::output::scene_npy_bytes(&scene)?)?;
+        }
+        if let Some(p) = &job.png {
+            set.put(p, segments_photo_png(&frame, &all, &job.gripper.hand)?)?;
+        }
+    } else {
+        let r = &all.segments[0].result;
+        let result = &results[0];
+        let mut doc = GraspDoc::new(result);
+        doc.frame = r.frame;
+        doc.frame_doc = Some(frame_doc);
+        doc.scale = Some(scale_doc(r));
+        doc.mask_source = Some(format!("{:?}", r.mask_source));
+        doc.crop = Some(crop_doc(r));
+        doc.counts = Some(counts_doc);
+        set.put(&job.out, doc.to_json(&job.out)?)?;
+        if let Some(p) = &job.npy {
+            set.put(p, crate::grasp::output::graspnet_npy_bytes(result)?)?;
+        }
+        if let Some(p) = &job.png {
+            set.put(p, photo_png(&frame, r, &job.gripper.hand)?)?;
+        }
+    }
+    if let Some(p) = &job.cloud {
+        // Every segment's cloud in one PLY (they share the output frame), with a `segment` property when
+        // segmented.
+        let clouds: Vec<(u32, &[f32])> = all
+            .segments
+            .iter()
+            .map(|s| (s.id, s.result.cloud.as_slice()))
+            .collect();
+        let n: usize = clouds.iter().map(|(_, c)| c.len() / 3).sum();
+        let mut el = crate::io::ply::PlyElement::new("vertex", n);
+        for (c, name) in ["x", "y", "z"].iter().enumerate() {
+            let v: Vec<f32> = clouds
+                .iter()
+                .flat_map(|(_, cl)| cl.chunks_exact(3).map(move |p| p[c]))
+                .collect();
+            el.push(crate::io::ply::PlyProperty::scalar_f32(name, &v))?;
+        }
+        if segmented {
+            let v: Vec<f32> = clouds
+                .iter()
+                .flat_map(|(id, cl)| std::iter::repeat_n(*id as f32, cl.len() / 3))
+                .collect();
+            el.push(crate::io::ply::PlyProperty::scalar_f32("segment", &v))?;
+        }
+        let ply = crate::io::ply::Ply {
+            format: crate::io::ply::PlyFormat::BinaryLittleEndian,
+            comments: vec![format!(
+                "tg-gpu grasp: reconstructed cloud, {} frame, metres",
+                all.segments[0].result.frame
+            )],
+            elements: vec![el],
+        };
+        set.put(p, ply.to_bytes()?)?;
+    }
+    let written = set.commit()?;
+    Ok(GraspJobReport {
+        segments: all.segments,
+        segmented,
+        written,
+        n_points,
+    })
+}
+
+/// A frame's (or one segment's) grasps as the cloud path's result, for the shared documents and exports.
+fn grasp_result(
+    job: &GraspJob,
+    source: &str,
+    r: &FrameGrasps,
+) -> crate::pipeline::cloud::GraspResult {
+    crate::pipeline::cloud::GraspResult {
+        scene_source: source.to_string(),
+        n_input: r.prepared.points.len() / 3,
         prepared: r.prepared.clone(),
         net: r.net.clone(),
         sample_mask: None,
@@ -1346,57 +1639,5 @@ pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
         world_offset: None,
         gripper: job.post.geometric.is_some().then(|| job.gripper.clone()),
         fallback_enabled: job.post.fallback && job.post.geometric.is_some(),
-    };
-    let mut doc = GraspDoc::new(&result);
-    doc.frame = r.frame;
-    doc.frame_doc = Some(match r.frame {
-        "world" => "world frame through --camera-pose (camera-to-world, OpenCV axes), metres",
-        _ => "camera frame of the input image (OpenCV axes: x right, y down, z forward), metres",
-    });
-    doc.scale = Some(ScaleDoc {
-        metres_per_tgs_unit: r.scale,
-        nominal: r.scale_source == "nominal",
-        source: r.scale_source,
-    });
-    doc.mask_source = Some(format!("{:?}", r.mask_source));
-    doc.crop = Some(CropDoc {
-        side: r.crop.side,
-        x0: r.crop.x0,
-        y0: r.crop.y0,
-    });
-    doc.counts = Some(CountsDoc {
-        buffers_created: r.counts.buffers,
-        readbacks: r.counts.readbacks,
-        submissions: r.counts.submissions,
-    });
-    set.put(&job.out, doc.to_json(&job.out)?)?;
-    if let Some(p) = &job.npy {
-        set.put(p, crate::grasp::output::graspnet_npy_bytes(&result)?)?;
     }
-    if let Some(p) = &job.png {
-        set.put(p, photo_png(&frame, &r, &job.gripper.hand)?)?;
-    }
-    if let Some(p) = &job.cloud {
-        let n = r.cloud.len() / 3;
-        let mut el = crate::io::ply::PlyElement::new("vertex", n);
-        for (c, name) in ["x", "y", "z"].iter().enumerate() {
-            let v: Vec<f32> = (0..n).map(|i| r.cloud[3 * i + c]).collect();
-            el.push(crate::io::ply::PlyProperty::scalar_f32(name, &v))?;
-        }
-        let ply = crate::io::ply::Ply {
-            format: crate::io::ply::PlyFormat::BinaryLittleEndian,
-            comments: vec![format!(
-                "tg-gpu grasp: reconstructed cloud, {} frame, metres",
-                r.frame
-            )],
-            elements: vec![el],
-        };
-        set.put(p, ply.to_bytes()?)?;
-    }
-    let written = set.commit()?;
-    Ok(GraspJobReport {
-        result: r,
-        written,
-        n_points,
-    })
 }

@@ -12,6 +12,18 @@ pub struct GraspArgs {
     /// Object mask, a PNG the size of the image (non-zero = object).
     #[arg(long)]
     pub mask: Option<std::path::PathBuf>,
+    /// Instance segmentation map of the image's size: a single-channel 8/16-bit PNG or an H×W `.npy` of integer
+    /// ids (0 = background, k = object k). Every segment (or those of --segment) is cropped and reconstructed,
+    /// all in the frame's one submission; the JSON groups the grasps by segment id, `--npy` writes one array
+    /// with the segment id in graspnetAPI's object-id column, `--png` draws every segment. Not with --mask.
+    #[arg(long)]
+    pub segmap: Option<std::path::PathBuf>,
+    /// With --segmap: grasp only segment K (repeat for several, in that order).
+    #[arg(long = "segment", value_name = "K", conflicts_with = "segments")]
+    pub segment: Vec<u32>,
+    /// With --segmap: which segments; `all` (the default) grasps every non-zero id.
+    #[arg(long, value_parser = ["all"])]
+    pub segments: Option<String>,
     /// TGS weights (default weights/tgs.safetensors in the working directory, else in the source tree).
     #[arg(long)]
     pub weights: Option<std::path::PathBuf>,
@@ -73,6 +85,9 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
     let GraspArgs {
         image,
         mask,
+        segmap,
+        segment,
+        segments,
         weights,
         dinov2,
         cgn,
@@ -115,9 +130,20 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         fallback: gripper.fallback(),
         ..Default::default()
     };
+    if segments.is_some() && segmap.is_none() {
+        return Err(tg_gpu::Error::input(
+            "--segments picks segments of --segmap, and no --segmap was given",
+        ));
+    }
     let job = GraspJob {
         image: image.clone(),
         mask: mask.clone(),
+        segmap: segmap.clone(),
+        segments: if segment.is_empty() {
+            tg_gpu::pipeline::scene::SegmentChoice::All
+        } else {
+            tg_gpu::pipeline::scene::SegmentChoice::Ids(segment.clone())
+        },
         weights: resolve(weights.as_deref(), TGS_WEIGHTS),
         dinov2: resolve(dinov2.as_deref(), DINOV2_WEIGHTS),
         cgn: resolve(cgn.as_deref(), CGN_WEIGHTS),
@@ -137,34 +163,41 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
     job.plan()?;
     let ctx = context(adapter)?;
     let r = run_job(&ctx, &job)?;
-    let g = &r.result;
     println!("adapter: {}", ctx.describe());
-    println!(
-        "{}: {} cloud points ({} frame, scale {} = {:.4} m per TGS unit{}); {} candidates → {} kept",
-        image.display(),
-        r.n_points,
-        g.frame,
-        g.scale_source,
-        g.scale,
-        if g.scale_source == "nominal" { ", NOMINAL: give --depth, --object-size or --camera-distance for metres" } else { "" },
-        g.stats.candidates,
-        g.stats.kept
-    );
+    let first = &r.segments[0].result;
     println!(
         "per frame: {} submissions, {} readbacks, {} allocations",
-        g.counts.submissions, g.counts.readbacks, g.counts.buffers
+        first.counts.submissions, first.counts.readbacks, first.counts.buffers
     );
-    for (k, v) in &g.timings_ms {
+    for (k, v) in &first.timings_ms {
         println!("  {k:<50} {v:>10.1} ms");
     }
-    for (i, gr) in g.grasps.iter().enumerate().take(10) {
+    for s in &r.segments {
+        let g = &s.result;
+        let what = if r.segmented {
+            format!("segment {} ({} pixels)", s.id, s.pixels)
+        } else {
+            image.display().to_string()
+        };
         println!(
-            "  {:>3}  score {:.3}  contact [{:+.4}, {:+.4}, {:+.4}]  approach [{:+.3}, {:+.3}, {:+.3}]",
-            i, gr.score, gr.contact[0], gr.contact[1], gr.contact[2], gr.approach[0], gr.approach[1], gr.approach[2]
+            "{what}: {} cloud points ({} frame, scale {} = {:.4} m per TGS unit{}); {} candidates → {} kept",
+            r.n_points,
+            g.frame,
+            g.scale_source,
+            g.scale,
+            if g.scale_source == "nominal" { ", NOMINAL: give --depth, --object-size or --camera-distance for metres" } else { "" },
+            g.stats.candidates,
+            g.stats.kept
         );
-    }
-    if g.grasps.is_empty() {
-        println!("  (no grasp passed the filters; try a lower --threshold, or --fallback)");
+        for (i, gr) in g.grasps.iter().enumerate().take(10) {
+            println!(
+                "  {:>3}  score {:.3}  contact [{:+.4}, {:+.4}, {:+.4}]  approach [{:+.3}, {:+.3}, {:+.3}]",
+                i, gr.score, gr.contact[0], gr.contact[1], gr.contact[2], gr.approach[0], gr.approach[1], gr.approach[2]
+            );
+        }
+        if g.grasps.is_empty() {
+            println!("  (no grasp passed the filters; try a lower --threshold, or --fallback)");
+        }
     }
     for p in &r.written {
         println!("wrote {}", p.display());
