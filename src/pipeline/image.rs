@@ -568,6 +568,11 @@ impl Pipeline {
         self.n
     }
 
+    /// Words a frame of `crops` crops (segments) reads back: one aligned result part per crop.
+    pub fn readback_words(&self, crops: usize) -> usize {
+        crops * self.slot_words()
+    }
+
     /// Where each part of the frame's result buffer lives.
     pub fn result_layout(&self) -> &ResultLayout {
         &self.layout

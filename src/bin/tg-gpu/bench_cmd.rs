@@ -20,6 +20,10 @@ pub enum BenchWhat {
         /// Timed frames after one warm-up.
         #[arg(long, default_value_t = 5)]
         frames: usize,
+        /// A frame of N objects with a segmentation map (every segment in the frame's one submission), timed
+        /// against one object of the same image, interleaved in the same run: both latencies and their ratio.
+        #[arg(long, value_name = "N")]
+        segments: Option<usize>,
     },
     /// Contact-GraspNet forward + post-processing on a 20000-point cloud: median ms per stage, CPU reference time.
     Grasp(bench_grasp::BenchGraspArgs),
@@ -104,6 +108,7 @@ pub fn run_all(adapter: Option<&str>) -> tg_gpu::Result<()> {
             None,
             &cgn,
             3,
+            None,
             Some(&crate::alloc_count::allocations),
         )?;
         let (p50, p99) = b.p50_p99();
@@ -128,6 +133,7 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
             dinov2,
             cgn,
             frames,
+            segments,
         } => {
             let cgn = resolve(cgn.as_deref(), CGN_WEIGHTS);
             let files = weights.as_deref().zip(dinov2.as_deref());
@@ -136,6 +142,7 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
                 files,
                 &cgn,
                 *frames,
+                *segments,
                 Some(&crate::alloc_count::allocations),
             )?;
             let mut rows = std::mem::take(&mut b.rows);
@@ -163,10 +170,27 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
                 b.readback_bytes
             );
             println!("stages recorded: {}", b.stages.join(", "));
-            println!(
-                "GFLOP per frame: {:.1} (whole reconstruction {:.1})",
-                b.gflop_frame, b.gflop_whole_reconstruction
-            );
+            if let Some(s) = &b.segments {
+                let (one, all) = (
+                    crate::bench::median(s.single_ms.clone()),
+                    crate::bench::median(b.latencies_ms.clone()),
+                );
+                println!(
+                    "segments: {} objects in one frame {all:.1} ms (median of {}), one object of the same image \
+                     {one:.1} ms, ratio {:.2} (goal < 2); one object per frame: {} submissions, {} readbacks",
+                    s.n,
+                    b.latencies_ms.len(),
+                    all / one,
+                    s.single_counts.submissions,
+                    s.single_counts.readbacks
+                );
+            }
+            if b.segments.is_none() {
+                println!(
+                    "GFLOP per frame: {:.1} (whole reconstruction {:.1})",
+                    b.gflop_frame, b.gflop_whole_reconstruction
+                );
+            }
             println!(
                 "model on the device: {:.1} MiB uploaded once",
                 b.weight_bytes as f64 / (1u64 << 20) as f64

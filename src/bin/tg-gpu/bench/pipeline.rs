@@ -1,7 +1,9 @@
 //! `tg-gpu bench pipeline`: image → grasps frames through the loop API on seeded full-size TGS weights (or given
 //! files) and the bundled Contact-GraspNet: the TGS forward per stage (GFLOP/s against each stage's FLOPs, counted
 //! from the weight shapes), p50/p99 frame latency over N frames, the adapter's own matmul rate in the same run, and
-//! what a steady-state frame costs the GPU context.
+//! what a steady-state frame costs the GPU context. With `--segments N` the timed frame is an image of N objects
+//! with a segmentation map (`Pipeline::run_segments`: every segment reconstructed in the frame's one submission),
+//! interleaved with frames of one object of the same image (`FrameSegmap::one`) for the ratio.
 
 use std::path::Path;
 use std::time::Instant;
@@ -35,6 +37,54 @@ pub struct PipelineBench {
     /// GFLOP of one frame (the recorded reconstruction + Contact-GraspNet) and of the whole reconstruction alone.
     pub gflop_frame: f64,
     pub gflop_whole_reconstruction: f64,
+    /// With `--segments N`: the one-object frames timed beside the N-object ones.
+    pub segments: Option<SegmentsBench>,
+}
+
+/// `--segments N`: the single-object baseline, interleaved with the N-object frames.
+pub struct SegmentsBench {
+    pub n: usize,
+    /// Latencies of one-object frames of the same image (segment 1 alone).
+    pub single_ms: Vec<f64>,
+    pub single_counts: Counts,
+}
+
+/// An image of `n` opaque discs on a grey table (a grid of cells, one disc each), with its segmentation map:
+/// disc k has id k + 1.
+fn objects_image(n: usize) -> (tg_gpu::models::tgs::image::Rgba8, Vec<u32>) {
+    let (w, h) = (640usize, 480usize);
+    let cols = (n as f64).sqrt().ceil() as usize;
+    let rows = n.div_ceil(cols);
+    let (cw, ch) = (w / cols, h / rows);
+    let r = 0.38 * cw.min(ch) as f64;
+    let mut data = vec![0u8; w * h * 4];
+    let mut ids = vec![0u32; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            let i = v * w + u;
+            let (cx, cy) = (u / cw, v / ch);
+            let k = cy * cols + cx;
+            let (dx, dy) = (
+                u as f64 - (cx as f64 + 0.5) * cw as f64,
+                v as f64 - (cy as f64 + 0.5) * ch as f64,
+            );
+            let px = if k < n && cx < cols && dx * dx + dy * dy < r * r {
+                ids[i] = k as u32 + 1;
+                [(40 * k % 256) as u8, (u % 256) as u8, (v % 256) as u8, 255]
+            } else {
+                [128, 128, 128, 255]
+            };
+            data[4 * i..4 * i + 4].copy_from_slice(&px);
+        }
+    }
+    (
+        tg_gpu::models::tgs::image::Rgba8 {
+            width: w,
+            height: h,
+            data,
+        },
+        ids,
+    )
 }
 
 impl PipelineBench {
@@ -57,10 +107,14 @@ pub fn bench_pipeline(
     files: Option<(&Path, &Path)>,
     cgn: &Path,
     frames: usize,
+    segments: Option<usize>,
     allocations: Option<&dyn Fn() -> usize>,
 ) -> Result<PipelineBench> {
     if frames == 0 {
         return Err(Error::input("--frames must be at least 1"));
+    }
+    if segments == Some(0) {
+        return Err(Error::input("--segments must be at least 1"));
     }
     let seeded;
     let (tgs_path, dino_path) = match files {
@@ -108,6 +162,16 @@ pub fn bench_pipeline(
         scale: Scale::CameraDistance(0.6),
         segmap: None,
     };
+    if let Some(n) = segments {
+        return bench_segments(
+            ctx,
+            &pipe,
+            n,
+            frames,
+            allocations,
+            weight_bytes,
+        );
+    }
     pipe.run(ctx, &frame)?; // warm-up: pipelines compiled, pool filled
     let mut latencies_ms = Vec::with_capacity(frames);
     let mut per_frame = Counts::default();
@@ -173,5 +237,106 @@ pub fn bench_pipeline(
         stages,
         gflop_frame: total / 1e9,
         gflop_whole_reconstruction: whole / 1e9,
+        segments: None,
+    })
+}
+
+/// `--segments n`: `frames` frames of `n` objects, each after a frame of one object of the same image (both
+/// warmed up first), on the same pipeline; the rows are the two medians.
+fn bench_segments(
+    ctx: &Context,
+    pipe: &Pipeline,
+    n: usize,
+    frames: usize,
+    allocations: Option<&dyn Fn() -> usize>,
+    weight_bytes: usize,
+) -> Result<PipelineBench> {
+    use tg_gpu::pipeline::image::{FrameSegmap, SegmentChoice};
+    let (image, ids) = objects_image(n);
+    let (w, h) = (image.width, image.height);
+    let frame = |segments: SegmentChoice| Frame {
+        image: std::borrow::Cow::Borrowed(&image),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale: Scale::CameraDistance(0.6),
+        segmap: Some(FrameSegmap {
+            width: w,
+            height: h,
+            ids: ids.clone(),
+            segments,
+        }),
+    };
+    let (all, one) = (
+        frame(SegmentChoice::All),
+        frame(SegmentChoice::Ids(vec![1])),
+    );
+    // Warm-up: pipelines compiled, the pool and the n input sets filled.
+    pipe.run(ctx, &one)?;
+    pipe.run_segments(ctx, &all)?;
+    let (mut latencies_ms, mut single_ms) = (Vec::new(), Vec::new());
+    let (mut per_frame, mut single_counts) = (Counts::default(), Counts::default());
+    let (mut host_allocations, mut record_ms, mut stages) = (None, 0.0, Vec::new());
+    for _ in 0..frames {
+        let t = Instant::now();
+        let r = pipe.run(ctx, &one)?;
+        single_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        single_counts = r.counts;
+        drop(r);
+        let a0 = allocations.map(|f| f());
+        let t = Instant::now();
+        let r = pipe.run_segments(ctx, &all)?;
+        latencies_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        if r.segments.len() != n {
+            return Err(Error::Device(format!(
+                "{} segments came back for {n}",
+                r.segments.len()
+            )));
+        }
+        per_frame = r.counts;
+        record_ms = r
+            .timings_ms
+            .iter()
+            .find(|(k, _)| k == RECORD_TIMING)
+            .map(|(_, v)| *v)
+            .unwrap_or(f64::NAN);
+        stages = r.segments[0].result.stages.clone();
+        drop(r);
+        host_allocations = allocations.zip(a0).map(|(f, a0)| f() - a0);
+    }
+    let rows = vec![
+        Row {
+            kernel: "frame: one object (1 submission)".into(),
+            size: format!("{} points", pipe.points()),
+            gpu_ms: crate::bench::median(single_ms.clone()),
+            work: 0.0,
+            unit: "GFLOP/s",
+            cpu_ms: None,
+        },
+        Row {
+            kernel: format!("frame: {n} objects (1 submission)"),
+            size: format!("{n} × {} points", pipe.points()),
+            gpu_ms: crate::bench::median(latencies_ms.clone()),
+            work: 0.0,
+            unit: "GFLOP/s",
+            cpu_ms: None,
+        },
+    ];
+    Ok(PipelineBench {
+        rows,
+        latencies_ms,
+        per_frame,
+        weight_bytes,
+        host_allocations,
+        record_ms,
+        readback_bytes: 4 * pipe.readback_words(n),
+        stages,
+        gflop_frame: f64::NAN,
+        gflop_whole_reconstruction: f64::NAN,
+        segments: Some(SegmentsBench {
+            n,
+            single_ms,
+            single_counts,
+        }),
     })
 }
