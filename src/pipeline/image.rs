@@ -1451,10 +1451,17 @@ fn photo_camera(frame: &Frame, intrinsics: Intrinsics) -> crate::grasp::draw::Pi
 /// Run `tg-gpu grasp`: plan the outputs, read the inputs (a segmentation map checked: its size, ids and segment
 /// sizes), load and upload the weights, one frame (every selected segment in its one submission), write.
 pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
+    job.plan()?;
+    let frame = job.frame()?;
+    run_job_frame(ctx, job, frame)
+}
+
+/// [`run_job`] with the frame already read by [`GraspJob::frame`] (a caller that checks every input before it
+/// opens a GPU context).
+pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<GraspJobReport> {
     use crate::pipeline::reconstruct::open_weights;
     let mut set = job.plan()?;
     let t = Instant::now();
-    let frame = job.frame()?;
     let tgs = open_weights(&job.weights, "TGS")?;
     let dino = open_weights(&job.dinov2, "DINOv2 (point generator)")?;
     let weights = PipelineWeights {

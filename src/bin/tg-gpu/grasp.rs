@@ -108,7 +108,7 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         gripper,
     } = a;
 
-    use tg_gpu::pipeline::image::{run_job, GraspJob};
+    use tg_gpu::pipeline::image::{run_job_frame, GraspJob};
     if !(threshold.is_finite() && (0.0..=1.0).contains(threshold)) {
         return Err(tg_gpu::Error::input(format!(
             "--threshold {threshold}: expected a confidence threshold in [0, 1]"
@@ -161,8 +161,10 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         cloud: cloud.clone(),
     };
     job.plan()?;
+    // Every input (a segmentation map's size, ids and segment sizes too) is read and checked before the GPU.
+    let frame = job.frame()?;
     let ctx = context(adapter)?;
-    let r = run_job(&ctx, &job)?;
+    let r = run_job_frame(&ctx, &job, frame)?;
     println!("adapter: {}", ctx.describe());
     let first = &r.segments[0].result;
     println!(
