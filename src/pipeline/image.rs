@@ -18,9 +18,21 @@
 //!
 //! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback. With `--depth` the scale and
 //! the offset along the viewing ray are fitted to the depth pixels, which needs the reconstructed cloud on the host
-//! first: the reconstruction is submitted on its own and its cloud downloaded (a download is a copy submission and
-//! a readback), so a depth frame is 3 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`;
-//! after the first frame a frame creates no buffer, bind group or pipeline.
+//! first: the reconstruction is submitted on its own with its cloud read back in that submission, so a depth frame
+//! is 2 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`; after the first frame a frame
+//! creates no buffer, bind group or pipeline.
+//!
+//! A frame with a segmentation map selecting several segments (`Pipeline::run_segments`, `tg-gpu grasp
+//! --segmap`) is one crop per segment: each is preprocessed on its own box and written into its own input set
+//! (`TgsInputs`: every `queue.write_buffer` lands before the whole submission, so the crops cannot share one), and
+//! the ONE submission records, segment after segment, the reconstruction, the frame transform (the segment's own
+//! scale), Contact-GraspNet and the copy into the segment's own part of the result buffer (a `ResultLayout` per
+//! segment, 256-byte aligned); ONE readback; each segment post-processed on its own cloud. The intermediates
+//! come from the pool and are reused from one segment to the next in command order; input sets and result space
+//! grow to the largest segment count seen, so a steady loop allocates nothing. One forward per segment, not a
+//! batch dimension (every TGS and Contact-GraspNet kernel takes one image or cloud; a batch would change them
+//! all, and is not measured); with `--depth` the segments' reconstructions share the first
+//! submission and its one readback (still 2 and 2 per frame).
 
 use std::borrow::Cow;
 use std::time::Instant;
