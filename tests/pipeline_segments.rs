@@ -132,7 +132,11 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
         assert_eq!(sg.pixels, ids.iter().filter(|&&i| i == sg.id).count());
         let r = &sg.result;
         assert!(!r.grasps.is_empty(), "segment {}: no grasp", sg.id);
-        assert!(r.grasps.iter().all(|g| rigid_ok(&g.pose)), "segment {}", sg.id);
+        assert!(
+            r.grasps.iter().all(|g| rigid_ok(&g.pose)),
+            "segment {}",
+            sg.id
+        );
         // The crop is the segment's own box.
         let mask_px = r.mask.iter().filter(|&&m| m).count();
         assert_eq!(mask_px, sg.pixels, "segment {}: its mask", sg.id);
@@ -143,7 +147,10 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
     }
     let (a, b) = (&all.segments[0].result, &all.segments[1].result);
     assert_ne!(a.crop, b.crop, "two segments, two crops");
-    assert_ne!(a.net.grasps, b.net.grasps, "two segments, two reconstructions");
+    assert_ne!(
+        a.net.grasps, b.net.grasps,
+        "two segments, two reconstructions"
+    );
 
     // Steady state and the order given.
     let again = pipe
@@ -160,7 +167,10 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
         .err()
         .expect("run takes one segment")
         .to_string();
-    assert!(e.contains("selects 2 segments") && e.contains("run_segments"), "{e}");
+    assert!(
+        e.contains("selects 2 segments") && e.contains("run_segments"),
+        "{e}"
+    );
 }
 
 /// Without intrinsics, the segments of a frame share one camera (TGS's over the whole image), so they sit in one
@@ -300,7 +310,9 @@ fn grasp_command_with_a_segmap() {
         assert_eq!(sg["n_grasps"], n);
         assert_eq!(
             sg["n_points"].as_u64().unwrap() as usize,
-            ids.iter().filter(|&&i| i as u64 == sg["id"].as_u64().unwrap()).count()
+            ids.iter()
+                .filter(|&&i| i as u64 == sg["id"].as_u64().unwrap())
+                .count()
         );
         assert!(sg["post"]["none_above_threshold"].is_boolean());
         assert!(sg["post"]["none_collision_free"].is_boolean());
@@ -330,7 +342,9 @@ fn grasp_segmap_bad_inputs() {
     let small_map = d.join("small.png");
     write_segmap_png(&small_map, 100, 80, &vec![1; 100 * 80]);
     let frac = d.join("frac.npy");
-    let vals: Vec<f32> = (0..w * h).map(|i| if i == 300 { 0.5 } else { 1.0 }).collect();
+    let vals: Vec<f32> = (0..w * h)
+        .map(|i| if i == 300 { 0.5 } else { 1.0 })
+        .collect();
     tg_gpu::io::npy::write_npy_f32(&frac, &[h, w], &vals).unwrap();
     // Segment 9: a 4×3 patch, far below MIN_SEGMENT_PIXELS.
     let mut tiny_ids = ids.clone();
@@ -384,12 +398,21 @@ fn grasp_segmap_bad_inputs() {
         let mut a = extra.clone();
         a.extend(["--out", s(&out)]);
         let (code, msg) = run(&grasp_args(&a));
-        assert!(code.is_some() && code != Some(0), "{extra:?}: exit {code:?}: {msg}");
+        assert!(
+            code.is_some() && code != Some(0),
+            "{extra:?}: exit {code:?}: {msg}"
+        );
         for want in &wants {
-            assert!(msg.contains(want.as_str()), "{extra:?}: wanted {want:?} in: {msg}");
+            assert!(
+                msg.contains(want.as_str()),
+                "{extra:?}: wanted {want:?} in: {msg}"
+            );
         }
         assert!(!msg.contains("panicked"), "{extra:?}: {msg}");
-        assert!(!msg.contains("adapter:"), "{extra:?} reached the GPU: {msg}");
+        assert!(
+            !msg.contains("adapter:"),
+            "{extra:?} reached the GPU: {msg}"
+        );
         assert!(!out.exists(), "{extra:?} wrote {}", out.display());
     }
 }

@@ -90,7 +90,9 @@ pub fn read_segmap_of(path: &Path, width: usize, height: usize, of: &str) -> Res
     if (w, h) != (width, height) {
         return Err(Error::file(
             path,
-            format!("segmentation map is {w}×{h}, {of} is {width}×{height}; they must be the same size"),
+            format!(
+                "segmentation map is {w}×{h}, {of} is {width}×{height}; they must be the same size"
+            ),
         ));
     }
     ids_from_values(&values, path, "segmentation map", |i| {

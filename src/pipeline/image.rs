@@ -131,8 +131,9 @@ pub struct Frame<'a> {
     pub segmap: Option<FrameSegmap>,
 }
 
-/// Fewest pixels a segment may have: 18² — the condition image is 252² pixels in 18×18 DINOv2 patches, and a
-/// smaller segment cannot give every patch row and column of its crop one source pixel of the object.
+/// Fewest pixels a segment may have: 18² = 324, the DINOv2 patches of the condition image (252² pixels in 14-pixel
+/// patches). A smaller segment has fewer source pixels than the tokens that encode its crop: a floor against
+/// specks, not a promise of a good reconstruction.
 pub const MIN_SEGMENT_PIXELS: usize = (COND_SIZE / 14) * (COND_SIZE / 14);
 
 /// A frame's instance segmentation map (0 = background, k = object k), row-major, and the segments to grasp.
@@ -215,7 +216,7 @@ impl FrameSegmap {
         if let Some(&(id, n)) = chosen.iter().find(|&&(_, n)| n < MIN_SEGMENT_PIXELS) {
             return Err(Error::input(format!(
                 "segmentation map: segment {id} has {n} pixels, fewer than the {MIN_SEGMENT_PIXELS} a \
-                 reconstruction needs (one per DINOv2 patch row and column); the ids present are {}",
+                 reconstruction needs (one per DINOv2 patch of the condition image); the ids present are {}",
                 listed()
             )));
         }
@@ -1425,11 +1426,21 @@ pub fn segments_photo_png(
         Some(sm) => sm
             .ids
             .iter()
-            .map(|&i| if r.segments.iter().any(|s| s.id == i) { i } else { 0 })
+            .map(|&i| {
+                if r.segments.iter().any(|s| s.id == i) {
+                    i
+                } else {
+                    0
+                }
+            })
             .collect(),
         None => first.result.mask.iter().map(|&m| m as u32).collect(),
     };
-    let groups: Vec<&[Grasp]> = r.segments.iter().map(|s| s.result.grasps.as_slice()).collect();
+    let groups: Vec<&[Grasp]> = r
+        .segments
+        .iter()
+        .map(|s| s.result.grasps.as_slice())
+        .collect();
     crate::grasp::draw::draw_on(
         photo_rgb(frame),
         &photo_camera(frame, k),
@@ -1563,12 +1574,8 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
             .as_deref()
             .map(|p| p.display().to_string())
             .unwrap_or_default();
-        let mut doc = crate::grasp::output::SceneDoc::new(
-            &scene,
-            &segmap_source,
-            &all.timings_ms,
-            false,
-        );
+        let mut doc =
+            crate::grasp::output::SceneDoc::new(&scene, &segmap_source, &all.timings_ms, false);
         doc.frame = all.segments[0].result.frame;
         doc.frame_doc = Some(frame_doc);
         doc.region = "crop";

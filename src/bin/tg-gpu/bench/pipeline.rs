@@ -163,14 +163,7 @@ pub fn bench_pipeline(
         segmap: None,
     };
     if let Some(n) = segments {
-        return bench_segments(
-            ctx,
-            &pipe,
-            n,
-            frames,
-            allocations,
-            weight_bytes,
-        );
+        return bench_segments(ctx, &pipe, n, frames, allocations, weight_bytes);
     }
     pipe.run(ctx, &frame)?; // warm-up: pipelines compiled, pool filled
     let mut latencies_ms = Vec::with_capacity(frames);
