@@ -137,7 +137,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
             "segment {}",
             sg.id
         );
-        // The crop is the segment's own box.
+        // The object mask is the segment's pixels.
         let mask_px = r.mask.iter().filter(|&&m| m).count();
         assert_eq!(mask_px, sg.pixels, "segment {}: its mask", sg.id);
         let one = pipe
