@@ -17,11 +17,22 @@
 //! buffer: its `Region`s give the copies' destinations and slice the readback.
 //!
 //! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback. With `--depth` the scale and
-//! the offset along the viewing ray are fitted to the depth pixels (a robust search in f64 on the CPU), which
-//! needs the reconstructed cloud on the host first: the reconstruction is submitted on its own with its cloud's
-//! readback, the rest of the frame in a second submission, so a depth frame is 2 submissions and 2 readbacks.
-//! Every weight is uploaded by `Pipeline::new`; after the first frame a frame creates no buffer, bind group or
-//! pipeline.
+//! the offset along the viewing ray are fitted to the depth pixels, which needs the reconstructed cloud on the host
+//! first: the reconstruction is submitted on its own with its cloud read back in that submission, so a depth frame
+//! is 2 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`; after the first frame a frame
+//! creates no buffer, bind group or pipeline.
+//!
+//! A frame with a segmentation map selecting several segments (`Pipeline::run_segments`, `tg-gpu grasp
+//! --segmap`) is one crop per segment: each is preprocessed on its own box and written into its own input set
+//! (`TgsInputs`: every `queue.write_buffer` lands before the whole submission, so the crops cannot share one), and
+//! the ONE submission records, segment after segment, the reconstruction, the frame transform (the segment's own
+//! scale), Contact-GraspNet and the copy into the segment's own part of the result buffer (a `ResultLayout` per
+//! segment, 256-byte aligned); ONE readback; each segment post-processed on its own cloud. The intermediates
+//! come from the pool and are reused from one segment to the next in command order; input sets and result space
+//! grow to the largest segment count seen, so a steady loop allocates nothing. One forward per segment, not a
+//! batch dimension (every TGS and Contact-GraspNet kernel takes one image or cloud; a batch would change them
+//! all, and is not measured); with `--depth` the segments' reconstructions share the first
+//! submission and its one readback (still 2 and 2 per frame).
 
 use std::borrow::Cow;
 use std::time::Instant;
@@ -37,7 +48,7 @@ use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
 use crate::models::contact_graspnet::{CgnOutput, CgnWeights, MAX_POINTS};
 use crate::models::tgs::camera::CondCamera;
 use crate::models::tgs::image::{cond_from_rgba, CondImage, Rgba8, COND_SIZE};
-use crate::models::tgs::model::{Record, Tgs, TgsOutput, TgsPoints, TgsWeights};
+use crate::models::tgs::model::{Record, Tgs, TgsInputs, TgsOutput, TgsPoints, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
 use crate::outputs::OutputPlan;
@@ -48,6 +59,7 @@ use crate::pipeline::frames::{
 use crate::pipeline::preprocess::{
     object_mask, preprocess, CropBox, Mask, MaskSource, Preprocessed,
 };
+pub use crate::pipeline::scene::SegmentChoice;
 use crate::{Error, Result};
 
 /// Every weight the pipeline needs, on the host.
@@ -118,70 +130,136 @@ pub struct Frame<'a> {
     /// Camera-to-world, OpenCV axes; with it, the cloud and grasps are given in the world frame.
     pub camera_pose: Option<[[f64; 4]; 4]>,
     pub scale: Scale,
-    /// An instance segmentation map of the image and the one segment to grasp: its pixels are the object mask
-    /// (exclusive with `mask`). One segment per frame: reconstructing every segment of a frame is not done yet.
+    /// An instance segmentation map of the image and the segments to grasp (exclusive with `mask`). With one
+    /// segment selected the frame is [`Pipeline::run`]'s (its pixels are the object mask); with several,
+    /// [`Pipeline::run_segments`] reconstructs each (one crop per segment) in the frame's one submission.
     pub segmap: Option<FrameSegmap>,
 }
 
-/// A frame's instance segmentation map (0 = background, k = object k), row-major, and the segment to grasp.
+/// Fewest pixels a segment may have: 18² = 324, the DINOv2 patches of the condition image (252² pixels in 14-pixel
+/// patches). A smaller segment has fewer source pixels than the tokens that encode its crop: a floor against
+/// specks, not a promise of a good reconstruction.
+pub const MIN_SEGMENT_PIXELS: usize = (COND_SIZE / 14) * (COND_SIZE / 14);
+
+/// A frame's instance segmentation map (0 = background, k = object k), row-major, and the segments to grasp.
 #[derive(Clone, Debug)]
 pub struct FrameSegmap {
     pub width: usize,
     pub height: usize,
     pub ids: Vec<u32>,
-    pub segment: u32,
+    /// Which segments: every non-zero id (`All`, ascending) or these, in this order.
+    pub segments: SegmentChoice,
 }
 
 impl FrameSegmap {
-    /// The object mask of `segment`: an error naming the ids present when it is absent (or 0, the background).
-    pub fn mask(&self) -> Result<Mask> {
-        let name = format!("segmentation map, segment {}", self.segment);
+    /// A map with one segment selected.
+    pub fn one(width: usize, height: usize, ids: Vec<u32>, segment: u32) -> FrameSegmap {
+        FrameSegmap {
+            width,
+            height,
+            ids,
+            segments: SegmentChoice::Ids(vec![segment]),
+        }
+    }
+
+    /// The selected segments with their pixel counts, checked: one id per pixel, every id present (an absent one
+    /// or 0 is an error naming the ids present) and no segment under [`MIN_SEGMENT_PIXELS`] (saying which id and
+    /// how many pixels it has).
+    pub fn selected(&self) -> Result<Vec<(u32, usize)>> {
         if self.ids.len() != self.width * self.height {
             return Err(Error::input(format!(
-                "{name}: {} ids for {}×{}",
+                "segmentation map: {} ids for {}×{}",
                 self.ids.len(),
                 self.width,
                 self.height
             )));
         }
-        if self.segment == 0 || !self.ids.contains(&self.segment) {
-            let present: Vec<String> = crate::pipeline::scene::segment_ids(&self.ids)
-                .iter()
-                .map(|(id, n)| format!("{id} ({n} pixels)"))
-                .collect();
-            return Err(Error::input(format!(
-                "{name}: no pixel has id {}{}; the ids present are {}",
-                self.segment,
-                if self.segment == 0 {
-                    " (0 is the background)"
-                } else {
-                    ""
-                },
+        let present = crate::pipeline::scene::segment_ids(&self.ids);
+        let listed = || {
+            if present.is_empty() {
+                "none".to_string()
+            } else {
+                present
+                    .iter()
+                    .map(|(id, n)| format!("{id} ({n} pixels)"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            }
+        };
+        let chosen: Vec<(u32, usize)> = match &self.segments {
+            SegmentChoice::All => {
                 if present.is_empty() {
-                    "none".to_string()
-                } else {
-                    present.join(", ")
+                    return Err(Error::input(
+                        "segmentation map: every pixel is 0 (background); no object to grasp",
+                    ));
                 }
+                present.clone()
+            }
+            SegmentChoice::Ids(ids) => {
+                if ids.is_empty() {
+                    return Err(Error::input("segmentation map: no segment selected"));
+                }
+                let mut out: Vec<(u32, usize)> = Vec::new();
+                for &id in ids {
+                    if out.iter().any(|&(k, _)| k == id) {
+                        return Err(Error::input(format!("segment {id} is selected twice")));
+                    }
+                    match present.iter().find(|&&(k, _)| k == id) {
+                        Some(&s) => out.push(s),
+                        None => {
+                            return Err(Error::input(format!(
+                                "segmentation map, segment {id}: no pixel has id {id}{}; the ids present are {}",
+                                if id == 0 { " (0 is the background)" } else { "" },
+                                listed()
+                            )))
+                        }
+                    }
+                }
+                out
+            }
+        };
+        if let Some(&(id, n)) = chosen.iter().find(|&&(_, n)| n < MIN_SEGMENT_PIXELS) {
+            return Err(Error::input(format!(
+                "segmentation map: segment {id} has {n} pixels, fewer than the {MIN_SEGMENT_PIXELS} a \
+                 reconstruction needs (one per DINOv2 patch of the condition image); the ids present are {}",
+                listed()
             )));
         }
+        Ok(chosen)
+    }
+
+    /// The object mask of segment `id`.
+    pub fn mask_of(&self, id: u32) -> Result<Mask> {
         Mask::from_bools(
             self.width,
             self.height,
-            self.ids.iter().map(|&i| i == self.segment).collect(),
-            &name,
+            self.ids.iter().map(|&i| i == id).collect(),
+            &format!("segmentation map, segment {id}"),
         )
     }
 }
 
 impl Frame<'_> {
-    /// The object mask the frame selects: the segment of `segmap`, else `mask` (exclusive).
-    fn selected_mask(&self) -> Result<Option<Mask>> {
+    /// The object masks the frame selects: one per selected segment of `segmap` (its size checked), else
+    /// `mask` (exclusive with a segmap).
+    fn selected_masks(&self) -> Result<Vec<Option<Mask>>> {
         match (&self.segmap, &self.mask) {
             (Some(_), Some(_)) => Err(Error::input(
                 "a frame takes an object mask or a segmentation map with a segment, not both",
             )),
-            (Some(sm), None) => Some(sm.mask()).transpose(),
-            _ => Ok(None),
+            (Some(sm), None) => {
+                if (sm.width, sm.height) != (self.image.width, self.image.height) {
+                    return Err(Error::input(format!(
+                        "segmentation map is {}×{}, the image is {}×{}",
+                        sm.width, sm.height, self.image.width, self.image.height
+                    )));
+                }
+                sm.selected()?
+                    .into_iter()
+                    .map(|(id, _)| sm.mask_of(id).map(Some))
+                    .collect()
+            }
+            (None, m) => Ok(vec![m.clone()]),
         }
     }
 
@@ -196,9 +274,11 @@ impl Frame<'_> {
 
     /// `validate`, calling the depth image `depth_name` in errors (its file, for the command line).
     pub fn validate_named(&self, depth_name: &str) -> Result<()> {
-        let sel = self.selected_mask()?;
-        let (mask, _, _) = object_mask(&self.image, sel.as_ref().or(self.mask.as_ref()))?;
-        check_frame_inputs(self, &mask, depth_name)
+        for sel in self.selected_masks()? {
+            let (mask, _, _) = object_mask(&self.image, sel.as_ref())?;
+            check_frame_inputs(self, &mask, depth_name)?;
+        }
+        Ok(())
     }
 }
 
@@ -256,6 +336,23 @@ fn check_frame_inputs(frame: &Frame, mask: &[bool], depth_name: &str) -> Result<
     Ok(())
 }
 
+/// Every selected segment of a frame ([`Pipeline::run_segments`]), in the order selected.
+pub struct SegmentsGrasps {
+    pub segments: Vec<SegmentGrasps>,
+    /// What the whole frame cost the GPU context (each segment's `FrameGrasps::counts` holds the same).
+    pub counts: Counts,
+    /// The whole frame's timings (each segment's `FrameGrasps::timings_ms` holds the same).
+    pub timings_ms: Vec<(String, f64)>,
+}
+
+/// One segment's grasps: its own crop, reconstruction, scale and post-processing.
+pub struct SegmentGrasps {
+    pub id: u32,
+    /// Pixels of the map with this id.
+    pub pixels: usize,
+    pub result: FrameGrasps,
+}
+
 /// What a frame produced.
 pub struct FrameGrasps {
     /// Best first, in `frame` (metres).
@@ -292,12 +389,20 @@ pub struct Ticket {
     timings: Vec<(String, f64)>,
     c0: Counts,
     gpu_start: Instant,
-    offset: [f64; 3],
-    pre: Preprocessed,
-    intrinsics: Intrinsics,
     world: bool,
     scale_source: &'static str,
     injected: bool,
+    /// One per reconstructed crop, in result-slot order (one for a frame without a segmentation map).
+    segments: Vec<SegmentTicket>,
+}
+
+/// What `collect` needs of one crop of a frame in flight.
+struct SegmentTicket {
+    /// The segment id and its pixels (None: a frame without a segmentation map).
+    id: Option<(u32, usize)>,
+    offset: [f64; 3],
+    pre: Preprocessed,
+    intrinsics: Intrinsics,
 }
 
 /// The timing entry that holds the host's time recording the frame's one submission (part of the GPU entry).
@@ -342,6 +447,10 @@ fn stages_for(record: Record, reconstruction: bool) -> Vec<&'static str> {
     v
 }
 
+/// Words between the starts of two crops' parts of a buffer: a storage binding's offset must be a multiple of the
+/// device's `min_storage_buffer_offset_alignment`, which WebGPU caps at 256 bytes (64 words).
+const SLOT_ALIGN_WORDS: usize = 64;
+
 /// Weights on the GPU and the buffers a frame reuses.
 pub struct Pipeline {
     opts: PipelineOptions,
@@ -350,10 +459,14 @@ pub struct Pipeline {
     cgn: CgnEngine,
     /// Points of the dense cloud (from the weights: coarse points × SPD up factors).
     n: usize,
-    /// Where each part of `result` lives (built once, with `result`).
+    /// Where each part of one crop's result lives (built once; crop k's starts at word `k · layout.total`).
     layout: ResultLayout,
-    /// The frame's one readback, packed as 32-bit words (`layout`).
-    result: Tensor,
+    /// The frame's one readback, packed as 32-bit words: one `layout` per crop, for as many crops as the largest
+    /// frame so far had (grown, never per frame).
+    result: std::cell::RefCell<Tensor>,
+    /// One input set (condition image, camera) per crop, as many as the largest frame so far had: the crops of one
+    /// frame are recorded into one submission, and every `queue.write_buffer` lands before the whole of it.
+    slots: std::cell::RefCell<Vec<TgsInputs>>,
     /// `[n, 3]` a cloud given in place of the reconstruction (`run_with_cloud`: geometry tests, known objects).
     injected: Tensor,
 }
@@ -517,6 +630,7 @@ impl Pipeline {
         let samples = crate::models::contact_graspnet::level_sizes(n)[0];
         let layout = ResultLayout::new(samples, n);
         let result = ctx.upload(&vec![0u32; layout.total], &[layout.total], DType::U32)?;
+        let slot = tgs.new_inputs(ctx)?;
         Ok(Pipeline {
             opts,
             cond: CondCamera::default(),
@@ -524,9 +638,39 @@ impl Pipeline {
             cgn,
             n,
             layout,
-            result,
+            result: std::cell::RefCell::new(result),
+            slots: std::cell::RefCell::new(vec![slot]),
             injected: ctx.upload_f32(&vec![0f32; 3 * n], &[n, 3])?,
         })
+    }
+
+    /// Input sets and result space for `k` crops per frame: created only when `k` exceeds every earlier frame's.
+    fn reserve(&self, ctx: &Context, k: usize) -> Result<()> {
+        let mut slots = self.slots.borrow_mut();
+        while slots.len() < k {
+            slots.push(self.tgs.new_inputs(ctx)?);
+        }
+        let words = k * self.slot_words();
+        if self.result.borrow().numel() < words {
+            *self.result.borrow_mut() = ctx.upload(&vec![0u32; words], &[words], DType::U32)?;
+        }
+        Ok(())
+    }
+
+    /// Words from one crop's part of the result buffer to the next's (`layout.total`, aligned for binding).
+    fn slot_words(&self) -> usize {
+        self.layout.total.next_multiple_of(SLOT_ALIGN_WORDS)
+    }
+
+    /// Crop `k`'s part of the result buffer (`[layout.total]` words).
+    fn result_slot(&self, k: usize) -> Tensor {
+        let r = self.result.borrow();
+        Tensor {
+            buf: r.buf.clone(),
+            shape: vec![self.layout.total],
+            dtype: DType::U32,
+            offset: r.offset + 4 * (k * self.slot_words()) as u64,
+        }
     }
 
     /// The uploaded reconstruction model (for benches that time it stage by stage).
@@ -539,6 +683,11 @@ impl Pipeline {
         self.n
     }
 
+    /// Words a frame of `crops` crops (segments) reads back: one aligned result part per crop.
+    pub fn readback_words(&self, crops: usize) -> usize {
+        crops * self.slot_words()
+    }
+
     /// Where each part of the frame's result buffer lives.
     pub fn result_layout(&self) -> &ResultLayout {
         &self.layout
@@ -548,6 +697,13 @@ impl Pipeline {
     pub fn run(&self, ctx: &Context, frame: &Frame) -> Result<FrameGrasps> {
         let t = self.submit(ctx, frame)?;
         self.collect(ctx, t)
+    }
+
+    /// Run every selected segment of a frame with a segmentation map: [`Pipeline::submit_segments`] then
+    /// [`Pipeline::collect_segments`].
+    pub fn run_segments(&self, ctx: &Context, frame: &Frame) -> Result<SegmentsGrasps> {
+        let t = self.submit_segments(ctx, frame)?;
+        self.collect_segments(ctx, t)
     }
 
     /// Run one frame with `cloud` (`[n, 3]` in TGS's object frame) in place of the reconstruction: everything
@@ -565,7 +721,7 @@ impl Pipeline {
                 self.n
             )));
         }
-        let t = self.submit_inner(ctx, frame, Some(cloud))?;
+        let t = self.submit_inner(ctx, frame, Some(cloud), false)?;
         self.collect(ctx, t)
     }
 
@@ -575,25 +731,79 @@ impl Pipeline {
     /// submissions in order, and each frame's result is copied into its own staging buffer in its submission);
     /// each ticket holds that staging buffer, so N tickets in flight hold N (pooled: after the first N frames,
     /// none is created). With `Scale::Depth` the depth fit needs the reconstruction on the host first, so
-    /// `submit` waits for that part.
+    /// `submit` waits for that part. A frame whose segmentation map selects several segments is an error here:
+    /// [`Pipeline::submit_segments`] takes it.
     pub fn submit(&self, ctx: &Context, frame: &Frame) -> Result<Ticket> {
-        self.submit_inner(ctx, frame, None)
+        self.submit_inner(ctx, frame, None, false)
+    }
+
+    /// [`Pipeline::submit`] for a frame with a segmentation map, every selected segment at once: each segment is
+    /// cropped (its own box), preprocessed and written into its own input set, and ONE submission records, per
+    /// segment in turn, its reconstruction, its frame transform (its own scale), Contact-GraspNet and the copy
+    /// into its own part of the result buffer; one readback. The intermediates are the pool's, reused from one
+    /// segment to the next in command order. Input sets and result space grow to the largest segment count seen,
+    /// so a steady loop allocates nothing. Collect with [`Pipeline::collect_segments`].
+    pub fn submit_segments(&self, ctx: &Context, frame: &Frame) -> Result<Ticket> {
+        if frame.segmap.is_none() {
+            return Err(Error::input(
+                "submit_segments needs a frame with a segmentation map (Frame::segmap)",
+            ));
+        }
+        self.submit_inner(ctx, frame, None, true)
     }
 
     /// Wait for a submitted frame (only for its own submission, not for frames submitted after it), then
     /// post-process it on the CPU. Tickets may be collected in any order.
     pub fn collect(&self, ctx: &Context, t: Ticket) -> Result<FrameGrasps> {
+        if t.segments.len() != 1 {
+            return Err(Error::input(format!(
+                "the ticket holds {} segments: collect it with collect_segments",
+                t.segments.len()
+            )));
+        }
+        let mut all = self.collect_all(ctx, t)?;
+        Ok(all.pop().expect("one segment").1)
+    }
+
+    /// [`Pipeline::collect`] for every segment of a ticket, in the order selected (id 0 for a frame without a
+    /// segmentation map, with the object mask's pixels). Each segment is post-processed on its own cloud.
+    pub fn collect_segments(&self, ctx: &Context, t: Ticket) -> Result<SegmentsGrasps> {
+        let all = self.collect_all(ctx, t)?;
+        let counts = all.first().map(|(_, r)| r.counts).unwrap_or_default();
+        let timings_ms = all
+            .first()
+            .map(|(_, r)| r.timings_ms.clone())
+            .unwrap_or_default();
+        Ok(SegmentsGrasps {
+            segments: all
+                .into_iter()
+                .map(|(id, result)| {
+                    let (id, pixels) =
+                        id.unwrap_or((0, result.mask.iter().filter(|&&m| m).count()));
+                    SegmentGrasps { id, pixels, result }
+                })
+                .collect(),
+            counts,
+            timings_ms,
+        })
+    }
+
+    /// The readback, split per segment, checked and post-processed.
+    #[allow(clippy::type_complexity)]
+    fn collect_all(
+        &self,
+        ctx: &Context,
+        t: Ticket,
+    ) -> Result<Vec<(Option<(u32, usize)>, FrameGrasps)>> {
         let Ticket {
             pending,
             mut timings,
             c0,
             gpu_start,
-            offset,
-            pre,
-            intrinsics,
             world,
             scale_source,
             injected,
+            segments,
         } = t;
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.wait_readback(pending)?);
         timings.insert(
@@ -603,85 +813,194 @@ impl Pipeline {
                 ms(gpu_start),
             ),
         );
+        let (total, stride) = (self.layout.total, self.slot_words());
+        if words.len() != segments.len() * stride {
+            return Err(Error::Device(format!(
+                "the frame's readback has {} words, {} segments of {stride}",
+                words.len(),
+                segments.len()
+            )));
+        }
         let t = Instant::now();
-        let (net, prepared, scale) = self.network_output(&words, offset)?;
-        let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+        let mut out = Vec::with_capacity(segments.len());
+        for (k, seg) in segments.into_iter().enumerate() {
+            let (net, prepared, scale) =
+                self.network_output(&words[k * stride..k * stride + total], seg.offset)?;
+            let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+            out.push((
+                seg.id,
+                FrameGrasps {
+                    grasps,
+                    stats,
+                    frame: if world { "world" } else { "camera" },
+                    scale,
+                    scale_source,
+                    mask_source: seg.pre.mask_source,
+                    crop: seg.pre.crop,
+                    intrinsics: seg.intrinsics,
+                    mask: seg.pre.mask,
+                    cloud,
+                    net,
+                    prepared,
+                    timings_ms: Vec::new(),
+                    counts: Counts::default(),
+                    stages: stages_for(self.opts.record, !injected),
+                },
+            ));
+        }
         timings.push(("post-processing".to_string(), ms(t)));
-        Ok(FrameGrasps {
-            grasps,
-            stats,
-            frame: if world { "world" } else { "camera" },
-            scale,
-            scale_source,
-            mask_source: pre.mask_source,
-            crop: pre.crop,
-            intrinsics,
-            mask: pre.mask,
-            cloud,
-            net,
-            prepared,
-            timings_ms: timings,
-            counts: ctx.counts() - c0,
-            stages: stages_for(self.opts.record, !injected),
-        })
+        let counts = ctx.counts() - c0;
+        for (_, r) in &mut out {
+            r.timings_ms = timings.clone();
+            r.counts = counts;
+        }
+        Ok(out)
     }
 
-    /// A frame, step by step: CPU preprocessing → upload the inputs → the frame transform (its scale may need the
-    /// reconstruction first: `--depth`) → ONE submission recording the reconstruction, the frame transform,
-    /// Contact-GraspNet and the copies into the result buffer, with its readback requested → the ticket;
-    /// `collect` then waits, post-processes on the CPU and builds the result.
+    /// A frame, step by step: CPU preprocessing (one crop per selected segment) → upload each crop's inputs into
+    /// its own set → the frame transforms (their scale may need the reconstructions first: `--depth`) → ONE
+    /// submission recording, crop by crop, the reconstruction, the frame transform, Contact-GraspNet and the
+    /// copies into the crop's part of the result buffer, with its readback requested → the ticket; `collect`
+    /// then waits, post-processes on the CPU and builds the result.
     fn submit_inner(
         &self,
         ctx: &Context,
         frame: &Frame,
         injected: Option<&[f32]>,
+        many: bool,
     ) -> Result<Ticket> {
         let c0 = ctx.counts();
         let mut timings = Vec::new();
         let t = Instant::now();
-        let prep = self.prepare(frame)?;
+        let preps = self.prepare(frame)?;
+        if preps.len() != 1 && (!many || injected.is_some()) {
+            return Err(Error::input(format!(
+                "the frame's segmentation map selects {} segments; Pipeline::run / submit take one (use \
+                 run_segments / submit_segments)",
+                preps.len()
+            )));
+        }
         timings.push(("preprocess".to_string(), ms(t)));
 
+        let k = preps.len();
+        self.reserve(ctx, k)?;
         let gpu_start = Instant::now();
-        self.upload_inputs(ctx, &prep, injected)?;
-        let (transform, early) = self.frame_transform(ctx, frame, &prep, injected)?;
+        let slots = self.slots.borrow();
+        self.upload_inputs(ctx, &slots, &preps, injected)?;
+        let (transforms, early) = self.frame_transforms(ctx, frame, &slots, &preps, injected)?;
         let t_record = Instant::now();
         let mut st = ctx.stage("image → grasps");
-        let recon = match (injected, early) {
-            (Some(_), _) => None,
-            (None, Some(out)) => Some(out),
-            (None, None) => Some(self.record_reconstruction(&mut st)?),
-        };
-        let cloud_tgs = recon.as_ref().map(|o| o.points()).unwrap_or(&self.injected);
-        let net_in = self.record_frame_transform(&mut st, cloud_tgs, &transform.map)?;
-        let g = self.record_grasp_network(&mut st)?;
-        self.record_result_copy(&mut st, &g, &net_in)?;
+        for (i, transform) in transforms.iter().enumerate() {
+            let res = self.result_slot(i);
+            // This crop's reconstruction is dropped at the end of its turn, so the next crop's reuses its buffers.
+            let recon;
+            let cloud_tgs = match (injected, &early) {
+                (Some(_), _) => &self.injected,
+                (None, Some(clouds)) => &self.cloud_slot(clouds, i),
+                (None, None) => {
+                    recon = self.record_reconstruction(&mut st, &slots[i])?;
+                    recon.points()
+                }
+            };
+            let net_in = self.record_frame_transform(&mut st, cloud_tgs, &transform.map, &res)?;
+            let g = self.record_grasp_network(&mut st)?;
+            self.record_result_copy(&mut st, &g, &net_in, &res)?;
+        }
         let recorded = ms(t_record);
-        let pending = self.submit_with_read_back(ctx, st)?;
+        let pending = self.submit_with_read_back(ctx, st, k)?;
         timings.push((RECORD_TIMING.to_string(), recorded));
+        let world = preps[0].1.pose.is_some();
         Ok(Ticket {
             pending,
             timings,
             c0,
             gpu_start,
-            offset: transform.offset,
-            world: prep.pose.is_some(),
-            pre: prep.pre,
-            intrinsics: prep.intrinsics,
+            world,
             scale_source: frame.scale.name(),
             injected: injected.is_some(),
+            segments: preps
+                .into_iter()
+                .zip(transforms)
+                .map(|((id, prep), tr)| SegmentTicket {
+                    id,
+                    offset: tr.offset,
+                    pre: prep.pre,
+                    intrinsics: prep.intrinsics,
+                })
+                .collect(),
         })
     }
 
-    /// Step 1 (CPU): crop, pad and resize the image to TGS's condition image; the map from TGS's frame to the
-    /// real camera (and the world, with a pose).
-    fn prepare(&self, frame: &Frame) -> Result<Prepped> {
-        let seg_mask = frame.selected_mask()?;
-        let pre = preprocess(&frame.image, seg_mask.as_ref().or(frame.mask.as_ref()))?;
+    /// Words from one crop's cloud to the next's in a depth frame's clouds buffer (aligned for binding).
+    fn cloud_words(&self) -> usize {
+        (3 * self.n).next_multiple_of(SLOT_ALIGN_WORDS)
+    }
+
+    /// Crop `i`'s `[n, 3]` cloud in the clouds buffer of a depth frame's first submission.
+    fn cloud_slot(&self, clouds: &Tensor, i: usize) -> Tensor {
+        Tensor {
+            buf: clouds.buf.clone(),
+            shape: vec![self.n, 3],
+            dtype: DType::F32,
+            offset: clouds.offset + (4 * self.cloud_words() * i) as u64,
+        }
+    }
+
+    /// Step 1 (CPU): the frame's crops — one per selected segment of its segmentation map (checked: the map's
+    /// size, the ids, each segment's pixels), else one for its mask — each preprocessed.
+    #[allow(clippy::type_complexity)]
+    fn prepare(&self, frame: &Frame) -> Result<Vec<(Option<(u32, usize)>, Prepped)>> {
+        match (&frame.segmap, &frame.mask) {
+            (Some(_), Some(_)) => Err(Error::input(
+                "a frame takes an object mask or a segmentation map with a segment, not both",
+            )),
+            (Some(sm), None) => {
+                if (sm.width, sm.height) != (frame.image.width, frame.image.height) {
+                    return Err(Error::input(format!(
+                        "segmentation map is {}×{}, the image is {}×{}",
+                        sm.width, sm.height, frame.image.width, frame.image.height
+                    )));
+                }
+                let selected = sm.selected()?;
+                // Several objects must share one camera to sit in one frame: the given intrinsics, else TGS's
+                // camera over the whole image (one segment keeps the camera over its own crop, as a mask does).
+                let k = match (frame.intrinsics, selected.len()) {
+                    (Some(k), _) => Some(k),
+                    (None, 1) => None,
+                    (None, _) => Some(whole_image_intrinsics(
+                        frame.image.width,
+                        frame.image.height,
+                        &self.cond,
+                    )),
+                };
+                selected
+                    .into_iter()
+                    .map(|(id, n)| {
+                        let m = sm.mask_of(id)?;
+                        Ok((Some((id, n)), self.prepare_one(frame, Some(&m), k)?))
+                    })
+                    .collect()
+            }
+            (None, m) => Ok(vec![(
+                None,
+                self.prepare_one(frame, m.as_ref(), frame.intrinsics)?,
+            )]),
+        }
+    }
+
+    /// One crop: crop, pad and resize the image to TGS's condition image; the map from TGS's frame to the real
+    /// camera (and the world, with a pose).
+    fn prepare_one(
+        &self,
+        frame: &Frame,
+        mask: Option<&Mask>,
+        intrinsics: Option<Intrinsics>,
+    ) -> Result<Prepped> {
+        let pre = preprocess(&frame.image, mask)?;
         // Every input is checked before the frame's first upload (`Frame::validate`).
         check_frame_inputs(frame, &pre.mask, "the depth image")?;
         let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
-        let k = match frame.intrinsics {
+        let k = match intrinsics {
             Some(k) => k,
             None => default_intrinsics(&pre.crop, &self.cond),
         };
@@ -696,54 +1015,95 @@ impl Pipeline {
         })
     }
 
-    /// Step 2: the condition image and camera (or the injected cloud) into their GPU buffers.
-    fn upload_inputs(&self, ctx: &Context, prep: &Prepped, injected: Option<&[f32]>) -> Result<()> {
+    /// Step 2: each crop's condition image and camera into its own input set (or the injected cloud into its
+    /// buffer).
+    #[allow(clippy::type_complexity)]
+    fn upload_inputs(
+        &self,
+        ctx: &Context,
+        slots: &[TgsInputs],
+        preps: &[(Option<(u32, usize)>, Prepped)],
+        injected: Option<&[f32]>,
+    ) -> Result<()> {
         match injected {
             Some(c) => ctx.write(&self.injected, c),
-            None => self
-                .tgs
-                .write_inputs_for(ctx, &prep.image, &self.cond, self.opts.record),
+            None => preps.iter().zip(slots).try_for_each(|((_, p), slot)| {
+                self.tgs
+                    .write_inputs_into(ctx, slot, &p.image, &self.cond, self.opts.record)
+            }),
         }
     }
 
-    /// Step 3: the frame transform's map and scale. With `--depth` the scale is fitted to the reconstructed
-    /// cloud, so the reconstruction runs first in its own submission and readback; its output is returned to feed
-    /// the grasp stage (it is not recomputed).
-    fn frame_transform(
+    /// Step 3: each crop's frame transform (map and scale). With `--depth` the scales are fitted to the
+    /// reconstructed clouds, so every crop's reconstruction runs first in one submission of its own, its cloud
+    /// copied into a `[k, n, 3]` buffer read back once; that buffer is returned to feed the grasp stage (nothing is
+    /// recomputed).
+    #[allow(clippy::type_complexity)]
+    fn frame_transforms(
         &self,
         ctx: &Context,
         frame: &Frame,
-        prep: &Prepped,
+        slots: &[TgsInputs],
+        preps: &[(Option<(u32, usize)>, Prepped)],
         injected: Option<&[f32]>,
-    ) -> Result<(FrameTransform, Option<Recon>)> {
+    ) -> Result<(Vec<FrameTransform>, Option<Tensor>)> {
+        let Scale::Depth(_) = &frame.scale else {
+            let t = preps
+                .iter()
+                .map(|(_, p)| self.frame_transform(frame, p, None))
+                .collect::<Result<Vec<_>>>()?;
+            return Ok((t, None));
+        };
+        if let Some(c) = injected {
+            return Ok((
+                vec![self.frame_transform(frame, &preps[0].1, Some(c))?],
+                None,
+            ));
+        }
+        let k = preps.len();
+        let mut st = ctx.stage("tgs (for the depth fit)");
+        let clouds = st.alloc_f32(&[k * self.cloud_words()])?;
+        for (i, slot) in slots.iter().enumerate().take(k) {
+            let out = self.record_reconstruction(&mut st, slot)?;
+            st.copy(out.points(), &self.cloud_slot(&clouds, i))?;
+        }
+        let rb = st.read_back(&clouds);
+        st.submit()?;
+        let host: Vec<f32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
+        let t = preps
+            .iter()
+            .enumerate()
+            .map(|(i, (_, p))| {
+                let at = self.cloud_words() * i;
+                self.frame_transform(frame, p, Some(&host[at..at + 3 * self.n]))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((t, Some(clouds)))
+    }
+
+    /// One crop's frame transform; `cloud` is its reconstruction (TGS frame) when the scale is fitted to depth.
+    fn frame_transform(
+        &self,
+        frame: &Frame,
+        prep: &Prepped,
+        cloud: Option<&[f32]>,
+    ) -> Result<FrameTransform> {
         let map = &prep.map;
         // The map is p ↦ s·(R·p + d_eff·axis) + offset·axis (camera frame); with a pose, world = R_w·cam + t_w.
         // The kernel applies s·(A·p + t0) and centres; the constant part c only moves the mean, which it takes out
         // again, so c is added back to the mean on the host.
         let t1 = map.axis.map(|v| v * map.distance_per_scale);
-        let mut early = None;
         let (scale, offset_m) = match &frame.scale {
             Scale::Nominal => (MapScale::Fixed(1.0), 0.0),
             Scale::CameraDistance(d) => (MapScale::Fixed((d / map.distance_per_scale) as f32), 0.0),
             Scale::ObjectSize(m) => (MapScale::FitExtent(*m as f32), 0.0),
             Scale::Depth(depth) => {
-                let cloud = match injected {
-                    Some(c) => c.to_vec(),
-                    None => {
-                        // The cloud's copy to the host rides in the reconstruction's own submission.
-                        let mut st = ctx.stage("tgs (for the depth fit)");
-                        let out = self.record_reconstruction(&mut st)?;
-                        let rb = st.read_back(out.points());
-                        st.submit()?;
-                        let cloud: Vec<f32> =
-                            bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
-                        early = Some(out);
-                        cloud
-                    }
-                };
+                let cloud = cloud.ok_or_else(|| {
+                    Error::Device("the depth fit needs the reconstruction on the host".into())
+                })?;
                 let fit = fit_scale(
                     map,
-                    &cloud,
+                    cloud,
                     &ScaleSource::Depth {
                         depth,
                         mask: &prep.pre.mask,
@@ -762,27 +1122,29 @@ impl Pipeline {
             t0: t0.map(|v| v as f32),
             scale,
         };
-        Ok((FrameTransform { map, offset }, early))
+        Ok(FrameTransform { map, offset })
     }
 
     /// Step 4 (recorded): the reconstruction, as much of it as `PipelineOptions::record` asks for.
-    fn record_reconstruction(&self, st: &mut Stage) -> Result<Recon> {
+    fn record_reconstruction(&self, st: &mut Stage, inp: &TgsInputs) -> Result<Recon> {
         Ok(match self.opts.record {
-            Record::Points => Recon::Points(self.tgs.forward_points(st)?),
-            Record::Whole => Recon::Whole(Box::new(self.tgs.forward(st)?)),
+            Record::Points => Recon::Points(self.tgs.forward_points_from(st, inp)?),
+            Record::Whole => Recon::Whole(Box::new(self.tgs.forward_from(st, inp)?)),
         })
     }
 
     /// Step 5 (recorded): TGS's cloud → the output frame at metric scale, centred, written straight into
-    /// Contact-GraspNet's input buffer (returned); the mean and scale go to the result buffer.
+    /// Contact-GraspNet's input buffer (returned); the mean and scale go to the crop's part `res` of the result
+    /// buffer.
     fn record_frame_transform(
         &self,
         st: &mut Stage,
         cloud_tgs: &Tensor,
         map: &PointMap,
+        res: &Tensor,
     ) -> Result<Tensor> {
         let net_in = self.cgn.input_view(self.n);
-        let mean_scale = self.layout.mean_scale.view(&self.result);
+        let mean_scale = self.layout.mean_scale.view(res);
         transform_points(st, cloud_tgs, map, &net_in, &mean_scale)?;
         Ok(net_in)
     }
@@ -793,17 +1155,35 @@ impl Pipeline {
     }
 
     /// Step 7 (recorded): the parts the host needs into the result buffer (the mean and scale are already there).
-    fn record_result_copy(&self, st: &mut Stage, g: &GpuForward, net_in: &Tensor) -> Result<()> {
+    fn record_result_copy(
+        &self,
+        st: &mut Stage,
+        g: &GpuForward,
+        net_in: &Tensor,
+        res: &Tensor,
+    ) -> Result<()> {
         let l = &self.layout;
-        st.copy(&g.grasps, &l.grasps.view(&self.result))?;
-        st.copy(&g.idx0, &l.sample_rows.view(&self.result))?;
-        st.copy(net_in, &l.cloud.view(&self.result))
+        st.copy(&g.grasps, &l.grasps.view(res))?;
+        st.copy(&g.idx0, &l.sample_rows.view(res))?;
+        st.copy(net_in, &l.cloud.view(res))
     }
 
     /// Step 8: the result buffer's copy to the host rides in the same submission; its map is requested, and
     /// `collect` waits for it (one readback).
-    fn submit_with_read_back(&self, ctx: &Context, mut st: Stage) -> Result<PendingReadback> {
-        let rb = st.read_back(&self.result);
+    fn submit_with_read_back(
+        &self,
+        ctx: &Context,
+        mut st: Stage,
+        crops: usize,
+    ) -> Result<PendingReadback> {
+        let r = self.result.borrow();
+        let used = Tensor {
+            buf: r.buf.clone(),
+            shape: vec![crops * self.slot_words()],
+            dtype: DType::U32,
+            offset: r.offset,
+        };
+        let rb = st.read_back(&used);
         let index = st.submit_indexed()?;
         Ok(ctx.start_readback(rb, index))
     }
@@ -888,6 +1268,22 @@ impl Pipeline {
     }
 }
 
+/// TGS's condition camera over the whole `width`×`height` image (the square around it, centred): the one camera
+/// the segments of a frame share when no intrinsics are given.
+pub fn whole_image_intrinsics(width: usize, height: usize, cond: &CondCamera) -> Intrinsics {
+    let side = width.max(height) as f64;
+    default_intrinsics(
+        &CropBox {
+            x0: (width as f64 - side) / 2.0,
+            y0: (height as f64 - side) / 2.0,
+            side,
+            width,
+            height,
+        },
+        cond,
+    )
+}
+
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
 }
@@ -897,6 +1293,11 @@ fn ms(t: Instant) -> f64 {
 pub struct GraspJob {
     pub image: std::path::PathBuf,
     pub mask: Option<std::path::PathBuf>,
+    /// Instance segmentation map of the image's size (`io::segmap`: 0 = background, k = object k); exclusive with
+    /// `mask`.
+    pub segmap: Option<std::path::PathBuf>,
+    /// With `segmap`: which segments (every one by default); each is cropped and reconstructed.
+    pub segments: SegmentChoice,
     pub weights: std::path::PathBuf,
     pub dinov2: std::path::PathBuf,
     pub cgn: std::path::PathBuf,
@@ -920,8 +1321,12 @@ pub struct GraspJob {
 
 /// What a job did.
 pub struct GraspJobReport {
-    pub result: FrameGrasps,
+    /// One entry (id 0) without a segmentation map; else one per selected segment, in the order selected.
+    pub segments: Vec<SegmentGrasps>,
+    /// Whether the job had a segmentation map (the JSON is then grouped by segment).
+    pub segmented: bool,
     pub written: Vec<std::path::PathBuf>,
+    /// Points of each reconstruction.
     pub n_points: usize,
 }
 
@@ -933,7 +1338,18 @@ impl GraspJob {
             .input(&self.weights)
             .input(&self.dinov2)
             .input(&self.cgn);
-        for p in [&self.mask, &self.camera_pose, &self.depth]
+        if self.mask.is_some() && self.segmap.is_some() {
+            return Err(Error::input(
+                "--mask and --segmap: give one (a mask is one object; a segmentation map selects its objects \
+                 with --segment K or --segments all)",
+            ));
+        }
+        if self.segmap.is_none() && self.segments != SegmentChoice::All {
+            return Err(Error::input(
+                "--segment picks a segment of --segmap, and no --segmap was given",
+            ));
+        }
+        for p in [&self.mask, &self.segmap, &self.camera_pose, &self.depth]
             .into_iter()
             .flatten()
         {
@@ -1009,6 +1425,26 @@ impl GraspJob {
             }
             None => None,
         };
+        let segmap = match &self.segmap {
+            Some(p) => {
+                let ids = crate::io::segmap::read_segmap_of(
+                    p,
+                    image.width,
+                    image.height,
+                    &format!("the image `{}`", self.image.display()),
+                )?;
+                let sm = FrameSegmap {
+                    width: image.width,
+                    height: image.height,
+                    ids,
+                    segments: self.segments.clone(),
+                };
+                // Absent ids and too small segments are refused here, before any weight is read.
+                sm.selected().map_err(|e| Error::file(p, e.to_string()))?;
+                Some(sm)
+            }
+            None => None,
+        };
         if let Some(k) = &self.intrinsics {
             crate::pipeline::frames::check_intrinsics(k, image.width, image.height).map_err(
                 |e| Error::input(format!("--intrinsics for `{}`: {e}", self.image.display())),
@@ -1068,7 +1504,7 @@ impl GraspJob {
             intrinsics: self.intrinsics,
             camera_pose,
             scale,
-            segmap: None,
+            segmap,
         };
         let depth_name = self
             .depth
@@ -1088,33 +1524,92 @@ pub fn photo_png(
     r: &FrameGrasps,
     hand: &crate::geometry::hand::HandModel,
 ) -> Result<Vec<u8>> {
+    let outline: Vec<u32> = r.mask.iter().map(|&m| m as u32).collect();
+    crate::grasp::draw::draw_on(
+        photo_rgb(frame),
+        &photo_camera(frame, r.intrinsics),
+        Some(&outline),
+        &[&r.grasps],
+        hand,
+    )
+}
+
+/// `--png` of a segmented frame: every segment's grasps (ranked within the segment) and the outlines of the
+/// selected segments, each in its colour, drawn through the one camera the segments share.
+pub fn segments_photo_png(
+    frame: &Frame,
+    r: &SegmentsGrasps,
+    hand: &crate::geometry::hand::HandModel,
+) -> Result<Vec<u8>> {
+    let first = r
+        .segments
+        .first()
+        .ok_or_else(|| Error::input("no segment to draw"))?;
+    let k = first.result.intrinsics;
+    if r.segments.iter().any(|s| s.result.intrinsics != k) {
+        return Err(Error::input(
+            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
+        ));
+    }
+    let outline: Vec<u32> = match &frame.segmap {
+        Some(sm) => sm
+            .ids
+            .iter()
+            .map(|&i| {
+                if r.segments.iter().any(|s| s.id == i) {
+                    i
+                } else {
+                    0
+                }
+            })
+            .collect(),
+        None => first.result.mask.iter().map(|&m| m as u32).collect(),
+    };
+    let groups: Vec<&[Grasp]> = r
+        .segments
+        .iter()
+        .map(|s| s.result.grasps.as_slice())
+        .collect();
+    crate::grasp::draw::draw_on(
+        photo_rgb(frame),
+        &photo_camera(frame, k),
+        Some(&outline),
+        &groups,
+        hand,
+    )
+}
+
+/// The input photo, alpha composited over white.
+fn photo_rgb(frame: &Frame) -> image::RgbImage {
     let img = &frame.image;
-    let photo = image::RgbImage::from_fn(img.width as u32, img.height as u32, |u, v| {
+    image::RgbImage::from_fn(img.width as u32, img.height as u32, |u, v| {
         let i = 4 * (v as usize * img.width + u as usize);
         let a = img.data[i + 3] as u32;
         image::Rgb(
             [0, 1, 2].map(|k| ((img.data[i + k] as u32 * a + 255 * (255 - a) + 127) / 255) as u8),
         )
-    });
-    let outline: Vec<u32> = r.mask.iter().map(|&m| m as u32).collect();
-    let camera = crate::grasp::draw::Pinhole {
-        intrinsics: r.intrinsics,
+    })
+}
+
+fn photo_camera(frame: &Frame, intrinsics: Intrinsics) -> crate::grasp::draw::Pinhole {
+    crate::grasp::draw::Pinhole {
+        intrinsics,
         cam_to_world: frame
             .camera_pose
             .map(|m| std::array::from_fn(|i| m[i / 4][i % 4])),
-    };
-    crate::grasp::draw::draw_on(photo, &camera, Some(&outline), &[&r.grasps], hand)
+    }
 }
 
-/// Run `tg-gpu grasp`: plan the outputs, read and check the inputs, load and upload the weights, one frame, write.
+/// Run `tg-gpu grasp`: plan the outputs, read the inputs (a segmentation map checked: its size, ids and segment
+/// sizes), load and upload the weights, one frame (every selected segment in its one submission), write.
 pub fn run_job(ctx: &Context, job: &GraspJob) -> Result<GraspJobReport> {
     job.plan()?;
     let frame = job.frame()?;
     run_job_frame(ctx, job, frame)
 }
 
-/// `run_job` on a frame already read and checked by `job.frame()` (the command line reads it before it opens
-/// the GPU adapter).
+/// [`run_job`] with the frame already read by [`GraspJob::frame`] (a caller that checks every input before it
+/// opens a GPU context).
 pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<GraspJobReport> {
     use crate::pipeline::reconstruct::open_weights;
     let mut set = job.plan()?;
@@ -1135,17 +1630,166 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         PipelineOptions {
             post,
             gripper: GripperParams::of_hand(&job.gripper.hand),
+            keep_cloud: job.cloud.is_some(),
             ..Default::default()
         },
     )?;
     let setup = ms(t);
-    let mut r = pipe.run(ctx, &frame)?;
-    r.timings_ms
+    let segmented = frame.segmap.is_some();
+    let mut all = if segmented {
+        pipe.run_segments(ctx, &frame)?
+    } else {
+        let r = pipe.run(ctx, &frame)?;
+        let pixels = r.mask.iter().filter(|&&m| m).count();
+        SegmentsGrasps {
+            counts: r.counts,
+            timings_ms: r.timings_ms.clone(),
+            segments: vec![SegmentGrasps {
+                id: 0,
+                pixels,
+                result: r,
+            }],
+        }
+    };
+    all.timings_ms
         .insert(0, ("load + upload weights".to_string(), setup));
-    let n_points = r.prepared.points.len() / 3;
-    let result = crate::pipeline::cloud::GraspResult {
-        scene_source: job.image.display().to_string(),
-        n_input: n_points,
+    for s in &mut all.segments {
+        s.result.timings_ms = all.timings_ms.clone();
+    }
+    let n_points = pipe.points();
+    let frame_doc = match all.segments[0].result.frame {
+        "world" => "world frame through --camera-pose (camera-to-world, OpenCV axes), metres",
+        _ => "camera frame of the input image (OpenCV axes: x right, y down, z forward), metres",
+    };
+    let source = job.image.display().to_string();
+    let results: Vec<crate::pipeline::cloud::GraspResult> = all
+        .segments
+        .iter()
+        .map(|s| grasp_result(job, &source, &s.result))
+        .collect();
+    let counts_doc = CountsDoc {
+        buffers_created: all.counts.buffers,
+        readbacks: all.counts.readbacks,
+        submissions: all.counts.submissions,
+    };
+    let scale_doc = |r: &FrameGrasps| ScaleDoc {
+        metres_per_tgs_unit: r.scale,
+        nominal: r.scale_source == "nominal",
+        source: r.scale_source,
+    };
+    let crop_doc = |r: &FrameGrasps| CropDoc {
+        side: r.crop.side,
+        x0: r.crop.x0,
+        y0: r.crop.y0,
+    };
+    if segmented {
+        let scene = crate::pipeline::scene::SceneResult {
+            segments: all
+                .segments
+                .iter()
+                .zip(results)
+                .map(|(s, result)| crate::pipeline::scene::SegmentResult {
+                    id: s.id,
+                    n_points: s.pixels,
+                    result,
+                })
+                .collect(),
+            region: crate::pipeline::cloud::Region::Local,
+            forwards: all.segments.len(),
+            shared_timings_ms: all.timings_ms.clone(),
+        };
+        let segmap_source = job
+            .segmap
+            .as_deref()
+            .map(|p| p.display().to_string())
+            .unwrap_or_default();
+        let mut doc =
+            crate::grasp::output::SceneDoc::new(&scene, &segmap_source, &all.timings_ms, false);
+        doc.frame = all.segments[0].result.frame;
+        doc.frame_doc = Some(frame_doc);
+        doc.region = "crop";
+        doc.counts = Some(counts_doc);
+        for (d, s) in doc.segments.iter_mut().zip(&all.segments) {
+            d.scale = Some(scale_doc(&s.result));
+            d.crop = Some(crop_doc(&s.result));
+        }
+        set.put(&job.out, doc.to_json(&job.out)?)?;
+        if let Some(p) = &job.npy {
+            set.put(p, crate::grasp::output::scene_npy_bytes(&scene)?)?;
+        }
+        if let Some(p) = &job.png {
+            set.put(p, segments_photo_png(&frame, &all, &job.gripper.hand)?)?;
+        }
+    } else {
+        let r = &all.segments[0].result;
+        let result = &results[0];
+        let mut doc = GraspDoc::new(result);
+        doc.frame = r.frame;
+        doc.frame_doc = Some(frame_doc);
+        doc.scale = Some(scale_doc(r));
+        doc.mask_source = Some(format!("{:?}", r.mask_source));
+        doc.crop = Some(crop_doc(r));
+        doc.counts = Some(counts_doc);
+        set.put(&job.out, doc.to_json(&job.out)?)?;
+        if let Some(p) = &job.npy {
+            set.put(p, crate::grasp::output::graspnet_npy_bytes(result)?)?;
+        }
+        if let Some(p) = &job.png {
+            set.put(p, photo_png(&frame, r, &job.gripper.hand)?)?;
+        }
+    }
+    if let Some(p) = &job.cloud {
+        // Every segment's cloud in one PLY (they share the output frame), with a `segment` property when
+        // segmented.
+        let clouds: Vec<(u32, &[f32])> = all
+            .segments
+            .iter()
+            .map(|s| (s.id, s.result.cloud.as_slice()))
+            .collect();
+        let n: usize = clouds.iter().map(|(_, c)| c.len() / 3).sum();
+        let mut el = crate::io::ply::PlyElement::new("vertex", n);
+        for (c, name) in ["x", "y", "z"].iter().enumerate() {
+            let v: Vec<f32> = clouds
+                .iter()
+                .flat_map(|(_, cl)| cl.chunks_exact(3).map(move |p| p[c]))
+                .collect();
+            el.push(crate::io::ply::PlyProperty::scalar_f32(name, &v))?;
+        }
+        if segmented {
+            let v: Vec<f32> = clouds
+                .iter()
+                .flat_map(|(id, cl)| std::iter::repeat_n(*id as f32, cl.len() / 3))
+                .collect();
+            el.push(crate::io::ply::PlyProperty::scalar_f32("segment", &v))?;
+        }
+        let ply = crate::io::ply::Ply {
+            format: crate::io::ply::PlyFormat::BinaryLittleEndian,
+            comments: vec![format!(
+                "tg-gpu grasp: reconstructed cloud, {} frame, metres",
+                all.segments[0].result.frame
+            )],
+            elements: vec![el],
+        };
+        set.put(p, ply.to_bytes()?)?;
+    }
+    let written = set.commit()?;
+    Ok(GraspJobReport {
+        segments: all.segments,
+        segmented,
+        written,
+        n_points,
+    })
+}
+
+/// A frame's (or one segment's) grasps as the cloud path's result, for the shared documents and exports.
+fn grasp_result(
+    job: &GraspJob,
+    source: &str,
+    r: &FrameGrasps,
+) -> crate::pipeline::cloud::GraspResult {
+    crate::pipeline::cloud::GraspResult {
+        scene_source: source.to_string(),
+        n_input: r.prepared.points.len() / 3,
         prepared: r.prepared.clone(),
         net: r.net.clone(),
         sample_mask: None,
@@ -1155,57 +1799,5 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         world_offset: None,
         gripper: job.post.geometric.is_some().then(|| job.gripper.clone()),
         fallback_enabled: job.post.fallback && job.post.geometric.is_some(),
-    };
-    let mut doc = GraspDoc::new(&result);
-    doc.frame = r.frame;
-    doc.frame_doc = Some(match r.frame {
-        "world" => "world frame through --camera-pose (camera-to-world, OpenCV axes), metres",
-        _ => "camera frame of the input image (OpenCV axes: x right, y down, z forward), metres",
-    });
-    doc.scale = Some(ScaleDoc {
-        metres_per_tgs_unit: r.scale,
-        nominal: r.scale_source == "nominal",
-        source: r.scale_source,
-    });
-    doc.mask_source = Some(format!("{:?}", r.mask_source));
-    doc.crop = Some(CropDoc {
-        side: r.crop.side,
-        x0: r.crop.x0,
-        y0: r.crop.y0,
-    });
-    doc.counts = Some(CountsDoc {
-        buffers_created: r.counts.buffers,
-        readbacks: r.counts.readbacks,
-        submissions: r.counts.submissions,
-    });
-    set.put(&job.out, doc.to_json(&job.out)?)?;
-    if let Some(p) = &job.npy {
-        set.put(p, crate::grasp::output::graspnet_npy_bytes(&result)?)?;
     }
-    if let Some(p) = &job.png {
-        set.put(p, photo_png(&frame, &r, &job.gripper.hand)?)?;
-    }
-    if let Some(p) = &job.cloud {
-        let n = r.cloud.len() / 3;
-        let mut el = crate::io::ply::PlyElement::new("vertex", n);
-        for (c, name) in ["x", "y", "z"].iter().enumerate() {
-            let v: Vec<f32> = (0..n).map(|i| r.cloud[3 * i + c]).collect();
-            el.push(crate::io::ply::PlyProperty::scalar_f32(name, &v))?;
-        }
-        let ply = crate::io::ply::Ply {
-            format: crate::io::ply::PlyFormat::BinaryLittleEndian,
-            comments: vec![format!(
-                "tg-gpu grasp: reconstructed cloud, {} frame, metres",
-                r.frame
-            )],
-            elements: vec![el],
-        };
-        set.put(p, ply.to_bytes()?)?;
-    }
-    let written = set.commit()?;
-    Ok(GraspJobReport {
-        result: r,
-        written,
-        n_points,
-    })
 }
