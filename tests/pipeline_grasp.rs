@@ -10,7 +10,7 @@ mod common;
 use std::path::PathBuf;
 use std::process::Command;
 
-use common::test_context;
+use common::{rigid_ok, test_context};
 use tg_gpu::io::depth::Intrinsics;
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::camera::CondCamera;
@@ -89,18 +89,6 @@ fn apply_rigid(r: &[[f64; 3]; 3], t: [f64; 3], p: [f64; 3]) -> [f64; 3] {
 
 fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
-}
-
-fn rigid_ok(p: &[[f64; 4]; 4]) -> bool {
-    let finite = p.iter().flatten().all(|v| v.is_finite());
-    let mut ortho = 0f64;
-    for i in 0..3 {
-        for j in 0..3 {
-            let d: f64 = (0..3).map(|k| p[k][i] * p[k][j]).sum();
-            ortho = ortho.max((d - if i == j { 1.0 } else { 0.0 }).abs());
-        }
-    }
-    finite && ortho < 1e-4 && p[3] == [0.0, 0.0, 0.0, 1.0]
 }
 
 #[test]

@@ -10,7 +10,7 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::cli::{s, tg_code};
-use common::test_context;
+use common::{rigid_ok, test_context};
 use tg_gpu::io::depth::{DepthImage, Intrinsics};
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::model::TgsWeights;
@@ -56,18 +56,6 @@ fn two_or_three(w: usize, h: usize, three: bool) -> Vec<u32> {
             }
         })
         .collect()
-}
-
-fn rigid_ok(p: &[[f64; 4]; 4]) -> bool {
-    let finite = p.iter().flatten().all(|v| v.is_finite());
-    let mut ortho = 0f64;
-    for i in 0..3 {
-        for j in 0..3 {
-            let d: f64 = (0..3).map(|k| p[k][i] * p[k][j]).sum();
-            ortho = ortho.max((d - if i == j { 1.0 } else { 0.0 }).abs());
-        }
-    }
-    finite && ortho < 1e-4 && p[3] == [0.0, 0.0, 0.0, 1.0]
 }
 
 /// Segment `what` of a multi-segment frame against the single-segment frame of the same segment: the same crop,

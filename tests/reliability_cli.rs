@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::cli::{s, tg_code as tg};
+use common::cli::s;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -23,32 +23,9 @@ fn tmp(tag: &str) -> PathBuf {
     d
 }
 
-/// The contract for a bad input: a clean failure that names `names`, no file among `outputs`, `inputs` untouched.
+/// `common::cli::fails`, and no temp file left in the output directories either.
 fn fails(args: &[&str], names: &[&str], outputs: &[&Path], inputs: &[&Path]) -> String {
-    let before: Vec<Option<Vec<u8>>> = inputs.iter().map(|p| std::fs::read(p).ok()).collect();
-    let (code, msg) = tg(args);
-    assert!(
-        code.is_some() && code != Some(0) && code != Some(101),
-        "{args:?}: exit {code:?}\n{msg}"
-    );
-    assert!(!msg.contains("panicked"), "{args:?}: {msg}");
-    for n in names {
-        assert!(
-            msg.contains(n),
-            "{args:?}: message does not name `{n}`:\n{msg}"
-        );
-    }
-    for o in outputs {
-        assert!(!o.exists(), "{args:?}: left {}", o.display());
-    }
-    for (p, b) in inputs.iter().zip(before) {
-        assert_eq!(
-            std::fs::read(p).ok(),
-            b,
-            "{args:?}: input {} changed",
-            p.display()
-        );
-    }
+    let msg = common::cli::fails(args, names, outputs, inputs);
     // No temp file left behind in the output directories either.
     for o in outputs {
         if let Some(d) = o.parent().filter(|d| d.is_dir()) {

@@ -8,7 +8,7 @@
 
 mod common;
 
-use common::cli::{s, tg_code as tg};
+use common::cli::{fails, s, tg_code as tg};
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -25,35 +25,6 @@ fn tmp(tag: &str) -> PathBuf {
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-/// A clean failure naming every one of `names`, no file among `outputs`, every one of `inputs` unchanged.
-fn fails(args: &[&str], names: &[&str], outputs: &[&Path], inputs: &[&Path]) -> String {
-    let before: Vec<Option<Vec<u8>>> = inputs.iter().map(|p| std::fs::read(p).ok()).collect();
-    let (code, msg) = tg(args);
-    assert!(
-        code.is_some() && code != Some(0) && code != Some(101),
-        "{args:?}: exit {code:?}\n{msg}"
-    );
-    assert!(!msg.contains("panicked"), "{args:?}: {msg}");
-    for n in names {
-        assert!(
-            msg.contains(n),
-            "{args:?}: message does not name `{n}`:\n{msg}"
-        );
-    }
-    for o in outputs {
-        assert!(!o.exists(), "{args:?}: left {}", o.display());
-    }
-    for (p, b) in inputs.iter().zip(before) {
-        assert_eq!(
-            std::fs::read(p).ok(),
-            b,
-            "{args:?}: input {} changed",
-            p.display()
-        );
-    }
-    msg
 }
 
 fn npy(dtype: PtDType, shape: &[usize], data: &[u8]) -> Vec<u8> {

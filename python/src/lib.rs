@@ -923,15 +923,8 @@ impl PyPipeline {
         camera_distance: Option<f64>,
     ) -> PyResult<PyGrasps> {
         let frame = frame_from_args(py, rgb, mask, intrinsics, depth, camera_pose, object_size, camera_distance)?;
-        let ctx = &*self.ctx;
-        let pipe = &self.pipe;
-        let r = py.detach(|| {
-            let p = pipe
-                .lock()
-                .map_err(|_| tg_gpu::Error::Device("a previous run panicked".into()))?;
-            p.run(ctx, &frame)
-        });
-        self.grasps(py, work(r)?)
+        let r = self.with_pipe(py, |p, ctx| p.run(ctx, &frame))?;
+        self.grasps(py, r)
     }
 
     /// Submit a frame without waiting (the same arguments as `run`) and return a `Ticket`; `collect(ticket)`
@@ -951,16 +944,9 @@ impl PyPipeline {
         camera_distance: Option<f64>,
     ) -> PyResult<PyTicket> {
         let frame = frame_from_args(py, rgb, mask, intrinsics, depth, camera_pose, object_size, camera_distance)?;
-        let ctx = &*self.ctx;
-        let pipe = &self.pipe;
-        let t = py.detach(|| {
-            let p = pipe
-                .lock()
-                .map_err(|_| tg_gpu::Error::Device("a previous run panicked".into()))?;
-            p.submit(ctx, &frame)
-        });
+        let t = self.with_pipe(py, |p, ctx| p.submit(ctx, &frame))?;
         Ok(PyTicket {
-            ticket: std::sync::Mutex::new(Some(work(t)?)),
+            ticket: std::sync::Mutex::new(Some(t)),
         })
     }
 
@@ -973,15 +959,8 @@ impl PyPipeline {
             .map_err(|_| DeviceError::new_err("a previous collect panicked"))?
             .take()
             .ok_or_else(|| InputError::new_err("ticket: this frame was already collected"))?;
-        let ctx = &*self.ctx;
-        let pipe = &self.pipe;
-        let r = py.detach(|| {
-            let p = pipe
-                .lock()
-                .map_err(|_| tg_gpu::Error::Device("a previous run panicked".into()))?;
-            p.collect(ctx, t)
-        });
-        self.grasps(py, work(r)?)
+        let r = self.with_pipe(py, |p, ctx| p.collect(ctx, t))?;
+        self.grasps(py, r)
     }
 
     /// Points of the dense reconstruction the grasp network sees each frame.
@@ -996,6 +975,22 @@ impl PyPipeline {
 }
 
 impl PyPipeline {
+    /// `f` on the locked pipeline with the GIL released (the device works meanwhile); errors as exceptions.
+    fn with_pipe<T: Send>(
+        &self,
+        py: Python<'_>,
+        f: impl FnOnce(&Pipeline, &Context) -> tg_gpu::Result<T> + Send,
+    ) -> PyResult<T> {
+        let ctx = &*self.ctx;
+        let pipe = &self.pipe;
+        work(py.detach(|| {
+            let p = pipe
+                .lock()
+                .map_err(|_| tg_gpu::Error::Device("a previous run panicked".into()))?;
+            f(&p, ctx)
+        }))
+    }
+
     /// A frame's result as the Python Grasps object.
     fn grasps(&self, py: Python<'_>, r: tg_gpu::pipeline::image::FrameGrasps) -> PyResult<PyGrasps> {
         let n = r.prepared.points.len() / 3;

@@ -88,6 +88,33 @@ pub(crate) fn check_u32(op: &str, t: &Tensor, n: usize) -> Result<()> {
     Ok(())
 }
 
+/// The arguments both sorts share: `len` u32 keys and values, at most 32 key bits, and a block the packed
+/// counters can hold.
+fn check_sort_args(
+    name: &str,
+    keys: &Tensor,
+    vals: &Tensor,
+    len: usize,
+    bits: u32,
+    cfg: SortConfig,
+) -> Result<()> {
+    check_u32(&format!("{name} keys"), keys, len)?;
+    check_u32(&format!("{name} values"), vals, len)?;
+    if bits > 32 || len > u32::MAX as usize {
+        return Err(Error::shape(
+            name,
+            format!("bits {bits} > 32 or {len} elements over u32"),
+        ));
+    }
+    if cfg.block() > 65535 {
+        return Err(Error::shape(
+            name,
+            "block of more than 65535 elements overflows the packed counters",
+        ));
+    }
+    Ok(())
+}
+
 /// Sorts the first `n` (key, value) pairs by the low 4·⌈bits/4⌉ bits of the key, stably. Returns new tensors (the inputs
 /// are left unchanged). Keys with higher bits set are sorted by their low bits only.
 pub fn sort_pairs(
@@ -98,20 +125,7 @@ pub fn sort_pairs(
     bits: u32,
     cfg: SortConfig,
 ) -> Result<(Tensor, Tensor)> {
-    check_u32("sort_pairs keys", keys, n)?;
-    check_u32("sort_pairs values", vals, n)?;
-    if bits > 32 || n > u32::MAX as usize {
-        return Err(Error::shape(
-            "sort_pairs",
-            format!("bits {bits} > 32 or {n} elements over u32"),
-        ));
-    }
-    if cfg.block() > 65535 {
-        return Err(Error::shape(
-            "sort_pairs",
-            "block of more than 65535 elements overflows the packed counters",
-        ));
-    }
+    check_sort_args("sort_pairs", keys, vals, n, bits, cfg)?;
     let ctx = st.ctx();
     let len = [n.max(1)];
     let bufs = [
@@ -172,21 +186,8 @@ pub fn sort_pairs_counted(
     bits: u32,
     cfg: SortConfig,
 ) -> Result<(Tensor, Tensor)> {
-    check_u32("sort_pairs_counted keys", keys, capacity)?;
-    check_u32("sort_pairs_counted values", vals, capacity)?;
+    check_sort_args("sort_pairs_counted", keys, vals, capacity, bits, cfg)?;
     check_u32("sort_pairs_counted count", count, 1)?;
-    if bits > 32 || capacity > u32::MAX as usize {
-        return Err(Error::shape(
-            "sort_pairs_counted",
-            format!("bits {bits} > 32 or a capacity of {capacity} over u32"),
-        ));
-    }
-    if cfg.block() > 65535 {
-        return Err(Error::shape(
-            "sort_pairs_counted",
-            "block of more than 65535 elements overflows the packed counters",
-        ));
-    }
     let ctx = st.ctx();
     let len = [capacity.max(1)];
     let bufs = [

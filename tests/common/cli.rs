@@ -29,3 +29,33 @@ pub fn tg_ok(args: &[&str]) -> (bool, String) {
 pub fn s(p: &Path) -> &str {
     p.to_str().unwrap()
 }
+
+/// The contract for a bad input: a clean failure (an exit code, not 0 and not a panic's 101, no "panicked") whose
+/// message names every one of `names`, no file among `outputs`, every one of `inputs` unchanged; the message.
+pub fn fails(args: &[&str], names: &[&str], outputs: &[&Path], inputs: &[&Path]) -> String {
+    let before: Vec<Option<Vec<u8>>> = inputs.iter().map(|p| std::fs::read(p).ok()).collect();
+    let (code, msg) = tg_code(args);
+    assert!(
+        code.is_some() && code != Some(0) && code != Some(101),
+        "{args:?}: exit {code:?}\n{msg}"
+    );
+    assert!(!msg.contains("panicked"), "{args:?}: {msg}");
+    for n in names {
+        assert!(
+            msg.contains(n),
+            "{args:?}: message does not name `{n}`:\n{msg}"
+        );
+    }
+    for o in outputs {
+        assert!(!o.exists(), "{args:?}: left {}", o.display());
+    }
+    for (p, b) in inputs.iter().zip(before) {
+        assert_eq!(
+            std::fs::read(p).ok(),
+            b,
+            "{args:?}: input {} changed",
+            p.display()
+        );
+    }
+    msg
+}

@@ -40,6 +40,19 @@ pub fn max_abs(a: &[f32], b: &[f32]) -> f64 {
 }
 
 /// A context for tests: `TG_GPU_ADAPTER` (default auto) with poisoning on.
+/// A finite rigid 4×4 pose: orthonormal rotation (to 1e-4) and a last row of 0, 0, 0, 1.
+pub fn rigid_ok(p: &[[f64; 4]; 4]) -> bool {
+    let finite = p.iter().flatten().all(|v| v.is_finite());
+    let mut ortho = 0f64;
+    for i in 0..3 {
+        for j in 0..3 {
+            let d: f64 = (0..3).map(|k| p[k][i] * p[k][j]).sum();
+            ortho = ortho.max((d - if i == j { 1.0 } else { 0.0 }).abs());
+        }
+    }
+    finite && ortho < 1e-4 && p[3] == [0.0, 0.0, 0.0, 1.0]
+}
+
 pub fn test_context() -> tg_gpu::gpu::Context {
     let ctx = tg_gpu::gpu::Context::from_env()
         .unwrap_or_else(|e| panic!("test needs a wgpu adapter: {e}"));
