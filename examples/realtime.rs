@@ -8,7 +8,6 @@
 //! ```
 //! A directory is read in name order (PNG/JPEG/WebP) and cycled until N frames have run; one image is repeated.
 
-use std::borrow::Cow;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -127,7 +126,7 @@ fn run() -> tg_gpu::Result<()> {
     for i in 0..frames + in_flight {
         if i < frames {
             let frame = Frame {
-                image: Cow::Borrowed(&images[i % images.len()]),
+                image: (&images[i % images.len()]).into(),
                 mask: None,
                 intrinsics: None,
                 camera_pose: None,

@@ -279,7 +279,7 @@ fn cgn_subsampling_as_reference() {
             .map(|(i, v)| v + if i % 3 == 2 { 0.3 } else { 0.0 }),
     );
     let scene = Scene {
-        points: pts.clone(),
+        points: pts.clone().into(),
         mask: None,
         source: "t".into(),
         world_offset: None,
@@ -307,7 +307,7 @@ fn cgn_subsampling_as_reference() {
     let mz: f64 = a.points.chunks(3).map(|p| p[2] as f64).sum::<f64>() / 20000.0;
     assert!(mz.abs() < 1e-5);
     let small = Scene {
-        points: base.clone(),
+        points: base.clone().into(),
         mask: None,
         source: "t".into(),
         world_offset: None,
@@ -630,7 +630,7 @@ fn cgn_ply_input_with_mask_property() {
 }
 
 /// A 1.2 m × 1.2 m table (30k points) with a 6 cm box on it (mask), plus one far-away mask outlier.
-fn table_scene() -> Scene {
+fn table_scene() -> Scene<'static> {
     let mut r = tg_gpu::rng::Rng::new(11);
     let mut pts = Vec::new();
     let mut mask = Vec::new();
@@ -649,8 +649,8 @@ fn table_scene() -> Scene {
     pts.extend([-0.5, 0.5, 0.0]); // a mislabelled point far from the object
     mask.push(true);
     Scene {
-        points: pts,
-        mask: Some(mask),
+        points: pts.into(),
+        mask: Some(mask.into()),
         source: "table".into(),
         world_offset: None,
     }
@@ -701,8 +701,8 @@ fn cgn_sparse_local_region_falls_back_to_the_whole_cloud() {
     // Ten target points: the 0.3 m cube around them holds about 1900 table points, fewer than the network's
     // first sampling level (2048), so the network sees the whole cloud rather than failing.
     let mut scene = table_scene();
-    scene.points.truncate(3 * 30010);
-    scene.mask.as_mut().unwrap().truncate(30010);
+    scene.points.to_mut().truncate(3 * 30010);
+    scene.mask.as_mut().unwrap().to_mut().truncate(30010);
     let p = prepare(&scene, None, Region::Local).unwrap();
     let full = prepare(&scene, None, Region::Full).unwrap();
     assert_eq!(p.rows, full.rows);
@@ -716,7 +716,7 @@ fn cgn_default_seed_follows_the_content() {
     let a = prepare(&scene, None, Region::Full).unwrap();
     let b = prepare(&scene, None, Region::Full).unwrap();
     assert_eq!(a.rows, b.rows, "one input, one answer");
-    scene.points[0] += 1e-3;
+    scene.points.to_mut()[0] += 1e-3;
     let c = prepare(&scene, None, Region::Full).unwrap();
     assert_ne!(a.seed, c.seed, "another cloud draws another subset");
 }

@@ -44,7 +44,7 @@ fn weights() -> CgnWeights {
 }
 
 /// The frame lifted as `grasp-cloud` lifts it (world frame through the pose), with its per-point labels.
-fn lifted(r: &Rendered, dir: &Path) -> (Scene, Vec<u32>) {
+fn lifted(r: &Rendered, dir: &Path) -> (Scene<'static>, Vec<u32>) {
     let [depth, seg, pose] = r.write(dir);
     let (scene, labels) = load_labelled(
         &depth,
@@ -230,7 +230,7 @@ fn same_grasps(a: &GraspResult, b: &GraspResult, what: &str) {
     }
 }
 
-fn masked(scene: &Scene, labels: &[u32], id: u32) -> Scene {
+fn masked<'a>(scene: &Scene<'a>, labels: &[u32], id: u32) -> Scene<'a> {
     Scene {
         mask: Some(labels.iter().map(|&l| l == id).collect()),
         ..scene.clone()

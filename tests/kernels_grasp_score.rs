@@ -768,7 +768,7 @@ fn scorer_end_to_end_and_no_new_allocations() {
 }
 
 /// The shipped tabletop scene (examples/cgn_005274, with its target mask).
-fn shipped_scene() -> tg_gpu::pipeline::cloud::Scene {
+fn shipped_scene() -> tg_gpu::pipeline::cloud::Scene<'static> {
     use tg_gpu::pipeline::cloud::{load_input, InputOptions};
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"));
     load_input(

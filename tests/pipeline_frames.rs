@@ -377,7 +377,7 @@ struct Scene {
     truth_sigma: f64,
     truth_delta: f64,
     pts: Vec<Vec3>,
-    depth: DepthImage,
+    depth: DepthImage<'static>,
     mask: Vec<bool>,
 }
 
@@ -431,7 +431,7 @@ fn scene(
         depth: DepthImage {
             width: W,
             height: H,
-            metres: depth,
+            metres: depth.into(),
         },
         mask,
     }
@@ -640,7 +640,7 @@ fn depth_fit_without_relief_falls_back_to_scale_only() {
     let d = DepthImage {
         width: W,
         height: H,
-        metres: depth,
+        metres: depth.into(),
     };
     let fit = fit_scale(
         &map,
@@ -957,7 +957,7 @@ fn frames_bad_inputs() {
     let d_small = DepthImage {
         width: 320,
         height: 240,
-        metres: vec![0.5; 320 * 240],
+        metres: vec![0.5; 320 * 240].into(),
     };
     let e = msg(fit_scale(
         &map,
@@ -984,7 +984,7 @@ fn frames_bad_inputs() {
         let d = DepthImage {
             width: W,
             height: H,
-            metres,
+            metres: metres.into(),
         };
         let e = msg(fit_scale(
             &map,
@@ -1000,7 +1000,7 @@ fn frames_bad_inputs() {
     let d_ok = DepthImage {
         width: W,
         height: H,
-        metres: vec![0.5; W * H],
+        metres: vec![0.5; W * H].into(),
     };
     let e = msg(fit_scale(
         &map,

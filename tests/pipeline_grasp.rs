@@ -138,7 +138,7 @@ fn known_box_lands_where_the_frame_map_says() {
         };
         let map = map.with_scale(s, 0.0).unwrap();
         let frame = Frame {
-            image: std::borrow::Cow::Borrowed(&image),
+            image: (&image).into(),
             mask: None,
             intrinsics: k_given,
             camera_pose: with_pose.then_some(pose),
@@ -195,7 +195,9 @@ fn steady_state_frames_allocate_nothing_and_read_back_once() {
     let ctx = test_context();
     let pipe = Pipeline::new(&ctx, &weights(), PipelineOptions::default()).unwrap();
     let frame = Frame {
-        image: std::borrow::Cow::Owned(tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap()),
+        image: tg_gpu::io::image::decode_file(&tiny("input.png"))
+            .unwrap()
+            .into(),
         mask: None,
         intrinsics: None,
         camera_pose: None,
@@ -449,7 +451,9 @@ fn grasps_only_frame_equals_the_whole_forward_frame() {
     let ctx = test_context();
     let w = weights();
     let frame = Frame {
-        image: std::borrow::Cow::Owned(tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap()),
+        image: tg_gpu::io::image::decode_file(&tiny("input.png"))
+            .unwrap()
+            .into(),
         mask: None,
         intrinsics: None,
         camera_pose: None,
@@ -518,8 +522,8 @@ fn frame_segmap_selects_the_object_mask() {
             }
         })
         .collect();
-    let frame = |mask: Option<Mask>, segmap: Option<FrameSegmap>| Frame {
-        image: std::borrow::Cow::Borrowed(&image),
+    let frame = |mask: Option<Mask<'static>>, segmap: Option<FrameSegmap>| Frame {
+        image: (&image).into(),
         mask,
         intrinsics: None,
         camera_pose: None,
@@ -528,7 +532,13 @@ fn frame_segmap_selects_the_object_mask() {
     };
     let seg = |segment: u32| FrameSegmap::one(w, h, ids.clone(), segment);
     let by_map = pipe.run(&ctx, &frame(None, Some(seg(8)))).unwrap();
-    let mask8 = Mask::from_bools(w, h, ids.iter().map(|&i| i == 8).collect(), "segment 8").unwrap();
+    let mask8 = Mask::from_bools(
+        w,
+        h,
+        ids.iter().map(|&i| i == 8).collect::<Vec<bool>>(),
+        "segment 8",
+    )
+    .unwrap();
     let by_mask = pipe.run(&ctx, &frame(Some(mask8.clone()), None)).unwrap();
     assert_eq!(by_map.crop, by_mask.crop, "the same crop");
     let other = pipe.run(&ctx, &frame(None, Some(seg(3)))).unwrap();
@@ -760,7 +770,7 @@ fn frames_in_flight_equal_blocking_frames() {
         }
     }
     let frame = |img: &Rgba8, d: f64| Frame {
-        image: std::borrow::Cow::Owned(img.clone()),
+        image: img.clone().into(),
         mask: None,
         intrinsics: None,
         camera_pose: None,
@@ -830,7 +840,7 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
     image.data.chunks_exact_mut(4).for_each(|p| p[3] = 255);
     let (w, h) = (image.width, image.height);
     let frame = |scale| Frame {
-        image: std::borrow::Cow::Borrowed(&image),
+        image: (&image).into(),
         mask: None,
         intrinsics: None,
         camera_pose: None,
@@ -877,7 +887,7 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
         let depth = DepthImage {
             width: w,
             height: h,
-            metres: metres.clone(),
+            metres: metres.as_slice().into(),
         };
         let r = pipe.run(&ctx, &frame(Scale::Depth(depth))).unwrap();
         let rel = (r.scale - known.scale).abs() / known.scale;
@@ -910,4 +920,26 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
             assert!(rigid_ok(&g.pose), "pose {:?}", g.pose);
         }
     }
+    // The same depth with the picture's own alpha as the mask: the seeded weights reconstruct another shape, whose
+    // silhouette that mask does not match, so the depth under it does not show this reconstruction. The fit used
+    // to return a scale 54 % off with success; it is refused, naming why.
+    let alpha = tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap();
+    let mismatched = Frame {
+        image: (&alpha).into(),
+        scale: Scale::Depth(DepthImage {
+            width: w,
+            height: h,
+            metres: metres.as_slice().into(),
+        }),
+        ..frame(Scale::Nominal)
+    };
+    let e = pipe
+        .run(&ctx, &mismatched)
+        .err()
+        .expect("a mismatched depth must be refused")
+        .to_string();
+    assert!(
+        e.contains("does not match the reconstruction") && e.contains("median depth"),
+        "{e}"
+    );
 }

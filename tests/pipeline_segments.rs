@@ -95,7 +95,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
         cy: 129.5,
     };
     let frame = |segments: SegmentChoice| Frame {
-        image: std::borrow::Cow::Borrowed(&image),
+        image: (&image).into(),
         mask: None,
         intrinsics: Some(k),
         camera_pose: None,
@@ -181,7 +181,7 @@ fn depth_segments_fit_each_scale_and_share_one_camera() {
             .collect(),
     };
     let frame = |segments: SegmentChoice, k: Option<Intrinsics>| Frame {
-        image: std::borrow::Cow::Borrowed(&image),
+        image: (&image).into(),
         mask: None,
         intrinsics: k,
         camera_pose: None,

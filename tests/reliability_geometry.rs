@@ -342,8 +342,8 @@ fn npz_members_follow_the_npy_rules_and_are_never_dropped() {
 fn library_scenes_get_the_same_checks() {
     use tg_gpu::pipeline::cloud::{prepare, Region, Scene};
     let scene = |points: Vec<f32>, mask: Option<Vec<bool>>| Scene {
-        points,
-        mask,
+        points: points.into(),
+        mask: mask.map(Into::into),
         source: "<memory>".into(),
         world_offset: None,
     };

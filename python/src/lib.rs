@@ -3,18 +3,22 @@
 //! Rust stays the API of record: every class here wraps one library object (`gpu::Context`,
 //! `pipeline::cloud::run` with its `Backend`, `pipeline::image::Pipeline`), every option maps to a library option,
 //! and every result field is a library field copied into a numpy array. What the binding itself does: check that
-//! numpy inputs have the dtype, shape and layout the library takes (naming the argument when they do not), copy
-//! them once into the library's owned buffers (the copy that makes releasing the GIL safe: Python threads may write
-//! the array while the GPU works), release the GIL for the work, and map `tg_gpu::Error` to Python exceptions.
+//! numpy inputs have the dtype, shape and layout the library takes (naming the argument when they do not), read
+//! them in place (`Held`: a C-contiguous float32, uint8 or bool array is borrowed for the call, not copied; only
+//! an accepted other layout, RGB for RGBA or uint8 for bool, is converted once), release the GIL for the work,
+//! and map `tg_gpu::Error` to Python exceptions. Because the arrays are read in place with the GIL released, a
+//! caller must not write to them from another thread until the call returns (numpy's own rule for its functions
+//! that release the GIL); the library reads them, never writes them.
 
 use std::cell::RefCell;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use numpy::{
-    dtype, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyUntypedArray,
-    PyUntypedArrayMethods,
+    dtype, PyArray1, PyArrayDescrMethods, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn,
+    PyUntypedArray, PyUntypedArrayMethods,
 };
 use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyTypeError, PyValueError};
@@ -26,7 +30,7 @@ use tg_gpu::grasp::output::graspnet_rows;
 use tg_gpu::grasp::postprocess::{PostOptions, PostStats};
 use tg_gpu::grasp::score_gpu::GraspScorer;
 use tg_gpu::io::depth::{DepthImage, Intrinsics};
-use tg_gpu::io::image::Rgba8;
+use tg_gpu::io::image::RgbaImage;
 use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::model::TgsWeights;
@@ -195,27 +199,75 @@ fn array_arg<'py>(
 }
 
 fn copy_out<T: numpy::Element + Copy>(a: &Arg<'_>) -> PyResult<Vec<T>> {
-    let arr = a.arr.cast::<PyArrayDyn<T>>()?;
-    let ro = arr.try_readonly().map_err(|e| PyValueError::new_err(e.to_string()))?;
-    Ok(ro
-        .as_slice()
-        .map_err(|e| PyValueError::new_err(e.to_string()))?
-        .to_vec())
+    let held = held::<T>(a)?;
+    let v = held.slice().to_vec();
+    count_copy::<T>(v.len());
+    Ok(v)
 }
 
-fn f32_arg(a: &Arg<'_>) -> PyResult<Vec<f32>> {
+/// Bytes of input arrays the binding has copied or converted (process-wide): what `_input_bytes_copied` reports,
+/// so a test can show that the layouts read in place are not copied.
+static INPUT_BYTES_COPIED: AtomicU64 = AtomicU64::new(0);
+
+fn count_copy<T>(n: usize) {
+    INPUT_BYTES_COPIED.fetch_add((n * std::mem::size_of::<T>()) as u64, Ordering::Relaxed);
+}
+
+/// An input array's elements: read in place (a C-contiguous array of the element type the library takes,
+/// borrowed for the call) or converted once from another accepted layout.
+enum Held<'py, T: numpy::Element> {
+    InPlace(PyReadonlyArrayDyn<'py, T>),
+    Converted(Vec<T>),
+}
+
+impl<T: numpy::Element> Held<'_, T> {
+    fn slice(&self) -> &[T] {
+        match self {
+            // C-contiguity was checked when the array was taken (`held`), so `as_slice` cannot fail here.
+            Held::InPlace(a) => a.as_slice().unwrap_or(&[]),
+            Held::Converted(v) => v,
+        }
+    }
+}
+
+fn converted<'py, T: numpy::Element>(v: Vec<T>) -> Held<'py, T> {
+    count_copy::<T>(v.len());
+    Held::Converted(v)
+}
+
+/// `a` borrowed in place (its element type must be `T`).
+fn held<'py, T: numpy::Element>(a: &Arg<'py>) -> PyResult<Held<'py, T>> {
+    let arr = a.arr.cast::<PyArrayDyn<T>>()?;
+    let ro = arr
+        .try_readonly()
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    ro.as_slice()
+        .map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(Held::InPlace(ro))
+}
+
+fn f32_arg<'py>(a: &Arg<'py>) -> PyResult<Held<'py, f32>> {
     match a.kind {
-        Kind::F32 => copy_out::<f32>(a),
+        Kind::F32 => held::<f32>(a),
         _ => Err(PyTypeError::new_err("internal: float32 expected")),
     }
 }
 
-fn bool_arg(a: &Arg<'_>) -> PyResult<Vec<bool>> {
+fn bool_arg<'py>(a: &Arg<'py>) -> PyResult<Held<'py, bool>> {
     match a.kind {
-        Kind::Bool => copy_out::<bool>(a),
-        Kind::U8 => Ok(copy_out::<u8>(a)?.into_iter().map(|v| v != 0).collect()),
+        Kind::Bool => held::<bool>(a),
+        Kind::U8 => Ok(converted(
+            held::<u8>(a)?.slice().iter().map(|&v| v != 0).collect(),
+        )),
         _ => Err(PyTypeError::new_err("internal: bool expected")),
     }
+}
+
+/// Bytes of numpy input the binding has copied or converted so far in this process. Arrays in the layout the
+/// engine reads (C-contiguous float32 points and depth, uint8 RGBA images, bool masks) add nothing.
+#[pyfunction]
+fn _input_bytes_copied() -> u64 {
+    INPUT_BYTES_COPIED.load(Ordering::Relaxed)
 }
 
 fn shape_err(name: &str, want: &str, got: &[usize]) -> PyErr {
@@ -403,11 +455,7 @@ fn stats_dict(py: Python<'_>, s: &PostStats, fallback_enabled: bool) -> PyResult
     Ok(d.into_any().unbind())
 }
 
-fn arr<'py, T: numpy::Element>(
-    py: Python<'py>,
-    v: Vec<T>,
-    shape: &[usize],
-) -> PyResult<Py<PyAny>> {
+fn arr<'py, T: numpy::Element>(py: Python<'py>, v: Vec<T>, shape: &[usize]) -> PyResult<Py<PyAny>> {
     Ok(PyArray1::from_vec(py, v)
         .reshape(shape.to_vec())?
         .into_any()
@@ -433,7 +481,8 @@ fn grasps_obj(
         .map(|g| {
             let above = post.threshold.is_none_or(|t| g.confidence > t);
             let checked = g.fallback != Some(tg_gpu::grasp::postprocess::Fallback::Unchecked);
-            (if above { FLAG_ABOVE_THRESHOLD } else { 0 }) | (if checked { FLAG_CHECKED } else { 0 })
+            (if above { FLAG_ABOVE_THRESHOLD } else { 0 })
+                | (if checked { FLAG_CHECKED } else { 0 })
         })
         .collect();
     let timings = PyDict::new(py);
@@ -494,10 +543,12 @@ impl PyGrasps {
                 if a.shape.len() != 2 || a.shape[1] != 3 {
                     return Err(shape_err("points", "(N, 3)", &a.shape));
                 }
-                f32_arg(&a)?
+                f32_arg(&a)?.slice().to_vec()
             }
             None => match &self.cloud {
-                Some(c) => copy_out::<f32>(&array_arg(py, c.bind(py), "cloud", &[Kind::F32], "N×3")?)?,
+                Some(c) => {
+                    copy_out::<f32>(&array_arg(py, c.bind(py), "cloud", &[Kind::F32], "N×3")?)?
+                }
                 None => {
                     return Err(PyValueError::new_err(
                         "points: required for GraspCloud results (pass the cloud given to run)",
@@ -507,11 +558,21 @@ impl PyGrasps {
         };
         let m = match mask {
             Some(m) => {
-                let a = array_arg(py, m, "mask", &[Kind::Bool, Kind::U8], "one value per point")?;
+                let a = array_arg(
+                    py,
+                    m,
+                    "mask",
+                    &[Kind::Bool, Kind::U8],
+                    "one value per point",
+                )?;
                 if a.shape != [pts.len() / 3] {
-                    return Err(shape_err("mask", &format!("({},)", pts.len() / 3), &a.shape));
+                    return Err(shape_err(
+                        "mask",
+                        &format!("({},)", pts.len() / 3),
+                        &a.shape,
+                    ));
                 }
-                Some(bool_arg(&a)?)
+                Some(bool_arg(&a)?.slice().to_vec())
             }
             None => None,
         };
@@ -597,7 +658,8 @@ impl PyGraspCloud {
             "cpu" => true,
             "auto" => {
                 let c = context_of(py, ctx)?;
-                let on_cpu = tg_gpu::pipeline::cloud_command::software_adapter_runs_network_on_cpu(&c);
+                let on_cpu =
+                    tg_gpu::pipeline::cloud_command::software_adapter_runs_network_on_cpu(&c);
                 auto_ctx = Some(c);
                 on_cpu
             }
@@ -609,9 +671,8 @@ impl PyGraspCloud {
         };
         let path = cgn_path(weights);
         let gripper = GripperParams::of_hand(&hand.hand);
-        let cw = py.detach(|| {
-            SafeTensors::open(&path).and_then(|st| CgnWeights::from_safetensors(&st))
-        });
+        let cw =
+            py.detach(|| SafeTensors::open(&path).and_then(|st| CgnWeights::from_safetensors(&st)));
         let cw = weights_err(cw)?;
         if cpu {
             if let (Some(c), false) = (&auto_ctx, quiet) {
@@ -633,7 +694,11 @@ impl PyGraspCloud {
                     hand,
                 }),
                 gpu_scoring: false,
-                region: if whole_cloud { Region::Full } else { Region::Local },
+                region: if whole_cloud {
+                    Region::Full
+                } else {
+                    Region::Local
+                },
             });
         }
         let ctx = match auto_ctx {
@@ -661,7 +726,11 @@ impl PyGraspCloud {
                 hand,
             }),
             gpu_scoring,
-            region: if whole_cloud { Region::Full } else { Region::Local },
+            region: if whole_cloud {
+                Region::Full
+            } else {
+                Region::Local
+            },
         })
     }
 
@@ -677,7 +746,8 @@ impl PyGraspCloud {
     /// * `mask_filter`, `collision`, `nms`, `nms_dist` (m), `nms_angle` (degrees): post-processing, as the CLI.
     ///
     /// Returns Grasps: poses (K, 4, 4) float64 in the input frame (metres), scores, widths, contacts, approach,
-    /// baseline, flags, frame, timings. The GIL is released while the network runs.
+    /// baseline, flags, frame, timings. The GIL is released while the network runs; `points` and a bool `mask`
+    /// are read in place (not copied), so do not write to them from another thread until `run` returns.
     #[pyo3(signature = (points, mask = None, top_k = 10, threshold = None, seed = None, *, no_threshold = false, mask_filter = true, collision = true, nms = true, nms_dist = 0.01, nms_angle = 20.0))]
     #[allow(clippy::too_many_arguments)]
     fn run(
@@ -704,9 +774,19 @@ impl PyGraspCloud {
         let pts = f32_arg(&p)?;
         let m = match mask {
             Some(m) => {
-                let a = array_arg(py, m, "mask", &[Kind::Bool, Kind::U8], "one value per point")?;
+                let a = array_arg(
+                    py,
+                    m,
+                    "mask",
+                    &[Kind::Bool, Kind::U8],
+                    "one value per point",
+                )?;
                 if a.shape != [n] {
-                    return Err(shape_err("mask", &format!("({n},), one per point"), &a.shape));
+                    return Err(shape_err(
+                        "mask",
+                        &format!("({n},), one per point"),
+                        &a.shape,
+                    ));
                 }
                 Some(bool_arg(&a)?)
             }
@@ -751,9 +831,10 @@ impl PyGraspCloud {
             .hand
             .clone();
         let post = work(opts.post_options_for(&hand))?;
+        // Read in place: the points and mask are borrowed for the call, not copied.
         let scene = Scene {
-            points: pts,
-            mask: m,
+            points: pts.slice().into(),
+            mask: m.as_ref().map(|m| m.slice().into()),
             source: "<numpy>".to_string(),
             world_offset: None,
         };
@@ -907,6 +988,9 @@ impl PyPipeline {
     /// * `object_size`: the object's largest extent (m); `camera_distance`: camera–object distance (m). At most
     ///   one of depth / object_size / camera_distance; none: nominal scale (TGS units reported as metres).
     ///
+    /// RGBA `rgb`, a bool `mask` and `depth` are read in place (not copied) with the GIL released: do not write
+    /// to them from another thread until the call returns. RGB is converted to RGBA once.
+    ///
     /// Returns Grasps in `frame` ("camera": OpenCV axes of the real camera, or "world"), metres, with `counts`
     /// (this frame's submissions, readbacks, buffers…), `scale`, `scale_source`, `cloud`, `crop`.
     #[pyo3(signature = (rgb, mask = None, intrinsics = None, depth = None, camera_pose = None, object_size = None, camera_distance = None))]
@@ -922,7 +1006,17 @@ impl PyPipeline {
         object_size: Option<f64>,
         camera_distance: Option<f64>,
     ) -> PyResult<PyGrasps> {
-        let frame = frame_from_args(py, rgb, mask, intrinsics, depth, camera_pose, object_size, camera_distance)?;
+        let args = frame_args(
+            py,
+            rgb,
+            mask,
+            intrinsics,
+            depth,
+            camera_pose,
+            object_size,
+            camera_distance,
+        )?;
+        let frame = args.frame()?;
         let r = self.with_pipe(py, |p, ctx| p.run(ctx, &frame))?;
         self.grasps(py, r)
     }
@@ -943,7 +1037,17 @@ impl PyPipeline {
         object_size: Option<f64>,
         camera_distance: Option<f64>,
     ) -> PyResult<PyTicket> {
-        let frame = frame_from_args(py, rgb, mask, intrinsics, depth, camera_pose, object_size, camera_distance)?;
+        let args = frame_args(
+            py,
+            rgb,
+            mask,
+            intrinsics,
+            depth,
+            camera_pose,
+            object_size,
+            camera_distance,
+        )?;
+        let frame = args.frame()?;
         let t = self.with_pipe(py, |p, ctx| p.submit(ctx, &frame))?;
         Ok(PyTicket {
             ticket: std::sync::Mutex::new(Some(t)),
@@ -992,7 +1096,11 @@ impl PyPipeline {
     }
 
     /// A frame's result as the Python Grasps object.
-    fn grasps(&self, py: Python<'_>, r: tg_gpu::pipeline::image::FrameGrasps) -> PyResult<PyGrasps> {
+    fn grasps(
+        &self,
+        py: Python<'_>,
+        r: tg_gpu::pipeline::image::FrameGrasps,
+    ) -> PyResult<PyGrasps> {
         let n = r.prepared.points.len() / 3;
         let result = GraspResult {
             scene_source: "<numpy>".to_string(),
@@ -1024,7 +1132,6 @@ impl PyPipeline {
         g.crop = Some((r.crop.x0, r.crop.y0, r.crop.side));
         Ok(g)
     }
-
 }
 
 /// A frame in flight: from `Pipeline.submit`, turned into Grasps by `Pipeline.collect`.
@@ -1041,43 +1148,94 @@ impl PyTicket {
     }
 }
 
-/// The frame `Pipeline.run`/`submit` take, from their arguments (checked, with errors naming the argument).
+/// The arguments of `Pipeline.run`/`submit`, checked (errors name the argument), with the arrays held: read in
+/// place where their layout allows, so the frame built from them (`frame`) borrows them.
+struct FrameArgs<'py> {
+    width: usize,
+    height: usize,
+    rgba: Held<'py, u8>,
+    mask: Option<Held<'py, bool>>,
+    intrinsics: Option<Intrinsics>,
+    camera_pose: Option<[[f64; 4]; 4]>,
+    scale: ScaleArg<'py>,
+}
+
+enum ScaleArg<'py> {
+    Depth(Held<'py, f32>),
+    ObjectSize(f64),
+    CameraDistance(f64),
+    Nominal,
+}
+
+impl FrameArgs<'_> {
+    /// The library frame over the held arrays (no copy of image, mask or depth).
+    fn frame(&self) -> PyResult<Frame<'_>> {
+        let (w, h) = (self.width, self.height);
+        let mask = match &self.mask {
+            Some(m) => Some(work(Mask::from_bools(w, h, m.slice(), "mask"))?),
+            None => None,
+        };
+        let scale = match &self.scale {
+            ScaleArg::Depth(d) => Scale::Depth(DepthImage {
+                width: w,
+                height: h,
+                metres: d.slice().into(),
+            }),
+            ScaleArg::ObjectSize(m) => Scale::ObjectSize(*m),
+            ScaleArg::CameraDistance(d) => Scale::CameraDistance(*d),
+            ScaleArg::Nominal => Scale::Nominal,
+        };
+        Ok(Frame {
+            image: work(RgbaImage::borrowed(w, h, self.rgba.slice()))?,
+            mask,
+            intrinsics: self.intrinsics,
+            camera_pose: self.camera_pose,
+            scale,
+            segmap: None,
+        })
+    }
+}
+
+/// `Pipeline.run`/`submit`'s arguments checked and held (`FrameArgs`).
 #[allow(clippy::too_many_arguments)]
-fn frame_from_args(
-    py: Python<'_>,
-        rgb: &Bound<'_, PyAny>,
-        mask: Option<&Bound<'_, PyAny>>,
-        intrinsics: Option<&Bound<'_, PyAny>>,
-        depth: Option<&Bound<'_, PyAny>>,
-        camera_pose: Option<&Bound<'_, PyAny>>,
-        object_size: Option<f64>,
-        camera_distance: Option<f64>,
-) -> PyResult<Frame<'static>> {
+fn frame_args<'py>(
+    py: Python<'py>,
+    rgb: &Bound<'py, PyAny>,
+    mask: Option<&Bound<'py, PyAny>>,
+    intrinsics: Option<&Bound<'py, PyAny>>,
+    depth: Option<&Bound<'py, PyAny>>,
+    camera_pose: Option<&Bound<'py, PyAny>>,
+    object_size: Option<f64>,
+    camera_distance: Option<f64>,
+) -> PyResult<FrameArgs<'py>> {
     let img = array_arg(py, rgb, "rgb", &[Kind::U8], "H×W×3 RGB or H×W×4 RGBA")?;
     let (h, w, c) = match img.shape.as_slice() {
         [h, w, c] if (*c == 3 || *c == 4) && *h > 0 && *w > 0 => (*h, *w, *c),
         s => return Err(shape_err("rgb", "(H, W, 3) or (H, W, 4)", s)),
     };
-    let px = copy_out::<u8>(&img)?;
-    let data = if c == 4 {
-        px
+    // RGBA is read in place; RGB gains its alpha in the one conversion the engine's layout needs.
+    let rgba = if c == 4 {
+        held::<u8>(&img)?
     } else {
-        px.chunks_exact(3)
-            .flat_map(|p| [p[0], p[1], p[2], 255])
-            .collect()
-    };
-    let image = Rgba8 {
-        width: w,
-        height: h,
-        data,
+        converted(
+            held::<u8>(&img)?
+                .slice()
+                .chunks_exact(3)
+                .flat_map(|p| [p[0], p[1], p[2], 255])
+                .collect(),
+        )
     };
     let mask = match mask {
         Some(m) => {
             let a = array_arg(py, m, "mask", &[Kind::Bool, Kind::U8], "H×W, true = object")?;
             if a.shape != [h, w] {
-                return Err(shape_err("mask", &format!("({h}, {w}), the image's"), &a.shape));
+                return Err(shape_err(
+                    "mask",
+                    &format!("({h}, {w}), the image's"),
+                    &a.shape,
+                ));
             }
-            Some(work(Mask::from_bools(w, h, bool_arg(&a)?, "mask"))?)
+            Some(bool_arg(&a)?)
         }
         None => None,
     };
@@ -1098,7 +1256,13 @@ fn frame_from_args(
     };
     let pose = match camera_pose {
         Some(p) => {
-            let a = array_arg(py, p, "camera_pose", &[Kind::F64, Kind::F32], "4×4 camera-to-world")?;
+            let a = array_arg(
+                py,
+                p,
+                "camera_pose",
+                &[Kind::F64, Kind::F32],
+                "4×4 camera-to-world",
+            )?;
             if a.shape != [4, 4] {
                 return Err(shape_err("camera_pose", "(4, 4)", &a.shape));
             }
@@ -1116,16 +1280,23 @@ fn frame_from_args(
         }
         None => None,
     };
-    let n_scales = [depth.is_some(), object_size.is_some(), camera_distance.is_some()]
-        .iter()
-        .filter(|&&b| b)
-        .count();
+    let n_scales = [
+        depth.is_some(),
+        object_size.is_some(),
+        camera_distance.is_some(),
+    ]
+    .iter()
+    .filter(|&&b| b)
+    .count();
     if n_scales > 1 {
         return Err(InputError::new_err(
             "give at most one of depth, object_size, camera_distance (each sets the metric scale)",
         ));
     }
-    for (v, what) in [(object_size, "object_size"), (camera_distance, "camera_distance")] {
+    for (v, what) in [
+        (object_size, "object_size"),
+        (camera_distance, "camera_distance"),
+    ] {
         if let Some(v) = v {
             if !(v.is_finite() && v > 0.0 && v < 1e3) {
                 return Err(InputError::new_err(format!(
@@ -1137,30 +1308,30 @@ fn frame_from_args(
     let scale = if let Some(d) = depth {
         let a = array_arg(py, d, "depth", &[Kind::F32], "H×W metres")?;
         if a.shape != [h, w] {
-            return Err(shape_err("depth", &format!("({h}, {w}), the image's"), &a.shape));
+            return Err(shape_err(
+                "depth",
+                &format!("({h}, {w}), the image's"),
+                &a.shape,
+            ));
         }
-        Scale::Depth(DepthImage {
-            width: w,
-            height: h,
-            metres: f32_arg(&a)?,
-        })
+        ScaleArg::Depth(f32_arg(&a)?)
     } else if let Some(m) = object_size {
-        Scale::ObjectSize(m)
+        ScaleArg::ObjectSize(m)
     } else if let Some(d) = camera_distance {
-        Scale::CameraDistance(d)
+        ScaleArg::CameraDistance(d)
     } else {
-        Scale::Nominal
+        ScaleArg::Nominal
     };
-    Ok(Frame {
-        image: std::borrow::Cow::Owned(image),
+    Ok(FrameArgs {
+        width: w,
+        height: h,
+        rgba,
         mask,
         intrinsics,
         camera_pose: pose,
         scale,
-        segmap: None,
     })
 }
-
 
 // ---------------------------------------------------------------------------------------------------------------
 
@@ -1189,5 +1360,6 @@ fn _tg_gpu(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("CGN_WEIGHTS", CGN_WEIGHTS)?;
     m.add_function(wrap_pyfunction!(_set_packaged_weights, m)?)?;
     m.add_function(wrap_pyfunction!(read_image, m)?)?;
+    m.add_function(wrap_pyfunction!(_input_bytes_copied, m)?)?;
     Ok(())
 }

@@ -27,7 +27,10 @@ def test_tiny_fixture_frames(pipe):
     and create no GPU buffer, bind group or pipeline."""
     rgba = tg_gpu.read_image(TINY / "input.png")
     assert rgba.dtype == np.uint8 and rgba.ndim == 3 and rgba.shape[2] == 4
+    copied = tg_gpu._tg_gpu._input_bytes_copied()
     first = pipe.run(rgba)
+    # An RGBA uint8 image is read in place: no byte of it is copied by the binding.
+    assert tg_gpu._tg_gpu._input_bytes_copied() == copied
     assert first.frame.startswith("camera")
     assert first.scale_source == "nominal"
     assert first.cloud.shape == (pipe.points, 3) and first.cloud.dtype == np.float32
@@ -37,7 +40,10 @@ def test_tiny_fixture_frames(pipe):
     mask = rgba[:, :, 3] > 127
     pose = np.eye(4)
     pose[:3, 3] = [0.1, -0.2, 0.5]
+    copied = tg_gpu._tg_gpu._input_bytes_copied()
     g = pipe.run(rgb, mask=mask, camera_pose=pose, object_size=0.1)
+    # RGB gains its alpha in one conversion (H·W·4 bytes); the bool mask is read in place; the 4×4 pose is copied.
+    assert tg_gpu._tg_gpu._input_bytes_copied() == copied + rgba.size + 16 * 8
     c = g.counts
     assert c["readbacks"] == 1, c
     assert c["submissions"] == 1, c

@@ -25,21 +25,38 @@ pub fn voxel_downsample(points: &[[f32; 3]], cell: f32) -> Vec<[f32; 3]> {
 }
 
 /// A uniform grid of `radius` cells over a point set: the neighbours of a point within `radius` are in the 27
-/// cells around its own, which keeps the neighbourhood queries linear in the point count.
+/// cells around its own, which keeps the neighbourhood queries linear in the point count. The points are sorted
+/// by cell once (stable: ascending index within a cell) and each cell holds its range of that order, so building
+/// the grid takes a few allocations, not one per cell.
 struct Grid<'a> {
     points: &'a [[f32; 3]],
-    cells: HashMap<[i32; 3], Vec<u32>>,
+    /// Point indices grouped by cell.
+    order: Vec<u32>,
+    /// Cell → range of `order`.
+    cells: HashMap<[i32; 3], (u32, u32)>,
     radius: f32,
 }
 
 impl<'a> Grid<'a> {
     fn new(points: &'a [[f32; 3]], radius: f32) -> Grid<'a> {
-        let mut cells: HashMap<[i32; 3], Vec<u32>> = HashMap::new();
-        for (i, &p) in points.iter().enumerate() {
-            cells.entry(cell_of(p, radius)).or_default().push(i as u32);
+        let mut keyed: Vec<([i32; 3], u32)> = points
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| (cell_of(p, radius), i as u32))
+            .collect();
+        keyed.sort_by_key(|&(k, _)| k);
+        let n_cells = keyed.windows(2).filter(|w| w[0].0 != w[1].0).count() + 1;
+        let mut cells = HashMap::with_capacity(n_cells);
+        let mut start = 0;
+        for i in 1..=keyed.len() {
+            if i == keyed.len() || keyed[i].0 != keyed[start].0 {
+                cells.insert(keyed[start].0, (start as u32, i as u32));
+                start = i;
+            }
         }
         Grid {
             points,
+            order: keyed.into_iter().map(|(_, i)| i).collect(),
             cells,
             radius,
         }
@@ -53,8 +70,8 @@ impl<'a> Grid<'a> {
         for dx in -1..=1 {
             for dy in -1..=1 {
                 for dz in -1..=1 {
-                    if let Some(v) = self.cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
-                        for &j in v {
+                    if let Some(&(a, b)) = self.cells.get(&[k[0] + dx, k[1] + dy, k[2] + dz]) {
+                        for &j in &self.order[a as usize..b as usize] {
                             let q = self.points[j as usize];
                             let d = Vec3::from_array(q) - Vec3::from_array(p);
                             if d.dot(d) <= r2 {

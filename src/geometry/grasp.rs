@@ -278,10 +278,25 @@ pub fn measure_opening(
     x_seed: f32,
     search: f32,
 ) -> Option<Opening> {
-    let mut xs = slab_points(f, hand, target, x_seed, search)
-        .into_iter()
-        .map(|(_, l)| l[0])
-        .collect::<Vec<f32>>();
+    OPENING_SCRATCH.with_borrow_mut(|(slab, xs)| {
+        slab_points(f, hand, target, x_seed, search, slab);
+        xs.clear();
+        xs.extend(slab.iter().map(|(_, l)| l[0]));
+        opening_of(xs, x_seed)
+    })
+}
+
+thread_local! {
+    /// Per-thread scratch of the per-candidate queries: the checks run for every grasp × variant of every frame,
+    /// and a fresh Vec for each query was most of a frame's host allocations.
+    static OPENING_SCRATCH: std::cell::RefCell<(Vec<(usize, [f32; 3])>, Vec<f32>)> =
+        const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
+    static TERMS_SCRATCH: std::cell::RefCell<Vec<(usize, [f32; 3])>> =
+        const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `measure_opening` on the baseline coordinates `xs` of the slab's points (sorted here).
+fn opening_of(xs: &mut [f32], x_seed: f32) -> Option<Opening> {
     if xs.is_empty() {
         return None;
     }
@@ -302,20 +317,22 @@ pub fn measure_opening(
     })
 }
 
-/// Target points (index, grasp-frame coordinates) in the pads' sweep with |x − x_seed| ≤ search.
+/// Target points (index, grasp-frame coordinates) in the pads' sweep with |x − x_seed| ≤ search, into `out`
+/// (cleared first), in target order.
 fn slab_points(
     f: &Frame,
     hand: &HandModel,
     target: &[[f32; 3]],
     x_seed: f32,
     search: f32,
-) -> Vec<(usize, [f32; 3])> {
+    out: &mut Vec<(usize, [f32; 3])>,
+) {
     let fg = &hand.finger;
     let centre = f.to_world([x_seed, 0.0, 0.5 * (fg.z0 + fg.z1)]);
     let hz = 0.5 * (fg.z1 - fg.z0);
     let rad = (search * search + hz * hz + fg.half_width * fg.half_width).sqrt();
     let rad2 = rad * rad;
-    let mut out = Vec::new();
+    out.clear();
     for (i, &p) in target.iter().enumerate() {
         let d = v3(p) - v3(centre);
         if d.dot(d) > rad2 {
@@ -330,7 +347,6 @@ fn slab_points(
             out.push((i, l));
         }
     }
-    out
 }
 
 /// Geometric terms of a (centred) grasp, each in [0, 1], higher is better.
@@ -368,14 +384,27 @@ pub const CENTROID_SIGMA: f32 = 0.04;
 
 /// Terms of grasp `f` of `hand` that closes on `op` (grasp frame of `f`).
 pub fn terms(f: &Frame, hand: &HandModel, g: &SceneGeometry, op: &Opening) -> Terms {
-    let fg = &hand.finger;
     let mid = op.mid();
     let half = 0.5 * op.width() + CONTACT_BAND;
-    let pts = slab_points(f, hand, &g.target, mid, half);
+    TERMS_SCRATCH.with_borrow_mut(|pts| {
+        slab_points(f, hand, &g.target, mid, half, pts);
+        terms_of(f, hand, g, op, pts)
+    })
+}
+
+/// `terms` given the slab's points around the opening.
+fn terms_of(
+    f: &Frame,
+    hand: &HandModel,
+    g: &SceneGeometry,
+    op: &Opening,
+    pts: &[(usize, [f32; 3])],
+) -> Terms {
+    let fg = &hand.finger;
     let x = v3(f.axis(0));
     let (mut asum, mut an) = (0f32, 0usize);
     let mut cells = [false; 18];
-    for &(i, l) in &pts {
+    for &(i, l) in pts {
         let n = g.normals[i];
         let on_pad =
             (l[0] - op.x_min).abs() <= CONTACT_BAND || (l[0] - op.x_max).abs() <= CONTACT_BAND;

@@ -83,15 +83,15 @@ impl Intrinsics {
     }
 }
 
-/// A depth image in metres, row-major.
-pub struct DepthImage {
+/// A depth image in metres, row-major: owned (a file) or borrowed (a caller's array, read in place).
+pub struct DepthImage<'a> {
     pub width: usize,
     pub height: usize,
-    pub metres: Vec<f32>,
+    pub metres: std::borrow::Cow<'a, [f32]>,
 }
 
 /// Read a depth image: 16-bit PNG in millimetres, or `.npy` (float: metres; integer: millimetres).
-pub fn read_depth(path: &Path) -> Result<DepthImage> {
+pub fn read_depth(path: &Path) -> Result<DepthImage<'static>> {
     let ext = path
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())

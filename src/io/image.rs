@@ -1,6 +1,7 @@
 //! Image files: decode PNG/JPEG/WebP to RGBA8 (RGB gets α = 255), with the format taken from the content and the
 //! size checked before the pixels are decoded.
 
+use std::borrow::Cow;
 use std::path::Path;
 
 use crate::{Error, Result};
@@ -13,6 +14,96 @@ pub struct Rgba8 {
     pub width: usize,
     pub height: usize,
     pub data: Vec<u8>,
+}
+
+impl Rgba8 {
+    /// The pixels borrowed.
+    pub fn view(&self) -> RgbaView<'_> {
+        RgbaView {
+            width: self.width,
+            height: self.height,
+            data: &self.data,
+        }
+    }
+}
+
+/// RGBA8 pixels, borrowed: what the preprocessing reads (`data` holds `width × height × 4` bytes when it came
+/// from [`RgbaImage::borrowed`]; a view of another length is refused where it is read).
+#[derive(Clone, Copy, Debug)]
+pub struct RgbaView<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub data: &'a [u8],
+}
+
+impl<'a> From<&'a Rgba8> for RgbaView<'a> {
+    fn from(img: &'a Rgba8) -> RgbaView<'a> {
+        img.view()
+    }
+}
+
+/// An RGBA8 image that a frame owns (a one-shot job's decoded file) or borrows (a loop's frame, a numpy array
+/// read in place): no copy of the pixels either way.
+#[derive(Clone, Debug)]
+pub struct RgbaImage<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub data: Cow<'a, [u8]>,
+}
+
+impl<'a> RgbaImage<'a> {
+    /// Borrow `data`, `width × height` RGBA pixels row-major; another length is an error.
+    pub fn borrowed(width: usize, height: usize, data: &'a [u8]) -> Result<RgbaImage<'a>> {
+        if width == 0
+            || height == 0
+            || Some(data.len()) != width.checked_mul(height).and_then(|p| p.checked_mul(4))
+        {
+            return Err(Error::input(format!(
+                "image: {} bytes for {width}×{height} RGBA, expected width × height × 4 and a non-zero size",
+                data.len()
+            )));
+        }
+        Ok(RgbaImage {
+            width,
+            height,
+            data: Cow::Borrowed(data),
+        })
+    }
+
+    /// The pixels borrowed.
+    pub fn view(&self) -> RgbaView<'_> {
+        RgbaView {
+            width: self.width,
+            height: self.height,
+            data: &self.data,
+        }
+    }
+}
+
+impl From<Rgba8> for RgbaImage<'static> {
+    fn from(img: Rgba8) -> RgbaImage<'static> {
+        RgbaImage {
+            width: img.width,
+            height: img.height,
+            data: Cow::Owned(img.data),
+        }
+    }
+}
+
+impl<'a> From<&'a Rgba8> for RgbaImage<'a> {
+    fn from(img: &'a Rgba8) -> RgbaImage<'a> {
+        RgbaImage {
+            width: img.width,
+            height: img.height,
+            data: Cow::Borrowed(&img.data),
+        }
+    }
+}
+
+impl<'a, 'b> From<&'a RgbaImage<'b>> for RgbaView<'a> {
+    fn from(img: &'a RgbaImage<'b>) -> RgbaView<'a> {
+        img.view()
+    }
 }
 
 /// Read and decode an image file to RGBA8 (format from the content; RGB gets α = 255).

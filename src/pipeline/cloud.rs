@@ -21,6 +21,7 @@
 //! seeded RNG; the default seed is a hash of the points (the same input gives the same grasps), `deterministic`
 //! fixes it to 0.
 
+use std::borrow::Cow;
 use std::cell::RefCell;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -49,11 +50,12 @@ use crate::weights::pth::PtDType;
 use crate::{Error, Result};
 use glam::DMat4;
 
-/// A loaded input: points in the input frame and an optional per-point target mask.
+/// A loaded input: points in the input frame and an optional per-point target mask, owned (a file) or borrowed
+/// (a caller's arrays, read in place: the Python package's numpy inputs).
 #[derive(Clone, Debug)]
-pub struct Scene {
-    pub points: Vec<f32>,
-    pub mask: Option<Vec<bool>>,
+pub struct Scene<'a> {
+    pub points: Cow<'a, [f32]>,
+    pub mask: Option<Cow<'a, [bool]>>,
     pub source: String,
     /// For the wheel's scenes: the world offset their clouds were centred by (`arr_3`), reported in the JSON.
     pub world_offset: Option<[f64; 3]>,
@@ -210,21 +212,21 @@ fn input_msg(e: Error) -> String {
 /// scene `.npz` (cloud `arr_0[0]`, target mask `arr_2`), or a depth image
 /// (`.png` 16-bit mm / `.npy` H×W metres, with `intrinsics`). Instance labels (`segmap`, `labels`) are read by
 /// `load_labelled`.
-pub fn load_input(path: &Path, o: &InputOptions) -> Result<Scene> {
+pub fn load_input(path: &Path, o: &InputOptions) -> Result<Scene<'static>> {
     Ok(load_labelled(path, o)?.0)
 }
 
 /// `load_input` and the per-point instance labels: a depth image's segmentation map (`o.segmap`) sampled at the
 /// pixels that became points, or a cloud's label array (`o.labels`); None when neither is given. A label input is
 /// exclusive with every target-mask input.
-pub fn load_labelled(path: &Path, o: &InputOptions) -> Result<(Scene, Option<Vec<u32>>)> {
+pub fn load_labelled(path: &Path, o: &InputOptions) -> Result<(Scene<'static>, Option<Vec<u32>>)> {
     let l = load(path, o)?;
     Ok((l.scene, l.labels))
 }
 
 /// A depth-image input as it was read, for drawing on it.
 pub struct LoadedDepth {
-    pub image: DepthImage,
+    pub image: DepthImage<'static>,
     pub intrinsics: Intrinsics,
     /// Camera-to-world, row-major 4×4 (the pose the cloud went through), if given.
     pub cam_to_world: Option<[f64; 16]>,
@@ -234,7 +236,7 @@ pub struct LoadedDepth {
 
 /// Everything `load` read.
 pub struct Loaded {
-    pub scene: Scene,
+    pub scene: Scene<'static>,
     /// Per-point instance labels (`load_labelled`).
     pub labels: Option<Vec<u32>>,
     /// The depth image, for a depth-image input.
@@ -359,8 +361,8 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
             pixel_ids,
         });
         Scene {
-            points,
-            mask,
+            points: points.into(),
+            mask: mask.map(Into::into),
             source,
             world_offset: None,
         }
@@ -368,7 +370,7 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
         match ext.as_str() {
             "npy" => {
                 let a = read_npy(path)?;
-                Scene { points: cloud_from_array(&a, path, "the cloud", false)?, mask: None, source, world_offset: None }
+                Scene { points: cloud_from_array(&a, path, "the cloud", false)?.into(), mask: None, source, world_offset: None }
             }
             "npz" => {
                 let a0 = read_npz_array(path, "arr_0")?;
@@ -387,7 +389,7 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
                     Some(m) => Some(world_offset_from(&m, &member("arr_3"))?),
                     None => None,
                 };
-                Scene { points, mask, source, world_offset }
+                Scene { points: points.into(), mask: mask.map(Into::into), source, world_offset }
             }
             "png" => return Err(Error::file(path, "a depth PNG needs --intrinsics fx,fy,cx,cy")),
             "ply" => {
@@ -399,7 +401,7 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
                     v.scalar_f32("y").map_err(named)?,
                     v.scalar_f32("z").map_err(named)?,
                 );
-                let points = (0..x.len()).flat_map(|i| [x[i], y[i], z[i]]).collect();
+                let points: Vec<f32> = (0..x.len()).flat_map(|i| [x[i], y[i], z[i]]).collect();
                 let mask = match &o.mask_property {
                     Some(name) => {
                         let m = v.scalar_f32(name).map_err(named)?;
@@ -413,7 +415,7 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
                     }
                     None => None,
                 };
-                Scene { points, mask, source, world_offset: None }
+                Scene { points: points.into(), mask: mask.map(Into::into), source, world_offset: None }
             }
             other => return Err(Error::file(path, format!("unknown input type `.{other}`: expected .npy, .ply, .npz, or a depth image with --intrinsics"))),
         }
@@ -430,11 +432,8 @@ pub fn load(path: &Path, o: &InputOptions) -> Result<Loaded> {
             ));
         }
         let a = read_npy(m)?;
-        scene.mask = Some(nonempty_target(
-            user_mask(&a, scene.points.len() / 3, m)?,
-            m,
-            "",
-        )?);
+        scene.mask =
+            Some(nonempty_target(user_mask(&a, scene.points.len() / 3, m)?, m, "")?.into());
     }
     validate_cloud(&scene.points)
         .and_then(|_| check_physical(&scene.points))

@@ -389,7 +389,7 @@ pub enum ScaleSource<'a> {
     /// A depth image (metres, the original image's resolution; ≤ 0 or non-finite = no depth) and the object mask
     /// (`Preprocessed::mask`, same resolution): robust fit of scale and an offset along the crop centre's ray.
     Depth {
-        depth: &'a DepthImage,
+        depth: &'a DepthImage<'a>,
         mask: &'a [bool],
     },
     /// The object's largest extent in metres: scale = size / max over TGS world axes x, y, z of (max − min) of the
@@ -710,7 +710,8 @@ fn fit_depth(
         evaluations: calls.get(),
     };
     let mut zs: Vec<f64> = obs.iter().map(|o| o.1).collect();
-    let floor = DEPTH_TAU_FLOOR * median(&mut zs);
+    let z_med = median(&mut zs);
+    let floor = DEPTH_TAU_FLOOR * z_med;
     for _ in 0..5 {
         let mut absr: Vec<f64> = obs.iter().map(|&(m, z)| (z - s * m).abs()).collect();
         let tau = (3.0 * 1.4826 * median(&mut absr)).max(floor);
@@ -728,6 +729,21 @@ fn fit_depth(
         stats.rms_m = (ss / inl.len() as f64).sqrt();
         stats.threshold_m = tau;
     }
+    // A fit can converge on a depth that does not show this reconstruction (a mask that is not the object's, a
+    // depth image from another view or registration): LMedS then trades scale for a large offset along the ray and
+    // still keeps most points as inliers of a loose threshold. The inliers' RMS against the depth tells: 0.25 % of
+    // the depth for a registered depth of the reconstruction itself, 6.4 % for the fixture's mismatched mask
+    // (a scale 54 % off), and a real sensor at 0.4–0.8 m adds well under 1 %.
+    if stats.rms_m > DEPTH_FIT_MAX_RMS * z_med {
+        return Err(Error::input(format!(
+            "depth fit: the depth under the mask does not match the reconstruction (inlier RMS {:.1} mm is {:.1} % \
+             of the median depth {z_med:.3} m, at most {} % expected; scale {s:.4} would be a guess); is the depth \
+             registered to the image, and the mask the object's?",
+            stats.rms_m * 1e3,
+            100.0 * stats.rms_m / z_med,
+            100.0 * DEPTH_FIT_MAX_RMS
+        )));
+    }
     if !(s.is_finite() && s > 0.0) {
         return Err(Error::input(format!(
             "depth fit failed (scale {s}); the depth does not match the reconstruction"
@@ -735,6 +751,10 @@ fn fit_depth(
     }
     Ok((s, s * e, stats))
 }
+
+/// Largest inlier RMS of a depth fit, as a share of the median observed depth (`fit_depth` refuses a fit above
+/// it).
+pub const DEPTH_FIT_MAX_RMS: f64 = 0.03;
 
 /// Least squares σ for z ≈ σ·m over the observations within `tau` of the guess `s`; None with fewer than 3.
 fn ls_scale(obs: &[(f64, f64)], s: f64, tau: f64) -> Option<f64> {

@@ -34,7 +34,6 @@
 //! all, and is not measured); with `--depth` the segments' reconstructions share the first
 //! submission and its one readback (still 2 and 2 per frame).
 
-use std::borrow::Cow;
 use std::time::Instant;
 
 use crate::geometry::plausible::{
@@ -44,10 +43,11 @@ use crate::gpu::{Context, Counts, DType, PendingReadback, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
+use crate::io::image::RgbaImage;
 use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
 use crate::models::contact_graspnet::{CgnOutput, CgnWeights, MAX_POINTS};
 use crate::models::tgs::camera::CondCamera;
-use crate::models::tgs::image::{cond_from_rgba, CondImage, Rgba8, COND_SIZE};
+use crate::models::tgs::image::{cond_from_rgba, CondImage, COND_SIZE};
 use crate::models::tgs::model::{Record, Tgs, TgsInputs, TgsOutput, TgsPoints, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
@@ -96,9 +96,9 @@ impl Default for PipelineOptions {
 }
 
 /// How the metric scale of a frame is known.
-pub enum Scale {
+pub enum Scale<'a> {
     /// Fit to a depth image of the original image's size (metres), over the mask's pixels.
-    Depth(DepthImage),
+    Depth(DepthImage<'a>),
     /// The object's largest extent, metres.
     ObjectSize(f64),
     /// The real distance from the camera to the object's centre, metres.
@@ -107,7 +107,7 @@ pub enum Scale {
     Nominal,
 }
 
-impl Scale {
+impl Scale<'_> {
     fn name(&self) -> &'static str {
         match self {
             Scale::Depth(_) => "depth",
@@ -118,18 +118,18 @@ impl Scale {
     }
 }
 
-/// One frame's inputs. The image is borrowed in a loop (`Cow::Borrowed`: no copy per frame) or owned by a
-/// one-shot job.
+/// One frame's inputs. The pixel arrays (image, mask, depth) are borrowed in a loop or from numpy (no copy per
+/// frame) or owned by a one-shot job.
 pub struct Frame<'a> {
     /// The camera image (RGBA: object on transparent, or RGB).
-    pub image: Cow<'a, Rgba8>,
+    pub image: RgbaImage<'a>,
     /// Object mask of the image's size; None: the image's alpha if it has transparency, else the whole frame.
-    pub mask: Option<Mask>,
+    pub mask: Option<Mask<'a>>,
     /// The real camera's intrinsics for `image`; None: TGS's condition camera over the crop.
     pub intrinsics: Option<Intrinsics>,
     /// Camera-to-world, OpenCV axes; with it, the cloud and grasps are given in the world frame.
     pub camera_pose: Option<[[f64; 4]; 4]>,
-    pub scale: Scale,
+    pub scale: Scale<'a>,
     /// An instance segmentation map of the image and the segments to grasp (exclusive with `mask`). With one
     /// segment selected the frame is [`Pipeline::run`]'s (its pixels are the object mask); with several,
     /// [`Pipeline::run_segments`] reconstructs each (one crop per segment) in the frame's one submission.
@@ -229,11 +229,11 @@ impl FrameSegmap {
     }
 
     /// The object mask of segment `id`.
-    pub fn mask_of(&self, id: u32) -> Result<Mask> {
+    pub fn mask_of(&self, id: u32) -> Result<Mask<'static>> {
         Mask::from_bools(
             self.width,
             self.height,
-            self.ids.iter().map(|&i| i == id).collect(),
+            self.ids.iter().map(|&i| i == id).collect::<Vec<bool>>(),
             &format!("segmentation map, segment {id}"),
         )
     }
@@ -242,7 +242,7 @@ impl FrameSegmap {
 impl Frame<'_> {
     /// The object masks the frame selects: one per selected segment of `segmap` (its size checked), else
     /// `mask` (exclusive with a segmap).
-    fn selected_masks(&self) -> Result<Vec<Option<Mask>>> {
+    fn selected_masks(&self) -> Result<Vec<Option<Mask<'_>>>> {
         match (&self.segmap, &self.mask) {
             (Some(_), Some(_)) => Err(Error::input(
                 "a frame takes an object mask or a segmentation map with a segment, not both",
@@ -323,7 +323,11 @@ fn check_frame_inputs(frame: &Frame, mask: &[bool], depth_name: &str) -> Result<
                 e => e,
             })?;
             let measured = |z: f32| z.is_finite() && z > 0.0;
-            if !mask.iter().zip(&d.metres).any(|(&m, &z)| m && measured(z)) {
+            if !mask
+                .iter()
+                .zip(d.metres.iter())
+                .any(|(&m, &z)| m && measured(z))
+            {
                 return Err(Error::input(format!(
                     "{depth_name}: no valid depth pixel (finite, > 0) under the object mask ({} object pixels); \
                      expected the depth to cover the object",
@@ -1476,6 +1480,7 @@ impl GraspJob {
             if self.depth_scale != 1.0 {
                 depth
                     .metres
+                    .to_mut()
                     .iter_mut()
                     .for_each(|v| *v = (*v as f64 * self.depth_scale) as f32);
             }
@@ -1499,7 +1504,7 @@ impl GraspJob {
             Scale::Nominal
         };
         let frame = Frame {
-            image: Cow::Owned(image),
+            image: image.into(),
             mask,
             intrinsics: self.intrinsics,
             camera_pose,

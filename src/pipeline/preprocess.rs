@@ -13,8 +13,10 @@
 //! y), where `CropBox { x0, y0, side }` is the square's top-left corner and side in original pixels (the square may
 //! extend past the image; that part is padding).
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 
+use crate::io::image::RgbaView;
 use crate::models::tgs::image::{resize_to_cond, Rgba8, COND_SIZE};
 use crate::{Error, Result};
 
@@ -25,11 +27,12 @@ pub const FILL_RATIO_DEN: usize = 4;
 pub const MASK_THRESHOLD: u8 = 127;
 
 /// A binary object mask at the original image's resolution (row-major, `true` = object).
+/// The pixels are owned (a mask file) or borrowed (a caller's array, read in place).
 #[derive(Clone, Debug)]
-pub struct Mask {
+pub struct Mask<'a> {
     pub width: usize,
     pub height: usize,
-    pub object: Vec<bool>,
+    pub object: Cow<'a, [bool]>,
     /// Where it came from, for error messages (a file path or a caller's label).
     pub name: String,
     path: Option<PathBuf>,
@@ -100,9 +103,15 @@ pub struct Preprocessed {
     pub mask: Vec<bool>,
 }
 
-impl Mask {
-    /// A mask from booleans (`true` = object), row-major `width`×`height`.
-    pub fn from_bools(width: usize, height: usize, object: Vec<bool>, name: &str) -> Result<Mask> {
+impl<'a> Mask<'a> {
+    /// A mask from booleans (`true` = object), row-major `width`×`height`: a `Vec` is owned, a slice borrowed.
+    pub fn from_bools(
+        width: usize,
+        height: usize,
+        object: impl Into<Cow<'a, [bool]>>,
+        name: &str,
+    ) -> Result<Mask<'a>> {
+        let object = object.into();
         if object.len() != width * height {
             return Err(Error::input(format!(
                 "mask {name}: {} values for {width}×{height}, expected {}",
@@ -120,7 +129,8 @@ impl Mask {
     }
 
     /// From decoded RGBA8: alpha > 127 when the image has any transparency, else gray (luma) > 127.
-    pub fn from_rgba(img: &Rgba8, name: &str) -> Mask {
+    pub fn from_rgba<'i>(img: impl Into<RgbaView<'i>>, name: &str) -> Mask<'static> {
+        let img: RgbaView = img.into();
         let has_alpha = img.data.chunks(4).any(|p| p[3] < 255);
         let object = img
             .data
@@ -132,11 +142,11 @@ impl Mask {
                     luma(p) > MASK_THRESHOLD
                 }
             })
-            .collect();
+            .collect::<Vec<bool>>();
         Mask {
             width: img.width,
             height: img.height,
-            object,
+            object: object.into(),
             name: name.to_string(),
             path: None,
         }
@@ -144,7 +154,7 @@ impl Mask {
 
     /// Read a mask image (PNG, any bit depth; gray, gray+alpha, RGB or RGBA): alpha > 127 when it has any
     /// transparency, else gray > 127.
-    pub fn from_file(path: &Path) -> Result<Mask> {
+    pub fn from_file(path: &Path) -> Result<Mask<'static>> {
         let img = crate::io::image::read_image_file(path, "mask image")?;
         let la = img.to_luma_alpha8();
         let (w, h) = (la.width() as usize, la.height() as usize);
@@ -205,7 +215,11 @@ pub type PixelBox = (usize, usize, usize, usize);
 /// The object mask step of `preprocess` alone: (the mask at full resolution, its bounding box x, y, w, h, where it
 /// came from); an empty mask or a fully transparent image is an error. What `preprocess` crops to, and what the
 /// up-front input checks (`pipeline::image::Frame::validate`) read the depth under.
-pub fn object_mask(img: &Rgba8, mask: Option<&Mask>) -> Result<(Vec<bool>, PixelBox, MaskSource)> {
+pub fn object_mask<'i>(
+    img: impl Into<RgbaView<'i>>,
+    mask: Option<&Mask>,
+) -> Result<(Vec<bool>, PixelBox, MaskSource)> {
+    let img: RgbaView = img.into();
     let (w, h) = (img.width, img.height);
     if w == 0 || h == 0 || img.data.len() != w * h * 4 {
         return Err(Error::input(format!(
@@ -228,7 +242,7 @@ pub fn object_mask(img: &Rgba8, mask: Option<&Mask>) -> Result<(Vec<bool>, Pixel
                     "mask is empty (no pixel above 127); expected at least one object pixel".into(),
                 )
             })?;
-            (m.object.clone(), bb, MaskSource::File)
+            (m.object.to_vec(), bb, MaskSource::File)
         }
         None if transparent => {
             let bb = bbox(w, h, |i| img.data[i * 4 + 3] > 0).ok_or_else(|| {
@@ -245,7 +259,8 @@ pub fn object_mask(img: &Rgba8, mask: Option<&Mask>) -> Result<(Vec<bool>, Pixel
 
 /// Preprocess the user's image (and optional mask of the same size) into TGS's condition RGBA plus the crop box.
 /// Errors: a mask of another size than the image, an empty mask (or a fully transparent image), a malformed image.
-pub fn preprocess(img: &Rgba8, mask: Option<&Mask>) -> Result<Preprocessed> {
+pub fn preprocess<'i>(img: impl Into<RgbaView<'i>>, mask: Option<&Mask>) -> Result<Preprocessed> {
+    let img: RgbaView = img.into();
     let (w, h) = (img.width, img.height);
     let (object, bb, source) = object_mask(img, mask)?;
     let (bx, by, bw, bh) = bb;

@@ -204,11 +204,11 @@ pub fn bench_pipeline(
         })
         .collect();
     let frame = Frame {
-        image: std::borrow::Cow::Owned(tg_gpu::models::tgs::image::Rgba8 {
+        image: tg_gpu::io::image::RgbaImage {
             width: img.size,
             height: img.size,
-            data: rgba,
-        }),
+            data: rgba.into(),
+        },
         mask: None,
         intrinsics: None,
         camera_pose: None,
@@ -303,7 +303,7 @@ fn bench_segments(
     let (image, ids) = objects_image(n);
     let (w, h) = (image.width, image.height);
     let frame = |segments: SegmentChoice| Frame {
-        image: std::borrow::Cow::Borrowed(&image),
+        image: (&image).into(),
         mask: None,
         intrinsics: None,
         camera_pose: None,
