@@ -190,6 +190,44 @@ fn known_box_lands_where_the_frame_map_says() {
     }
 }
 
+/// Host allocations made on this thread (the test's frames are run and collected on the calling thread; other
+/// tests of this binary run on their own threads and do not count here).
+struct ThreadCounting;
+
+thread_local! {
+    static THREAD_ALLOCATIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+// SAFETY: every call goes to the system allocator unchanged; a const-initialised thread-local Cell (no lazy
+// initialisation, no destructor, so no allocation of its own) is bumped beside it.
+unsafe impl std::alloc::GlobalAlloc for ThreadCounting {
+    unsafe fn alloc(&self, l: std::alloc::Layout) -> *mut u8 {
+        let _ = THREAD_ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        std::alloc::System.alloc(l)
+    }
+    unsafe fn alloc_zeroed(&self, l: std::alloc::Layout) -> *mut u8 {
+        let _ = THREAD_ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+        std::alloc::System.alloc_zeroed(l)
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: std::alloc::Layout, n: usize) -> *mut u8 {
+        let _ = THREAD_ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        std::alloc::System.realloc(p, l, n)
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: std::alloc::Layout) {
+        std::alloc::System.dealloc(p, l)
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: ThreadCounting = ThreadCounting;
+
+/// Most host allocations a steady frame of the tiny fixture may make on its thread (measured: see the test).
+const HOST_ALLOCATIONS_BOUND: usize = 20_000;
+
+fn thread_allocations() -> usize {
+    THREAD_ALLOCATIONS.with(|n| n.get())
+}
+
 #[test]
 fn steady_state_frames_allocate_nothing_and_read_back_once() {
     let ctx = test_context();
@@ -219,9 +257,22 @@ fn steady_state_frames_allocate_nothing_and_read_back_once() {
             .unwrap_or(0)
     };
     let mut rss_after_2 = 0;
+    let mut host = Vec::new();
     for i in 0..frames {
+        let a0 = thread_allocations();
         let r = pipe.run(&ctx, &frame).unwrap();
         let c = r.counts;
+        host.push(thread_allocations() - a0);
+        // The same frame again: every dispatch's params are the ones already in its uniform, so none is written;
+        // the one readback carries the result buffer and nothing else.
+        assert_eq!(
+            c.uniform_writes, 0,
+            "frame {i} rewrote {} uniforms",
+            c.uniform_writes
+        );
+        // (the result buffer is padded to its 256-byte slot)
+        let want = (4 * pipe.result_layout().total).div_ceil(256) * 256;
+        assert_eq!(c.readback_bytes, want, "frame {i}: bytes read back");
         assert_eq!(c.buffers, 0, "frame {i} created {} buffers", c.buffers);
         assert_eq!(c.bind_groups, 0, "frame {i} created bind groups");
         assert_eq!(c.pipelines, 0, "frame {i} created pipelines");
@@ -238,8 +289,15 @@ fn steady_state_frames_allocate_nothing_and_read_back_once() {
     }
     let grown = rss().saturating_sub(rss_after_2);
     eprintln!(
-        "{frames} frames: RSS grew {} KiB after frame 2",
+        "{frames} frames: RSS grew {} KiB after frame 2; host allocations per frame (this thread) {host:?}",
         grown / 1024
+    );
+    // A bound against the per-candidate allocations of the CPU checks coming back (about 120 000 per frame before
+    // they reused scratch): what is left is recording (wgpu's own command lists) and the frame's result objects.
+    let worst = host.iter().copied().max().unwrap_or(0);
+    assert!(
+        worst < HOST_ALLOCATIONS_BOUND,
+        "a frame made {worst} host allocations"
     );
     assert!(
         grown < 64 << 20,

@@ -339,6 +339,8 @@ fn counts_dict(py: Python<'_>, c: Counts) -> PyResult<Bound<'_, PyDict>> {
     d.set_item("bind_groups", c.bind_groups)?;
     d.set_item("pipelines", c.pipelines)?;
     d.set_item("upload_bytes", c.upload_bytes)?;
+    d.set_item("uniform_writes", c.uniform_writes)?;
+    d.set_item("readback_bytes", c.readback_bytes)?;
     Ok(d)
 }
 

@@ -115,6 +115,8 @@ pub(crate) struct Counters {
     pub uploads: std::sync::atomic::AtomicUsize,
     pub upload_bytes: std::sync::atomic::AtomicUsize,
     pub bind_groups: std::sync::atomic::AtomicUsize,
+    pub uniform_writes: std::sync::atomic::AtomicUsize,
+    pub readback_bytes: std::sync::atomic::AtomicUsize,
 }
 
 impl Counters {
@@ -138,6 +140,10 @@ pub struct Counts {
     pub pipelines: usize,
     /// Bytes held by persistent uploads (weights and per-engine buffers).
     pub upload_bytes: usize,
+    /// Dispatch uniforms written (a stage recorded again with unchanged params writes none: `Stage`'s plan).
+    pub uniform_writes: usize,
+    /// Bytes brought back to the host by readbacks.
+    pub readback_bytes: usize,
 }
 
 impl std::ops::Sub for Counts {
@@ -151,6 +157,8 @@ impl std::ops::Sub for Counts {
             bind_groups: self.bind_groups - o.bind_groups,
             pipelines: self.pipelines - o.pipelines,
             upload_bytes: self.upload_bytes - o.upload_bytes,
+            uniform_writes: self.uniform_writes - o.uniform_writes,
+            readback_bytes: self.readback_bytes - o.readback_bytes,
         }
     }
 }
@@ -438,6 +446,8 @@ impl Context {
             bind_groups: c.bind_groups.load(Relaxed),
             pipelines: self.registry.pipelines(),
             upload_bytes: c.upload_bytes.load(Relaxed),
+            uniform_writes: c.uniform_writes.load(Relaxed),
+            readback_bytes: c.readback_bytes.load(Relaxed),
         }
     }
 

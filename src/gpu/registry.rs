@@ -603,8 +603,22 @@ impl BindCache {
 pub(crate) struct Registry {
     kernels: Mutex<HashMap<KernelKey, Arc<CompiledKernel>>>,
     pub(crate) bind_groups: Mutex<BindCache>,
+    /// Stage label → the uniform buffer of each of its dispatches, in recording order, with the bytes last
+    /// written (`Stage::bind_group`): a stage recorded again with the same params rewrites none of them.
+    pub(crate) uniform_plans: Mutex<HashMap<String, Vec<PlannedUniform>>>,
     next_id: AtomicU64,
 }
+
+/// One dispatch's uniform in a stage's plan.
+pub(crate) struct PlannedUniform {
+    pub(crate) buf: Arc<wgpu::Buffer>,
+    /// The params last written to `buf` (its bound size is `bytes.len()` rounded up to 16).
+    pub(crate) bytes: Vec<u8>,
+}
+
+/// Most stage labels with a uniform plan; past it the plans are dropped and rebuilt (labels are a fixed set in
+/// the pipelines, so this bounds only a caller that makes labels per call).
+pub(crate) const UNIFORM_PLAN_CAP: usize = 256;
 
 impl Registry {
     /// Compute pipelines built so far (one per kernel and constant set).

@@ -6,7 +6,9 @@
 use std::sync::Arc;
 
 use crate::gpu::pool::BufferPool;
-use crate::gpu::registry::{BindCache, CompiledKernel, Kernel, Slot};
+use crate::gpu::registry::{
+    BindCache, CompiledKernel, Kernel, PlannedUniform, Slot, UNIFORM_PLAN_CAP,
+};
 use crate::gpu::tensor::{DType, Tensor};
 use crate::gpu::Context;
 use crate::{Error, Result};
@@ -46,10 +48,18 @@ impl Drop for Profile<'_> {
 pub struct Stage<'a> {
     ctx: &'a Context,
     label: String,
+    /// The open compute pass: consecutive dispatches share one (each dispatch is its own usage scope, so wgpu
+    /// still orders their reads after earlier writes); any other command on the encoder ends it first. Declared
+    /// before `enc`, so it ends before the encoder drops.
+    pass: Option<wgpu::ComputePass<'static>>,
     enc: wgpu::CommandEncoder,
-    /// Uniform buffers written this stage: held so the pool cannot hand them out twice before the submit
-    /// (queue writes land before the whole submission, not in command order).
-    keep: Vec<Arc<wgpu::Buffer>>,
+    /// This stage's uniform plan (taken from the registry under its label, given back at the submit): the
+    /// uniform of its i-th dispatch is `plan[i]`, one buffer per dispatch (queue writes land before the whole
+    /// submission, not in command order, so two dispatches never share one) and rewritten only when its params
+    /// changed since the stage was last recorded.
+    plan: Vec<PlannedUniform>,
+    /// Dispatches with a uniform recorded so far.
+    planned: usize,
     profile: Option<Profile<'a>>,
     /// (validation, out-of-memory): the tuple drops in field order, which must be the reverse of the pushes.
     scope: Option<(wgpu::ErrorScopeGuard, wgpu::ErrorScopeGuard)>,
@@ -108,6 +118,9 @@ impl Context {
     pub fn wait_readback(&self, p: PendingReadback) -> Result<Vec<u8>> {
         crate::gpu::context::Counters::bump(&self.counters.readbacks);
         let PendingReadback { r, index, mapped } = p;
+        self.counters
+            .readback_bytes
+            .fetch_add(r.bytes, std::sync::atomic::Ordering::Relaxed);
         if r.size > 0 {
             self.device
                 .poll(wgpu::PollType::Wait {
@@ -169,11 +182,20 @@ impl Context {
             labels: Vec::new(),
             capacity: profile,
         });
+        let plan = self
+            .registry
+            .uniform_plans
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(label)
+            .unwrap_or_default();
         Stage {
             ctx: self,
             label: label.to_string(),
+            pass: None,
             enc,
-            keep: Vec::new(),
+            plan,
+            planned: 0,
             profile,
             scope: Some((val, oom)),
         }
@@ -218,6 +240,7 @@ impl<'a> Stage<'a> {
                 .ctx
                 .pool
                 .poison_source(&self.ctx.device, &self.ctx.queue, buf.size());
+            self.end_pass();
             self.enc.copy_buffer_to_buffer(&src, 0, &buf, 0, buf.size());
         }
         Ok(Tensor {
@@ -246,6 +269,7 @@ impl<'a> Stage<'a> {
                 ),
             ));
         }
+        self.end_pass();
         self.enc.copy_buffer_to_buffer(
             &src.buf,
             src.offset,
@@ -262,6 +286,7 @@ impl<'a> Stage<'a> {
         let size = t.bytes().div_ceil(4) * 4;
         let staging = self.ctx.pool.staging(&self.ctx.device, size.max(4));
         if size > 0 {
+            self.end_pass();
             self.enc
                 .copy_buffer_to_buffer(&t.buf, t.offset, &staging, 0, size);
         }
@@ -274,6 +299,7 @@ impl<'a> Stage<'a> {
 
     /// Fill `t` with zeros, in command order.
     pub fn zero(&mut self, t: &Tensor) {
+        self.end_pass();
         self.enc
             .clear_buffer(&t.buf, t.offset, Some(t.binding_size()));
     }
@@ -317,21 +343,45 @@ impl<'a> Stage<'a> {
                 }
             }
             let size = params.len().div_ceil(16) as u64 * 16;
-            ub = self.ctx.pool.acquire(
-                &self.ctx.device,
-                size,
-                wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-            );
-            // Only the params' own bytes go up (a queue write needs whole words); the padding up to the binding
-            // size is never read by the shader.
-            if params.len().is_multiple_of(4) {
-                self.ctx.queue.write_buffer(&ub, 0, params);
-            } else {
-                let mut padded = params.to_vec();
-                padded.resize(size as usize, 0);
-                self.ctx.queue.write_buffer(&ub, 0, &padded);
+            let i = self.planned;
+            self.planned += 1;
+            let fits = self
+                .plan
+                .get(i)
+                .is_some_and(|u| u.bytes.len() == params.len());
+            if !fits {
+                let buf = self.ctx.pool.acquire(
+                    &self.ctx.device,
+                    size,
+                    wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                );
+                let u = PlannedUniform {
+                    buf,
+                    // Never equal to real params of this length on the first comparison below.
+                    bytes: Vec::new(),
+                };
+                if i < self.plan.len() {
+                    self.plan[i] = u;
+                } else {
+                    self.plan.push(u);
+                }
             }
-            self.keep.push(ub.clone());
+            let u = &mut self.plan[i];
+            if u.bytes != params {
+                // Only the params' own bytes go up (a queue write needs whole words); the padding up to the
+                // binding size is never read by the shader.
+                if params.len().is_multiple_of(4) {
+                    self.ctx.queue.write_buffer(&u.buf, 0, params);
+                } else {
+                    let mut padded = params.to_vec();
+                    padded.resize(size as usize, 0);
+                    self.ctx.queue.write_buffer(&u.buf, 0, &padded);
+                }
+                u.bytes.clear();
+                u.bytes.extend_from_slice(params);
+                crate::gpu::context::Counters::bump(&self.ctx.counters.uniform_writes);
+            }
+            ub = u.buf.clone();
             slots.push((&ub, 0, size));
         }
         let max = self.ctx.limits.max_storage_buffer_binding_size;
@@ -485,17 +535,59 @@ impl<'a> Stage<'a> {
             _ => None,
         };
         crate::gpu::context::Counters::bump(&self.ctx.counters.dispatches);
-        let mut pass = self.enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some(&k.name),
-            timestamp_writes: ts,
-        });
+        // A profiled dispatch gets a pass of its own (timestamps are written per pass); the others share the open
+        // one.
+        let profiled = ts.is_some();
+        if profiled || self.pass.is_none() {
+            // (the field itself, not `end_pass`: `ts` borrows the profile)
+            self.pass = None;
+            let pass = self
+                .enc
+                .begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: None,
+                    timestamp_writes: ts,
+                })
+                .forget_lifetime();
+            self.pass = Some(pass);
+        }
+        let Some(pass) = self.pass.as_mut() else {
+            return Err(Error::kernel(&k.name, "no compute pass open"));
+        };
         pass.set_pipeline(&k.pipeline);
         pass.set_bind_group(0, &bg, &[]);
         match groups {
             Groups::Direct(g) => pass.dispatch_workgroups(g[0], g[1], g[2]),
             Groups::Indirect(buf, offset) => pass.dispatch_workgroups_indirect(&buf, offset),
         }
+        if profiled {
+            self.end_pass();
+        }
         Ok(())
+    }
+
+    /// Return this stage's uniform plan to the registry under its label, for the next stage of that label.
+    fn give_back_plan(&mut self) {
+        let plan = std::mem::take(&mut self.plan);
+        let mut plans = self
+            .ctx
+            .registry
+            .uniform_plans
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if plans.len() >= UNIFORM_PLAN_CAP && !plans.contains_key(&self.label) {
+            plans.clear();
+        }
+        match plans.get_mut(&self.label) {
+            Some(p) => *p = plan,
+            None => {
+                plans.insert(self.label.clone(), plan);
+            }
+        }
+    }
+
+    /// End the open compute pass (before any other command on the encoder).
+    fn end_pass(&mut self) {
+        self.pass = None;
     }
 
     /// Dispatch `n` workgroups laid out linearly (split into 2-D past 65535; see `split_groups`).
@@ -527,6 +619,8 @@ impl<'a> Stage<'a> {
     }
 
     fn submit_inner(mut self) -> Result<(wgpu::SubmissionIndex, Vec<(String, f64)>)> {
+        self.end_pass();
+        self.give_back_plan();
         let mut resolve = None;
         if let Some(Profile {
             set: Some((_, set)),
@@ -563,7 +657,6 @@ impl<'a> Stage<'a> {
             }
         }
         self.ctx.take_uncaptured(&self.label)?;
-        self.keep.clear();
         let Some(t) = resolve else {
             return Ok((index, Vec::new()));
         };

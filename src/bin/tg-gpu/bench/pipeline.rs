@@ -280,7 +280,8 @@ pub fn bench_pipeline(
         weight_bytes,
         host_allocations,
         record_ms,
-        readback_bytes: 4 * pipe.result_layout().total,
+        // What the readbacks carried (the context's count): the result buffer, padded to its 256-byte slots.
+        readback_bytes: per_frame.readback_bytes,
         stages,
         gflop_frame: total / 1e9,
         gflop_whole_reconstruction: whole / 1e9,
@@ -377,7 +378,7 @@ fn bench_segments(
         weight_bytes,
         host_allocations,
         record_ms,
-        readback_bytes: 4 * pipe.readback_words(n),
+        readback_bytes: per_frame.readback_bytes,
         stages,
         gflop_frame: f64::NAN,
         gflop_whole_reconstruction: f64::NAN,
