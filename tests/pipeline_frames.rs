@@ -1093,3 +1093,247 @@ fn camera_pose_validation() {
     zero[3][3] = 1.0;
     assert!(msg(camera_to_world(zero)).contains("not orthonormal"));
 }
+
+// ------------------------------------------------------------------ the perspective-correct crop (issue 18.7)
+
+/// A textured box in a camera's frame: centre, axes (columns), half extents (metres).
+struct Solid {
+    c: Vec3,
+    r: Mat3,
+    h: Vec3,
+}
+
+/// Ray-cast RGBA8 (straight alpha) of `s`, 4×4 samples per pixel: the pixel-edge point (u, v) looks along
+/// `rot · kinv · (u, v, 1)` from the origin. Colour: a smooth 3-D texture of the box-local hit point (period
+/// 4 cm, continuous across faces), α the covered fraction.
+fn render_solid(s: &Solid, kinv: &Mat3, rot: &Mat3, w: usize, h: usize) -> Rgba8 {
+    const N: usize = 4;
+    let rt = transpose(&s.r);
+    let o = mat_vec(&rt, s.c).map(|v| -v);
+    let k = 2.0 * std::f64::consts::PI / 0.04;
+    let mut data = vec![0u8; w * h * 4];
+    for row in 0..h {
+        for col in 0..w {
+            let (mut rgb, mut hits) = ([0.0f64; 3], 0);
+            for a in 0..N {
+                for b in 0..N {
+                    let u = col as f64 + (b as f64 + 0.5) / N as f64;
+                    let v = row as f64 + (a as f64 + 0.5) / N as f64;
+                    let d = mat_vec(&rt, mat_vec(rot, mat_vec(kinv, [u, v, 1.0])));
+                    let (mut tn, mut tf) = (f64::MIN, f64::MAX);
+                    for ax in 0..3 {
+                        let (t1, t2) = ((-s.h[ax] - o[ax]) / d[ax], (s.h[ax] - o[ax]) / d[ax]);
+                        tn = tn.max(t1.min(t2));
+                        tf = tf.min(t1.max(t2));
+                    }
+                    if tn <= tf && tn > 0.0 {
+                        let l = [0, 1, 2].map(|i| o[i] + tn * d[i]);
+                        for (ch, c) in rgb.iter_mut().enumerate() {
+                            *c += 128.0
+                                + 100.0 * (k * l[ch] + 0.7 * l[(ch + 1) % 3] * k + ch as f64).sin();
+                        }
+                        hits += 1;
+                    }
+                }
+            }
+            if hits > 0 {
+                let px = &mut data[(row * w + col) * 4..][..4];
+                for ch in 0..3 {
+                    px[ch] = (rgb[ch] / hits as f64).round() as u8;
+                }
+                px[3] = (255.0 * hits as f64 / (N * N) as f64).round() as u8;
+            }
+        }
+    }
+    Rgba8 {
+        width: w,
+        height: h,
+        data,
+    }
+}
+
+/// kinv of a pinhole with pixel-edge principal point (cx, cy): (u, v, 1) ↦ ((u − cx)/fx, (v − cy)/fy, 1).
+fn kinv(fx: f64, fy: f64, cx: f64, cy: f64) -> Mat3 {
+    [
+        [1.0 / fx, 0.0, -cx / fx],
+        [0.0, 1.0 / fy, -cy / fy],
+        [0.0, 0.0, 1.0],
+    ]
+}
+
+/// RMS difference of two condition images composited over white (what DINOv2 sees, 0..1), over the pixels
+/// where either has any alpha.
+fn cond_rms(a: &[u8], b: &[u8]) -> f64 {
+    use tg_gpu::models::tgs::image::cond_from_rgba;
+    let (ca, cb) = (
+        cond_from_rgba(a, 252).unwrap(),
+        cond_from_rgba(b, 252).unwrap(),
+    );
+    let (mut s, mut n) = (0.0, 0usize);
+    for i in 0..252 * 252 {
+        if ca.mask[i] > 0.0 || cb.mask[i] > 0.0 {
+            for c in 0..3 {
+                s += (ca.rgb[i * 3 + c] as f64 - cb.rgb[i * 3 + c] as f64).powi(2);
+            }
+            n += 3;
+        }
+    }
+    (s / n.max(1) as f64).sqrt()
+}
+
+/// Issue 18.7: a box rendered centred and rendered off-centre (the same box turned about the camera centre by Q,
+/// 24° off the principal point), each through the real camera. The off-centre image warped into its virtual camera
+/// (`FrameMap::homography`) must match (a) that virtual camera's own ray-cast view of the box and (b) the centred
+/// image warped into the same view (Qᵀ·R_v), to interpolation error; today's crop + resize must not.
+///
+/// The bound B = 2·e_interp: e_interp is the error of resampling alone, measured by ray-casting the same view at
+/// the real camera's sampling density on an axis-aligned grid (so its map to the condition image is a pure scale,
+/// no perspective to get wrong) and resizing it through the same warp. A correct homography leaves each warped
+/// image within about e_interp of the truth (the real images sample the view 0.95–1.06× as densely, and fy/fx =
+/// 0.95), and two of them within 2·e_interp of each other; a geometric error of d pixels adds about |∇I|·d.
+#[test]
+fn warped_off_centre_box_matches_centred() {
+    let k = Intrinsics {
+        fx: 600.0,
+        fy: 570.0,
+        cx: 319.5,
+        cy: 239.5,
+    };
+    let kr = kinv(k.fx, k.fy, k.cx + 0.5, k.cy + 0.5);
+    let eye = rot([0.0, 0.0, 1.0], 0.0);
+    let centred = Solid {
+        c: [0.0, 0.0, 0.6],
+        r: rot([1.0, 0.4, 0.2], 0.7),
+        h: [0.05, 0.04, 0.03],
+    };
+    // Q: the optical axis → the ray of pixel (540, 370), then a roll about it (none, and 0.2 rad: the box then
+    // shows turned in the virtual view, whose roll is the crop's, so only the same-view comparisons apply).
+    for roll in [0.0, 0.2] {
+        same_view_after_warp(&k, &kr, &eye, &centred, roll);
+    }
+}
+
+fn same_view_after_warp(k: &Intrinsics, kr: &Mat3, eye: &Mat3, centred: &Solid, roll: f64) {
+    use tg_gpu::ops::warp::Homography;
+    use tg_gpu::pipeline::frames::CondView;
+    use tg_gpu::pipeline::preprocess::cut;
+    let k = *k;
+    let d = [(540.0 - k.cx) / k.fx, (370.0 - k.cy) / k.fy, 1.0];
+    let n = (d[0] * d[0] + d[1] * d[1] + 1.0).sqrt();
+    let q = mat_mul(&rot(d, roll), &rot([-d[1], d[0], 0.0], (1.0 / n).acos()));
+    let off = Solid {
+        c: mat_vec(&q, centred.c),
+        r: mat_mul(&q, &centred.r),
+        h: centred.h,
+    };
+    let img_c = render_solid(centred, kr, eye, W, H);
+    let img_o = render_solid(&off, kr, eye, W, H);
+    let (cut_c, cut_o) = (cut(&img_c, None).unwrap(), cut(&img_o, None).unwrap());
+    let map_o = FrameMap::new_with(&cut_o.crop, &k, &cam(), CondView::Warp).unwrap();
+    let old_map = FrameMap::new(&cut_o.crop, &k, &cam()).unwrap();
+    let (r_o, f_o) = (map_o.virtual_rotation, map_o.cond_focal_real);
+    let kv = kinv(f_o, f_o, 126.0, 126.0);
+    // (a) the truth: the virtual camera's own view of the off-centre box
+    let truth = render_solid(&off, &kv, &r_o, 252, 252).data;
+    let warped_o = cut_o
+        .clone()
+        .warp(&img_o, &map_o.homography())
+        .unwrap()
+        .cond_rgba;
+    // (b) the centred image into the same view: rotation Qᵀ·R_v, H = K·Qᵀ·R_v·K_v⁻¹ written out here
+    let r_ref = mat_mul(&transpose(&q), &r_o);
+    let kmat = [
+        [k.fx, 0.0, k.cx + 0.5],
+        [0.0, k.fy, k.cy + 0.5],
+        [0.0, 0.0, 1.0],
+    ];
+    let kv_inv = [
+        [1.0 / f_o, 0.0, -126.0 / f_o],
+        [0.0, 1.0 / f_o, -126.0 / f_o],
+        [0.0, 0.0, 1.0],
+    ];
+    let h_ref = Homography {
+        m: mat_mul(&kmat, &mat_mul(&r_ref, &kv_inv)),
+    };
+    let warped_c = cut_c.clone().warp(&img_c, &h_ref).unwrap().cond_rgba;
+    // resampling alone: the view ray-cast at the real density s on an axis-aligned grid, resized by s
+    let s = k.fx / f_o;
+    let side = (252.0 * s).ceil() as usize;
+    let hi = render_solid(
+        &off,
+        &kinv(f_o * s, f_o * s, 126.0 * s, 126.0 * s),
+        &r_o,
+        side,
+        side,
+    );
+    let resized = cut(&hi, None)
+        .unwrap()
+        .warp(&hi, &Homography::scale_translate([s, s], [0.0, 0.0]))
+        .unwrap()
+        .cond_rgba;
+    let e_interp = cond_rms(&resized, &truth);
+    let bound = 2.0 * e_interp;
+    // today's crops of both images
+    let old_o = cut_o.clone().crop_resize(&img_o).cond_rgba;
+    let old_c = cut_c.clone().crop_resize(&img_c).cond_rgba;
+    // the pipeline's own view of the centred image (its crop's ray and focal)
+    let map_c = FrameMap::new_with(&cut_c.crop, &k, &cam(), CondView::Warp).unwrap();
+    let own_c = cut_c.warp(&img_c, &map_c.homography()).unwrap().cond_rgba;
+    let (e_new, d_new) = (cond_rms(&warped_o, &truth), cond_rms(&warped_o, &warped_c));
+    let (e_old, d_old) = (cond_rms(&old_o, &truth), cond_rms(&old_o, &old_c));
+    let d_own = cond_rms(&warped_o, &own_c);
+    // keystone in condition pixels at the box's corners: where each pipeline puts them against the virtual view
+    let (mut ks_old, mut ks_new): (f64, f64) = (0.0, 0.0);
+    let hinv = map_o.homography().inverse().unwrap();
+    for corner in 0..8 {
+        let l = [0, 1, 2].map(|a| {
+            if corner >> a & 1 == 1 {
+                off.h[a]
+            } else {
+                -off.h[a]
+            }
+        });
+        let x = mat_vec(&off.r, l);
+        let x = [x[0] + off.c[0], x[1] + off.c[1], x[2] + off.c[2]];
+        let u = map_o.project(x).unwrap();
+        let xv = mat_vec(&transpose(&r_o), x);
+        let want = [f_o * xv[0] / xv[2] + 126.0, f_o * xv[1] / xv[2] + 126.0];
+        let o = cut_o.crop.original_to_cond(u);
+        let nw = hinv.apply(u).unwrap();
+        ks_old = ks_old.max((o[0] - want[0]).hypot(o[1] - want[1]));
+        ks_new = ks_new.max((nw[0] - want[0]).hypot(nw[1] - want[1]));
+    }
+    eprintln!(
+        "roll {roll}: off-centre crop {:?}: keystone (object-plane ray error over the square) {:.2} px crop → {:.1e} px warp; \
+         box corners vs the virtual view {ks_old:.2} → {ks_new:.1e} condition px",
+        cut_o.crop, old_map.plane_error_px, map_o.plane_error_px
+    );
+    eprintln!(
+        "rms over white (0..1): resampling alone {e_interp:.4} (bound {bound:.4}); warp vs truth {e_new:.4}, warp \
+         off-centre vs centred {d_new:.4}; crop vs truth {e_old:.4}, crop off-centre vs centred {d_old:.4}; warp \
+         vs the centred image in its own view {d_own:.4}"
+    );
+    assert!(
+        old_map.plane_error_px >= 5.0,
+        "the setup must keystone: {}",
+        old_map.plane_error_px
+    );
+    assert!(
+        map_o.plane_error_px < 1e-6 && ks_new < 1e-6,
+        "{} {ks_new}",
+        map_o.plane_error_px
+    );
+    assert!(
+        e_new <= bound && d_new <= bound,
+        "warp: {e_new} / {d_new} vs {bound}"
+    );
+    assert!(
+        e_old > bound && d_old > bound,
+        "the crop should not agree: {e_old} / {d_old} vs {bound}"
+    );
+    if roll == 0.0 {
+        // Each image in its own crop's view: the views differ by where each bbox centre falls (the keystone moves
+        // the off-centre box's), so this is looser, but still far closer than the crops.
+        assert!(d_own < d_old, "own views {d_own} vs crops {d_old}");
+    }
+}

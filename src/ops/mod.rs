@@ -31,6 +31,7 @@ pub mod spd_ops;
 pub mod three_nn;
 pub mod transform_points;
 pub mod triplane_sample;
+pub mod warp;
 
 /// The shaders of the ops layer (`render::gpu::SHADERS` lists the splatting ones); the device-free test in
 /// `tests/shaders.rs` collects every layer's list, validates each shader with naga and checks none is missing.
@@ -69,4 +70,5 @@ pub static SHADERS: &[&ShaderSpec] = &[
     spd_ops::SPD_OPS.spec(),
     grasp_candidates::GRASP_CANDIDATES.spec(),
     grasp_score::GRASP_SCORE.spec(),
+    warp::WARP.spec(),
 ];

@@ -39,6 +39,8 @@
 
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::models::tgs::camera::CondCamera;
+use crate::models::tgs::image::COND_SIZE;
+use crate::ops::warp::Homography;
 use crate::pipeline::preprocess::CropBox;
 use crate::{Error, Result};
 use glam::{DMat3, DMat4, DVec3};
@@ -239,12 +241,36 @@ pub struct FrameMap {
     pub crop: CropBox,
     /// The TGS camera distance d_t.
     pub cond_distance: f64,
+    /// How the condition image was cut from the original: cropped (`cond_to_original` linear) or warped into the
+    /// virtual camera (`homography`).
+    pub view: CondView,
+}
+
+/// How condition pixels relate to original pixels (what the condition image was made with, `pipeline::preprocess`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CondView {
+    /// Cropped and resized (`preprocess::preprocess`): condition p ↔ `CropBox::cond_to_original(p)`, a scale and a
+    /// translation. The virtual camera then matches the pixels to first order only (`plane_error_px`).
+    Crop,
+    /// Warped into the virtual camera through `FrameMap::homography` (`preprocess::preprocess_warped`): the
+    /// condition image is that pinhole camera's view, exactly.
+    Warp,
 }
 
 impl FrameMap {
     /// The scale-1, offset-0 map for this crop, real intrinsics and TGS condition camera. Errors: a bad crop box,
     /// intrinsics that do not fit the image (`crop.width`×`crop.height`), a bad condition camera.
     pub fn new(crop: &CropBox, k: &Intrinsics, cam: &CondCamera) -> Result<FrameMap> {
+        FrameMap::new_with(crop, k, cam, CondView::Crop)
+    }
+
+    /// As `new`, for a condition image made as `view` says (`plane_error_px` is measured through it).
+    pub fn new_with(
+        crop: &CropBox,
+        k: &Intrinsics,
+        cam: &CondCamera,
+        view: CondView,
+    ) -> Result<FrameMap> {
         crop.validate()?;
         check_intrinsics(k, crop.width, crop.height)?;
         check_cond_camera(cam)?;
@@ -292,6 +318,7 @@ impl FrameMap {
             intrinsics: *k,
             crop: *crop,
             cond_distance: d_t,
+            view,
         };
         map.t = (a * map.distance_per_scale).to_array();
         if !(map.r.iter().flatten().chain(&map.t).all(|v| v.is_finite())
@@ -314,14 +341,47 @@ impl FrameMap {
             for j in 0..=N {
                 let p = [size * j as f64 / N as f64, size * i as f64 / N as f64];
                 let x = cond_unproject(cam, p, self.cond_distance);
-                let want = self.crop.cond_to_original(p);
-                worst = worst.max(match self.project(self.apply(x)) {
-                    Some(u) => (u[0] - want[0]).hypot(u[1] - want[1]),
-                    None => f64::INFINITY,
-                });
+                worst = worst.max(
+                    match (self.project(self.apply(x)), self.cond_to_original(p)) {
+                        (Some(u), Some(want)) => (u[0] - want[0]).hypot(u[1] - want[1]),
+                        _ => f64::INFINITY,
+                    },
+                );
             }
         }
         worst
+    }
+
+    /// The virtual camera's pixels → the original image's, both pixel-edge coordinates: H = K_real·R_v·K_v⁻¹ with
+    /// K_v = [f_r 0 c; 0 f_r c; 0 0 1] (c = 126, the condition square's centre), R_v = `virtual_rotation` and
+    /// K_real = [fx 0 cx + ½; 0 fy cy + ½; 0 0 1] (OpenCV's pixel centres moved to edges). Warping the original
+    /// through it makes the condition image the virtual camera's own view. With the default intrinsics R_v = I,
+    /// f_r = f_t and H is the crop's scale and translation (`CropBox::cond_to_original`).
+    pub fn homography(&self) -> Homography {
+        let k = &self.intrinsics;
+        let kr = DMat3::from_cols(
+            DVec3::new(k.fx, 0.0, 0.0),
+            DVec3::new(0.0, k.fy, 0.0),
+            DVec3::new(k.cx + 0.5, k.cy + 0.5, 1.0),
+        );
+        let c = 0.5 * COND_SIZE as f64;
+        let f = self.cond_focal_real;
+        let kv_inv = DMat3::from_cols(
+            DVec3::new(1.0 / f, 0.0, 0.0),
+            DVec3::new(0.0, 1.0 / f, 0.0),
+            DVec3::new(-c / f, -c / f, 1.0),
+        );
+        Homography {
+            m: rows3(kr * mat3(&self.virtual_rotation) * kv_inv),
+        }
+    }
+
+    /// Original-image pixel-edge coordinates of condition pixel-edge coordinates `p`, through `view`.
+    pub fn cond_to_original(&self, p: [f64; 2]) -> Option<[f64; 2]> {
+        match self.view {
+            CondView::Crop => Some(self.crop.cond_to_original(p)),
+            CondView::Warp => self.homography().apply(p),
+        }
     }
 
     /// The same geometry with another scale (metres per TGS unit, > 0) and offset along `axis` (metres).

@@ -53,12 +53,11 @@ use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
 use crate::outputs::OutputPlan;
 use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
+pub use crate::pipeline::frames::CondView;
 use crate::pipeline::frames::{
     camera_to_world, default_intrinsics, fit_scale, FrameMap, Rigid, ScaleSource,
 };
-use crate::pipeline::preprocess::{
-    object_mask, preprocess, CropBox, Mask, MaskSource, Preprocessed,
-};
+use crate::pipeline::preprocess::{cut, object_mask, CropBox, Mask, MaskSource, Preprocessed};
 pub use crate::pipeline::scene::SegmentChoice;
 use crate::{Error, Result};
 
@@ -82,6 +81,11 @@ pub struct PipelineOptions {
     /// [`Record::Points`] (the point branch: well under half of the whole forward's FLOPs, `bench pipeline`);
     /// [`Record::Whole`] records the whole forward to the Gaussians (the same cloud, bit for bit).
     pub record: Record,
+    /// How a frame WITH intrinsics makes its condition image: [`CondView::Warp`] (the default) warps the original
+    /// into the virtual camera the grasps are mapped through (`FrameMap::homography`), so an off-centre object
+    /// loses the crop's keystone; [`CondView::Crop`] is the official crop + resize. A frame without intrinsics is
+    /// always cropped: its camera is TGS's over the crop, for which the warp is that crop.
+    pub cond_view: CondView,
 }
 
 impl Default for PipelineOptions {
@@ -91,6 +95,7 @@ impl Default for PipelineOptions {
             gripper: GripperParams::default(),
             keep_cloud: true,
             record: Record::Points,
+            cond_view: CondView::Warp,
         }
     }
 }
@@ -996,15 +1001,20 @@ impl Pipeline {
         mask: Option<&Mask>,
         intrinsics: Option<Intrinsics>,
     ) -> Result<Prepped> {
-        let pre = preprocess(&frame.image, mask)?;
+        let cut = cut(&frame.image, mask)?;
         // Every input is checked before the frame's first upload (`Frame::validate`).
-        check_frame_inputs(frame, &pre.mask, "the depth image")?;
-        let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
-        let k = match intrinsics {
-            Some(k) => k,
-            None => default_intrinsics(&pre.crop, &self.cond),
+        check_frame_inputs(frame, &cut.mask, "the depth image")?;
+        let (k, view) = match intrinsics {
+            Some(k) => (k, self.opts.cond_view),
+            None => (default_intrinsics(&cut.crop, &self.cond), CondView::Crop),
         };
-        let map = FrameMap::new(&pre.crop, &k, &self.cond)?;
+        let map = FrameMap::new_with(&cut.crop, &k, &self.cond, view)?;
+        // The pixels are the virtual camera's own view when warped: the map the grasps go through is exact.
+        let pre = match view {
+            CondView::Crop => cut.crop_resize(&frame.image),
+            CondView::Warp => cut.warp(&frame.image, &map.homography())?,
+        };
+        let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
         let pose = frame.camera_pose.map(camera_to_world).transpose()?;
         Ok(Prepped {
             pre,

@@ -15,7 +15,10 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::models::tgs::image::{resize_to_cond, Rgba8, COND_SIZE};
+use crate::models::tgs::image::{
+    premultiply_rgba, resize_to_cond, unpremultiply_rgba, Rgba8, COND_SIZE,
+};
+use crate::ops::warp::{quantize, warp_cpu, Homography, WarpPlan};
 use crate::{Error, Result};
 
 /// The official "object fills about 75 %" ratio: square side = max(w, h) / 0.75, floored.
@@ -243,44 +246,104 @@ pub fn object_mask(img: &Rgba8, mask: Option<&Mask>) -> Result<(Vec<bool>, Pixel
     })
 }
 
-/// Preprocess the user's image (and optional mask of the same size) into TGS's condition RGBA plus the crop box.
-/// Errors: a mask of another size than the image, an empty mask (or a fully transparent image), a malformed image.
-pub fn preprocess(img: &Rgba8, mask: Option<&Mask>) -> Result<Preprocessed> {
-    let (w, h) = (img.width, img.height);
+/// The crop `preprocess` makes, before any pixel is cut: the object mask, where it came from, the mask's pixel box
+/// and the condition square around it.
+#[derive(Clone, Debug)]
+pub struct Cut {
+    pub crop: CropBox,
+    pub mask_source: MaskSource,
+    /// The object mask at the original resolution.
+    pub mask: Vec<bool>,
+    bb: PixelBox,
+}
+
+/// The object mask and the crop box of `preprocess` (the square: side `floor(max(w, h) / 0.75)`, the box placed at
+/// offset `side/2 − w/2` in integer arithmetic). Errors as `preprocess`.
+pub fn cut(img: &Rgba8, mask: Option<&Mask>) -> Result<Cut> {
     let (object, bb, source) = object_mask(img, mask)?;
     let (bx, by, bw, bh) = bb;
     let side = bw.max(bh) * FILL_RATIO_DEN / FILL_RATIO_NUM;
     let (ox, oy) = (side / 2 - bw / 2, side / 2 - bh / 2);
-    let mut square = vec![0u8; side * side * 4];
-    for y in 0..bh {
-        for x in 0..bw {
-            let src = (by + y) * w + bx + x;
-            let keep = match source {
-                // the image's own alpha is kept as is (soft edges), as the official crop does
-                MaskSource::Alpha => true,
-                _ => object[src],
-            };
-            if keep {
-                let dst = ((oy + y) * side + ox + x) * 4;
-                square[dst..dst + 4].copy_from_slice(&img.data[src * 4..src * 4 + 4]);
-            }
-        }
-    }
-    let cond_rgba = resize_to_cond(&Rgba8 {
-        width: side,
-        height: side,
-        data: square,
-    });
-    Ok(Preprocessed {
-        cond_rgba,
+    Ok(Cut {
         crop: CropBox {
             x0: bx as f64 - ox as f64,
             y0: by as f64 - oy as f64,
             side: side as f64,
-            width: w,
-            height: h,
+            width: img.width,
+            height: img.height,
         },
         mask_source: source,
         mask: object,
+        bb,
     })
+}
+
+impl Cut {
+    // The original pixel i is object (kept) or made transparent black; the image's own alpha is kept as is (soft
+    // edges), as the official crop does.
+    fn keep(&self, i: usize) -> bool {
+        self.mask_source == MaskSource::Alpha || self.mask[i]
+    }
+
+    /// Today's condition image: the square cut (pixels outside the mask transparent) and resized to 252² with
+    /// Pillow's premultiplied bicubic (`resize_to_cond`). `img` must be the image `cut` was made from.
+    pub fn crop_resize(self, img: &Rgba8) -> Preprocessed {
+        let w = img.width;
+        let (bx, by, bw, bh) = self.bb;
+        let side = self.crop.side as usize;
+        let (ox, oy) = (
+            (bx as f64 - self.crop.x0) as usize,
+            (by as f64 - self.crop.y0) as usize,
+        );
+        let mut square = vec![0u8; side * side * 4];
+        for y in 0..bh {
+            for x in 0..bw {
+                let src = (by + y) * w + bx + x;
+                if self.keep(src) {
+                    let dst = ((oy + y) * side + ox + x) * 4;
+                    square[dst..dst + 4].copy_from_slice(&img.data[src * 4..src * 4 + 4]);
+                }
+            }
+        }
+        let cond_rgba = resize_to_cond(&Rgba8 {
+            width: side,
+            height: side,
+            data: square,
+        });
+        self.done(cond_rgba)
+    }
+
+    /// The condition image warped through `h` (condition pixel-edge → original pixel-edge coordinates, e.g.
+    /// `FrameMap::homography`, the virtual camera's view) with the resize's arithmetic (`ops::warp::warp_cpu`:
+    /// premultiplied Pillow bicubic, the support widened by H's scale at the centre, rounded as Pillow rounds):
+    /// pixels outside the mask and the image are transparent, as in `crop_resize`. When `h` is the crop box's scale and
+    /// translation, this is `crop_resize` up to Pillow's 8-bit intermediate rounding (`tests/kernels_warp.rs`).
+    pub fn warp(self, img: &Rgba8, h: &Homography) -> Result<Preprocessed> {
+        let mut pre = premultiply_rgba(&img.data);
+        for (i, px) in pre.chunks_exact_mut(4).enumerate() {
+            if !self.keep(i) {
+                px.fill(0);
+            }
+        }
+        let plan = WarpPlan::new(h, COND_SIZE, COND_SIZE)?;
+        let v = warp_cpu(&pre, img.width, img.height, &plan)?;
+        let cond_rgba = unpremultiply_rgba(&quantize(&v));
+        Ok(self.done(cond_rgba))
+    }
+
+    fn done(self, cond_rgba: Vec<u8>) -> Preprocessed {
+        Preprocessed {
+            cond_rgba,
+            crop: self.crop,
+            mask_source: self.mask_source,
+            mask: self.mask,
+        }
+    }
+}
+
+/// Preprocess the user's image (and optional mask of the same size) into TGS's condition RGBA plus the crop box:
+/// `cut` then `Cut::crop_resize`.
+/// Errors: a mask of another size than the image, an empty mask (or a fully transparent image), a malformed image.
+pub fn preprocess(img: &Rgba8, mask: Option<&Mask>) -> Result<Preprocessed> {
+    Ok(cut(img, mask)?.crop_resize(img))
 }

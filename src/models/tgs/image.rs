@@ -31,9 +31,19 @@ pub fn resize_to_cond(img: &Rgba8) -> Vec<u8> {
     if img.width == COND_SIZE && img.height == COND_SIZE {
         return img.data.clone();
     }
-    let pre: Vec<u8> = img.data.chunks(4).flat_map(premultiply).collect();
+    let pre = premultiply_rgba(&img.data);
     let out = resize_bicubic_u8x4(&pre, img.width, img.height, COND_SIZE, COND_SIZE);
-    out.chunks(4).flat_map(unpremultiply).collect()
+    unpremultiply_rgba(&out)
+}
+
+/// RGBA8 → Pillow's premultiplied "RGBa" (c·α/255 rounded, its MULDIV255).
+pub fn premultiply_rgba(rgba: &[u8]) -> Vec<u8> {
+    rgba.chunks(4).flat_map(premultiply).collect()
+}
+
+/// Pillow's "RGBa" → RGBA8 (255·c/α truncated and clipped; α ∈ {0, 255} leaves the colour as is).
+pub fn unpremultiply_rgba(rgba: &[u8]) -> Vec<u8> {
+    rgba.chunks(4).flat_map(unpremultiply).collect()
 }
 
 // Pillow's RGBA → RGBa: c·α/255 rounded (its MULDIV255).
@@ -56,17 +66,8 @@ fn unpremultiply(p: &[u8]) -> [u8; 4] {
     [u(p[0]), u(p[1]), u(p[2]), p[3]]
 }
 
-fn bicubic_filter(x: f64) -> f64 {
-    const A: f64 = -0.5;
-    let x = x.abs();
-    if x < 1.0 {
-        ((A + 2.0) * x - (A + 3.0)) * x * x + 1.0
-    } else if x < 2.0 {
-        (((x - 5.0) * x + 8.0) * x - 4.0) * A
-    } else {
-        0.0
-    }
-}
+// Pillow's bicubic (a = −0.5), shared with the perspective warp's reference (`ops::warp`).
+use crate::ops::warp::pillow_cubic as bicubic_filter;
 
 const PRECISION_BITS: u32 = 32 - 8 - 2;
 
