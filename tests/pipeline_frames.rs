@@ -1215,7 +1215,7 @@ fn warped_off_centre_box_matches_centred() {
 
 fn same_view_after_warp(k: &Intrinsics, kr: &Mat3, eye: &Mat3, centred: &Solid, roll: f64) {
     use tg_gpu::ops::warp::Homography;
-    use tg_gpu::pipeline::frames::CondView;
+    use tg_gpu::pipeline::frames::warp_view;
     use tg_gpu::pipeline::preprocess::cut;
     let k = *k;
     let d = [(540.0 - k.cx) / k.fx, (370.0 - k.cy) / k.fy, 1.0];
@@ -1229,7 +1229,7 @@ fn same_view_after_warp(k: &Intrinsics, kr: &Mat3, eye: &Mat3, centred: &Solid, 
     let img_c = render_solid(centred, kr, eye, W, H);
     let img_o = render_solid(&off, kr, eye, W, H);
     let (cut_c, cut_o) = (cut(&img_c, None).unwrap(), cut(&img_o, None).unwrap());
-    let map_o = FrameMap::new_with(&cut_o.crop, &k, &cam(), CondView::Warp).unwrap();
+    let map_o = warp_view(&cut_o, &img_o, &k, &cam()).unwrap();
     let old_map = FrameMap::new(&cut_o.crop, &k, &cam()).unwrap();
     let (r_o, f_o) = (map_o.virtual_rotation, map_o.cond_focal_real);
     let kv = kinv(f_o, f_o, 126.0, 126.0);
@@ -1276,15 +1276,21 @@ fn same_view_after_warp(k: &Intrinsics, kr: &Mat3, eye: &Mat3, centred: &Solid, 
     // today's crops of both images
     let old_o = cut_o.clone().crop_resize(&img_o).cond_rgba;
     let old_c = cut_c.clone().crop_resize(&img_c).cond_rgba;
-    // the pipeline's own view of the centred image (its crop's ray and focal)
-    let map_c = FrameMap::new_with(&cut_c.crop, &k, &cam(), CondView::Warp).unwrap();
+    // the pipeline's own view of the centred image (`warp_view` re-centred on its box)
+    let map_c = warp_view(&cut_c, &img_c, &k, &cam()).unwrap();
     let own_c = cut_c.warp(&img_c, &map_c.homography()).unwrap().cond_rgba;
     let (e_new, d_new) = (cond_rms(&warped_o, &truth), cond_rms(&warped_o, &warped_c));
     let (e_old, d_old) = (cond_rms(&old_o, &truth), cond_rms(&old_o, &old_c));
     let d_own = cond_rms(&warped_o, &own_c);
-    // keystone in condition pixels at the box's corners: where each pipeline puts them against the virtual view
+    // keystone in condition pixels at the box's corners: each pipeline's pixels against its own virtual camera
+    // (the crop's: `FrameMap::new` over the cut's box; the warp's: `warp_view`)
     let (mut ks_old, mut ks_new): (f64, f64) = (0.0, 0.0);
     let hinv = map_o.homography().inverse().unwrap();
+    let view = |m: &FrameMap, x: Vec3| {
+        let xv = mat_vec(&transpose(&m.virtual_rotation), x);
+        let f = m.cond_focal_real;
+        [f * xv[0] / xv[2] + 126.0, f * xv[1] / xv[2] + 126.0]
+    };
     for corner in 0..8 {
         let l = [0, 1, 2].map(|a| {
             if corner >> a & 1 == 1 {
@@ -1296,17 +1302,16 @@ fn same_view_after_warp(k: &Intrinsics, kr: &Mat3, eye: &Mat3, centred: &Solid, 
         let x = mat_vec(&off.r, l);
         let x = [x[0] + off.c[0], x[1] + off.c[1], x[2] + off.c[2]];
         let u = map_o.project(x).unwrap();
-        let xv = mat_vec(&transpose(&r_o), x);
-        let want = [f_o * xv[0] / xv[2] + 126.0, f_o * xv[1] / xv[2] + 126.0];
-        let o = cut_o.crop.original_to_cond(u);
-        let nw = hinv.apply(u).unwrap();
-        ks_old = ks_old.max((o[0] - want[0]).hypot(o[1] - want[1]));
-        ks_new = ks_new.max((nw[0] - want[0]).hypot(nw[1] - want[1]));
+        let (o, w_old) = (cut_o.crop.original_to_cond(u), view(&old_map, x));
+        let (nw, w_new) = (hinv.apply(u).unwrap(), view(&map_o, x));
+        ks_old = ks_old.max((o[0] - w_old[0]).hypot(o[1] - w_old[1]));
+        ks_new = ks_new.max((nw[0] - w_new[0]).hypot(nw[1] - w_new[1]));
     }
     eprintln!(
-        "roll {roll}: off-centre crop {:?}: keystone (object-plane ray error over the square) {:.2} px crop → {:.1e} px warp; \
-         box corners vs the virtual view {ks_old:.2} → {ks_new:.1e} condition px",
-        cut_o.crop, old_map.plane_error_px, map_o.plane_error_px
+        "roll {roll}: off-centre crop {:?}, re-centred view's square {:?}: keystone (object-plane ray error over the \
+         square) {:.2} px crop → {:.1e} px warp; box corners vs the virtual camera {ks_old:.2} → {ks_new:.1e} \
+         condition px",
+        cut_o.crop, map_o.crop, old_map.plane_error_px, map_o.plane_error_px
     );
     eprintln!(
         "rms over white (0..1): resampling alone {e_interp:.4} (bound {bound:.4}); warp vs truth {e_new:.4}, warp \
@@ -1332,8 +1337,9 @@ fn same_view_after_warp(k: &Intrinsics, kr: &Mat3, eye: &Mat3, centred: &Solid, 
         "the crop should not agree: {e_old} / {d_old} vs {bound}"
     );
     if roll == 0.0 {
-        // Each image in its own crop's view: the views differ by where each bbox centre falls (the keystone moves
-        // the off-centre box's), so this is looser, but still far closer than the crops.
-        assert!(d_own < d_old, "own views {d_own} vs crops {d_old}");
+        // Each image in the view the pipeline picks for it (re-centred on its own box in the virtual camera): the
+        // same view up to the boxes' pixel quantization (α > 0 covers whole pixels: ≤ 1 px per edge) and the
+        // polar fit's roll for fy ≠ fx; measured within the same bound.
+        assert!(d_own <= bound, "own views {d_own} vs {bound}");
     }
 }

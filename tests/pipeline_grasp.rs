@@ -16,9 +16,9 @@ use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::camera::CondCamera;
 use tg_gpu::models::tgs::image::Rgba8;
 use tg_gpu::models::tgs::model::TgsWeights;
-use tg_gpu::pipeline::frames::{camera_to_world, default_intrinsics, FrameMap};
+use tg_gpu::pipeline::frames::{camera_to_world, default_intrinsics, warp_view, FrameMap};
 use tg_gpu::pipeline::image::{Frame, Pipeline, PipelineOptions, PipelineWeights, Scale};
-use tg_gpu::pipeline::preprocess::preprocess;
+use tg_gpu::pipeline::preprocess::{cut, preprocess};
 use tg_gpu::weights::SafeTensors;
 
 fn root() -> PathBuf {
@@ -129,8 +129,15 @@ fn known_box_lands_where_the_frame_map_says() {
         (Scale::ObjectSize(0.21), true, Some(k)),
         (Scale::Nominal, true, None),
     ] {
-        let kk = k_given.unwrap_or_else(|| default_intrinsics(&pre.crop, &cond));
-        let map = FrameMap::new(&pre.crop, &kk, &cond).unwrap();
+        // Given intrinsics, the frame is warped into its virtual camera, re-centred on the object (`warp_view`);
+        // without, cropped under TGS's camera over the crop.
+        let map = match k_given {
+            Some(kk) => warp_view(&cut(&image, None).unwrap(), &image, &kk, &cond).unwrap(),
+            None => {
+                let kk = default_intrinsics(&pre.crop, &cond);
+                FrameMap::new(&pre.crop, &kk, &cond).unwrap()
+            }
+        };
         let s = match &scale {
             Scale::CameraDistance(d) => d / map.distance_per_scale,
             Scale::ObjectSize(m) => m / 0.6, // the box's largest extent is 2·0.3

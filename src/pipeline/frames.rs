@@ -39,9 +39,10 @@
 
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::models::tgs::camera::CondCamera;
+use crate::models::tgs::image::Rgba8;
 use crate::models::tgs::image::COND_SIZE;
 use crate::ops::warp::Homography;
-use crate::pipeline::preprocess::CropBox;
+use crate::pipeline::preprocess::{CropBox, Cut, FILL_RATIO_DEN, FILL_RATIO_NUM};
 use crate::{Error, Result};
 use glam::{DMat3, DMat4, DVec3};
 
@@ -440,6 +441,62 @@ impl FrameMap {
             k.fy * q[1] / q[2] + k.cy + 0.5,
         ])
     }
+}
+
+/// Fixed-point steps of `warp_view` at most (it converges in 3–5: the keystone's effect on the box is second
+/// order in the box's angular size).
+const VIEW_STEPS: usize = 10;
+
+/// The map for a condition image warped into the virtual camera (`CondView::Warp`), with that camera re-centred
+/// on the object: the official rule (the object's box centred, its larger side 3/4 of the square) applied in the
+/// virtual camera's pixels rather than the original's, where the keystone moves the box of an off-centre object
+/// off its centre. Start from the cut's crop box (its centre's ray and its side); then, until the box stops
+/// moving (1e-6 condition px and 1e-9 relative size), map the box pixels' corners through H⁻¹ (per row the first
+/// and last pixel: a homography maps the row's segment to a segment), aim the axis at the ray through the box's
+/// centre and scale the crop side by (larger side / 189). The result's `crop` is that last square (fractional
+/// coordinates), whose centre's ray is the axis. Unlike the official integer rule, the side is not floored, so a
+/// centred object fills 189 condition pixels exactly. Errors: as `FrameMap::new`, or a box that maps behind the
+/// virtual camera.
+pub fn warp_view(cut: &Cut, img: &Rgba8, k: &Intrinsics, cam: &CondCamera) -> Result<FrameMap> {
+    let rows = cut.box_rows(img);
+    let target = (COND_SIZE * FILL_RATIO_NUM) as f64 / FILL_RATIO_DEN as f64;
+    let mut map = FrameMap::new_with(&cut.crop, k, cam, CondView::Warp)?;
+    for _ in 0..VIEW_STEPS {
+        let h = map.homography();
+        let behind = || {
+            Error::input(format!(
+                "crop box {:?} with intrinsics {k:?}: the object maps behind the virtual camera",
+                map.crop
+            ))
+        };
+        let hinv = h.inverse().ok_or_else(behind)?;
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for &(r, a, b) in &rows {
+            for (x, y) in [(a, r), (a, r + 1), (b + 1, r), (b + 1, r + 1)] {
+                let p = hinv.apply([x as f64, y as f64]).ok_or_else(behind)?;
+                for i in 0..2 {
+                    lo[i] = lo[i].min(p[i]);
+                    hi[i] = hi[i].max(p[i]);
+                }
+            }
+        }
+        let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+        let ext = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        let half = 0.5 * COND_SIZE as f64;
+        if (c[0] - half).hypot(c[1] - half) < 1e-6 && (ext / target - 1.0).abs() < 1e-9 {
+            break;
+        }
+        let centre = h.apply(c).ok_or_else(behind)?;
+        let side = map.crop.side * ext / target;
+        let crop = CropBox {
+            x0: centre[0] - 0.5 * side,
+            y0: centre[1] - 0.5 * side,
+            side,
+            ..map.crop
+        };
+        map = FrameMap::new_with(&crop, k, cam, CondView::Warp)?;
+    }
+    Ok(map)
 }
 
 // ---------------------------------------------------------------- scale sources

@@ -55,7 +55,7 @@ use crate::outputs::OutputPlan;
 use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
 pub use crate::pipeline::frames::CondView;
 use crate::pipeline::frames::{
-    camera_to_world, default_intrinsics, fit_scale, FrameMap, Rigid, ScaleSource,
+    camera_to_world, default_intrinsics, fit_scale, warp_view, FrameMap, Rigid, ScaleSource,
 };
 use crate::pipeline::preprocess::{cut, object_mask, CropBox, Mask, MaskSource, Preprocessed};
 pub use crate::pipeline::scene::SegmentChoice;
@@ -1008,11 +1008,18 @@ impl Pipeline {
             Some(k) => (k, self.opts.cond_view),
             None => (default_intrinsics(&cut.crop, &self.cond), CondView::Crop),
         };
-        let map = FrameMap::new_with(&cut.crop, &k, &self.cond, view)?;
-        // The pixels are the virtual camera's own view when warped: the map the grasps go through is exact.
-        let pre = match view {
-            CondView::Crop => cut.crop_resize(&frame.image),
-            CondView::Warp => cut.warp(&frame.image, &map.homography())?,
+        // Warped, the pixels are the virtual camera's own view: the map the grasps go through is exact.
+        let (pre, map) = match view {
+            CondView::Crop => {
+                let map = FrameMap::new(&cut.crop, &k, &self.cond)?;
+                (cut.crop_resize(&frame.image), map)
+            }
+            CondView::Warp => {
+                let map = warp_view(&cut, &frame.image, &k, &self.cond)?;
+                let mut pre = cut.warp(&frame.image, &map.homography())?;
+                pre.crop = map.crop;
+                (pre, map)
+            }
         };
         let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
         let pose = frame.camera_pose.map(camera_to_world).transpose()?;

@@ -331,6 +331,24 @@ impl Cut {
         Ok(self.done(cond_rgba))
     }
 
+    /// Each image row holding pixels of the box `cut` drew (α > 0 for the image's own alpha, else the mask's):
+    /// (row, first column, last column). `img` must be the image `cut` was made from.
+    pub fn box_rows(&self, img: &Rgba8) -> Vec<(usize, usize, usize)> {
+        let (bx, by, bw, bh) = self.bb;
+        let on = |i: usize| match self.mask_source {
+            MaskSource::Alpha => img.data[i * 4 + 3] > 0,
+            _ => self.mask[i],
+        };
+        (by..by + bh)
+            .filter_map(|r| {
+                let row = |x: &usize| on(r * img.width + x);
+                let first = (bx..bx + bw).find(row)?;
+                let last = (bx..bx + bw).rev().find(row)?;
+                Some((r, first, last))
+            })
+            .collect()
+    }
+
     fn done(self, cond_rgba: Vec<u8>) -> Preprocessed {
         Preprocessed {
             cond_rgba,
