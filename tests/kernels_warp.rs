@@ -144,23 +144,33 @@ fn crop_homography_is_todays_resize() {
         }
         let plan = WarpPlan::new(&hm, 252, 252).unwrap();
         let x = ctx.upload_u32(&pack_rgba(&pre), &[h, w]).unwrap();
-        let t = std::time::Instant::now();
         let y = ctx.run("warp", |st| warp(st, &x, w, h, &plan)).unwrap();
         let gpu = quantize(&ctx.download_f32(&y).unwrap());
-        let gpu_ms = t.elapsed().as_secs_f64() * 1e3;
-        let t = std::time::Instant::now();
         let cpu = quantize(&warp_cpu(&pre, w, h, &plan).unwrap());
-        let cpu_ms = t.elapsed().as_secs_f64() * 1e3;
         let off = gpu
             .iter()
             .zip(&cpu)
             .filter(|(a, b)| a.abs_diff(**b) > 1)
             .count();
         let flips = gpu.iter().zip(&cpu).filter(|(a, b)| a != b).count();
+        // One warm run each (the kernel compiled above): the submission with its readback, the CPU reference, and
+        // today's crop + resize on the CPU.
+        let time = |f: &mut dyn FnMut()| {
+            let t = std::time::Instant::now();
+            f();
+            t.elapsed().as_secs_f64() * 1e3
+        };
+        let gpu_ms = time(&mut || {
+            let y = ctx.run("warp", |st| warp(st, &x, w, h, &plan)).unwrap();
+            ctx.download_f32(&y).unwrap();
+        });
+        let cpu_ms = time(&mut || {
+            warp_cpu(&pre, w, h, &plan).unwrap();
+        });
         eprintln!(
-            "kernel vs reference: {flips} values 1 LSB apart, {off} more; warp of the 252² crop: GPU {gpu_ms:.1} ms \
-             (one run, with upload wait and readback), its CPU reference {cpu_ms:.1} ms, today's CPU crop + resize \
-             {crop_ms:.1} ms"
+            "kernel vs reference: {flips} values 1 LSB apart, {off} more; warp to 252² on {}: {gpu_ms:.1} ms (a \
+             submission and its readback), its CPU reference {cpu_ms:.1} ms, today's CPU crop + resize {crop_ms:.1} ms",
+            ctx.info.name
         );
         assert_eq!(off, 0);
         assert!(flips * 100 <= gpu.len(), "{flips} values flipped");

@@ -319,6 +319,18 @@ fn custom_intrinsics_axis_exact_plane_within_bound() {
     // principal point and 17° wide, that is 10.8 px at the square's corners (6 % of its side) and 6.5 px within the
     // object's central 75 %. Pin it so a change in the geometry shows.
     assert!(map.plane_error_px < 0.065 * crop.side && e_inner < 0.04 * crop.side);
+    // Warped into the virtual camera (`CondView::Warp`) the same crop has no keystone or anisotropy left: the same
+    // map, with the condition pixels through `FrameMap::homography`.
+    let warped =
+        FrameMap::new_with(&crop, &k, &cam(), tg_gpu::pipeline::frames::CondView::Warp).unwrap();
+    eprintln!(
+        "the same crop warped: object-plane ray error {:.1e} px (cropped {:.2} px)",
+        warped.plane_error_px, map.plane_error_px
+    );
+    assert!(
+        warped.plane_error_px < 1e-9
+            && (warped.distance_per_scale - map.distance_per_scale).abs() < 1e-12
+    );
     // a crop centred on the principal point with fx ≠ fy: only the anisotropy (fy/fx = 0.95) is left
     let centred = CropBox {
         x0: k.cx + 0.5 - 90.0,

@@ -21,13 +21,21 @@
 //! intrinsics (`default_intrinsics`: the TGS camera scaled to the crop) f_r = f_t, d_eff = d_t, R_v = I, and the
 //! map is exact for every point: the real camera is the TGS camera scaled by `scale`.
 //!
-//! Exactness otherwise: points on the TGS optical axis land exactly on the crop centre's ray (any scale, offset 0
+//! **The condition image** (`FrameMap::view`, `CondView`). Cropped (`CondView::Crop`, the official crop + resize):
+//! condition p ↔ original `CropBox::cond_to_original(p)`, a scale and a translation, which the virtual camera
+//! matches to first order only (below). Warped (`CondView::Warp`, what `pipeline::image` does when the intrinsics
+//! are given): the original is resampled through `FrameMap::homography`, H = K_real·R_v·K_v⁻¹, so the condition
+//! image IS the virtual camera's view and `plane_error_px` is 0 to rounding; `warp_view` first re-centres that
+//! camera on the object (its box centred and 3/4 of the square in the virtual camera's own pixels). With the
+//! default intrinsics R_v = I and H is the crop, so that case is always cropped.
+//!
+//! Exactness otherwise (cropped): points on the TGS optical axis land exactly on the crop centre's ray (any scale, offset 0
 //! or not). Points on the TGS "object plane" (through the origin, ⊥ the TGS axis, whose image the condition view
 //! is) land on the right ray up to `plane_error_px` (measured over the whole crop square at construction, in
 //! original pixels): first-order anisotropy of the oblique crop (angular pixel size ∝ cos²θ along the tilt, cos θ
-//! across it, and fx/fy) plus the keystone. A point Δ in front of / behind that plane (along the TGS axis) has an
+//! across it, and fx/fy) plus the keystone; warped, both are gone. A point Δ in front of / behind that plane (along the TGS axis) has an
 //! extra relative lateral error |Δ|·|1/d_t − 1/d_eff| (a similarity cannot change TGS's 40° perspective into the
-//! crop's). A user-supplied offset (depth fit) shifts along `axis`, not along each point's ray.
+//! crop's), cropped or warped. A user-supplied offset (depth fit) shifts along `axis`, not along each point's ray.
 //!
 //! Note on the brief's "origin at depth scale·d_t": that holds with the default intrinsics; with other intrinsics
 //! placing it at scale·d_t would put every off-axis point on the wrong ray whenever the crop's field of view is not

@@ -1,6 +1,8 @@
 //! One image → ranked 6-DoF grasps in metres: the loop API (`Pipeline`) behind `tg-gpu grasp`.
 //!
-//! A frame goes: preprocess on the CPU (crop to the mask's box, pad to TGS's square, resize; the crop box is kept)
+//! A frame goes: preprocess on the CPU (crop to the mask's box, pad to TGS's square, resize; the crop box is kept;
+//! with the real intrinsics given, the original warped into the virtual camera the grasps are mapped through
+//! instead, `CondView::Warp`, so an off-centre object keeps no keystone)
 //! → upload the condition image and camera vectors → ONE submission that records the reconstruction (by default
 //! only its point branch, `Record::Points`: the grasps read the dense cloud alone), maps the dense cloud into the
 //! camera (or world) frame at metric scale and centres it on the GPU (`transform_points`, writing straight into

@@ -8,10 +8,16 @@
 //! (Pillow's premultiplied bicubic). The official pre-step goes through a 256×256 Lanczos PNG first; resizing the
 //! square directly keeps the same edge-aligned geometry, so the crop box below is exact either way.
 //!
+//! `preprocess` is `cut` (the mask, its box and the square: `Cut`) then `Cut::crop_resize` (the above). The
+//! perspective-correct alternative `Cut::warp` resamples the original through a homography instead (the virtual
+//! camera's view, `FrameMap::homography`, with the resize's arithmetic: `ops::warp`); `pipeline::image` uses it
+//! when the real intrinsics are given (`CondView`).
+//!
 //! Pixel convention: pixel-edge coordinates, pixel (row r, col c) spans [c, c+1) × [r, r+1) in both the original
 //! image and the condition image. Condition coordinate p ∈ [0, 252) maps to original x = x0 + p·side/252 (same in
 //! y), where `CropBox { x0, y0, side }` is the square's top-left corner and side in original pixels (the square may
-//! extend past the image; that part is padding).
+//! extend past the image; that part is padding). A warp's homography maps condition pixel-edge coordinates to
+//! original pixel-edge coordinates in the same convention, and output pixel (i, j) samples it at (j + ½, i + ½).
 
 use std::path::{Path, PathBuf};
 
