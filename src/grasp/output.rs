@@ -151,7 +151,8 @@ pub struct CountsDoc {
     pub submissions: usize,
 }
 
-/// The crop square in the input image's pixels.
+/// The crop square in the input image's pixels (for a frame warped into its virtual camera, the square that
+/// camera stands for: `pipeline::image::FrameGrasps::crop`).
 #[derive(Serialize, Debug, Clone)]
 pub struct CropDoc {
     pub side: f64,

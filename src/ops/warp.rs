@@ -226,7 +226,8 @@ pub fn warp_cpu(src: &[u8], w: usize, h: usize, plan: &WarpPlan) -> Result<Vec<f
         ));
     }
     let mut out = vec![0f32; plan.wo * plan.ho * 4];
-    let (mut tx, mut ty): (Vec<(i64, f64)>, Vec<(i64, f64)>) = (Vec::new(), Vec::new());
+    let mut tx: Vec<(i64, f64)> = Vec::new();
+    let mut ty: Vec<(i64, f64)> = Vec::new();
     for i in 0..plan.ho {
         for j in 0..plan.wo {
             let Some(q) = plan.h.apply([j as f64 + 0.5, i as f64 + 0.5]) else {

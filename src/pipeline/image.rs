@@ -371,6 +371,8 @@ pub struct FrameGrasps {
     pub scale: f64,
     pub scale_source: &'static str,
     pub mask_source: MaskSource,
+    /// The square the condition image was cut from; for a warped frame (`CondView::Warp`) the square whose centre's
+    /// ray and side define the virtual camera (`frames::warp_view`, fractional pixels).
     pub crop: CropBox,
     /// The intrinsics the frame was mapped with (the frame's own, else `default_intrinsics` over the crop): the
     /// camera the grasps project through onto the image.
