@@ -256,13 +256,14 @@ pub struct FrameMap {
 }
 
 /// How condition pixels relate to original pixels (what the condition image was made with, `pipeline::preprocess`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum CondView {
     /// Cropped and resized (`preprocess::preprocess`): condition p ↔ `CropBox::cond_to_original(p)`, a scale and a
     /// translation. The virtual camera then matches the pixels to first order only (`plane_error_px`).
     Crop,
-    /// Warped into the virtual camera through `FrameMap::homography` (`preprocess::preprocess_warped`): the
-    /// condition image is that pinhole camera's view, exactly.
+    /// Warped into the virtual camera through `FrameMap::homography` (`preprocess::Cut::warp`): the condition
+    /// image is that pinhole camera's view, exactly. The pipeline's default for frames with intrinsics.
+    #[default]
     Warp,
 }
 

@@ -1323,6 +1323,8 @@ pub struct GraspJob {
     pub dinov2: std::path::PathBuf,
     pub cgn: std::path::PathBuf,
     pub intrinsics: Option<Intrinsics>,
+    /// How a frame with intrinsics makes its condition image (`PipelineOptions::cond_view`).
+    pub cond_view: CondView,
     pub camera_pose: Option<std::path::PathBuf>,
     pub depth: Option<std::path::PathBuf>,
     /// Multiplies the depth values as read (16-bit PNG and integer `.npy` are millimetres, float `.npy` metres).
@@ -1652,6 +1654,7 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
             post,
             gripper: GripperParams::of_hand(&job.gripper.hand),
             keep_cloud: job.cloud.is_some(),
+            cond_view: job.cond_view,
             ..Default::default()
         },
     )?;

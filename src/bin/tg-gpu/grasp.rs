@@ -36,6 +36,11 @@ pub struct GraspArgs {
     /// The real camera's intrinsics for IMAGE, fx,fy,cx,cy in pixels (default: TGS's 40° camera over the crop).
     #[arg(long, allow_hyphen_values = true)]
     pub intrinsics: Option<tg_gpu::io::depth::Intrinsics>,
+    /// With --intrinsics: crop and resize the object's square as TGS's official preprocessing does, instead of
+    /// warping the image into the virtual camera the grasps are mapped through (which removes an off-centre
+    /// object's keystone).
+    #[arg(long, requires = "intrinsics")]
+    pub crop: bool,
     /// Camera-to-world 4×4 `.npy` (OpenCV axes): grasps and cloud are then given in the world frame.
     #[arg(long)]
     pub camera_pose: Option<std::path::PathBuf>,
@@ -93,6 +98,7 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         dinov2,
         cgn,
         intrinsics,
+        crop,
         camera_pose,
         depth,
         depth_scale,
@@ -149,6 +155,11 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         dinov2: resolve(dinov2.as_deref(), DINOV2_WEIGHTS),
         cgn: resolve(cgn.as_deref(), CGN_WEIGHTS),
         intrinsics: *intrinsics,
+        cond_view: if *crop {
+            tg_gpu::pipeline::image::CondView::Crop
+        } else {
+            tg_gpu::pipeline::image::CondView::Warp
+        },
         camera_pose: camera_pose.clone(),
         depth: depth.clone(),
         depth_scale: depth_scale.unwrap_or(1.0),
