@@ -369,6 +369,11 @@ fn grasp_command_bad_inputs_fail_cleanly() {
         ]),
         "depth.png",
     );
+    // --crop chooses how a frame with intrinsics is cut: without --intrinsics it means nothing.
+    check(
+        grasp(&["--crop".as_ref(), "--out".as_ref(), out.as_os_str()]),
+        "--intrinsics",
+    );
     // Intrinsics that do not fit the image.
     check(
         grasp(&[
