@@ -29,13 +29,14 @@
 //! camera on the object (its box centred and 3/4 of the square in the virtual camera's own pixels). With the
 //! default intrinsics R_v = I and H is the crop, so that case is always cropped.
 //!
-//! Exactness otherwise (cropped): points on the TGS optical axis land exactly on the crop centre's ray (any scale, offset 0
-//! or not). Points on the TGS "object plane" (through the origin, ⊥ the TGS axis, whose image the condition view
-//! is) land on the right ray up to `plane_error_px` (measured over the whole crop square at construction, in
-//! original pixels): first-order anisotropy of the oblique crop (angular pixel size ∝ cos²θ along the tilt, cos θ
-//! across it, and fx/fy) plus the keystone; warped, both are gone. A point Δ in front of / behind that plane (along the TGS axis) has an
-//! extra relative lateral error |Δ|·|1/d_t − 1/d_eff| (a similarity cannot change TGS's 40° perspective into the
-//! crop's), cropped or warped. A user-supplied offset (depth fit) shifts along `axis`, not along each point's ray.
+//! Exactness otherwise (cropped): points on the TGS optical axis land exactly on the crop centre's ray (any scale,
+//! offset 0 or not). Points on the TGS "object plane" (through the origin, ⊥ the TGS axis, whose image the
+//! condition view is) land on the right ray up to `plane_error_px` (measured over the whole crop square at
+//! construction, in original pixels): first-order anisotropy of the oblique crop (angular pixel size ∝ cos²θ along
+//! the tilt, cos θ across it, and fx/fy) plus the keystone; warped, both are gone. A point Δ in front of / behind
+//! that plane (along the TGS axis) has an extra relative lateral error |Δ|·|1/d_t − 1/d_eff| (a similarity cannot
+//! change TGS's 40° perspective into the crop's), cropped or warped. A user-supplied offset (depth fit) shifts
+//! along `axis`, not along each point's ray.
 //!
 //! Note on the brief's "origin at depth scale·d_t": that holds with the default intrinsics; with other intrinsics
 //! placing it at scale·d_t would put every off-axis point on the wrong ray whenever the crop's field of view is not
@@ -47,8 +48,7 @@
 
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::models::tgs::camera::CondCamera;
-use crate::models::tgs::image::Rgba8;
-use crate::models::tgs::image::COND_SIZE;
+use crate::models::tgs::image::{Rgba8, COND_SIZE};
 use crate::ops::warp::Homography;
 use crate::pipeline::preprocess::{CropBox, Cut, FILL_RATIO_DEN, FILL_RATIO_NUM};
 use crate::{Error, Result};
