@@ -21,13 +21,22 @@
 //! intrinsics (`default_intrinsics`: the TGS camera scaled to the crop) f_r = f_t, d_eff = d_t, R_v = I, and the
 //! map is exact for every point: the real camera is the TGS camera scaled by `scale`.
 //!
-//! Exactness otherwise: points on the TGS optical axis land exactly on the crop centre's ray (any scale, offset 0
-//! or not). Points on the TGS "object plane" (through the origin, ⊥ the TGS axis, whose image the condition view
-//! is) land on the right ray up to `plane_error_px` (measured over the whole crop square at construction, in
-//! original pixels): first-order anisotropy of the oblique crop (angular pixel size ∝ cos²θ along the tilt, cos θ
-//! across it, and fx/fy) plus the keystone. A point Δ in front of / behind that plane (along the TGS axis) has an
-//! extra relative lateral error |Δ|·|1/d_t − 1/d_eff| (a similarity cannot change TGS's 40° perspective into the
-//! crop's). A user-supplied offset (depth fit) shifts along `axis`, not along each point's ray.
+//! **The condition image** (`FrameMap::view`, `CondView`). Cropped (`CondView::Crop`, the official crop + resize):
+//! condition p ↔ original `CropBox::cond_to_original(p)`, a scale and a translation, which the virtual camera
+//! matches to first order only (below). Warped (`CondView::Warp`, what `pipeline::image` does when the intrinsics
+//! are given): the original is resampled through `FrameMap::homography`, H = K_real·R_v·K_v⁻¹, so the condition
+//! image IS the virtual camera's view and `plane_error_px` is 0 to rounding; `warp_view` first re-centres that
+//! camera on the object (its box centred and 3/4 of the square in the virtual camera's own pixels). With the
+//! default intrinsics R_v = I and H is the crop, so that case is always cropped.
+//!
+//! Exactness otherwise (cropped): points on the TGS optical axis land exactly on the crop centre's ray (any scale,
+//! offset 0 or not). Points on the TGS "object plane" (through the origin, ⊥ the TGS axis, whose image the
+//! condition view is) land on the right ray up to `plane_error_px` (measured over the whole crop square at
+//! construction, in original pixels): first-order anisotropy of the oblique crop (angular pixel size ∝ cos²θ along
+//! the tilt, cos θ across it, and fx/fy) plus the keystone; warped, both are gone. A point Δ in front of / behind
+//! that plane (along the TGS axis) has an extra relative lateral error |Δ|·|1/d_t − 1/d_eff| (a similarity cannot
+//! change TGS's 40° perspective into the crop's), cropped or warped. A user-supplied offset (depth fit) shifts
+//! along `axis`, not along each point's ray.
 //!
 //! Note on the brief's "origin at depth scale·d_t": that holds with the default intrinsics; with other intrinsics
 //! placing it at scale·d_t would put every off-axis point on the wrong ray whenever the crop's field of view is not
@@ -38,8 +47,11 @@
 //! Grasp poses: `FrameMap::apply_pose` (TGS → camera) then `Rigid::apply_pose` (camera → world).
 
 use crate::io::depth::{DepthImage, Intrinsics};
+use crate::io::image::RgbaView;
 use crate::models::tgs::camera::CondCamera;
-use crate::pipeline::preprocess::CropBox;
+use crate::models::tgs::image::COND_SIZE;
+use crate::ops::warp::Homography;
+use crate::pipeline::preprocess::{CropBox, Cut, FILL_RATIO_DEN, FILL_RATIO_NUM};
 use crate::{Error, Result};
 use glam::{DMat3, DMat4, DVec3};
 
@@ -239,12 +251,37 @@ pub struct FrameMap {
     pub crop: CropBox,
     /// The TGS camera distance d_t.
     pub cond_distance: f64,
+    /// How the condition image was cut from the original: cropped (`cond_to_original` linear) or warped into the
+    /// virtual camera (`homography`).
+    pub view: CondView,
+}
+
+/// How condition pixels relate to original pixels (what the condition image was made with, `pipeline::preprocess`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum CondView {
+    /// Cropped and resized (`preprocess::preprocess`): condition p ↔ `CropBox::cond_to_original(p)`, a scale and a
+    /// translation. The virtual camera then matches the pixels to first order only (`plane_error_px`).
+    Crop,
+    /// Warped into the virtual camera through `FrameMap::homography` (`preprocess::Cut::warp`): the condition
+    /// image is that pinhole camera's view, exactly. The pipeline's default for frames with intrinsics.
+    #[default]
+    Warp,
 }
 
 impl FrameMap {
     /// The scale-1, offset-0 map for this crop, real intrinsics and TGS condition camera. Errors: a bad crop box,
     /// intrinsics that do not fit the image (`crop.width`×`crop.height`), a bad condition camera.
     pub fn new(crop: &CropBox, k: &Intrinsics, cam: &CondCamera) -> Result<FrameMap> {
+        FrameMap::new_with(crop, k, cam, CondView::Crop)
+    }
+
+    /// As `new`, for a condition image made as `view` says (`plane_error_px` is measured through it).
+    pub fn new_with(
+        crop: &CropBox,
+        k: &Intrinsics,
+        cam: &CondCamera,
+        view: CondView,
+    ) -> Result<FrameMap> {
         crop.validate()?;
         check_intrinsics(k, crop.width, crop.height)?;
         check_cond_camera(cam)?;
@@ -292,6 +329,7 @@ impl FrameMap {
             intrinsics: *k,
             crop: *crop,
             cond_distance: d_t,
+            view,
         };
         map.t = (a * map.distance_per_scale).to_array();
         if !(map.r.iter().flatten().chain(&map.t).all(|v| v.is_finite())
@@ -314,14 +352,47 @@ impl FrameMap {
             for j in 0..=N {
                 let p = [size * j as f64 / N as f64, size * i as f64 / N as f64];
                 let x = cond_unproject(cam, p, self.cond_distance);
-                let want = self.crop.cond_to_original(p);
-                worst = worst.max(match self.project(self.apply(x)) {
-                    Some(u) => (u[0] - want[0]).hypot(u[1] - want[1]),
-                    None => f64::INFINITY,
-                });
+                worst = worst.max(
+                    match (self.project(self.apply(x)), self.cond_to_original(p)) {
+                        (Some(u), Some(want)) => (u[0] - want[0]).hypot(u[1] - want[1]),
+                        _ => f64::INFINITY,
+                    },
+                );
             }
         }
         worst
+    }
+
+    /// The virtual camera's pixels → the original image's, both pixel-edge coordinates: H = K_real·R_v·K_v⁻¹ with
+    /// K_v = [f_r 0 c; 0 f_r c; 0 0 1] (c = 126, the condition square's centre), R_v = `virtual_rotation` and
+    /// K_real = [fx 0 cx + ½; 0 fy cy + ½; 0 0 1] (OpenCV's pixel centres moved to edges). Warping the original
+    /// through it makes the condition image the virtual camera's own view. With the default intrinsics R_v = I,
+    /// f_r = f_t and H is the crop's scale and translation (`CropBox::cond_to_original`).
+    pub fn homography(&self) -> Homography {
+        let k = &self.intrinsics;
+        let kr = DMat3::from_cols(
+            DVec3::new(k.fx, 0.0, 0.0),
+            DVec3::new(0.0, k.fy, 0.0),
+            DVec3::new(k.cx + 0.5, k.cy + 0.5, 1.0),
+        );
+        let c = 0.5 * COND_SIZE as f64;
+        let f = self.cond_focal_real;
+        let kv_inv = DMat3::from_cols(
+            DVec3::new(1.0 / f, 0.0, 0.0),
+            DVec3::new(0.0, 1.0 / f, 0.0),
+            DVec3::new(-c / f, -c / f, 1.0),
+        );
+        Homography {
+            m: rows3(kr * mat3(&self.virtual_rotation) * kv_inv),
+        }
+    }
+
+    /// Original-image pixel-edge coordinates of condition pixel-edge coordinates `p`, through `view`.
+    pub fn cond_to_original(&self, p: [f64; 2]) -> Option<[f64; 2]> {
+        match self.view {
+            CondView::Crop => Some(self.crop.cond_to_original(p)),
+            CondView::Warp => self.homography().apply(p),
+        }
     }
 
     /// The same geometry with another scale (metres per TGS unit, > 0) and offset along `axis` (metres).
@@ -380,6 +451,67 @@ impl FrameMap {
             k.fy * q[1] / q[2] + k.cy + 0.5,
         ])
     }
+}
+
+/// Fixed-point steps of `warp_view` at most (it converges in 3–5: the keystone's effect on the box is second
+/// order in the box's angular size).
+const VIEW_STEPS: usize = 10;
+
+/// The map for a condition image warped into the virtual camera (`CondView::Warp`), with that camera re-centred
+/// on the object: the official rule (the object's box centred, its larger side 3/4 of the square) applied in the
+/// virtual camera's pixels rather than the original's, where the keystone moves the box of an off-centre object
+/// off its centre. Start from the cut's crop box (its centre's ray and its side); then, until the box stops
+/// moving (1e-6 condition px and 1e-9 relative size), map the box pixels' corners through H⁻¹ (per row the first
+/// and last pixel: a homography maps the row's segment to a segment), aim the axis at the ray through the box's
+/// centre and scale the crop side by (larger side / 189). The result's `crop` is that last square (fractional
+/// coordinates), whose centre's ray is the axis. Unlike the official integer rule, the side is not floored, so a
+/// centred object fills 189 condition pixels exactly. Errors: as `FrameMap::new`, or a box that maps behind the
+/// virtual camera.
+pub fn warp_view<'i>(
+    cut: &Cut,
+    img: impl Into<RgbaView<'i>>,
+    k: &Intrinsics,
+    cam: &CondCamera,
+) -> Result<FrameMap> {
+    let rows = cut.box_rows(img);
+    let target = (COND_SIZE * FILL_RATIO_NUM) as f64 / FILL_RATIO_DEN as f64;
+    let mut map = FrameMap::new_with(&cut.crop, k, cam, CondView::Warp)?;
+    for _ in 0..VIEW_STEPS {
+        let h = map.homography();
+        let behind = || {
+            Error::input(format!(
+                "crop box {:?} with intrinsics {k:?}: the object maps behind the virtual camera",
+                map.crop
+            ))
+        };
+        let hinv = h.inverse().ok_or_else(behind)?;
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for &(r, a, b) in &rows {
+            for (x, y) in [(a, r), (a, r + 1), (b + 1, r), (b + 1, r + 1)] {
+                let p = hinv.apply([x as f64, y as f64]).ok_or_else(behind)?;
+                for i in 0..2 {
+                    lo[i] = lo[i].min(p[i]);
+                    hi[i] = hi[i].max(p[i]);
+                }
+            }
+        }
+        let c = [0.5 * (lo[0] + hi[0]), 0.5 * (lo[1] + hi[1])];
+        let ext = (hi[0] - lo[0]).max(hi[1] - lo[1]);
+        let half = 0.5 * COND_SIZE as f64;
+        if (c[0] - half).hypot(c[1] - half) < 1e-6 && (ext / target - 1.0).abs() < 1e-9 {
+            break;
+        }
+        let centre = h.apply(c).ok_or_else(behind)?;
+        let side = map.crop.side * ext / target;
+        let crop = CropBox {
+            x0: centre[0] - 0.5 * side,
+            y0: centre[1] - 0.5 * side,
+            side,
+            ..map.crop
+        };
+        map = FrameMap::new_with(&crop, k, cam, CondView::Warp)?;
+    }
+    Ok(map)
 }
 
 // ---------------------------------------------------------------- scale sources

@@ -1,6 +1,8 @@
 //! One image → ranked 6-DoF grasps in metres: the loop API (`Pipeline`) behind `tg-gpu grasp`.
 //!
-//! A frame goes: preprocess on the CPU (crop to the mask's box, pad to TGS's square, resize; the crop box is kept)
+//! A frame goes: preprocess on the CPU (crop to the mask's box, pad to TGS's square, resize; the crop box is kept;
+//! with the real intrinsics given, the original warped into the virtual camera the grasps are mapped through
+//! instead, `CondView::Warp`, so an off-centre object keeps no keystone)
 //! → upload the condition image and camera vectors → ONE submission that records the reconstruction (by default
 //! only its point branch, `Record::Points`: the grasps read the dense cloud alone), maps the dense cloud into the
 //! camera (or world) frame at metric scale and centres it on the GPU (`transform_points`, writing straight into
@@ -53,12 +55,11 @@ use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
 use crate::ops::transform_points::{transform_points, MapScale, PointMap};
 use crate::outputs::OutputPlan;
 use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
+pub use crate::pipeline::frames::CondView;
 use crate::pipeline::frames::{
-    camera_to_world, default_intrinsics, fit_scale, FrameMap, Rigid, ScaleSource,
+    camera_to_world, default_intrinsics, fit_scale, warp_view, FrameMap, Rigid, ScaleSource,
 };
-use crate::pipeline::preprocess::{
-    object_mask, preprocess, CropBox, Mask, MaskSource, Preprocessed,
-};
+use crate::pipeline::preprocess::{cut, object_mask, CropBox, Mask, MaskSource, Preprocessed};
 pub use crate::pipeline::scene::SegmentChoice;
 use crate::{Error, Result};
 
@@ -82,6 +83,11 @@ pub struct PipelineOptions {
     /// [`Record::Points`] (the point branch: well under half of the whole forward's FLOPs, `bench pipeline`);
     /// [`Record::Whole`] records the whole forward to the Gaussians (the same cloud, bit for bit).
     pub record: Record,
+    /// How a frame WITH intrinsics makes its condition image: [`CondView::Warp`] (the default) warps the original
+    /// into the virtual camera the grasps are mapped through (`FrameMap::homography`), so an off-centre object
+    /// loses the crop's keystone; [`CondView::Crop`] is the official crop + resize. A frame without intrinsics is
+    /// always cropped: its camera is TGS's over the crop, for which the warp is that crop.
+    pub cond_view: CondView,
 }
 
 impl Default for PipelineOptions {
@@ -91,6 +97,7 @@ impl Default for PipelineOptions {
             gripper: GripperParams::default(),
             keep_cloud: true,
             record: Record::Points,
+            cond_view: CondView::Warp,
         }
     }
 }
@@ -368,6 +375,8 @@ pub struct FrameGrasps {
     pub scale: f64,
     pub scale_source: &'static str,
     pub mask_source: MaskSource,
+    /// The square the condition image was cut from; for a warped frame (`CondView::Warp`) the square whose centre's
+    /// ray and side define the virtual camera (`frames::warp_view`, fractional pixels).
     pub crop: CropBox,
     /// The intrinsics the frame was mapped with (the frame's own, else `default_intrinsics` over the crop): the
     /// camera the grasps project through onto the image.
@@ -1000,15 +1009,27 @@ impl Pipeline {
         mask: Option<&Mask>,
         intrinsics: Option<Intrinsics>,
     ) -> Result<Prepped> {
-        let pre = preprocess(&frame.image, mask)?;
+        let cut = cut(&frame.image, mask)?;
         // Every input is checked before the frame's first upload (`Frame::validate`).
-        check_frame_inputs(frame, &pre.mask, "the depth image")?;
-        let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
-        let k = match intrinsics {
-            Some(k) => k,
-            None => default_intrinsics(&pre.crop, &self.cond),
+        check_frame_inputs(frame, &cut.mask, "the depth image")?;
+        let (k, view) = match intrinsics {
+            Some(k) => (k, self.opts.cond_view),
+            None => (default_intrinsics(&cut.crop, &self.cond), CondView::Crop),
         };
-        let map = FrameMap::new(&pre.crop, &k, &self.cond)?;
+        // Warped, the pixels are the virtual camera's own view: the map the grasps go through is exact.
+        let (pre, map) = match view {
+            CondView::Crop => {
+                let map = FrameMap::new(&cut.crop, &k, &self.cond)?;
+                (cut.crop_resize(&frame.image), map)
+            }
+            CondView::Warp => {
+                let map = warp_view(&cut, &frame.image, &k, &self.cond)?;
+                let mut pre = cut.warp(&frame.image, &map.homography())?;
+                pre.crop = map.crop;
+                (pre, map)
+            }
+        };
+        let image = cond_from_rgba(&pre.cond_rgba, COND_SIZE)?;
         let pose = frame.camera_pose.map(camera_to_world).transpose()?;
         Ok(Prepped {
             pre,
@@ -1306,6 +1327,8 @@ pub struct GraspJob {
     pub dinov2: std::path::PathBuf,
     pub cgn: std::path::PathBuf,
     pub intrinsics: Option<Intrinsics>,
+    /// How a frame with intrinsics makes its condition image (`PipelineOptions::cond_view`).
+    pub cond_view: CondView,
     pub camera_pose: Option<std::path::PathBuf>,
     pub depth: Option<std::path::PathBuf>,
     /// Multiplies the depth values as read (16-bit PNG and integer `.npy` are millimetres, float `.npy` metres).
@@ -1636,6 +1659,7 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
             post,
             gripper: GripperParams::of_hand(&job.gripper.hand),
             keep_cloud: job.cloud.is_some(),
+            cond_view: job.cond_view,
             ..Default::default()
         },
     )?;
