@@ -524,8 +524,13 @@ impl<P> std::ops::Deref for Kernel<P> {
 /// (the `ShaderSpec`'s address, entry point, constants).
 type KernelKey = (usize, String, Vec<(&'static str, u32)>);
 
-/// A bind group's identity: the kernel's id and, per slot, (buffer allocation address, offset, size).
-pub(crate) type BindKey = (u64, Vec<(usize, u64, u64)>);
+/// Most bindings a kernel may declare (the widest, batchnorm, has 13): bind keys are fixed arrays, so a lookup
+/// allocates nothing.
+pub(crate) const MAX_BIND_SLOTS: usize = 16;
+
+/// A bind group's identity: the kernel's id, the slot count and, per slot, (buffer allocation address, offset,
+/// size); unused slots are zero.
+pub(crate) type BindKey = (u64, usize, [(usize, u64, u64); MAX_BIND_SLOTS]);
 
 /// Most bind groups kept; past it the least recently used quarter goes (dead buffers' groups first).
 const BIND_CACHE_CAP: usize = 16384;
@@ -548,13 +553,11 @@ pub(crate) struct BindCache {
 
 impl BindCache {
     pub(crate) fn key(kernel: u64, slots: &[(&Arc<wgpu::Buffer>, u64, u64)]) -> BindKey {
-        (
-            kernel,
-            slots
-                .iter()
-                .map(|(b, off, size)| (Arc::as_ptr(b) as usize, *off, *size))
-                .collect(),
-        )
+        let mut a = [(0usize, 0u64, 0u64); MAX_BIND_SLOTS];
+        for (d, (b, off, size)) in a.iter_mut().zip(slots) {
+            *d = (Arc::as_ptr(b) as usize, *off, *size);
+        }
+        (kernel, slots.len(), a)
     }
 
     pub(crate) fn get(&mut self, key: &BindKey) -> Option<wgpu::BindGroup> {
@@ -599,9 +602,41 @@ impl BindCache {
     }
 }
 
+/// A `Context::kernel` call already answered: its arguments as given and the pipeline they resolved to.
+struct FastEntry {
+    spec: usize,
+    entry: String,
+    overrides: Vec<(String, u32)>,
+    kernel: Arc<CompiledKernel>,
+}
+
+impl FastEntry {
+    fn is(&self, spec: usize, entry: &str, overrides: &[(&str, u32)]) -> bool {
+        self.spec == spec
+            && self.entry == entry
+            && self.overrides.len() == overrides.len()
+            && self
+                .overrides
+                .iter()
+                .zip(overrides)
+                .all(|((n, v), (m, w))| n == m && v == w)
+    }
+}
+
+fn fast_hash(spec: usize, entry: &str, overrides: &[(&str, u32)]) -> u64 {
+    use std::hash::{Hash, Hasher};
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    spec.hash(&mut h);
+    entry.hash(&mut h);
+    overrides.hash(&mut h);
+    h.finish()
+}
+
 #[derive(Default)]
 pub(crate) struct Registry {
     kernels: Mutex<HashMap<KernelKey, Arc<CompiledKernel>>>,
+    /// `Context::kernel`'s calls by a hash of their arguments (each bucket checked exactly).
+    fast: Mutex<HashMap<u64, Vec<FastEntry>>>,
     pub(crate) bind_groups: Mutex<BindCache>,
     /// Stage label → the uniform buffer of each of its dispatches, in recording order, with the bytes last
     /// written (`Stage::bind_group`): a stage recorded again with the same params rewrites none of them.
@@ -653,6 +688,15 @@ pub fn reflect_slots(name: &str, module: &naga::Module) -> Result<Vec<Slot>> {
         found.push((b.binding, slot));
     }
     found.sort_by_key(|(b, _)| *b);
+    if found.len() > MAX_BIND_SLOTS {
+        return Err(Error::kernel(
+            name,
+            format!(
+                "{} bindings, more than the {MAX_BIND_SLOTS} a kernel may have",
+                found.len()
+            ),
+        ));
+    }
     for (i, (b, _)) in found.iter().enumerate() {
         if *b as usize != i {
             return Err(Error::kernel(
@@ -684,6 +728,45 @@ impl Context {
                 ),
             ));
         }
+        let spec_addr = spec as *const ShaderSpec as usize;
+        // The per-dispatch path: a call made before with these very arguments finds its pipeline without
+        // allocating (no key String, no resolved constant list).
+        let fast = fast_hash(spec_addr, entry, overrides);
+        if let Some(k) = self
+            .registry
+            .fast
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&fast)
+            .and_then(|v| v.iter().find(|e| e.is(spec_addr, entry, overrides)))
+        {
+            return Ok(Kernel {
+                compiled: k.kernel.clone(),
+                _params: PhantomData,
+            });
+        }
+        let k = self.kernel_slow(spec, entry, overrides)?;
+        self.registry
+            .fast
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .entry(fast)
+            .or_default()
+            .push(FastEntry {
+                spec: spec_addr,
+                entry: entry.to_string(),
+                overrides: overrides.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+                kernel: k.compiled.clone(),
+            });
+        Ok(k)
+    }
+
+    fn kernel_slow<P: bytemuck::Pod>(
+        &self,
+        spec: &'static ShaderSpec,
+        entry: &str,
+        overrides: &[(&str, u32)],
+    ) -> Result<Kernel<P>> {
         let consts = spec.resolve(overrides)?;
         // Keyed by the spec's address (a `static`), so two specs sharing a name never share a pipeline.
         let key: KernelKey = (
