@@ -9,15 +9,16 @@
 //   distance's bits (non-negative f32 order like u32) and on the index: two barriers per pick. The atomic pairs
 //   alternate by pick parity so a slot is reset while nobody can be using it.
 // - SUBGROUPS = 0: a tree reduction through workgroup memory (log2 WG barriers).
-// The picks are split over several dispatches of CHUNK picks (dist persists in its buffer): lavapipe silently
-// stops a single dispatch that loops over all 2048 picks of a 20000-point cloud.
+// One dispatch makes picks k0 .. k1 (the running distances persist in `dist` between dispatches). The host records
+// all m picks as one dispatch, except on a software adapter whose invocation would run more loop iterations than
+// llvmpipe allows one invocation (it stops the invocation silently): see `fps::picks_per_dispatch`.
 // Host constants: WG (threads; a power of two), R (points cached per thread), SUBGROUPS (0 or 1).
 
 struct Params {
     n: u32,      // points
     m: u32,      // picks
     start: u32,  // first pick
-    k0: u32,     // this dispatch makes picks k0 .. k1 (the host splits the m picks over several dispatches)
+    k0: u32,     // this dispatch makes picks k0 .. k1 (all m unless the host splits them, see above)
     k1: u32,
     _a: u32,
     _b: u32,

@@ -18,7 +18,7 @@ use tg_gpu::models::contact_graspnet::gpu::CgnEngine;
 use tg_gpu::models::contact_graspnet::{forward_cpu, CgnOutput, CgnWeights};
 use tg_gpu::ops::ball_query::{ball_query3, ball_query_cpu};
 use tg_gpu::ops::build_grasps::{build_grasps, build_grasps_cpu, GripperParams};
-use tg_gpu::ops::fps::{fps, fps_cpu, fps_with, FpsConfig};
+use tg_gpu::ops::fps::{fps, fps_cpu, fps_with, picks_per_dispatch, FpsConfig};
 use tg_gpu::ops::grasp_heads::{point_mlp_cpu, MatmulMlp, PackedMlp, PointMlp};
 use tg_gpu::ops::sa_mlp::{
     sa_branch, sa_branch_cpu, sa_branch_gemm, Dense, SaBranch, SaBranchGpu, SaBranchMatmul,
@@ -86,8 +86,8 @@ fn branch(rng: &mut Rng, c_in: usize, widths: [usize; 3], radius: f32) -> SaBran
 #[test]
 fn fps_every_kernel_configuration_matches_cpu() {
     // Registers only (16 per thread cover 3000 points), registers + streamed tail (8 per thread cover 2048),
-    // streamed only; tree and subgroup argmax. 200 picks cross the 64-pick dispatch boundary thrice. Picks must be
-    // identical: the same f32 formula, and ties go to the lowest index on both sides.
+    // streamed only; tree and subgroup argmax. Picks must be identical: the same f32 formula, and ties go to the
+    // lowest index on both sides.
     let c = &ctx();
     let mut rng = Rng::fresh("fps configs");
     let n = 3000;
@@ -106,6 +106,39 @@ fn fps_every_kernel_configuration_matches_cpu() {
             let idx = c
                 .run("fps config", |st| Ok(fps_with(st, &t, n, 200, 7, cfg)?.0))
                 .unwrap();
+            assert_eq!(c.download_u32(&idx).unwrap(), want, "{cfg:?}");
+        }
+    }
+}
+
+#[test]
+fn fps_full_level_in_the_fewest_dispatches_matches_cpu() {
+    // Contact-GraspNet's first level, 2048 picks of 20000 points. One dispatch on a hardware adapter; on llvmpipe
+    // a dispatch whose invocation would pass its loop-iteration limit is split (a single one stopped after ~900
+    // picks when points were streamed), and the all-cached configuration the software forms pick is one dispatch.
+    // Every configuration: all cached (80 per thread), part cached with a streamed tail, streamed only.
+    let c = &ctx();
+    let mut rng = Rng::fresh("fps full level");
+    let (n, m) = (20000, 2048);
+    let pts = cloud(&mut rng, n);
+    let want = fps_cpu(&pts, m, 0);
+    let t = c.upload_f32(&pts, &[n, 3]).unwrap();
+    for cached in [80, 16, 0] {
+        for subgroups in [false, true] {
+            if subgroups && !c.has_subgroups() {
+                continue;
+            }
+            let cfg = FpsConfig { cached, subgroups };
+            let before = c.counts();
+            let idx = c
+                .run("fps full level", |st| Ok(fps_with(st, &t, n, m, 0, cfg)?.0))
+                .unwrap();
+            let dispatches = (c.counts() - before).dispatches;
+            let per = picks_per_dispatch(c.is_software(), n, m, cfg);
+            assert_eq!(dispatches, m.div_ceil(per), "{cfg:?}");
+            if !c.is_software() || cached == 80 {
+                assert_eq!(dispatches, 1, "{cfg:?}");
+            }
             assert_eq!(c.download_u32(&idx).unwrap(), want, "{cfg:?}");
         }
     }

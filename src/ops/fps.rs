@@ -110,10 +110,44 @@ pub struct FpsParams {
     _c: u32,
 }
 
-/// Picks per dispatch (see shaders/fps.wgsl).
-pub const FPS_CHUNK: usize = 64;
+/// Loop iterations llvmpipe lets one shader invocation run, all its loops together, before it silently stops the
+/// invocation (Mesa gallivm's `LP_MAX_TGSI_LOOP_ITERATIONS`, 65535; lavapipe and llvmpipe's GL both compile through
+/// gallivm). Measured here: a one-dispatch FPS over 20000 points stopped after 729–1009 picks, at 65.5k ± 1 %
+/// iterations of its pick, streamed-tail and tree loops together, in every configuration.
+pub const SOFTWARE_LOOP_LIMIT: usize = 65535;
 
-/// GPU FPS over the first `n` rows of `pts` (n×3 f32): returns (indices \[m\] u32, picked points \[m, 3\] f32).
+/// How many picks one FPS dispatch makes: all `m` on a hardware adapter; on a software one (see
+/// [`SOFTWARE_LOOP_LIMIT`]) as many as keep one invocation's loop iterations within half that limit (the half
+/// covers how the count treats loop entries and exits), at least one. Per pick an invocation runs the pick loop
+/// once, the streamed tail (the points past R·WG, a stride of WG apart) and, without subgroups, the log2 WG steps
+/// of the tree reduction.
+pub fn picks_per_dispatch(software: bool, n: usize, m: usize, cfg: FpsConfig) -> usize {
+    if !software {
+        return m;
+    }
+    let wg = FPS_WG as usize;
+    let streamed = n.saturating_sub(cfg.cached as usize * wg).div_ceil(wg);
+    let tree = if cfg.subgroups {
+        0
+    } else {
+        wg.ilog2() as usize + 1
+    };
+    let per_pick = 2 + streamed + tree;
+    (SOFTWARE_LOOP_LIMIT / 2 / per_pick).clamp(1, m)
+}
+
+/// Dispatches `fps` records for `m` picks of `n` points on this context.
+pub fn fps_dispatches(ctx: &crate::gpu::Context, n: usize, m: usize) -> usize {
+    m.div_ceil(picks_per_dispatch(
+        ctx.is_software(),
+        n,
+        m,
+        FpsConfig::auto(ctx, n),
+    ))
+}
+
+/// GPU FPS over the first `n` rows of `pts` (n×3 f32): returns (indices \[m\] u32, picked points \[m, 3\] f32),
+/// in one dispatch (on a software adapter, [`picks_per_dispatch`] picks a dispatch).
 pub fn fps(
     st: &mut Stage,
     pts: &Tensor,
@@ -157,8 +191,9 @@ pub fn fps_with(
     let dist = st.alloc(&[n], DType::F32)?;
     let idx = st.alloc(&[m], DType::U32)?;
     let pos = st.alloc(&[m, 3], DType::F32)?;
-    for k0 in (0..m).step_by(FPS_CHUNK) {
-        let k1 = (k0 + FPS_CHUNK).min(m);
+    let chunk = picks_per_dispatch(st.ctx().is_software(), n, m, cfg);
+    for k0 in (0..m).step_by(chunk) {
+        let k1 = (k0 + chunk).min(m);
         let p = FpsParams {
             n: n as u32,
             m: m as u32,

@@ -8,7 +8,7 @@ use crate::models::contact_graspnet::{
 };
 use crate::ops::ball_query::ball_query3;
 use crate::ops::build_grasps::{build_grasps, GripperParams, GRASP_STRIDE};
-use crate::ops::fps::{fps, FPS_CHUNK};
+use crate::ops::fps::{fps, fps_dispatches};
 use crate::ops::grasp_heads::{concat_gpu, point_layer, LayerSpec, MatmulMlp, PackedMlp};
 use crate::ops::sa_mlp::{sa_branch, sa_branch_gemm, SaBranchGpu, SaBranchMatmul};
 use crate::ops::three_nn::{interpolate, three_nn};
@@ -321,17 +321,17 @@ impl CgnEngine {
     ) -> Result<GpuForward> {
         let pts = self.input_view(n);
         let [m0, m1, m2] = level_sizes(n);
-        let fps_tags = |tags: &mut Vec<&'static str>, m: usize| {
-            tags.extend(std::iter::repeat_n("fps", m.div_ceil(FPS_CHUNK)))
+        let fps_tags = |st: &Stage, tags: &mut Vec<&'static str>, n: usize, m: usize| {
+            tags.extend(std::iter::repeat_n("fps", fps_dispatches(st.ctx(), n, m)))
         };
         let (idx0, pos1) = fps(st, &pts, n, m0, 0)?;
-        fps_tags(tags, m0);
+        fps_tags(st, tags, n, m0);
         let l1 = self.sa_level(st, 0, &pts, n, None, &pos1, tags)?;
         let (idx1, pos2) = fps(st, &pos1, m0, m1, 0)?;
-        fps_tags(tags, m1);
+        fps_tags(st, tags, m0, m1);
         let l2 = self.sa_level(st, 1, &pos1, m0, Some(&l1), &pos2, tags)?;
         let (idx2, pos3) = fps(st, &pos2, m1, m2, 0)?;
-        fps_tags(tags, m2);
+        fps_tags(st, tags, m1, m2);
         let l3 = self.sa_level(st, 2, &pos2, m1, Some(&l2), &pos3, tags)?;
         let [c1, c2, c3] = self.level_ch;
         let (i0, w0) = three_nn(st, &pos3, &pos3)?;
