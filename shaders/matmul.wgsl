@@ -1,4 +1,5 @@
-// Tiled matmul with bias and fused activation: y[m, n] = act(sum_k x[m, k] * w[n, k] + b[n]).
+// Tiled matmul with bias, fused activation and an optional residual: y[m, n] = act(sum_k x[m, k] * w[n, k] + b[n])
+// + r[m, n] (the residual added in f32 after the activation, as a separate `r + y` would).
 // w is in PyTorch's Linear layout [out, in]. Each workgroup computes a BM x BN tile of y, staging BK-deep slices
 // of x and w through workgroup memory; each invocation owns a TM x TN block of accumulators.
 // Host constants: BM, BN, BK, TM, TN (workgroup = (BN/TN) x (BM/TM) invocations).
@@ -10,6 +11,7 @@
 @group(0) @binding(2) var<storage, read> w: array<f32>;
 @group(0) @binding(3) var<storage, read> b: array<f32>;
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
+@group(0) @binding(5) var<storage, read> res: array<f32>;   // m x n, read when p.has_res != 0
 
 const WX: u32 = BN / TN;
 const WY: u32 = BM / TM;
@@ -74,7 +76,9 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
             if (cidx >= p.n) { continue; }
             var v = acc[i * TN + j];
             if (p.has_bias != 0u) { v += b[cidx]; }
-            y[r * p.ldy + cidx] = activate(v, p.act);
+            var o = activate(v, p.act);
+            if (p.has_res != 0u) { o += res[r * p.ldy + cidx]; }
+            y[r * p.ldy + cidx] = o;
         }
     }
 }
@@ -146,7 +150,11 @@ fn main_v4(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) 
         if (r >= p.m) { continue; }
         let v = rows[i];
         for (var j = 0u; j < 4u; j++) {
-            if (cbase + j < p.n) { y[r * p.ldy + cbase + j] = activate(v[j], p.act); }
+            if (cbase + j < p.n) {
+                var o = activate(v[j], p.act);
+                if (p.has_res != 0u) { o += res[r * p.ldy + cbase + j]; }
+                y[r * p.ldy + cbase + j] = o;
+            }
         }
     }
 }

@@ -1,4 +1,5 @@
-// Register-blocked matmul for software adapters: y[m, n] = act(sum_k x[m, k] * w[n, k] + b[n]), w in PyTorch's
+// Register-blocked matmul for software adapters: y[m, n] = act(sum_k x[m, k] * w[n, k] + b[n]) (+ r[m, n] when
+// p.has_res, added in f32 after the activation), w in PyTorch's
 // Linear layout [out, in], k and n multiples of 4 (x and w are read as vec4 along k, y written as vec4 along n).
 //
 // Why a second matmul: on lavapipe each invocation is one SIMD lane of a CPU core and every buffer or
@@ -20,6 +21,7 @@
 @group(0) @binding(2) var<storage, read> w: array<vec4<f32>>;
 @group(0) @binding(3) var<storage, read> b: array<f32>;
 @group(0) @binding(4) var<storage, read_write> y: array<vec4<f32>>;
+@group(0) @binding(5) var<storage, read> res: array<vec4<f32>>;  // laid out like y, read when p.has_res != 0
 
 #include "activation.wgsl"
 
@@ -71,8 +73,10 @@ fn main(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_id) lid
 #unroll i RM
         if (r0 + {i}u < p.m) {
             let v = vec4<f32>(s{i}_{q}_0, s{i}_{q}_1, s{i}_{q}_2, s{i}_{q}_3) + bias;
-            y[((r0 + {i}u) * p.ldy + c0) / 4u + {q}u] = vec4<f32>(activate(v.x, p.act), activate(v.y, p.act),
-                                                              activate(v.z, p.act), activate(v.w, p.act));
+            let at = ((r0 + {i}u) * p.ldy + c0) / 4u + {q}u;
+            var o = vec4<f32>(activate(v.x, p.act), activate(v.y, p.act), activate(v.z, p.act), activate(v.w, p.act));
+            if (p.has_res != 0u) { o += res[at]; }
+            y[at] = o;
         }
 #end
     }

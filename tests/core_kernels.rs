@@ -11,7 +11,8 @@ use common::{rel_l2, test_context, Rng};
 use tg_gpu::gpu::{DType, Tensor};
 use tg_gpu::ops::elementwise::{self, EwKernel};
 use tg_gpu::ops::matmul::{
-    matmul, matmul_cpu, matmul_into, Act, MatmulBlock, MatmulKernel, MatmulTiles,
+    matmul, matmul_add, matmul_add_cpu, matmul_cpu, matmul_epilogue_into, matmul_into, Act,
+    Epilogue, MatmulBlock, MatmulKernel, MatmulTiles,
 };
 
 /// The elementwise shader declared with a `Shader` type parameter (`[u32; 4]`) other than the struct its
@@ -90,6 +91,103 @@ fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
             }
         }
     }
+}
+
+#[test]
+fn matmul_residual_epilogue_matches_cpu_and_the_separate_add() {
+    // y = act(x·Wᵀ + b) + r through `matmul_add` (the adapter's pick) and every kernel explicitly, with and
+    // without bias, on the sizes the plain matmul test runs. Besides the CPU reference (f64 sums, then the f32
+    // add), each must give the same bits as the unfused pair it replaces in the models: the kernel's own
+    // `matmul_into`, then `elementwise::add(r, y)` (one f32 add of the same rounded values).
+    let ctx = test_context();
+    let mut rng = Rng::fresh("matmul residual");
+    let sizes = [(1, 4, 4), (37, 53, 29), (37, 52, 28), (65, 130, 68)];
+    for (i, &(m, n, k)) in sizes.iter().enumerate() {
+        let act = [Act::Gelu, Act::None, Act::Relu, Act::Silu][i % 4];
+        let mut kernels = vec![MatmulKernel::Tiled(MatmulTiles::default())];
+        if k % 4 == 0 && n % 4 == 0 {
+            kernels.push(MatmulBlock::fit(m, n).into());
+            kernels.push(
+                MatmulBlock {
+                    rm: 3,
+                    rn: 12,
+                    lc: 2,
+                }
+                .into(),
+            );
+        }
+        for bias in [true, false] {
+            let x = rng.vec_normal(m * k, 1.0);
+            let w = rng.vec_normal(n * k, 0.3);
+            let b = rng.vec_normal(n, 0.5);
+            let r = rng.vec_normal(m * n, 1.0);
+            let xt = ctx.upload_f32(&x, &[m, k]).unwrap();
+            let wt = ctx.upload_f32(&w, &[n, k]).unwrap();
+            let bt = ctx.upload_f32(&b, &[n]).unwrap();
+            let rt = ctx.upload_f32(&r, &[m, n]).unwrap();
+            let bo = bias.then_some(&bt);
+            let want = matmul_add_cpu(&x, &w, bias.then_some(&b[..]), act, &r, (m, n, k));
+            let auto = ctx
+                .run("matmul_add", |st| matmul_add(st, &xt, &wt, bo, act, &rt))
+                .unwrap();
+            let e = rel_l2(&ctx.download_f32(&auto).unwrap(), &want);
+            assert!(e < 1e-5, "{m}x{n}x{k} {act:?} bias={bias} auto: rel L2 {e}");
+            for kernel in &kernels {
+                let (fused, pair) = ctx
+                    .run("matmul residual", |st| {
+                        let fused = st.alloc_f32(&[m, n])?;
+                        let ep = Epilogue {
+                            bias: bo,
+                            act,
+                            residual: Some(&rt),
+                        };
+                        matmul_epilogue_into(st, &xt, &wt, ep, &fused, *kernel)?;
+                        let y = st.alloc_f32(&[m, n])?;
+                        matmul_into(st, &xt, &wt, bo, act, &y, *kernel)?;
+                        Ok((fused, elementwise::add(st, &rt, &y)?))
+                    })
+                    .unwrap();
+                let got = ctx.download_f32(&fused).unwrap();
+                let e = rel_l2(&got, &want);
+                assert!(
+                    e < 1e-5,
+                    "{m}x{n}x{k} {act:?} bias={bias} {kernel:?}: rel L2 {e}"
+                );
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                let pair = ctx.download_f32(&pair).unwrap();
+                assert_eq!(
+                    bits(&got),
+                    bits(&pair),
+                    "{m}x{n}x{k} {kernel:?}: fused ≠ matmul + add"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn matmul_residual_refuses_a_wrong_shape_or_the_output_itself() {
+    let ctx = test_context();
+    let x = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
+    let w = ctx.upload_f32(&[1.0; 8], &[2, 4]).unwrap();
+    let short = ctx.upload_f32(&[1.0; 3], &[3]).unwrap();
+    let e = ctx
+        .run("residual shape", |st| {
+            matmul_add(st, &x, &w, None, Act::None, &short)
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("residual"), "{e}");
+    let e = ctx
+        .run("residual alias", |st| {
+            let y = st.alloc_f32(&[2, 2])?;
+            let ep = Epilogue {
+                residual: Some(&y),
+                ..Epilogue::default()
+            };
+            matmul_epilogue_into(st, &x, &w, ep, &y, MatmulTiles::default())
+        })
+        .unwrap_err();
+    assert!(e.to_string().contains("share a buffer"), "{e}");
 }
 
 #[test]

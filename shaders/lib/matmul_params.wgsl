@@ -8,5 +8,5 @@ struct Params {
     has_bias: u32,
     ldx: u32,      // row stride of x (elements; a multiple of 4 for the blocked kernel)
     ldy: u32,      // row stride of y (elements)
-    _pad: u32,
+    has_res: u32,  // 1: add the residual r (laid out like y) after the activation
 }

@@ -7,9 +7,9 @@
 
 use crate::gpu::{Stage, Tensor};
 use crate::ops::attention::{attention_into, AttnInput, AttnKernel};
-use crate::ops::elementwise::{add, geglu};
+use crate::ops::elementwise::geglu;
 use crate::ops::layernorm::{layernorm, Affine};
-use crate::ops::matmul::{matmul, Act};
+use crate::ops::matmul::{matmul, matmul_add, Act};
 use crate::Result;
 
 /// A linear layer on the GPU: `W` `[out, in]`, optional bias `[out]`.
@@ -25,6 +25,10 @@ impl<'a> Linear<'a> {
     }
     fn run(&self, st: &mut Stage, x: &Tensor, act: Act) -> Result<Tensor> {
         matmul(st, x, self.w, self.b, act)
+    }
+    /// `r + linear(x)`, the residual added in the matmul's epilogue.
+    fn run_add(&self, st: &mut Stage, x: &Tensor, r: &Tensor) -> Result<Tensor> {
+        matmul_add(st, x, self.w, self.b, Act::None, r)
     }
 }
 
@@ -109,9 +113,7 @@ impl AttentionBlock<'_> {
                 att
             }
         };
-        let o = self.out.run(st, &att, Act::None)?;
-        drop(att);
-        add(st, x, &o)
+        self.out.run_add(st, &att, x)
     }
 }
 
@@ -145,7 +147,6 @@ impl FeedForward<'_> {
             }
         };
         drop(a);
-        let o = self.fc2.run(st, &h, Act::None)?;
-        add(st, x, &o)
+        self.fc2.run_add(st, &h, x)
     }
 }

@@ -8,8 +8,8 @@
 
 use crate::gpu::{Context, Stage, Tensor};
 use crate::models::camera_embedder::shape2;
-use crate::ops::elementwise::{activation, add};
-use crate::ops::matmul::{matmul, matmul_cpu, Act};
+use crate::ops::elementwise::activation;
+use crate::ops::matmul::{matmul, matmul_add, matmul_cpu, Act};
 use crate::ops::scatter_pool::{
     cell_slots_cpu, plane_cells, plane_mean, plane_mean_cpu, pool_concat, pool_concat_cpu,
 };
@@ -280,14 +280,19 @@ impl GpuBlock {
     fn forward(&self, st: &mut Stage, x: &Tensor) -> Result<Tensor> {
         let a = activation(st, x, Act::Relu)?;
         let h = matmul(st, &a, &self.fc_0.0, self.fc_0.1.as_ref(), Act::Relu)?;
-        let d = matmul(st, &h, &self.fc_1.0, self.fc_1.1.as_ref(), Act::None)?;
-        match &self.shortcut {
-            Some(w) => {
-                let s = matmul(st, x, w, None, Act::None)?;
-                add(st, &s, &d)
-            }
-            None => add(st, x, &d),
-        }
+        // s + fc_1(h), the shortcut s (or x) added in fc_1's epilogue.
+        let s = match &self.shortcut {
+            Some(w) => Some(matmul(st, x, w, None, Act::None)?),
+            None => None,
+        };
+        matmul_add(
+            st,
+            &h,
+            &self.fc_1.0,
+            self.fc_1.1.as_ref(),
+            Act::None,
+            s.as_ref().unwrap_or(x),
+        )
     }
 }
 
@@ -330,8 +335,7 @@ impl PointEncoder {
             Some(wf) => {
                 let f = feats.reshape(&[n, self.feat_dim])?;
                 let a = matmul(st, &f, wf, Some(&self.pos_b), Act::None)?;
-                let b = matmul(st, &xyz, &self.pos_xyz, None, Act::None)?;
-                add(st, &a, &b)?
+                matmul_add(st, &xyz, &self.pos_xyz, None, Act::None, &a)?
             }
             None => matmul(st, &xyz, &self.pos_xyz, Some(&self.pos_b), Act::None)?,
         };

@@ -11,9 +11,9 @@ use crate::models::attention_block::{
 };
 use crate::models::camera_embedder::shape2;
 use crate::ops::attention::{attention_cpu, HEAD_DIM};
-use crate::ops::elementwise::{add, geglu_cpu};
+use crate::ops::elementwise::geglu_cpu;
 use crate::ops::layernorm::{groupnorm, groupnorm_cpu, layernorm_cpu, Affine};
-use crate::ops::matmul::{matmul, matmul_cpu, Act};
+use crate::ops::matmul::{matmul, matmul_add, matmul_cpu, Act};
 use crate::weights::VarBuilder;
 use crate::{Error, Result};
 
@@ -334,8 +334,15 @@ impl Transformer1D {
             }
             .record(st, &h)?;
         }
-        let out = matmul(st, &h, &self.proj_out.0, Some(&self.proj_out.1), Act::None)?;
-        add(st, &out, &x0.reshape(&[n, c.channels])?)
+        let x0 = x0.reshape(&[n, c.channels])?;
+        matmul_add(
+            st,
+            &h,
+            &self.proj_out.0,
+            Some(&self.proj_out.1),
+            Act::None,
+            &x0,
+        )
     }
 }
 

@@ -17,9 +17,9 @@
 
 use crate::gpu::{Context, DType, Stage, Tensor};
 use crate::ops::batchnorm::{batchnorm_train, batchnorm_train_cpu};
-use crate::ops::elementwise::{activation, add};
+use crate::ops::elementwise::activation;
 use crate::ops::knn::{knn, knn_cpu, KNN_K};
-use crate::ops::matmul::{matmul, Act};
+use crate::ops::matmul::{matmul, matmul_add, Act};
 use crate::ops::skip_attention::{
     qk_pe, qk_pe_cpu, rel_pos, rel_pos_cpu, softmax_agg, softmax_agg_cpu,
 };
@@ -525,8 +525,8 @@ impl GpuMlpRes {
         let h = self.c1.run(st, z, Act::Relu)?;
         let a = self.c2.run(st, &h, Act::None)?;
         drop(h);
-        let b = self.sc.run(st, z, Act::None)?;
-        add(st, &a, &b)
+        // a + sc(z), a added in the shortcut's epilogue.
+        matmul_add(st, z, &self.sc.w, self.sc.b.as_ref(), Act::None, &a)
     }
 }
 
@@ -709,10 +709,15 @@ impl Snowflake {
         drop(a1);
         let agg = softmax_agg(st, &logits, &vv, &pe, KNN_K)?;
         drop((logits, vv, pe));
-        let y = w.conv_end.run(st, &agg, Act::None)?;
-        drop(agg);
-        let hh = add(st, &y, &v0)?;
-        drop((y, v0));
+        let hh = matmul_add(
+            st,
+            &agg,
+            &w.conv_end.w,
+            w.conv_end.b.as_ref(),
+            Act::None,
+            &v0,
+        )?;
+        drop((agg, v0));
         // Children: ps(mlp_ps(H)) as one matmul whose row n holds children n·r .. n·r + r − 1.
         let c0 = w.mlp_ps[0].run(st, &hh, Act::Relu)?;
         let c1 = w.mlp_ps[1].run(st, &c0, Act::None)?;

@@ -1,5 +1,7 @@
-//! Matmul with bias and fused activation: y = act(x · Wᵀ + b), W in PyTorch's `[out, in]` layout, x of shape
-//! `[..., k]` flattened to rows. Two kernels, chosen per adapter by `MatmulKernel::auto`:
+//! Matmul with bias, fused activation and an optional residual: y = act(x · Wᵀ + b) + r, W in PyTorch's
+//! `[out, in]` layout, x of shape `[..., k]` flattened to rows. The residual folds a model's `x + proj(h)` into
+//! the projection's epilogue: the same f32 add after the same rounded product, so one dispatch fewer and the same
+//! bits as the separate add. Two kernels, chosen per adapter by `MatmulKernel::auto`:
 //! - `shaders/matmul.wgsl`, tiled through workgroup memory, for GPUs (tile sizes are a parameter per call);
 //! - `shaders/matmul_blocked.wgsl`, register-blocked without workgroup memory, for software adapters, where
 //!   every load is a gather and the tiled kernel is load-bound.
@@ -23,7 +25,7 @@ pub static MATMUL: Shader<Params> = Shader::new(ShaderSpec {
         has_bias,
         ldx,
         ldy,
-        _pad
+        has_res
     }),
 });
 
@@ -45,7 +47,7 @@ pub static MATMUL_BLOCKED: Shader<Params> = Shader::new(ShaderSpec {
         has_bias,
         ldx,
         ldy,
-        _pad
+        has_res
     }),
 });
 
@@ -56,8 +58,9 @@ pub const BLOCKED_LANES: u32 = 8;
 pub const BLOCKED_MAX_REGS: u32 = 256;
 
 /// Activation fused into the matmul epilogue (and used by the elementwise kernels).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Act {
+    #[default]
     None = 0,
     /// Exact (erf) GELU, as PyTorch's default `nn.GELU()`.
     Gelu = 1,
@@ -135,7 +138,7 @@ pub struct Params {
     has_bias: u32,
     ldx: u32,
     ldy: u32,
-    _pad: u32,
+    has_res: u32,
 }
 
 /// Tile shape for one call. `Default` is sized for discrete GPUs; lavapipe is fine with it too.
@@ -250,6 +253,35 @@ pub fn matmul(
     b: Option<&Tensor>,
     act: Act,
 ) -> Result<Tensor> {
+    let ep = Epilogue {
+        bias: b,
+        act,
+        residual: None,
+    };
+    matmul_epilogue(st, x, w, ep)
+}
+
+/// y = act(x · Wᵀ + b) + r (r: as many elements as y, laid out alike): a model's residual connection
+/// `r + linear(x)` in the one dispatch.
+pub fn matmul_add(
+    st: &mut Stage,
+    x: &Tensor,
+    w: &Tensor,
+    b: Option<&Tensor>,
+    act: Act,
+    r: &Tensor,
+) -> Result<Tensor> {
+    let ep = Epilogue {
+        bias: b,
+        act,
+        residual: Some(r),
+    };
+    matmul_epilogue(st, x, w, ep)
+}
+
+/// y = act(x · Wᵀ + bias) + residual into a new pooled tensor of shape `[..x.shape[..-1], n]`, with the kernel
+/// `MatmulKernel::auto` picks.
+pub fn matmul_epilogue(st: &mut Stage, x: &Tensor, w: &Tensor, ep: Epilogue) -> Result<Tensor> {
     let mut shape = x.shape.clone();
     let n = *w.shape.first().unwrap_or(&0);
     if let Some(last) = shape.last_mut() {
@@ -258,8 +290,17 @@ pub fn matmul(
     let y = st.alloc_f32(&shape)?;
     let k = x.dim_back(0);
     let kernel = MatmulKernel::auto(st.ctx(), x.numel() / k.max(1), n, k);
-    matmul_into(st, x, w, b, act, &y, kernel)?;
+    matmul_epilogue_into(st, x, w, ep, &y, kernel)?;
     Ok(y)
+}
+
+/// What the matmul epilogue does to x · Wᵀ: y = act(x · Wᵀ + bias) + residual, the residual `[m, n]` laid out
+/// like y.
+#[derive(Clone, Copy, Default)]
+pub struct Epilogue<'a> {
+    pub bias: Option<&'a Tensor>,
+    pub act: Act,
+    pub residual: Option<&'a Tensor>,
 }
 
 /// As `matmul`, writing into `y` with an explicit kernel (`MatmulTiles` or `MatmulBlock`).
@@ -272,6 +313,28 @@ pub fn matmul_into(
     y: &Tensor,
     kernel: impl Into<MatmulKernel>,
 ) -> Result<()> {
+    let ep = Epilogue {
+        bias: b,
+        act,
+        residual: None,
+    };
+    matmul_epilogue_into(st, x, w, ep, y, kernel)
+}
+
+/// y = act(x · Wᵀ + bias) + residual into `y` with an explicit kernel.
+pub fn matmul_epilogue_into(
+    st: &mut Stage,
+    x: &Tensor,
+    w: &Tensor,
+    ep: Epilogue,
+    y: &Tensor,
+    kernel: impl Into<MatmulKernel>,
+) -> Result<()> {
+    let Epilogue {
+        bias: b,
+        act,
+        residual,
+    } = ep;
     if w.shape.len() != 2 || x.shape.is_empty() {
         return Err(Error::shape(
             "matmul",
@@ -305,6 +368,20 @@ pub fn matmul_into(
             ));
         }
     }
+    if let Some(r) = residual {
+        if r.numel() != m * n || r.dtype != y.dtype {
+            return Err(Error::shape(
+                "matmul",
+                format!("residual {:?} for a {m}×{n} output", r.shape),
+            ));
+        }
+        if std::sync::Arc::ptr_eq(&r.buf, &y.buf) {
+            return Err(Error::shape(
+                "matmul",
+                "the residual must not share a buffer with the output",
+            ));
+        }
+    }
     let p = Params {
         m: m as u32,
         n: n as u32,
@@ -313,12 +390,14 @@ pub fn matmul_into(
         has_bias: b.is_some() as u32,
         ldx: k as u32,
         ldy: n as u32,
-        _pad: 0,
+        has_res: residual.is_some() as u32,
     };
+    // Absent operands bind a tensor the kernel then never reads.
     let bias = b.unwrap_or(w);
+    let res = residual.unwrap_or(x);
     match kernel.into() {
-        MatmulKernel::Tiled(tiles) => dispatch_tiled(st, &p, [x, w, bias, y], tiles),
-        MatmulKernel::Blocked(block) => dispatch_blocked(st, &p, [x, w, bias, y], block),
+        MatmulKernel::Tiled(tiles) => dispatch_tiled(st, &p, [x, w, bias, y, res], tiles),
+        MatmulKernel::Blocked(block) => dispatch_blocked(st, &p, [x, w, bias, y, res], block),
     }
 }
 
@@ -329,7 +408,7 @@ fn row_groups(rows: u32) -> (u32, u32) {
     (gy, rows.div_ceil(gy))
 }
 
-fn dispatch_tiled(st: &mut Stage, p: &Params, t: [&Tensor; 4], tiles: MatmulTiles) -> Result<()> {
+fn dispatch_tiled(st: &mut Stage, p: &Params, t: [&Tensor; 5], tiles: MatmulTiles) -> Result<()> {
     if tiles.tm == 0
         || tiles.tn == 0
         || tiles.bk == 0
@@ -365,7 +444,7 @@ fn dispatch_tiled(st: &mut Stage, p: &Params, t: [&Tensor; 4], tiles: MatmulTile
     st.dispatch(&k_, p, &t, [gx, gy, gz])
 }
 
-fn dispatch_blocked(st: &mut Stage, p: &Params, t: [&Tensor; 4], block: MatmulBlock) -> Result<()> {
+fn dispatch_blocked(st: &mut Stage, p: &Params, t: [&Tensor; 5], block: MatmulBlock) -> Result<()> {
     if block.rm == 0
         || block.rn == 0
         || !block.rn.is_multiple_of(4)
@@ -401,6 +480,23 @@ fn dispatch_blocked(st: &mut Stage, p: &Params, t: [&Tensor; 4], block: MatmulBl
     let gx = p.n.div_ceil(block.rn * block.lc);
     let (gy, gz) = row_groups(p.m.div_ceil(block.rm * (BLOCKED_LANES / block.lc)));
     st.dispatch(&k_, p, &t, [gx, gy, gz])
+}
+
+/// CPU reference of the residual epilogue: `matmul_cpu`, then r added in f32 (as the kernels and the models' own
+/// `r + y` do). `mnk` is (m, n, k).
+pub fn matmul_add_cpu(
+    x: &[f32],
+    w: &[f32],
+    b: Option<&[f32]>,
+    act: Act,
+    r: &[f32],
+    (m, n, k): (usize, usize, usize),
+) -> Vec<f32> {
+    let mut y = matmul_cpu(x, w, b, m, n, k, act);
+    for (y, r) in y.iter_mut().zip(r) {
+        *y += r;
+    }
+    y
 }
 
 /// CPU reference: y\[m, n\] = act(Σ_k x\[m, k\]·w\[n, k\] + b\[n\]), accumulated in f64.
