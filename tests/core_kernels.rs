@@ -35,6 +35,22 @@ static MISLABELLED: tg_gpu::gpu::Shader<[u32; 4]> =
         params: tg_gpu::params_layout!(OtherParams { n, act, bmod, h }),
     });
 
+/// Every matmul kernel explicitly for an m×n×k product: the tiled one, and where k and n are multiples of 4 the
+/// blocked one with its fitted block and an odd 3×12 block.
+fn matmul_kernels(m: usize, n: usize, k: usize) -> Vec<MatmulKernel> {
+    let mut kernels = vec![MatmulKernel::Tiled(MatmulTiles::default())];
+    if k % 4 == 0 && n % 4 == 0 {
+        kernels.push(MatmulBlock::fit(m, n).into());
+        let odd = MatmulBlock {
+            rm: 3,
+            rn: 12,
+            lc: 2,
+        };
+        kernels.push(odd.into());
+    }
+    kernels
+}
+
 #[test]
 fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
     // Each size runs through `matmul` (the adapter's own choice) and through both kernels explicitly; the
@@ -51,18 +67,9 @@ fn matmul_matches_cpu_on_odd_sizes_and_all_activations() {
     ];
     for (i, &(m, n, k)) in sizes.iter().enumerate() {
         let act = [Act::None, Act::Gelu, Act::Silu, Act::Relu][i % 4];
-        let mut kernels = vec![None, Some(MatmulKernel::Tiled(MatmulTiles::default()))];
-        if k % 4 == 0 && n % 4 == 0 {
-            kernels.push(Some(MatmulBlock::fit(m, n).into()));
-            kernels.push(Some(
-                MatmulBlock {
-                    rm: 3,
-                    rn: 12,
-                    lc: 2,
-                }
-                .into(),
-            ));
-        }
+        let kernels: Vec<Option<MatmulKernel>> = std::iter::once(None)
+            .chain(matmul_kernels(m, n, k).into_iter().map(Some))
+            .collect();
         for bias in [true, false] {
             let x = rng.vec_normal(m * k, 1.0);
             let w = rng.vec_normal(n * k, 0.3);
@@ -104,18 +111,7 @@ fn matmul_residual_epilogue_matches_cpu_and_the_separate_add() {
     let sizes = [(1, 4, 4), (37, 53, 29), (37, 52, 28), (65, 130, 68)];
     for (i, &(m, n, k)) in sizes.iter().enumerate() {
         let act = [Act::Gelu, Act::None, Act::Relu, Act::Silu][i % 4];
-        let mut kernels = vec![MatmulKernel::Tiled(MatmulTiles::default())];
-        if k % 4 == 0 && n % 4 == 0 {
-            kernels.push(MatmulBlock::fit(m, n).into());
-            kernels.push(
-                MatmulBlock {
-                    rm: 3,
-                    rn: 12,
-                    lc: 2,
-                }
-                .into(),
-            );
-        }
+        let kernels = matmul_kernels(m, n, k);
         for bias in [true, false] {
             let x = rng.vec_normal(m * k, 1.0);
             let w = rng.vec_normal(n * k, 0.3);

@@ -110,10 +110,11 @@ pub struct FpsParams {
     _c: u32,
 }
 
-/// Loop iterations llvmpipe lets one shader invocation run, all its loops together, before it silently stops the
-/// invocation (Mesa gallivm's `LP_MAX_TGSI_LOOP_ITERATIONS`, 65535; lavapipe and llvmpipe's GL both compile through
-/// gallivm). Measured here: a one-dispatch FPS over 20000 points stopped after 729–1009 picks, at 65.5k ± 1 %
-/// iterations of its pick, streamed-tail and tree loops together, in every configuration.
+/// Loop iterations llvmpipe lets one shader invocation run, all its loops together, before it silently ends the
+/// loops (`LP_MAX_TGSI_LOOP_ITERATIONS` in Mesa's src/gallium/auxiliary/gallivm/lp_bld_limits.h, "shared between
+/// every loop" of a shader; lavapipe and llvmpipe's GL both compile through gallivm). Measured here: a one-dispatch
+/// FPS over 20000 points stopped after 729–1009 picks, at 65.5k ± 1 % iterations of its pick, streamed-tail and
+/// tree loops together, in every configuration; the register-cached form (no streamed tail) stays far below.
 pub const SOFTWARE_LOOP_LIMIT: usize = 65535;
 
 /// How many picks one FPS dispatch makes: all `m` on a hardware adapter; on a software one (see
