@@ -39,7 +39,7 @@ static MISLABELLED: tg_gpu::gpu::Shader<[u32; 4]> =
 /// blocked one with its fitted block and an odd 3×12 block.
 fn matmul_kernels(m: usize, n: usize, k: usize) -> Vec<MatmulKernel> {
     let mut kernels = vec![MatmulKernel::Tiled(MatmulTiles::default())];
-    if k % 4 == 0 && n % 4 == 0 {
+    if k.is_multiple_of(4) && n.is_multiple_of(4) {
         kernels.push(MatmulBlock::fit(m, n).into());
         let odd = MatmulBlock {
             rm: 3,
