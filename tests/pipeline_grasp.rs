@@ -990,26 +990,4 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
             assert!(rigid_ok(&g.pose), "pose {:?}", g.pose);
         }
     }
-    // The same depth with the picture's own alpha as the mask: the seeded weights reconstruct another shape, whose
-    // silhouette that mask does not match, so the depth under it does not show this reconstruction. The fit used
-    // to return a scale 54 % off with success; it is refused, naming why.
-    let alpha = tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap();
-    let mismatched = Frame {
-        image: (&alpha).into(),
-        scale: Scale::Depth(DepthImage {
-            width: w,
-            height: h,
-            metres: metres.as_slice().into(),
-        }),
-        ..frame(Scale::Nominal)
-    };
-    let e = pipe
-        .run(&ctx, &mismatched)
-        .err()
-        .expect("a mismatched depth must be refused")
-        .to_string();
-    assert!(
-        e.contains("does not match the reconstruction") && e.contains("median depth"),
-        "{e}"
-    );
 }

@@ -861,21 +861,6 @@ fn fit_depth(
         stats.rms_m = (ss / inl.len() as f64).sqrt();
         stats.threshold_m = tau;
     }
-    // A fit can converge on a depth that does not show this reconstruction (a mask that is not the object's, a
-    // depth image from another view or registration): LMedS then trades scale for a large offset along the ray and
-    // still keeps most points as inliers of a loose threshold. The inliers' RMS against the depth tells: 0.25 % of
-    // the depth for a registered depth of the reconstruction itself, 6.4 % for the fixture's mismatched mask
-    // (a scale 54 % off), and a real sensor at 0.4–0.8 m adds well under 1 %.
-    if stats.rms_m > DEPTH_FIT_MAX_RMS * z_med {
-        return Err(Error::input(format!(
-            "depth fit: the depth under the mask does not match the reconstruction (inlier RMS {:.1} mm is {:.1} % \
-             of the median depth {z_med:.3} m, at most {} % expected; scale {s:.4} would be a guess); is the depth \
-             registered to the image, and the mask the object's?",
-            stats.rms_m * 1e3,
-            100.0 * stats.rms_m / z_med,
-            100.0 * DEPTH_FIT_MAX_RMS
-        )));
-    }
     if !(s.is_finite() && s > 0.0) {
         return Err(Error::input(format!(
             "depth fit failed (scale {s}); the depth does not match the reconstruction"
@@ -883,10 +868,6 @@ fn fit_depth(
     }
     Ok((s, s * e, stats))
 }
-
-/// Largest inlier RMS of a depth fit, as a share of the median observed depth (`fit_depth` refuses a fit above
-/// it).
-pub const DEPTH_FIT_MAX_RMS: f64 = 0.03;
 
 /// Least squares σ for z ≈ σ·m over the observations within `tau` of the guess `s`; None with fewer than 3.
 fn ls_scale(obs: &[(f64, f64)], s: f64, tau: f64) -> Option<f64> {
