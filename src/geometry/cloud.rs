@@ -142,3 +142,28 @@ pub fn local_normals(points: &[[f32; 3]], radius: f32) -> Vec<[f32; 3]> {
         })
         .collect()
 }
+
+/// Distance from each point to its nearest other point, or `radius` when none is within `radius` (a duplicate
+/// point counts as a neighbour at distance 0): the local point spacing, linear in the point count.
+pub fn nearest_distances(points: &[[f32; 3]], radius: f32) -> Vec<f32> {
+    let grid = Grid::new(points, radius);
+    let mut nb = Vec::new();
+    points
+        .iter()
+        .map(|&p| {
+            grid.neighbours(p, &mut nb);
+            let mut best = radius;
+            let mut own = false;
+            for &q in &nb {
+                let d = Vec3::from_array(q).distance(Vec3::from_array(p));
+                // The point itself is in its own neighbourhood once; any other copy is a real neighbour.
+                if d == 0.0 && !own {
+                    own = true;
+                    continue;
+                }
+                best = best.min(d);
+            }
+            best
+        })
+        .collect()
+}

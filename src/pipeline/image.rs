@@ -1317,6 +1317,48 @@ pub struct GraspJob {
     pub png: Option<std::path::PathBuf>,
     pub npy: Option<std::path::PathBuf>,
     pub cloud: Option<std::path::PathBuf>,
+    /// The reconstruction and the grippers through the splatter (`pipeline::view3d`), from the input view; with
+    /// `turntable` N, N views `<stem>_<k:03>.png` beside it instead (view 0 the input view).
+    pub png_3d: Option<std::path::PathBuf>,
+    /// With `png_3d`: the number of views orbiting the object (1 to `view3d::MAX_TURNTABLE`).
+    pub turntable: Option<usize>,
+}
+
+/// The files `--png-3d` writes: the path itself, or with `--turntable N` its N frames (`<stem>_<k:03>.png`).
+/// Checked here, before any work: a `.png` path, and 1 to `view3d::MAX_TURNTABLE` views.
+pub fn png_3d_paths(
+    png_3d: Option<&std::path::Path>,
+    turntable: Option<usize>,
+) -> Result<Vec<std::path::PathBuf>> {
+    use crate::pipeline::view3d::MAX_TURNTABLE;
+    let Some(p) = png_3d else {
+        return match turntable {
+            Some(_) => Err(Error::input(
+                "--turntable turns the --png-3d view, and no --png-3d was given",
+            )),
+            None => Ok(Vec::new()),
+        };
+    };
+    if !p
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        return Err(Error::input(format!(
+            "--png-3d `{}`: expected a path ending in .png",
+            p.display()
+        )));
+    }
+    match turntable {
+        None => Ok(vec![p.to_path_buf()]),
+        Some(0) => Err(Error::input("--turntable 0: expected at least 1 view")),
+        Some(n) if n > MAX_TURNTABLE => Err(Error::input(format!(
+            "--turntable {n}: expected at most {MAX_TURNTABLE} views"
+        ))),
+        Some(n) => Ok((0..n)
+            .map(|k| crate::pipeline::reconstruct::frame_path(p, k))
+            .collect()),
+    }
 }
 
 /// What a job did.
@@ -1364,6 +1406,9 @@ impl GraspJob {
             if let Some(p) = p {
                 set.output(opt, p);
             }
+        }
+        for p in png_3d_paths(self.png_3d.as_deref(), self.turntable)? {
+            set.output("--png-3d", &p);
         }
         let scales = [
             self.depth.is_some(),
@@ -1579,6 +1624,70 @@ pub fn segments_photo_png(
     )
 }
 
+/// `--png-3d`: every segment's (or the one object's) reconstructed cloud as splats with its grippers, through the
+/// camera the frame was mapped with (`view3d::views`: the input view, or `turntable` views about the up axis).
+/// CPU only, from the frame's one readback; the result needs its clouds (`PipelineOptions::keep_cloud`).
+pub fn pictures_3d(
+    frame: &Frame,
+    r: &SegmentsGrasps,
+    segmented: bool,
+    hand: &crate::geometry::hand::HandModel,
+    turntable: Option<usize>,
+) -> Result<Vec<Vec<u8>>> {
+    use crate::pipeline::view3d::{render_views, Object3d};
+    let views = views_3d(frame, r, hand, turntable)?;
+    let objects: Vec<Object3d> = r
+        .segments
+        .iter()
+        .map(|s| Object3d {
+            segment: segmented.then_some(s.id),
+            cloud: &s.result.cloud,
+            grasps: &s.result.grasps,
+        })
+        .collect();
+    render_views(&objects, &views, hand)
+}
+
+/// The `--png-3d` views of a frame's result (`view3d::views` through the camera the segments share, about the
+/// clouds' centroid); what a test projects through to find the grippers.
+pub fn views_3d(
+    frame: &Frame,
+    r: &SegmentsGrasps,
+    hand: &crate::geometry::hand::HandModel,
+    turntable: Option<usize>,
+) -> Result<Vec<crate::pipeline::view3d::View3d>> {
+    use crate::pipeline::view3d::{centroid, scene_radius, up_axis, views, Object3d};
+    let first = r
+        .segments
+        .first()
+        .ok_or_else(|| Error::input("no segment to draw"))?;
+    let k = first.result.intrinsics;
+    if r.segments.iter().any(|s| s.result.intrinsics != k) {
+        return Err(Error::input(
+            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
+        ));
+    }
+    let objects: Vec<Object3d> = r
+        .segments
+        .iter()
+        .map(|s| Object3d {
+            segment: None,
+            cloud: &s.result.cloud,
+            grasps: &s.result.grasps,
+        })
+        .collect();
+    let centre = centroid(&objects)?;
+    views(
+        &photo_camera(frame, k),
+        frame.image.width,
+        frame.image.height,
+        centre,
+        scene_radius(&objects, centre, hand),
+        up_axis(frame.camera_pose.is_some()),
+        turntable,
+    )
+}
+
 /// The input photo, alpha composited over white.
 fn photo_rgb(frame: &Frame) -> image::RgbImage {
     let img = &frame.image;
@@ -1630,7 +1739,8 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         PipelineOptions {
             post,
             gripper: GripperParams::of_hand(&job.gripper.hand),
-            keep_cloud: job.cloud.is_some(),
+            // `--png-3d` draws the cloud that rides in the readback anyway: it adds no GPU work.
+            keep_cloud: job.cloud.is_some() || job.png_3d.is_some(),
             ..Default::default()
         },
     )?;
@@ -1736,6 +1846,13 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         }
         if let Some(p) = &job.png {
             set.put(p, photo_png(&frame, r, &job.gripper.hand)?)?;
+        }
+    }
+    let paths_3d = png_3d_paths(job.png_3d.as_deref(), job.turntable)?;
+    if !paths_3d.is_empty() {
+        let pictures = pictures_3d(&frame, &all, segmented, &job.gripper.hand, job.turntable)?;
+        for (p, bytes) in paths_3d.iter().zip(pictures) {
+            set.put(p, bytes)?;
         }
     }
     if let Some(p) = &job.cloud {

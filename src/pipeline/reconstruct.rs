@@ -114,8 +114,9 @@ fn ext_is(p: &Path, exts: &[&str]) -> bool {
         .is_some_and(|e| exts.iter().any(|x| e.eq_ignore_ascii_case(x)))
 }
 
-/// The PNG path of turntable frame `k`.
-fn frame_path(p: &Path, k: usize) -> PathBuf {
+/// The PNG path of turntable frame `k`: `<stem>_<k:03>.png` beside `p` (`reconstruct --turntable`, `grasp
+/// --png-3d --turntable`).
+pub fn frame_path(p: &Path, k: usize) -> PathBuf {
     let stem = p
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())

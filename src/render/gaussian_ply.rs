@@ -53,6 +53,38 @@ impl Gaussians {
         ((self.sh_degree + 1) * (self.sh_degree + 1)) as usize
     }
 
+    /// Round splats: Gaussian i at `means[i]` with standard deviation `sigmas[i]` on every axis, view-independent
+    /// colour `rgb[i]` (linear, what the renderer outputs: the degree-0 SH term is (rgb − 0.5) / SH_C0) and
+    /// `opacity`. Lengths must agree.
+    pub fn isotropic(
+        means: Vec<[f32; 3]>,
+        sigmas: &[f32],
+        rgb: &[[f32; 3]],
+        opacity: f32,
+    ) -> Result<Gaussians> {
+        let n = means.len();
+        if sigmas.len() != n || rgb.len() != n {
+            return Err(Error::input(format!(
+                "splats: {n} means, {} sizes, {} colours",
+                sigmas.len(),
+                rgb.len()
+            )));
+        }
+        let g = Gaussians {
+            means,
+            scales: sigmas.iter().map(|&s| [s; 3]).collect(),
+            rotations: vec![[1.0, 0.0, 0.0, 0.0]; n],
+            opacities: vec![opacity; n],
+            sh: rgb
+                .iter()
+                .flat_map(|c| c.map(|v| (v - 0.5) / super::cpu::SH_C0))
+                .collect(),
+            sh_degree: 0,
+        };
+        g.validate()?;
+        Ok(g)
+    }
+
     /// Checks lengths, the degree (≤ 3) and that every value is finite; the error names the field and the row.
     pub fn validate(&self) -> Result<()> {
         let n = self.len();

@@ -59,6 +59,15 @@ pub struct GraspArgs {
     /// on its contact, the object mask's outline in blue.
     #[arg(long)]
     pub png: Option<std::path::PathBuf>,
+    /// PNG of the reconstruction drawn through the splatter (each cloud point a small splat, lit from the
+    /// camera) with the grippers in the same camera, from the input view (the --png camera, the long side
+    /// clamped to 512..1024 pixels). CPU only, from the frame's one readback.
+    #[arg(long = "png-3d", value_name = "OUT.png")]
+    pub png_3d: Option<std::path::PathBuf>,
+    /// With --png-3d: N views turning about the object's up axis (world +z with --camera-pose, else the image's
+    /// up), written as <stem>_000.png ... (view 0 is the input view).
+    #[arg(long, value_name = "N")]
+    pub turntable: Option<usize>,
     /// graspnetAPI GraspGroup array.
     #[arg(long)]
     pub npy: Option<std::path::PathBuf>,
@@ -100,6 +109,8 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         camera_distance,
         out,
         png,
+        png_3d,
+        turntable,
         npy,
         cloud,
         top_k,
@@ -160,6 +171,8 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         png: png.clone(),
         npy: npy.clone(),
         cloud: cloud.clone(),
+        png_3d: png_3d.clone(),
+        turntable: *turntable,
     };
     job.plan()?;
     // Every input (a segmentation map's size, ids and segment sizes too) is read and checked before the GPU.

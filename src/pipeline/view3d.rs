@@ -1,0 +1,327 @@
+//! `tg-gpu grasp --png-3d`: the reconstruction drawn through the splatter with the grippers drawn in the same
+//! camera, from the input view and, with `--turntable N`, N views orbiting the object about its up axis.
+//!
+//! CPU only, from what the frame's one readback brought back (the dense cloud and the grasps): nothing is added
+//! to the GPU's work, asked or not. The image path records the reconstruction's point branch only
+//! (`Record::Points`), so there are no Gaussians to draw: each cloud point becomes a small round splat
+//! (`Gaussians::isotropic`) whose size is the local point spacing (`geometry::cloud::nearest_distances`) and
+//! whose colour is a neutral shade (a tint of the segment's outline colour with a segmentation map), lit per view
+//! from the camera by the point's local normal, so the shape reads and not only its silhouette. The splats go
+//! through the CPU reference renderer (`render::render_cpu`), then `grasp::draw::draw_on` draws every gripper
+//! through the same camera (`View3d::camera`).
+//!
+//! The views (`views`): from the input camera's centre, aimed at the clouds' centroid with the up axis up, at the
+//! image's aspect with the long side clamped to [`VIEW_MIN_SIDE`, `VIEW_MAX_SIDE`], with the one focal length
+//! that frames every cloud point and gripper (`scene_radius`); turntable view k is that camera turned by
+//! 360°·k/N about the up axis through the centroid (the same distance and lens; view 0 is the input view). The up
+//! axis is the world's +z with a camera pose (tabletop frames are z up), else the image's up, −y of the camera.
+//! The photo's own framing (`--png`) is not kept: the grippers reach past the object, and a turntable view would
+//! lose the object off its edge.
+//!
+//! The renderer culls splats less than 0.2 of its units in front of the camera (3DGS's near plane): the scene is
+//! rendered scaled so that the centroid lies 2 units deep (a pinhole image does not change under a scaling about
+//! the camera centre), so a camera a few centimetres from the object loses nothing.
+
+use glam::{DMat3, DMat4, DVec3};
+
+use crate::geometry::cloud::{local_normals, nearest_distances};
+use crate::geometry::hand::HandModel;
+use crate::grasp::draw::{draw_on, segment_colour, Pinhole};
+use crate::pipeline::cloud::Grasp;
+use crate::render::{render_cpu, Camera, Gaussians, RenderOptions};
+use crate::{Error, Result};
+
+/// The shortest and the longest the long side of a view may be (pixels): a small photo is drawn larger so the
+/// grippers read, a large one smaller so a view stays cheap on the CPU.
+pub const VIEW_MIN_SIDE: usize = 512;
+pub const VIEW_MAX_SIDE: usize = 1024;
+/// Most turntable views (`--turntable`): ten per degree.
+pub const MAX_TURNTABLE: usize = 3600;
+/// Depth the clouds' centroid is rendered at, in the renderer's units (see the module doc).
+const RENDER_DEPTH: f64 = 2.0;
+/// A splat's standard deviation over the local point spacing: neighbouring splats overlap into a surface.
+const SPLAT_SIGMA_PER_SPACING: f32 = 0.7;
+const SPLAT_OPACITY: f32 = 0.95;
+/// The colour of an object without a segmentation map (light warm grey) and the share of a segment's outline
+/// colour in its tint.
+const NEUTRAL: [f32; 3] = [0.80, 0.78, 0.74];
+const TINT: f32 = 0.45;
+/// Diffuse lighting from the camera: `AMBIENT + (1 − AMBIENT)·|n·v|`; points without a normal get `UNLIT`.
+const AMBIENT: f32 = 0.35;
+const UNLIT: f32 = 0.75;
+
+/// One object to draw: its cloud (flat xyz in the grasps' frame, metres), its grasps best first, and its segment
+/// id (None: the frame had no segmentation map; drawn in the neutral colour).
+pub struct Object3d<'a> {
+    pub segment: Option<u32>,
+    pub cloud: &'a [f32],
+    pub grasps: &'a [Grasp],
+}
+
+/// One view: its size and camera (intrinsics with OpenCV pixel centres, camera-to-frame pose).
+#[derive(Clone, Copy, Debug)]
+pub struct View3d {
+    pub width: u32,
+    pub height: u32,
+    pub camera: Pinhole,
+}
+
+/// The up axis the turntable turns about, in the grasps' frame (see the module doc).
+pub fn up_axis(world_frame: bool) -> [f64; 3] {
+    if world_frame {
+        [0.0, 0.0, 1.0]
+    } else {
+        [0.0, -1.0, 0.0]
+    }
+}
+
+/// The mean of every object's cloud points.
+pub fn centroid(objects: &[Object3d]) -> Result<[f64; 3]> {
+    let mut sum = DVec3::ZERO;
+    let mut n = 0usize;
+    for o in objects {
+        for p in o.cloud.chunks_exact(3) {
+            sum += DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return Err(Error::input("--png-3d: no reconstructed point to draw"));
+    }
+    Ok((sum / n as f64).to_array())
+}
+
+/// Share of the view's shorter half-side the scene's bounding sphere fills.
+const FILL: f64 = 0.9;
+
+/// The input view, then (with `turntable` N) N views: view k the camera at the input camera's centre turned by
+/// 360°·k/N about `up` through `centre` (right-handed), aimed at `centre` with `up` up, at the image's aspect
+/// (long side clamped to [`VIEW_MIN_SIDE`, `VIEW_MAX_SIDE`]), square pixels, the principal point in the middle
+/// and one focal length for every view: the one that puts the sphere about `centre` of radius `radius` (the
+/// clouds and grippers) within [`FILL`] of the shorter half-side. `camera` is the frame's camera (its pose, with
+/// the world frame); the intrinsics only set the view's aspect through `width`×`height`.
+pub fn views(
+    camera: &Pinhole,
+    width: usize,
+    height: usize,
+    centre: [f64; 3],
+    radius: f64,
+    up: [f64; 3],
+    turntable: Option<usize>,
+) -> Result<Vec<View3d>> {
+    let long = width.max(height);
+    if long == 0 {
+        return Err(Error::input("--png-3d: the image has no pixel"));
+    }
+    let f = long.clamp(VIEW_MIN_SIDE, VIEW_MAX_SIDE) as f64 / long as f64;
+    let (w, h) = (
+        ((width as f64 * f).round() as u32).max(1),
+        ((height as f64 * f).round() as u32).max(1),
+    );
+    let eye0 = match &camera.cam_to_world {
+        Some(m) => DMat4::from_cols_array(m)
+            .transpose()
+            .transform_point3(DVec3::ZERO),
+        None => DVec3::ZERO,
+    };
+    let c = DVec3::from_array(centre);
+    let up = DVec3::from_array(up).normalize();
+    let d = eye0.distance(c);
+    if !(d.is_finite() && d > 1e-6 && radius.is_finite()) {
+        return Err(Error::input(format!(
+            "--png-3d: the reconstruction's centre is {d:.4} m from the camera; expected it in front of the camera"
+        )));
+    }
+    // Inside the sphere the whole scene cannot be framed: the widest sensible lens (about 120°) instead.
+    let half = if radius < d { (radius / d).asin() } else { 1.0 };
+    let focal = FILL * 0.5 * w.min(h) as f64 / half.tan().max(1e-9);
+    let n = match turntable {
+        None => 1,
+        Some(0) => return Err(Error::input("--turntable 0: expected at least 1 view")),
+        Some(n) if n > MAX_TURNTABLE => {
+            return Err(Error::input(format!(
+                "--turntable {n}: expected at most {MAX_TURNTABLE} views"
+            )))
+        }
+        Some(n) => n,
+    };
+    Ok((0..n)
+        .map(|i| {
+            let turn = DMat3::from_axis_angle(up, std::f64::consts::TAU * i as f64 / n as f64);
+            let eye = c + turn * (eye0 - c);
+            let z = (c - eye).normalize();
+            // OpenCV axes: y down, the up axis's opposite with its part along the view taken out; looking along
+            // the up axis itself, the input camera's own down instead.
+            let mut y = -up + up.dot(z) * z;
+            if y.length() < 1e-3 {
+                let down0 = match &camera.cam_to_world {
+                    Some(m) => DMat4::from_cols_array(m)
+                        .transpose()
+                        .transform_vector3(DVec3::Y),
+                    None => DVec3::Y,
+                };
+                y = turn * down0 - (turn * down0).dot(z) * z;
+            }
+            let y = y.normalize();
+            let x = y.cross(z);
+            let m = DMat4::from_cols(x.extend(0.0), y.extend(0.0), z.extend(0.0), eye.extend(1.0));
+            View3d {
+                width: w,
+                height: h,
+                camera: Pinhole {
+                    intrinsics: crate::io::depth::Intrinsics {
+                        fx: focal,
+                        fy: focal,
+                        cx: (w as f64 - 1.0) / 2.0,
+                        cy: (h as f64 - 1.0) / 2.0,
+                    },
+                    cam_to_world: Some(m.transpose().to_cols_array()),
+                },
+            }
+        })
+        .collect())
+}
+
+/// The radius about `centre` a view must hold: the 95th percentile of the cloud points' distances (a
+/// reconstruction's few stray points would shrink the object to a speck) plus half the hand's length (the hand
+/// base reaches that far past a contact on the surface; a gripper beyond is cut at the edge).
+pub fn scene_radius(objects: &[Object3d], centre: [f64; 3], hand: &HandModel) -> f64 {
+    let c = DVec3::from_array(centre);
+    let mut d: Vec<f64> = objects
+        .iter()
+        .flat_map(|o| o.cloud.chunks_exact(3))
+        .map(|p| DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64).distance(c))
+        .filter(|x| x.is_finite())
+        .collect();
+    d.sort_by(f64::total_cmp);
+    let p95 = d.get(d.len() * 95 / 100).copied().unwrap_or(0.0);
+    p95 + 0.5 * hand.finger.z1 as f64
+}
+
+/// An object's points as splats: positions, sizes from the local spacing, normals and base colour.
+struct Splats {
+    points: Vec<[f32; 3]>,
+    sigmas: Vec<f32>,
+    normals: Vec<[f32; 3]>,
+    colour: [f32; 3],
+}
+
+impl Splats {
+    fn new(o: &Object3d) -> Splats {
+        let points: Vec<[f32; 3]> = o
+            .cloud
+            .chunks_exact(3)
+            .map(|p| [p[0], p[1], p[2]])
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .collect();
+        let (mut lo, mut hi) = ([f32::MAX; 3], [f32::MIN; 3]);
+        for p in &points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let diag = (0..3)
+            .map(|k| (hi[k] - lo[k]).max(0.0).powi(2))
+            .sum::<f32>()
+            .sqrt()
+            .max(1e-6);
+        // N points over a surface of about diag² have a spacing near diag/√N; a grid of four times that finds
+        // every point's nearest neighbour but the isolated ones (which then take the grid's size).
+        let cell = 4.0 * diag / (points.len().max(1) as f32).sqrt();
+        let d = nearest_distances(&points, cell);
+        let mut sorted = d.clone();
+        sorted.sort_by(f32::total_cmp);
+        let median = sorted
+            .get(sorted.len() / 2)
+            .copied()
+            .unwrap_or(cell)
+            .max(1e-7);
+        let sigmas = d
+            .iter()
+            .map(|&x| SPLAT_SIGMA_PER_SPACING * x.clamp(0.5 * median, 2.0 * median))
+            .collect();
+        let normals = local_normals(&points, 3.0 * median);
+        let colour = match o.segment {
+            None => NEUTRAL,
+            Some(id) => {
+                let s = segment_colour(id);
+                std::array::from_fn(|k| (1.0 - TINT) * NEUTRAL[k] + TINT * s[k] as f32 / 255.0)
+            }
+        };
+        Splats {
+            points,
+            sigmas,
+            normals,
+            colour,
+        }
+    }
+}
+
+/// Every view drawn: the objects' splats through the CPU renderer on white, then every object's grippers
+/// (`draw_on`, ranked within the object). Returns one PNG per view, in order.
+pub fn render_views(
+    objects: &[Object3d],
+    views: &[View3d],
+    hand: &HandModel,
+) -> Result<Vec<Vec<u8>>> {
+    let splats: Vec<Splats> = objects.iter().map(Splats::new).collect();
+    let centre = DVec3::from_array(centroid(objects)?);
+    let groups: Vec<&[Grasp]> = objects.iter().map(|o| o.grasps).collect();
+    views
+        .iter()
+        .map(|v| {
+            let c2w = match &v.camera.cam_to_world {
+                Some(m) => DMat4::from_cols_array(m).transpose(),
+                None => DMat4::IDENTITY,
+            };
+            let w2c = c2w.inverse();
+            let depth = w2c.transform_point3(centre).z;
+            if !(depth.is_finite() && depth > 1e-6) {
+                return Err(Error::input(format!(
+                    "--png-3d: the reconstruction's centre is {depth:.4} m deep in a view; it must lie in \
+                     front of the camera"
+                )));
+            }
+            let s = RENDER_DEPTH / depth;
+            let eye = c2w.transform_point3(DVec3::ZERO);
+            let mut means = Vec::new();
+            let mut sigmas = Vec::new();
+            let mut rgb = Vec::new();
+            for sp in &splats {
+                for ((p, &sigma), n) in sp.points.iter().zip(&sp.sigmas).zip(&sp.normals) {
+                    let q = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    let view = (eye - q).normalize_or_zero().as_vec3();
+                    let n = glam::Vec3::from_array(*n);
+                    let lit = if n == glam::Vec3::ZERO {
+                        UNLIT
+                    } else {
+                        AMBIENT + (1.0 - AMBIENT) * n.dot(view).abs()
+                    };
+                    means.push((q * s).as_vec3().to_array());
+                    sigmas.push(sigma * s as f32);
+                    rgb.push(sp.colour.map(|c| c * lit));
+                }
+            }
+            let g = Gaussians::isotropic(means, &sigmas, &rgb, SPLAT_OPACITY)?;
+            let k = v.camera.intrinsics;
+            let rot = w2c.to_cols_array_2d();
+            let cam = Camera {
+                width: v.width,
+                height: v.height,
+                fx: k.fx as f32,
+                fy: k.fy as f32,
+                // The renderer puts pixel centres at +0.5 (`render::camera`); the intrinsics put them at integers.
+                cx: (k.cx + 0.5) as f32,
+                cy: (k.cy + 0.5) as f32,
+                rot: std::array::from_fn(|r| std::array::from_fn(|c| rot[c][r] as f32)),
+                trans: std::array::from_fn(|r| (rot[3][r] * s) as f32),
+            };
+            let img = render_cpu(&g, &cam, &RenderOptions::default())?;
+            let rgb8 = crate::render::png::to_8bit(&img, false);
+            let canvas = image::RgbImage::from_raw(v.width, v.height, rgb8)
+                .ok_or_else(|| Error::input("--png-3d: the rendered view has the wrong size"))?;
+            draw_on(canvas, &v.camera, None, &groups, hand)
+        })
+        .collect()
+}
