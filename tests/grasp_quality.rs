@@ -8,8 +8,8 @@ use tg_gpu::geometry::grasp::{hand_collides, measure_opening, terms, Frame, Scen
 use tg_gpu::geometry::hand::{HandModel, PANDA};
 use tg_gpu::geometry::plane::{fit_plane, Plane};
 use tg_gpu::grasp::postprocess::{
-    best_variant, combined_score, evaluate_grasp, postprocess_geometry, Fallback, GeoOptions,
-    PostOptions,
+    best_variant, combined_score, evaluate_grasp, postprocess_geometry, postprocess_object,
+    Fallback, GeoOptions, PostOptions,
 };
 use tg_gpu::ops::build_grasps::{build_grasps_cpu, GripperParams, GRASP_STRIDE};
 
@@ -467,4 +467,51 @@ fn hand_model_is_one_definition() {
     let j = serde_json::to_string(&PANDA).unwrap();
     let back: HandModel = serde_json::from_str(&j).unwrap();
     assert_eq!(back, PANDA);
+}
+
+/// The image path with a segmentation map (`postprocess_object`): a neighbour's points are obstacles for the
+/// open hand. Box A alone (no table, as a reconstruction is) keeps its two antipodal top-down grasps closing
+/// along x (centred: the open fingers' inner faces at x = ±4 cm, clear of A's faces at ±2 cm); a box B standing
+/// 1 cm beside A's +x face, where the +x finger reaches down, removes both; B far away changes nothing. On both
+/// paths: the geometric checks and the network-only collision test.
+#[test]
+fn neighbours_are_obstacles_for_the_open_hand() {
+    let (a, _) = box_scene([-0.02, -0.05, 0.0], [0.02, 0.05, 0.06], 0.002, 0.0);
+    let (near, _) = box_scene([0.03, -0.05, 0.0], [0.07, 0.05, 0.06], 0.002, 0.0);
+    let (far, _) = box_scene([0.5, -0.05, 0.0], [0.54, 0.05, 0.06], 0.002, 0.0);
+    // Contact on A's −x face, 4 cm wide: the network's centre is then A's middle plane x = 0.
+    let grasps = synth(&[
+        ([-0.02, 0.0, 0.05], X, DOWN, 1.0, 0.04),
+        ([-0.02, -0.03, 0.05], X, DOWN, 1.2, 0.04),
+    ]);
+    let geo = PostOptions {
+        threshold: None,
+        fallback: false,
+        ..PostOptions::default()
+    };
+    let net_only = PostOptions {
+        geometric: None,
+        ..geo.clone()
+    };
+    for (name, o) in [("geometric", &geo), ("network-only", &net_only)] {
+        let kept = |nb: &[f32]| -> Vec<usize> {
+            postprocess_object(&grasps, &a, nb, o)
+                .0
+                .iter()
+                .map(|k| k.index)
+                .collect()
+        };
+        let alone = kept(&[]);
+        assert!(
+            alone.contains(&0) && alone.contains(&1),
+            "{name}: alone {alone:?}"
+        );
+        assert_eq!(kept(&far), alone, "{name}: a far neighbour changes nothing");
+        let beside = kept(&near);
+        assert!(
+            !beside.contains(&0) && !beside.contains(&1),
+            "{name}: the grasps whose open finger is inside B are removed: {beside:?}"
+        );
+        eprintln!("{name}: alone {alone:?}, B beside {beside:?}");
+    }
 }

@@ -911,3 +911,249 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
         }
     }
 }
+
+/// `tg-gpu grasp --png-3d v.png --turntable 3` on the tiny fixture (with `--cloud`, whose points the views are
+/// built around), checked against cameras built here from the rule `pipeline::view3d` documents: from the input
+/// camera's centre (the origin, or the pose's translation), turned by 120°·k about the up axis (−y of the camera,
+/// or the world's +z) through the cloud's centroid, aimed at the centroid with the up axis up, 512×512 (the
+/// 256² photo's long side clamped up), principal point (255.5, 255.5), one focal length framing the sphere of
+/// radius p95 + half the hand's length within 0.9 of the half-side. In every view the best grasp's contact and
+/// fingertips, and every contact with no better gripper drawn near it, have their rank's colour; pixels far from
+/// every projected cloud point and gripper are the white background; the object is drawn (grey splats); the
+/// views differ. No `v.png` itself is written with `--turntable`.
+fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
+    let d = tmp(tag);
+    let (out, png, cloud) = (d.join("g.json"), d.join("v.png"), d.join("c.ply"));
+    let n_views = 3usize;
+    let mut args: Vec<std::ffi::OsString> = [
+        "--out".into(),
+        out.clone().into_os_string(),
+        "--png-3d".into(),
+        png.clone().into_os_string(),
+        "--turntable".into(),
+        n_views.to_string().into(),
+        "--cloud".into(),
+        cloud.clone().into_os_string(),
+        "--no-threshold".into(),
+        "--camera-distance".into(),
+        "0.5".into(),
+        "--intrinsics".into(),
+        "280,300,130.5,121.25".into(),
+    ]
+    .into();
+    if let Some(m) = pose {
+        let p = d.join("pose.npy");
+        let bytes: Vec<u8> = m.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+        std::fs::write(
+            &p,
+            tg_gpu::io::npy::npy_bytes(tg_gpu::weights::pth::PtDType::F64, &[4, 4], &bytes)
+                .unwrap(),
+        )
+        .unwrap();
+        args.extend(["--camera-pose".into(), p.into_os_string()]);
+    }
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    let o = grasp(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        !png.exists(),
+        "with --turntable only the frames are written"
+    );
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let ply = tg_gpu::io::ply::Ply::read(&cloud).unwrap();
+    let el = ply.require("vertex").unwrap();
+    let xyz: Vec<Vec<f32>> = ["x", "y", "z"]
+        .iter()
+        .map(|c| el.scalar_f32(c).unwrap())
+        .collect();
+    let pts: Vec<[f64; 3]> = (0..xyz[0].len())
+        .map(|i| [0, 1, 2].map(|c| xyz[c][i] as f64))
+        .collect();
+    let n = pts.len() as f64;
+    let centre = [0, 1, 2].map(|c| pts.iter().map(|p| p[c]).sum::<f64>() / n);
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let unit = |a: [f64; 3]| {
+        let l = dot(a, a).sqrt();
+        a.map(|v| v / l)
+    };
+    let mut dists: Vec<f64> = pts
+        .iter()
+        .map(|&p| dot(sub(p, centre), sub(p, centre)).sqrt())
+        .collect();
+    dists.sort_by(f64::total_cmp);
+    let hand = tg_gpu::geometry::hand::HandModel::panda();
+    let (z0, z1) = (hand.finger.z0 as f64, hand.finger.z1 as f64);
+    let radius = dists[dists.len() * 95 / 100] + 0.5 * z1;
+    let (eye0, up) = match pose {
+        None => ([0.0; 3], [0.0, -1.0, 0.0]),
+        Some(m) => ([m[0][3], m[1][3], m[2][3]], [0.0, 0.0, 1.0]),
+    };
+    let dist = dot(sub(eye0, centre), sub(eye0, centre)).sqrt();
+    let (w, h) = (512u32, 512u32);
+    let focal = 0.9 * 0.5 * 512.0 / (radius / dist).asin().tan();
+    let gs = j["grasps"].as_array().unwrap();
+    let ng = gs.len();
+    assert!(ng >= 2, "{ng} grasps");
+    let rank_colour = |r: usize| {
+        let f = r as f64 / ng as f64;
+        [(40.0 + 200.0 * f) as u8, (200.0 - 150.0 * f) as u8, 40]
+    };
+    let mut views = Vec::new();
+    for k in 0..n_views {
+        // Rodrigues: the eye turned about `up` through the centre.
+        let th = std::f64::consts::TAU * k as f64 / n_views as f64;
+        let v = sub(eye0, centre);
+        let (c, s) = (th.cos(), th.sin());
+        let uxv = cross(up, v);
+        let ud = dot(up, v);
+        let eye = [0, 1, 2].map(|i| centre[i] + v[i] * c + uxv[i] * s + up[i] * ud * (1.0 - c));
+        let z = unit(sub(centre, eye));
+        let y = unit([0, 1, 2].map(|i| -up[i] + dot(up, z) * z[i]));
+        let x = cross(y, z);
+        let px = move |p: [f64; 3]| {
+            let q = sub(p, eye);
+            let cam = [dot(x, q), dot(y, q), dot(z, q)];
+            pinhole([focal, focal, 255.5, 255.5], cam)
+        };
+        let path = d.join(format!("v_{k:03}.png"));
+        let pic = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(pic.dimensions(), (w, h), "view {k}");
+        let colour = |x: [f64; 2]| {
+            let (u, v) = (x[0].round() as i64, x[1].round() as i64);
+            (u >= 0 && v >= 0 && u < w as i64 && v < h as i64)
+                .then(|| pic.get_pixel(u as u32, v as u32).0)
+        };
+        struct Drawn {
+            contact: [f64; 2],
+            tips: [[f64; 2]; 2],
+            segments: Vec<([f64; 2], [f64; 2])>,
+        }
+        let drawn: Vec<Drawn> = gs
+            .iter()
+            .map(|g| {
+                let m: [[f64; 4]; 4] = serde_json::from_value(g["pose"].clone()).unwrap();
+                let at = |p: [f64; 3]| {
+                    px([0, 1, 2]
+                        .map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]))
+                };
+                let q = (g["signed_width"].as_f64().unwrap().abs() / 2.0).max(0.015);
+                let c: [f64; 3] = serde_json::from_value(g["contact"].clone()).unwrap();
+                Drawn {
+                    contact: px(c),
+                    tips: [at([-q, 0.0, z1]), at([q, 0.0, z1])],
+                    segments: vec![
+                        (at([0.0, 0.0, 0.0]), at([0.0, 0.0, z0])),
+                        (at([-q, 0.0, z0]), at([q, 0.0, z0])),
+                        (at([-q, 0.0, z0]), at([-q, 0.0, z1])),
+                        (at([q, 0.0, z0]), at([q, 0.0, z1])),
+                    ],
+                }
+            })
+            .collect();
+        let near = |d: &Drawn, x: [f64; 2], r: f64| {
+            d.segments.iter().any(|&(a, b)| to_segment(x, a, b) <= r)
+                || (x[0] - d.contact[0]).abs().max((x[1] - d.contact[1]).abs()) <= r
+        };
+        let best = colour(drawn[0].contact).expect("the best contact is in view");
+        assert_eq!(
+            best,
+            [40, 200, 40],
+            "view {k}: best contact at {:?}",
+            drawn[0].contact
+        );
+        for t in drawn[0].tips {
+            if let Some(c) = colour(t) {
+                assert_eq!(c, [40, 200, 40], "view {k}: best fingertip at {t:?}");
+            }
+        }
+        let mut ranks_seen = 0;
+        for (r, dr) in drawn.iter().enumerate() {
+            if let Some(c) = colour(dr.contact) {
+                if !drawn[..r].iter().any(|b| near(b, dr.contact, 5.0)) {
+                    assert_eq!(c, rank_colour(r), "view {k}: grasp {r}'s contact");
+                    ranks_seen += 1;
+                }
+            }
+        }
+        // The splats: a grid of where cloud points project (8-px cells, with their neighbours), so "far from
+        // every point" is a lookup.
+        let cell = 8i64;
+        let (gw, gh) = (w as i64 / cell, h as i64 / cell);
+        let mut occupied = vec![false; (gw * gh) as usize];
+        for &p in &pts {
+            let q = px(p);
+            let (cu, cv) = (
+                (q[0] / cell as f64).floor() as i64,
+                (q[1] / cell as f64).floor() as i64,
+            );
+            if cu >= 0 && cv >= 0 && cu < gw && cv < gh {
+                occupied[(cv * gw + cu) as usize] = true;
+            }
+        }
+        // Far: no projected point within 3 cells (24 px, several splat radii at this scale).
+        let far = |u: i64, v: i64| {
+            let (cu, cv) = (u / cell, v / cell);
+            !(-3..=3).any(|dv| {
+                (-3..=3).any(|du| {
+                    let (a, b) = (cu + du, cv + dv);
+                    a >= 0 && b >= 0 && a < gw && b < gh && occupied[(b * gw + a) as usize]
+                })
+            })
+        };
+        let (mut white, mut object) = (0usize, 0usize);
+        for v in 0..h as i64 {
+            for u in 0..w as i64 {
+                let c = pic.get_pixel(u as u32, v as u32).0;
+                let x = [u as f64, v as f64];
+                if drawn.iter().any(|dr| near(dr, x, 4.0)) {
+                    continue;
+                }
+                if far(u, v) {
+                    assert_eq!(c, [255, 255, 255], "view {k}: background pixel ({u}, {v})");
+                    white += 1;
+                } else if c != [255, 255, 255] {
+                    // Splat colours are a lit neutral grey: no channel far from the others.
+                    let (lo, hi) = (*c.iter().min().unwrap(), *c.iter().max().unwrap());
+                    assert!(
+                        hi - lo < 40,
+                        "view {k}: pixel ({u}, {v}) {c:?} is no splat colour"
+                    );
+                    object += 1;
+                }
+            }
+        }
+        eprintln!("{tag} view {k}: {ng} grasps, {ranks_seen} contacts at their rank's colour, {white} background, {object} object pixels");
+        assert!(
+            white > 20_000 && object > 2_000,
+            "view {k}: {white} white, {object} object"
+        );
+        views.push(pic);
+    }
+    assert_ne!(views[0], views[1], "the turntable turns");
+    std::fs::remove_dir_all(d).ok();
+}
+
+#[test]
+fn grasp_png_3d_draws_the_grippers_where_each_view_projects_them() {
+    check_png_3d("png3d", None);
+}
+
+#[test]
+fn grasp_png_3d_with_a_camera_pose_turns_about_world_z() {
+    let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+    let pose = [
+        [1.0, 0.0, 0.0, 0.3],
+        [0.0, c, -s, -0.2],
+        [0.0, s, c, 1.1],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
+    check_png_3d("png3d-world", Some(pose));
+}

@@ -11,12 +11,14 @@ use std::path::{Path, PathBuf};
 
 use common::cli::{s, tg_code};
 use common::{rigid_ok, test_context};
+use tg_gpu::grasp::postprocess::postprocess_object;
 use tg_gpu::io::depth::{DepthImage, Intrinsics};
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::model::TgsWeights;
+use tg_gpu::pipeline::cloud::{grasp_from_kept, Prepared};
 use tg_gpu::pipeline::image::{
-    Frame, FrameGrasps, FrameSegmap, Pipeline, PipelineOptions, PipelineWeights, Scale,
-    SegmentChoice, MIN_SEGMENT_PIXELS,
+    neighbour_points, Frame, FrameGrasps, FrameSegmap, Pipeline, PipelineOptions, PipelineWeights,
+    Scale, SegmentChoice, SegmentsGrasps, MIN_SEGMENT_PIXELS,
 };
 use tg_gpu::weights::SafeTensors;
 
@@ -58,10 +60,57 @@ fn two_or_three(w: usize, h: usize, three: bool) -> Vec<u32> {
         .collect()
 }
 
-/// Segment `what` of a multi-segment frame against the single-segment frame of the same segment: the same crop,
-/// scale and intrinsics, the same network output and cloud, the same grasps (bit for bit: the same kernels on the
-/// same inputs, only in another slot of the same submission).
-fn same(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
+/// Segment `k` of a multi-segment frame `all` against the single-segment frame `one` of the same segment: the
+/// same crop, scale, intrinsics, network output and cloud (bit for bit: the same kernels on the same inputs, only
+/// in another slot of the same submission), and the grasps the single frame's network output gives when
+/// post-processed with the frame's other segments' clouds as obstacles (`neighbour_points`: moved into this
+/// segment's network frame).
+fn same_with_neighbours(all: &SegmentsGrasps, k: usize, one: &FrameGrasps, what: &str) {
+    let a = &all.segments[k].result;
+    same_network(a, one, what);
+    let clouds: Vec<&Prepared> = all.segments.iter().map(|s| &s.result.prepared).collect();
+    let nb = neighbour_points(&clouds, k);
+    let others: usize =
+        clouds.iter().map(|p| p.points.len()).sum::<usize>() - a.prepared.points.len();
+    assert_eq!(nb.len(), others, "{what}: every other segment's points");
+    // In the output frame (plus this segment's mean) the neighbours are the other clouds (plus their means).
+    let mut at = 0;
+    for (j, c) in clouds.iter().enumerate().filter(|&(j, _)| j != k) {
+        for (q, p) in nb[at..at + c.points.len()]
+            .chunks_exact(3)
+            .zip(c.points.chunks_exact(3))
+        {
+            for d in 0..3 {
+                let (got, want) = (q[d] as f64 + a.prepared.mean[d], p[d] as f64 + c.mean[d]);
+                // f32 rounding of a coordinate within a few metres of the mean.
+                assert!(
+                    (got - want).abs() < 1e-5,
+                    "{what}: segment slot {j}, {got} vs {want}"
+                );
+            }
+        }
+        at += c.points.len();
+    }
+    eprintln!(
+        "{what}: {} grasps alone, {} with the other segments as obstacles",
+        one.grasps.len(),
+        a.grasps.len()
+    );
+    let post = PipelineOptions::default().post;
+    let (kept, _) = postprocess_object(&one.net.grasps, &one.prepared.points, &nb, &post);
+    let want: Vec<_> = kept
+        .iter()
+        .map(|k| grasp_from_kept(&one.net, &one.prepared, k))
+        .collect();
+    assert_eq!(a.grasps.len(), want.len(), "{what}: grasp count");
+    for (x, y) in a.grasps.iter().zip(&want) {
+        assert_eq!(x.pose, y.pose, "{what}: pose");
+        assert_eq!(x.score, y.score, "{what}: score");
+    }
+}
+
+/// The same crop, scale, intrinsics, network output and cloud.
+fn same_network(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
     assert_eq!(a.crop, b.crop, "{what}: crop");
     assert_eq!(a.scale, b.scale, "{what}: scale");
     assert_eq!(a.intrinsics, b.intrinsics, "{what}: intrinsics");
@@ -69,6 +118,11 @@ fn same(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
     assert_eq!(a.net.fps_idx0, b.net.fps_idx0, "{what}: sample rows");
     assert_eq!(a.prepared.points, b.prepared.points, "{what}: cloud");
     assert_eq!(a.prepared.mean, b.prepared.mean, "{what}: mean");
+}
+
+/// Two results of the same frame: everything equal, the grasps too.
+fn same(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
+    same_network(a, b, what);
     assert_eq!(a.grasps.len(), b.grasps.len(), "{what}: grasp count");
     for (x, y) in a.grasps.iter().zip(&b.grasps) {
         assert_eq!(x.pose, y.pose, "{what}: pose");
@@ -116,7 +170,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
     );
     let got: Vec<u32> = all.segments.iter().map(|s| s.id).collect();
     assert_eq!(got, vec![3, 8]);
-    for sg in &all.segments {
+    for (k, sg) in all.segments.iter().enumerate() {
         assert_eq!(sg.pixels, ids.iter().filter(|&&i| i == sg.id).count());
         let r = &sg.result;
         assert!(!r.grasps.is_empty(), "segment {}: no grasp", sg.id);
@@ -131,7 +185,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
         let one = pipe
             .run(&ctx, &frame(SegmentChoice::Ids(vec![sg.id])))
             .unwrap();
-        same(r, &one, &format!("segment {}", sg.id));
+        same_with_neighbours(&all, k, &one, &format!("segment {}", sg.id));
     }
     let (a, b) = (&all.segments[0].result, &all.segments[1].result);
     assert_ne!(a.crop, b.crop, "two segments, two crops");
@@ -210,12 +264,12 @@ fn depth_segments_fit_each_scale_and_share_one_camera() {
         &tg_gpu::models::tgs::camera::CondCamera::default(),
     );
     assert_eq!(shared, expect);
-    for sg in &all.segments {
+    for (k, sg) in all.segments.iter().enumerate() {
         assert_eq!(sg.result.scale_source, "depth");
         let one = pipe
             .run(&ctx, &frame(SegmentChoice::Ids(vec![sg.id]), Some(shared)))
             .unwrap();
-        same(&sg.result, &one, &format!("depth, segment {}", sg.id));
+        same_with_neighbours(&all, k, &one, &format!("depth, segment {}", sg.id));
     }
     // Each object's cloud lies at its own depth: the left (nearer) segment's mean z is the smaller.
     let z = |r: &FrameGrasps| r.prepared.mean[2];

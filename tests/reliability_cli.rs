@@ -317,6 +317,92 @@ fn outputs_are_checked_before_any_work() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+/// `grasp --png-3d [--turntable N]`: every bad output is refused by the plan, before the weights are read or a
+/// GPU opened, naming the flag or file, with nothing written (no frame of a turntable either).
+#[test]
+fn grasp_png_3d_outputs_are_checked_before_any_work() {
+    let d = tmp("png3d");
+    let tiny = root().join("tests/data/tgs-tiny");
+    let (img, tgs, dino) = (
+        tiny.join("input.png"),
+        tiny.join("tiny_tgs.safetensors"),
+        tiny.join("tiny_dinov2_pg.safetensors"),
+    );
+    let out = d.join("g.json");
+    let v = d.join("v.png");
+    let frames: Vec<PathBuf> = (0..3).map(|k| d.join(format!("v_{k:03}.png"))).collect();
+    let base = [
+        "grasp",
+        s(&img),
+        "--weights",
+        s(&tgs),
+        "--dinov2",
+        s(&dino),
+        "--out",
+        s(&out),
+    ];
+    let check = |extra: &[&str], names: &[&str]| {
+        let a: Vec<&str> = base.iter().chain(extra).copied().collect();
+        let t = std::time::Instant::now();
+        let mut outs: Vec<&Path> = vec![&out, &v];
+        outs.extend(frames.iter().map(|p| p.as_path()));
+        let m = fails(&a, names, &outs, &[&img]);
+        assert!(!m.contains("adapter:"), "{a:?} reached the GPU: {m}");
+        assert!(
+            t.elapsed().as_secs_f64() < 5.0,
+            "{a:?} took {:?}",
+            t.elapsed()
+        );
+    };
+    check(
+        &["--png-3d", s(&v), "--turntable", "0"],
+        &["--turntable 0", "at least 1"],
+    );
+    check(
+        &["--png-3d", s(&v), "--turntable", "100000"],
+        &["--turntable 100000", "at most 3600"],
+    );
+    check(&["--turntable", "3"], &["--turntable", "no --png-3d"]);
+    check(
+        &["--png-3d", s(&d.join("v.jpg"))],
+        &["--png-3d", "v.jpg", ".png"],
+    );
+    check(
+        &["--png-3d", s(&d.join("nodir/v.png"))],
+        &["nodir", "--png-3d", "does not exist"],
+    );
+    check(
+        &["--png-3d", s(&v), "--png", s(&v)],
+        &["v.png", "another output"],
+    );
+    // A turntable frame is the --png picture.
+    check(
+        &[
+            "--png-3d",
+            s(&v),
+            "--turntable",
+            "3",
+            "--png",
+            s(&frames[1]),
+        ],
+        &["v_001.png", "another output"],
+    );
+    // The last frame's path is a directory: refused, and no earlier frame is written.
+    std::fs::create_dir(&frames[2]).unwrap();
+    let a: Vec<&str> = base
+        .iter()
+        .chain(&["--png-3d", s(&v), "--turntable", "3"])
+        .copied()
+        .collect();
+    fails(
+        &a,
+        &["v_002.png", "directory"],
+        &[&out, &frames[0], &frames[1]],
+        &[&img],
+    );
+    std::fs::remove_dir_all(&d).ok();
+}
+
 #[test]
 fn atomic_writer_rules() {
     use tg_gpu::outputs::{write_atomic, OutputPlan};

@@ -152,6 +152,17 @@ impl SceneGeometry {
     /// `points` N×3 flat, `mask` per point (true = target). Without a mask every point is the target and no
     /// support plane is fitted (an object-only cloud has faces that are no support).
     pub fn new(points: &[f32], mask: Option<&[bool]>) -> SceneGeometry {
+        Self::with_neighbours(points, mask, &[])
+    }
+
+    /// `new`, with `neighbours` (N×3 flat, the same frame) as more obstacles: other objects the open hand must
+    /// clear that are neither target nor support (no plane is fitted to them), e.g. a segmented frame's other
+    /// reconstructions on the image path. Downsampled and filtered as the other obstacles are.
+    pub fn with_neighbours(
+        points: &[f32],
+        mask: Option<&[bool]>,
+        neighbours: &[f32],
+    ) -> SceneGeometry {
         let pts: Vec<[f32; 3]> = points
             .chunks_exact(3)
             .map(|p| [p[0], p[1], p[2]])
@@ -195,6 +206,12 @@ impl SceneGeometry {
         let rest: Vec<[f32; 3]> = others
             .into_iter()
             .filter(|&p| plane.is_none_or(|pl| pl.height(p) > band))
+            .chain(
+                neighbours
+                    .chunks_exact(3)
+                    .map(|p| [p[0], p[1], p[2]])
+                    .filter(|p| p.iter().all(|v| v.is_finite())),
+            )
             .collect();
         let mut obstacles = seen;
         obstacles.extend(voxel_downsample(&rest, OBSTACLE_VOXEL));

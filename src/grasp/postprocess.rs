@@ -395,6 +395,30 @@ pub fn postprocess_cloud(
     postprocess_geometry(grasps, sample_mask, &geo, o, go)
 }
 
+/// The image path's post-processing of one object's reconstruction `points` (the network frame; no mask, no
+/// table): the object is the target, and the open hand must also clear `neighbours` (N×3 in the same frame: a
+/// segmented frame's other objects), in the geometric checks (`SceneGeometry::with_neighbours`) and in the
+/// network-only path's collision test alike. With no neighbours it is `postprocess_cloud` on the object alone.
+pub fn postprocess_object(
+    grasps: &[f32],
+    points: &[f32],
+    neighbours: &[f32],
+    o: &PostOptions,
+) -> (Vec<Kept>, PostStats) {
+    let Some(go) = &o.geometric else {
+        let all: Vec<f32> = points.iter().chain(neighbours).copied().collect();
+        let (keep, st) = postprocess(grasps, None, &all, o);
+        return (
+            keep.iter()
+                .map(|&i| Kept::from_network(grasps, i))
+                .collect(),
+            st,
+        );
+    };
+    let geo = SceneGeometry::with_neighbours(points, None, neighbours);
+    postprocess_geometry(grasps, None, &geo, o, go)
+}
+
 /// The scene geometry of the full input cloud moved into the network frame (minus `mean`).
 pub fn scene_geometry(
     points: &[f32],

@@ -27,7 +27,9 @@
 //! (`TgsInputs`: every `queue.write_buffer` lands before the whole submission, so the crops cannot share one), and
 //! the ONE submission records, segment after segment, the reconstruction, the frame transform (the segment's own
 //! scale), Contact-GraspNet and the copy into the segment's own part of the result buffer (a `ResultLayout` per
-//! segment, 256-byte aligned); ONE readback; each segment post-processed on its own cloud. The intermediates
+//! segment, 256-byte aligned); ONE readback; each segment post-processed on its own cloud with the other
+//! segments' clouds as obstacles for the open hand (`neighbour_points`; no table: there is no cloud of it on
+//! this path). The intermediates
 //! come from the pool and are reused from one segment to the next in command order; input sets and result space
 //! grow to the largest segment count seen, so a steady loop allocates nothing. One forward per segment, not a
 //! batch dimension (every TGS and Contact-GraspNet kernel takes one image or cloud; a batch would change them
@@ -42,7 +44,7 @@ use crate::geometry::plausible::{
 };
 use crate::gpu::{Context, Counts, DType, PendingReadback, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
-use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
+use crate::grasp::postprocess::{postprocess_object, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
 use crate::models::contact_graspnet::{CgnOutput, CgnWeights, MAX_POINTS};
@@ -822,11 +824,18 @@ impl Pipeline {
             )));
         }
         let t = Instant::now();
+        let outputs = (0..segments.len())
+            .map(|k| {
+                self.network_output(&words[k * stride..k * stride + total], segments[k].offset)
+            })
+            .collect::<Result<Vec<_>>>()?;
         let mut out = Vec::with_capacity(segments.len());
-        for (k, seg) in segments.into_iter().enumerate() {
-            let (net, prepared, scale) =
-                self.network_output(&words[k * stride..k * stride + total], seg.offset)?;
-            let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+        for (k, (seg, (net, prepared, scale))) in segments.into_iter().zip(&outputs).enumerate() {
+            // The frame's other objects are obstacles: their clouds, moved into this one's network frame.
+            let clouds: Vec<&Prepared> = outputs.iter().map(|o| &o.1).collect();
+            let neighbours = neighbour_points(&clouds, k);
+            let (grasps, stats, cloud) = self.postprocess(net, prepared, &neighbours);
+            let (net, prepared, scale) = (net.clone(), prepared.clone(), *scale);
             out.push((
                 seg.id,
                 FrameGrasps {
@@ -1234,22 +1243,17 @@ impl Pipeline {
     }
 
     /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud: the
-    /// reconstruction is the whole object, so there is no mask and no table to fit); the grasps, best first, and
-    /// the cloud in the output frame (when `keep_cloud`).
+    /// reconstruction is the whole object, so there is no mask and no table to fit), with `neighbours` (the
+    /// frame's other segments, this cloud's frame) as more obstacles; the grasps, best first, and the cloud in
+    /// the output frame (when `keep_cloud`).
     fn postprocess(
         &self,
         net: &CgnOutput,
         prepared: &Prepared,
+        neighbours: &[f32],
     ) -> (Vec<Grasp>, PostStats, Vec<f32>) {
-        let (keep, stats) = postprocess_cloud(
-            &net.grasps,
-            None,
-            &prepared.points,
-            &prepared.points,
-            None,
-            [0.0; 3],
-            &self.opts.post,
-        );
+        let (keep, stats) =
+            postprocess_object(&net.grasps, &prepared.points, neighbours, &self.opts.post);
         let grasps: Vec<Grasp> = keep
             .iter()
             .map(|k| grasp_from_kept(net, prepared, k))
@@ -1266,6 +1270,24 @@ impl Pipeline {
         };
         (grasps, stats, cloud)
     }
+}
+
+/// Every segment's network cloud but segment `k`'s, moved into segment `k`'s network frame (each cloud is
+/// centred on its own mean: a point p of segment j is p + mean_j − mean_k there), flat N×3: the obstacles the
+/// open hand at segment `k`'s grasps must clear besides its own object.
+pub fn neighbour_points(clouds: &[&Prepared], k: usize) -> Vec<f32> {
+    let own = clouds[k].mean;
+    clouds
+        .iter()
+        .enumerate()
+        .filter(|&(j, _)| j != k)
+        .flat_map(|(_, p)| {
+            let d: [f64; 3] = std::array::from_fn(|c| p.mean[c] - own[c]);
+            p.points
+                .chunks_exact(3)
+                .flat_map(move |q| (0..3).map(move |c| (q[c] as f64 + d[c]) as f32))
+        })
+        .collect()
 }
 
 /// TGS's condition camera over the whole `width`×`height` image (the square around it, centred): the one camera
