@@ -1085,14 +1085,15 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
         }
         // The splats: a grid of where cloud points project (8-px cells, with their neighbours), so "far from
         // every point" is a lookup.
-        let cell = 8i64;
-        let (gw, gh) = (w as i64 / cell, h as i64 / cell);
+        // The grid reaches 4 cells past each edge: a point just off the picture still splats onto it.
+        let (cell, pad) = (8i64, 4i64);
+        let (gw, gh) = (w as i64 / cell + 2 * pad, h as i64 / cell + 2 * pad);
         let mut occupied = vec![false; (gw * gh) as usize];
         for &p in &pts {
             let q = px(p);
             let (cu, cv) = (
-                (q[0] / cell as f64).floor() as i64,
-                (q[1] / cell as f64).floor() as i64,
+                (q[0] / cell as f64).floor() as i64 + pad,
+                (q[1] / cell as f64).floor() as i64 + pad,
             );
             if cu >= 0 && cv >= 0 && cu < gw && cv < gh {
                 occupied[(cv * gw + cu) as usize] = true;
@@ -1100,7 +1101,7 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
         }
         // Far: no projected point within 3 cells (24 px, several splat radii at this scale).
         let far = |u: i64, v: i64| {
-            let (cu, cv) = (u / cell, v / cell);
+            let (cu, cv) = (u / cell + pad, v / cell + pad);
             !(-3..=3).any(|dv| {
                 (-3..=3).any(|du| {
                     let (a, b) = (cu + du, cv + dv);
