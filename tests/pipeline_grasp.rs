@@ -1158,3 +1158,65 @@ fn grasp_png_3d_with_a_camera_pose_turns_about_world_z() {
     ];
     check_png_3d("png3d-world", Some(pose));
 }
+
+/// The README's two `--png-3d` pictures (`docs/png3d_view.png`, `docs/png3d_turntable.png`): a known 12 cm box
+/// (`box_cloud`, TGS frame, tall along TGS's up) injected in place of the reconstruction (`run_with_cloud`: the
+/// tiny fixture's reconstruction is meaningless), the real Contact-GraspNet and post-processing on it, drawn by
+/// the same `pictures_3d` as `tg-gpu grasp --png-3d`: the input view and the turntable's quarter turn. Checks
+/// that each best contact lies on the box's splats' colour range is the job of the tests above; this one only
+/// writes (`cargo test --release --test pipeline_grasp png_3d_readme_pictures -- --ignored`).
+#[test]
+#[ignore]
+fn png_3d_readme_pictures() {
+    use tg_gpu::pipeline::image::{pictures_3d, SegmentGrasps, SegmentsGrasps};
+    let ctx = test_context();
+    let pipe = Pipeline::new(
+        &ctx,
+        &weights(),
+        PipelineOptions {
+            post: tg_gpu::grasp::postprocess::PostOptions {
+                top_k: 5,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    // Turned 35° about TGS's up, so each view sees two of its sides, shaded apart.
+    let (c, si) = (35f32.to_radians().cos(), 35f32.to_radians().sin());
+    let cloud: Vec<f32> = box_cloud(pipe.points(), [0.15, 0.2, 0.3])
+        .chunks_exact(3)
+        .flat_map(|p| [c * p[0] - si * p[1], si * p[0] + c * p[1], p[2]])
+        .collect();
+    let image = scene_image();
+    let frame = Frame {
+        image: std::borrow::Cow::Borrowed(&image),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale: Scale::ObjectSize(0.12),
+        segmap: None,
+    };
+    let r = pipe.run_with_cloud(&ctx, &frame, &cloud).unwrap();
+    assert!(!r.grasps.is_empty());
+    let all = SegmentsGrasps {
+        counts: r.counts,
+        timings_ms: Vec::new(),
+        segments: vec![SegmentGrasps {
+            id: 0,
+            pixels: 0,
+            result: r,
+        }],
+    };
+    let hand = tg_gpu::geometry::hand::HandModel::panda();
+    let t = std::time::Instant::now();
+    let pics = pictures_3d(&frame, &all, false, &hand, Some(4)).unwrap();
+    eprintln!(
+        "{} views of {} splats in {:.0} ms",
+        pics.len(),
+        pipe.points(),
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    std::fs::write(root().join("docs/png3d_view.png"), &pics[0]).unwrap();
+    std::fs::write(root().join("docs/png3d_turntable.png"), &pics[1]).unwrap();
+}

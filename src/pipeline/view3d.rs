@@ -6,7 +6,8 @@
 //! (`Record::Points`), so there are no Gaussians to draw: each cloud point becomes a small round splat
 //! (`Gaussians::isotropic`) whose size is the local point spacing (`geometry::cloud::nearest_distances`) and
 //! whose colour is a neutral shade (a tint of the segment's outline colour with a segmentation map), lit per view
-//! from the camera by the point's local normal, so the shape reads and not only its silhouette. The splats go
+//! by a light fixed to the camera through the point's local normal, so the shape reads and not only its
+//! silhouette. The splats go
 //! through the CPU reference renderer (`render::render_cpu`), then `grasp::draw::draw_on` draws every gripper
 //! through the same camera (`View3d::camera`).
 //!
@@ -46,8 +47,12 @@ const SPLAT_OPACITY: f32 = 0.95;
 /// colour in its tint.
 const NEUTRAL: [f32; 3] = [0.80, 0.78, 0.74];
 const TINT: f32 = 0.45;
-/// Diffuse lighting from the camera: `AMBIENT + (1 − AMBIENT)·|n·v|`; points without a normal get `UNLIT`.
-const AMBIENT: f32 = 0.35;
+/// Diffuse lighting from a light above, left of and behind the camera (`LIGHT`, towards the light in camera
+/// axes: x right, y down, z forward), so faces of different orientation differ in shade (a light at the camera
+/// lights every face turned to it alike): `AMBIENT + (1 − AMBIENT)·|n·l|` (the normals are unsigned); points
+/// without a normal get `UNLIT`.
+const LIGHT: [f64; 3] = [-0.45, -0.7, -0.55];
+const AMBIENT: f32 = 0.3;
 const UNLIT: f32 = 0.75;
 
 /// One object to draw: its cloud (flat xyz in the grasps' frame, metres), its grasps best first, and its segment
@@ -284,19 +289,21 @@ pub fn render_views(
                 )));
             }
             let s = RENDER_DEPTH / depth;
-            let eye = c2w.transform_point3(DVec3::ZERO);
+            let light = c2w
+                .transform_vector3(DVec3::from_array(LIGHT))
+                .normalize()
+                .as_vec3();
             let mut means = Vec::new();
             let mut sigmas = Vec::new();
             let mut rgb = Vec::new();
             for sp in &splats {
                 for ((p, &sigma), n) in sp.points.iter().zip(&sp.sigmas).zip(&sp.normals) {
                     let q = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                    let view = (eye - q).normalize_or_zero().as_vec3();
                     let n = glam::Vec3::from_array(*n);
                     let lit = if n == glam::Vec3::ZERO {
                         UNLIT
                     } else {
-                        AMBIENT + (1.0 - AMBIENT) * n.dot(view).abs()
+                        AMBIENT + (1.0 - AMBIENT) * n.dot(light).abs()
                     };
                     means.push((q * s).as_vec3().to_array());
                     sigmas.push(sigma * s as f32);
