@@ -566,6 +566,110 @@ fn to_segment(x: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     ((e[0] - t * d[0]).powi(2) + (e[1] - t * d[1]).powi(2)).sqrt()
 }
 
+/// A camera-to-world pose as the `.npy` `--camera-pose` reads, in `d`.
+fn write_pose(d: &std::path::Path, m: [[f64; 4]; 4]) -> PathBuf {
+    let p = d.join("pose.npy");
+    let bytes: Vec<u8> = m.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(
+        &p,
+        tg_gpu::io::npy::npy_bytes(tg_gpu::weights::pth::PtDType::F64, &[4, 4], &bytes).unwrap(),
+    )
+    .unwrap();
+    p
+}
+
+/// Where a picture draws one gripper: its contact mark, its fingertips and its outline's segments (pixels).
+struct Drawn {
+    contact: [f64; 2],
+    tips: [[f64; 2]; 2],
+    segments: Vec<([f64; 2], [f64; 2])>,
+}
+
+impl Drawn {
+    /// Is pixel `x` within `r` of the outline or the contact mark?
+    fn near(&self, x: [f64; 2], r: f64) -> bool {
+        self.segments.iter().any(|&(a, b)| to_segment(x, a, b) <= r)
+            || (x[0] - self.contact[0])
+                .abs()
+                .max((x[1] - self.contact[1]).abs())
+                <= r
+    }
+}
+
+/// The JSON's grasps as drawn through `px` (grasps' frame → pixel): the hand's outline (`grasp::draw`'s
+/// `gripper_segments`, at least 3 cm open) and the contact.
+fn drawn_grippers(
+    gs: &[serde_json::Value],
+    px: &dyn Fn([f64; 3]) -> [f64; 2],
+    hand: &tg_gpu::geometry::hand::HandModel,
+) -> Vec<Drawn> {
+    let (z0, z1) = (hand.finger.z0 as f64, hand.finger.z1 as f64);
+    gs.iter()
+        .map(|g| {
+            let m: [[f64; 4]; 4] = serde_json::from_value(g["pose"].clone()).unwrap();
+            let at = |p: [f64; 3]| {
+                px([0, 1, 2].map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]))
+            };
+            let q = (g["signed_width"].as_f64().unwrap().abs() / 2.0).max(0.015);
+            let c: [f64; 3] = serde_json::from_value(g["contact"].clone()).unwrap();
+            Drawn {
+                contact: px(c),
+                tips: [at([-q, 0.0, z1]), at([q, 0.0, z1])],
+                segments: vec![
+                    (at([0.0, 0.0, 0.0]), at([0.0, 0.0, z0])),
+                    (at([-q, 0.0, z0]), at([q, 0.0, z0])),
+                    (at([-q, 0.0, z0]), at([-q, 0.0, z1])),
+                    (at([q, 0.0, z0]), at([q, 0.0, z1])),
+                ],
+            }
+        })
+        .collect()
+}
+
+/// The marks of `drawn` (best first) on `pic`: the best grasp's contact (in the picture) and its fingertips
+/// (those in the picture) are green, and every contact in the picture with no better gripper drawn within 5 px has
+/// its rank's colour, green (best) to red: [40 + 200 f, 200 − 150 f, 40] with f = rank / n. Returns how many
+/// contacts were checked.
+fn check_marks(drawn: &[Drawn], pic: &image::RgbImage, what: &str) -> usize {
+    let (w, h) = (pic.width() as i64, pic.height() as i64);
+    let colour = |x: [f64; 2]| {
+        let (u, v) = (x[0].round() as i64, x[1].round() as i64);
+        (u >= 0 && v >= 0 && u < w && v < h).then(|| pic.get_pixel(u as u32, v as u32).0)
+    };
+    let n = drawn.len();
+    let rank_colour = |r: usize| {
+        let f = r as f64 / n as f64;
+        [(40.0 + 200.0 * f) as u8, (200.0 - 150.0 * f) as u8, 40]
+    };
+    let best = colour(drawn[0].contact).unwrap_or_else(|| {
+        panic!(
+            "{what}: the best contact {:?} is off the picture",
+            drawn[0].contact
+        )
+    });
+    assert_eq!(
+        best,
+        [40, 200, 40],
+        "{what}: best contact at {:?}",
+        drawn[0].contact
+    );
+    for t in drawn[0].tips {
+        if let Some(c) = colour(t) {
+            assert_eq!(c, [40, 200, 40], "{what}: best fingertip at {t:?}");
+        }
+    }
+    let mut seen = 0;
+    for (r, d) in drawn.iter().enumerate() {
+        if let Some(c) = colour(d.contact) {
+            if !drawn[..r].iter().any(|b| b.near(d.contact, 5.0)) {
+                assert_eq!(c, rank_colour(r), "{what}: grasp {r}'s contact");
+                seen += 1;
+            }
+        }
+    }
+    seen
+}
+
 /// `tg-gpu grasp --png` on the tiny fixture with the given intrinsics (and camera-to-world pose, row-major):
 /// decodes the picture and checks it against projections computed here. Each grasp's contact pixel, where no
 /// better grasp is drawn near it, has its rank's colour (green for the best, the best's two fingertips too); every
@@ -588,15 +692,7 @@ fn check_photo_png(tag: &str, k: [f64; 4], pose: Option<[[f64; 4]; 4]>) {
     ]
     .into();
     if let Some(m) = pose {
-        let p = d.join("pose.npy");
-        let bytes: Vec<u8> = m.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-        std::fs::write(
-            &p,
-            tg_gpu::io::npy::npy_bytes(tg_gpu::weights::pth::PtDType::F64, &[4, 4], &bytes)
-                .unwrap(),
-        )
-        .unwrap();
-        args.extend(["--camera-pose".into(), p.into_os_string()]);
+        args.extend(["--camera-pose".into(), write_pose(&d, m).into_os_string()]);
     }
     let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
     let o = grasp(&args);
@@ -622,67 +718,21 @@ fn check_photo_png(tag: &str, k: [f64; 4], pose: Option<[[f64; 4]; 4]>) {
     };
     let px = |p: [f64; 3]| pinhole(k, to_cam(p));
     let hand = tg_gpu::geometry::hand::HandModel::panda();
-    let (z0, z1) = (hand.finger.z0 as f64, hand.finger.z1 as f64);
     let gs = j["grasps"].as_array().unwrap();
     let n = gs.len();
     assert!(n >= 2, "{n} grasps");
-    struct Drawn {
-        contact: [f64; 2],
-        tips: [[f64; 2]; 2],
-        segments: Vec<([f64; 2], [f64; 2])>,
-    }
-    let drawn: Vec<Drawn> = gs
-        .iter()
-        .map(|g| {
-            let m: [[f64; 4]; 4] = serde_json::from_value(g["pose"].clone()).unwrap();
-            let at = |p: [f64; 3]| {
-                px([0, 1, 2].map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]))
-            };
-            let q = (g["signed_width"].as_f64().unwrap().abs() / 2.0).max(0.015);
-            let c: [f64; 3] = serde_json::from_value(g["contact"].clone()).unwrap();
-            let segments = vec![
-                (at([0.0, 0.0, 0.0]), at([0.0, 0.0, z0])),
-                (at([-q, 0.0, z0]), at([q, 0.0, z0])),
-                (at([-q, 0.0, z0]), at([-q, 0.0, z1])),
-                (at([q, 0.0, z0]), at([q, 0.0, z1])),
-            ];
-            Drawn {
-                contact: px(c),
-                tips: [at([-q, 0.0, z1]), at([q, 0.0, z1])],
-                segments,
-            }
-        })
-        .collect();
-    let colour = |x: [f64; 2]| {
-        let (u, v) = (x[0].round() as i64, x[1].round() as i64);
-        assert!(
-            u >= 0 && v >= 0 && u < w && v < h,
-            "{x:?} is off the {w}×{h} picture"
-        );
-        pic.get_pixel(u as u32, v as u32).0
-    };
-    // Green (best) to red: [40 + 200 f, 200 − 150 f, 40] with f = rank / n.
-    let rank_colour = |r: usize| {
-        let f = r as f64 / n as f64;
-        [(40.0 + 200.0 * f) as u8, (200.0 - 150.0 * f) as u8, 40]
-    };
-    let near = |d: &Drawn, x: [f64; 2], r: f64| {
-        d.segments.iter().any(|&(a, b)| to_segment(x, a, b) <= r)
-            || (x[0] - d.contact[0]).abs().max((x[1] - d.contact[1]).abs()) <= r
-    };
-    assert_eq!(colour(drawn[0].contact), [40, 200, 40], "best contact");
+    let drawn = drawn_grippers(gs, &px, &hand);
+    let near = |d: &Drawn, x: [f64; 2], r: f64| d.near(x, r);
     for t in drawn[0].tips {
-        assert_eq!(colour(t), [40, 200, 40], "best grasp's fingertip at {t:?}");
+        assert!(
+            t[0].round() >= 0.0
+                && t[1].round() >= 0.0
+                && t[0].round() < w as f64
+                && t[1].round() < h as f64,
+            "the best fingertip {t:?} is off the {w}×{h} picture"
+        );
     }
-    let mut ranks_seen = 0;
-    for (r, d) in drawn.iter().enumerate() {
-        let (u, v) = (d.contact[0].round(), d.contact[1].round());
-        let inside = u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64;
-        if inside && !drawn[..r].iter().any(|b| near(b, d.contact, 5.0)) {
-            assert_eq!(colour(d.contact), rank_colour(r), "grasp {r}'s contact");
-            ranks_seen += 1;
-        }
-    }
+    let ranks_seen = check_marks(&drawn, &pic, "photo");
     // The mask: alpha > 127 (the fixture is RGBA on transparent); its outline pixels have a non-object 4-neighbour.
     let obj = |u: i64, v: i64| {
         u >= 0 && v >= 0 && u < w && v < h && photo.get_pixel(u as u32, v as u32)[3] > 127
@@ -942,15 +992,7 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
     ]
     .into();
     if let Some(m) = pose {
-        let p = d.join("pose.npy");
-        let bytes: Vec<u8> = m.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-        std::fs::write(
-            &p,
-            tg_gpu::io::npy::npy_bytes(tg_gpu::weights::pth::PtDType::F64, &[4, 4], &bytes)
-                .unwrap(),
-        )
-        .unwrap();
-        args.extend(["--camera-pose".into(), p.into_os_string()]);
+        args.extend(["--camera-pose".into(), write_pose(&d, m).into_os_string()]);
     }
     let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
     let o = grasp(&args);
@@ -990,7 +1032,7 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
         .collect();
     dists.sort_by(f64::total_cmp);
     let hand = tg_gpu::geometry::hand::HandModel::panda();
-    let (z0, z1) = (hand.finger.z0 as f64, hand.finger.z1 as f64);
+    let z1 = hand.finger.z1 as f64;
     let radius = dists[dists.len() * 95 / 100] + 0.5 * z1;
     let (eye0, up) = match pose {
         None => ([0.0; 3], [0.0, -1.0, 0.0]),
@@ -1002,10 +1044,6 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
     let gs = j["grasps"].as_array().unwrap();
     let ng = gs.len();
     assert!(ng >= 2, "{ng} grasps");
-    let rank_colour = |r: usize| {
-        let f = r as f64 / ng as f64;
-        [(40.0 + 200.0 * f) as u8, (200.0 - 150.0 * f) as u8, 40]
-    };
     let mut views = Vec::new();
     for k in 0..n_views {
         // Rodrigues: the eye turned about `up` through the centre.
@@ -1026,63 +1064,9 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
         let path = d.join(format!("v_{k:03}.png"));
         let pic = image::open(&path).unwrap().to_rgb8();
         assert_eq!(pic.dimensions(), (w, h), "view {k}");
-        let colour = |x: [f64; 2]| {
-            let (u, v) = (x[0].round() as i64, x[1].round() as i64);
-            (u >= 0 && v >= 0 && u < w as i64 && v < h as i64)
-                .then(|| pic.get_pixel(u as u32, v as u32).0)
-        };
-        struct Drawn {
-            contact: [f64; 2],
-            tips: [[f64; 2]; 2],
-            segments: Vec<([f64; 2], [f64; 2])>,
-        }
-        let drawn: Vec<Drawn> = gs
-            .iter()
-            .map(|g| {
-                let m: [[f64; 4]; 4] = serde_json::from_value(g["pose"].clone()).unwrap();
-                let at = |p: [f64; 3]| {
-                    px([0, 1, 2]
-                        .map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]))
-                };
-                let q = (g["signed_width"].as_f64().unwrap().abs() / 2.0).max(0.015);
-                let c: [f64; 3] = serde_json::from_value(g["contact"].clone()).unwrap();
-                Drawn {
-                    contact: px(c),
-                    tips: [at([-q, 0.0, z1]), at([q, 0.0, z1])],
-                    segments: vec![
-                        (at([0.0, 0.0, 0.0]), at([0.0, 0.0, z0])),
-                        (at([-q, 0.0, z0]), at([q, 0.0, z0])),
-                        (at([-q, 0.0, z0]), at([-q, 0.0, z1])),
-                        (at([q, 0.0, z0]), at([q, 0.0, z1])),
-                    ],
-                }
-            })
-            .collect();
-        let near = |d: &Drawn, x: [f64; 2], r: f64| {
-            d.segments.iter().any(|&(a, b)| to_segment(x, a, b) <= r)
-                || (x[0] - d.contact[0]).abs().max((x[1] - d.contact[1]).abs()) <= r
-        };
-        let best = colour(drawn[0].contact).expect("the best contact is in view");
-        assert_eq!(
-            best,
-            [40, 200, 40],
-            "view {k}: best contact at {:?}",
-            drawn[0].contact
-        );
-        for t in drawn[0].tips {
-            if let Some(c) = colour(t) {
-                assert_eq!(c, [40, 200, 40], "view {k}: best fingertip at {t:?}");
-            }
-        }
-        let mut ranks_seen = 0;
-        for (r, dr) in drawn.iter().enumerate() {
-            if let Some(c) = colour(dr.contact) {
-                if !drawn[..r].iter().any(|b| near(b, dr.contact, 5.0)) {
-                    assert_eq!(c, rank_colour(r), "view {k}: grasp {r}'s contact");
-                    ranks_seen += 1;
-                }
-            }
-        }
+        let drawn = drawn_grippers(gs, &px, &hand);
+        let near = |d: &Drawn, x: [f64; 2], r: f64| d.near(x, r);
+        let ranks_seen = check_marks(&drawn, &pic, &format!("view {k}"));
         // The splats: a grid of where cloud points project (8-px cells, with their neighbours), so "far from
         // every point" is a lookup.
         // The grid reaches 4 cells past each edge: a point just off the picture still splats onto it.

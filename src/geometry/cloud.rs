@@ -91,17 +91,26 @@ pub fn drop_sparse(points: &[[f32; 3]], radius: f32) -> Vec<[f32; 3]> {
     keep_counted(points, &counts, min)
 }
 
-/// How many points (itself included) lie within `radius` of each point.
-fn neighbour_counts(points: &[[f32; 3]], radius: f32) -> Vec<usize> {
+/// `f(point, its neighbours within radius, itself included)` for each point, in order.
+fn per_neighbourhood<T>(
+    points: &[[f32; 3]],
+    radius: f32,
+    mut f: impl FnMut([f32; 3], &[[f32; 3]]) -> T,
+) -> Vec<T> {
     let grid = Grid::new(points, radius);
     let mut nb = Vec::new();
     points
         .iter()
         .map(|&p| {
             grid.neighbours(p, &mut nb);
-            nb.len()
+            f(p, &nb)
         })
         .collect()
+}
+
+/// How many points (itself included) lie within `radius` of each point.
+fn neighbour_counts(points: &[[f32; 3]], radius: f32) -> Vec<usize> {
+    per_neighbourhood(points, radius, |_, nb| nb.len())
 }
 
 /// The least number of points (itself included) within the radius that keeps an obstacle point
@@ -129,41 +138,29 @@ fn keep_counted(points: &[[f32; 3]], counts: &[usize], min: f32) -> Vec<[f32; 3]
 /// than 5 neighbours). The caller drops isolated returns first (`drop_sparse`): a flying pixel inside a
 /// neighbourhood is what tilts a normal at a depth edge.
 pub fn local_normals(points: &[[f32; 3]], radius: f32) -> Vec<[f32; 3]> {
-    let grid = Grid::new(points, radius);
-    let mut nb = Vec::new();
-    points
-        .iter()
-        .map(|&p| {
-            grid.neighbours(p, &mut nb);
-            if nb.len() < 5 {
-                return [0.0; 3];
-            }
-            pca_normal(&nb).map_or([0.0; 3], |(_, n)| n)
-        })
-        .collect()
+    per_neighbourhood(points, radius, |_, nb| {
+        if nb.len() < 5 {
+            return [0.0; 3];
+        }
+        pca_normal(nb).map_or([0.0; 3], |(_, n)| n)
+    })
 }
 
 /// Distance from each point to its nearest other point, or `radius` when none is within `radius` (a duplicate
 /// point counts as a neighbour at distance 0): the local point spacing, linear in the point count.
 pub fn nearest_distances(points: &[[f32; 3]], radius: f32) -> Vec<f32> {
-    let grid = Grid::new(points, radius);
-    let mut nb = Vec::new();
-    points
-        .iter()
-        .map(|&p| {
-            grid.neighbours(p, &mut nb);
-            let mut best = radius;
-            let mut own = false;
-            for &q in &nb {
-                let d = Vec3::from_array(q).distance(Vec3::from_array(p));
-                // The point itself is in its own neighbourhood once; any other copy is a real neighbour.
-                if d == 0.0 && !own {
-                    own = true;
-                    continue;
-                }
-                best = best.min(d);
+    per_neighbourhood(points, radius, |p, nb| {
+        let mut best = radius;
+        let mut own = false;
+        for &q in nb {
+            let d = Vec3::from_array(q).distance(Vec3::from_array(p));
+            // The point itself is in its own neighbourhood once; any other copy is a real neighbour.
+            if d == 0.0 && !own {
+                own = true;
+                continue;
             }
-            best
-        })
-        .collect()
+            best = best.min(d);
+        }
+        best
+    })
 }

@@ -1608,16 +1608,8 @@ pub fn segments_photo_png(
     r: &SegmentsGrasps,
     hand: &crate::geometry::hand::HandModel,
 ) -> Result<Vec<u8>> {
-    let first = r
-        .segments
-        .first()
-        .ok_or_else(|| Error::input("no segment to draw"))?;
-    let k = first.result.intrinsics;
-    if r.segments.iter().any(|s| s.result.intrinsics != k) {
-        return Err(Error::input(
-            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
-        ));
-    }
+    let k = shared_intrinsics(r)?;
+    let first = &r.segments[0];
     let outline: Vec<u32> = match &frame.segmap {
         Some(sm) => sm
             .ids
@@ -1679,16 +1671,7 @@ pub fn views_3d(
     turntable: Option<usize>,
 ) -> Result<Vec<crate::pipeline::view3d::View3d>> {
     use crate::pipeline::view3d::{centroid, scene_radius, up_axis, views, Object3d};
-    let first = r
-        .segments
-        .first()
-        .ok_or_else(|| Error::input("no segment to draw"))?;
-    let k = first.result.intrinsics;
-    if r.segments.iter().any(|s| s.result.intrinsics != k) {
-        return Err(Error::input(
-            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
-        ));
-    }
+    let k = shared_intrinsics(r)?;
     let objects: Vec<Object3d> = r
         .segments
         .iter()
@@ -1708,6 +1691,21 @@ pub fn views_3d(
         up_axis(frame.camera_pose.is_some()),
         turntable,
     )
+}
+
+/// The one camera (intrinsics) every segment of `r` was mapped with: the camera their pictures are drawn through.
+fn shared_intrinsics(r: &SegmentsGrasps) -> Result<Intrinsics> {
+    let first = r
+        .segments
+        .first()
+        .ok_or_else(|| Error::input("no segment to draw"))?;
+    let k = first.result.intrinsics;
+    if r.segments.iter().any(|s| s.result.intrinsics != k) {
+        return Err(Error::input(
+            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
+        ));
+    }
+    Ok(k)
 }
 
 /// The input photo, alpha composited over white.
