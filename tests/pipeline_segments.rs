@@ -314,7 +314,7 @@ fn run(args: &[String]) -> (Option<i32>, String) {
 
 /// `tg-gpu grasp --segmap` end to end: exit 0, the JSON grouped by segment id (3 then 8) with per-segment counts,
 /// flags, scale and crop and the frame's one submission; `--npy` one [n, 17] array whose object-id column holds
-/// each segment's id for its rows in order; `--png` the photo's size.
+/// each segment's id for its rows in order; `--png` the photo's size; `--png-3d` both segments' splats.
 #[test]
 fn grasp_command_with_a_segmap() {
     let d = tmp("cli");
@@ -322,7 +322,12 @@ fn grasp_command_with_a_segmap() {
     let ids = two_or_three(w, h, false);
     let seg = d.join("seg.png");
     write_segmap_png(&seg, w, h, &ids);
-    let (out, npy, png) = (d.join("g.json"), d.join("g.npy"), d.join("p.png"));
+    let (out, npy, png, png3d) = (
+        d.join("g.json"),
+        d.join("g.npy"),
+        d.join("p.png"),
+        d.join("p3.png"),
+    );
     let (code, msg) = run(&grasp_args(&[
         "--segmap",
         s(&seg),
@@ -334,6 +339,8 @@ fn grasp_command_with_a_segmap() {
         s(&npy),
         "--png",
         s(&png),
+        "--png-3d",
+        s(&png3d),
     ]));
     assert_eq!(code, Some(0), "{msg}");
     let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
@@ -370,6 +377,23 @@ fn grasp_command_with_a_segmap() {
     assert_eq!(col, expect_ids, "object-id column");
     let img = image::open(&png).unwrap();
     assert_eq!((img.width(), img.height()), (w as u32, h as u32));
+    // `--png-3d`: both segments' reconstructions, each tinted by its outline colour (segment 3 cyan
+    // [0, 200, 220]: blue well over red; segment 8 magenta [255, 80, 200]: red well over green), at 512² (the
+    // 256² photo's long side clamped up).
+    let v = image::open(&png3d).unwrap().to_rgb8();
+    assert_eq!(v.dimensions(), (512, 512));
+    let cyan = v
+        .pixels()
+        .filter(|p| p[2] as i32 > p[0] as i32 + 30)
+        .count();
+    let magenta = v
+        .pixels()
+        .filter(|p| p[0] as i32 > p[1] as i32 + 30 && p[2] > p[1])
+        .count();
+    assert!(
+        cyan > 500 && magenta > 500,
+        "{cyan} cyan, {magenta} magenta pixels"
+    );
 }
 
 /// Each bad input: exit ≠ 0, an error naming the input and what is wrong, no output written, and no GPU opened
