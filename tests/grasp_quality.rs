@@ -495,7 +495,7 @@ fn neighbours_are_obstacles_for_the_open_hand() {
     };
     for (name, o) in [("geometric", &geo), ("network-only", &net_only)] {
         let kept = |nb: &[f32]| -> Vec<usize> {
-            postprocess_object(&grasps, &a, nb, o)
+            postprocess_object(&grasps, &a, nb, &[], o)
                 .0
                 .iter()
                 .map(|k| k.index)
@@ -514,4 +514,54 @@ fn neighbours_are_obstacles_for_the_open_hand() {
         );
         eprintln!("{name}: alone {alone:?}, B beside {beside:?}");
     }
+}
+
+/// `postprocess_object` with an observed scene (a depth image's pixels of no object): the support plane is
+/// fitted to it and the open hand must clear it. A grasp from the side closing on box A's bottom 5 mm (its
+/// fingers reach below the box's base) is kept on the object alone and refused with the table under A; the
+/// top-down grasp near A's top is kept either way; a neighbour stays an obstacle on top of the table.
+#[test]
+fn the_observed_scene_is_the_support_and_an_obstacle() {
+    let (a, _) = box_scene([-0.02, -0.05, 0.0], [0.02, 0.05, 0.06], 0.002, 0.0);
+    // The table alone: box_scene's table square without the box (its points have mask false).
+    let (all, mask) = box_scene([-0.02, -0.05, 0.0], [0.02, 0.05, 0.06], 0.002, 0.2);
+    let table: Vec<f32> = all
+        .chunks_exact(3)
+        .zip(&mask)
+        .filter(|&(_, &m)| !m)
+        .flat_map(|(p, _)| p.iter().copied())
+        .collect();
+    assert!(table.len() > 3 * 1000);
+    let grasps = synth(&[
+        ([-0.02, 0.0, 0.05], X, DOWN, 1.0, 0.04),
+        ([-0.02, -0.04, 0.005], X, Y, 1.2, 0.04),
+    ]);
+    let o = PostOptions {
+        threshold: None,
+        fallback: false,
+        ..PostOptions::default()
+    };
+    let kept = |scene: &[f32]| -> Vec<usize> {
+        let mut k: Vec<usize> = postprocess_object(&grasps, &a, &[], scene, &o)
+            .0
+            .iter()
+            .map(|k| k.index)
+            .collect();
+        k.sort();
+        k
+    };
+    let alone = kept(&[]);
+    let on_table = kept(&table);
+    eprintln!("alone {alone:?}, on the table {on_table:?}");
+    assert!(
+        alone.contains(&1),
+        "the low grasp on the object alone: {alone:?}"
+    );
+    assert_eq!(on_table, vec![0], "the table refuses the low grasp");
+    let (near, _) = box_scene([0.03, -0.05, 0.0], [0.07, 0.05, 0.06], 0.002, 0.0);
+    let k = postprocess_object(&grasps, &a, &near, &table, &o).0;
+    assert!(
+        k.is_empty(),
+        "a neighbour on the table is still an obstacle"
+    );
 }

@@ -65,7 +65,13 @@ fn two_or_three(w: usize, h: usize, three: bool) -> Vec<u32> {
 /// in another slot of the same submission), and the grasps the single frame's network output gives when
 /// post-processed with the frame's other segments' clouds as obstacles (`neighbour_points`: moved into this
 /// segment's network frame).
-fn same_with_neighbours(all: &SegmentsGrasps, k: usize, one: &FrameGrasps, what: &str) {
+fn same_with_neighbours(
+    all: &SegmentsGrasps,
+    k: usize,
+    one: &FrameGrasps,
+    scene: &[f32],
+    what: &str,
+) {
     let a = &all.segments[k].result;
     same_network(a, one, what);
     let clouds: Vec<&Prepared> = all.segments.iter().map(|s| &s.result.prepared).collect();
@@ -97,7 +103,12 @@ fn same_with_neighbours(all: &SegmentsGrasps, k: usize, one: &FrameGrasps, what:
         a.grasps.len()
     );
     let post = PipelineOptions::default().post;
-    let (kept, _) = postprocess_object(&one.net.grasps, &one.prepared.points, &nb, &post);
+    let around: Vec<f32> = scene
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| (v as f64 - a.prepared.mean[i % 3]) as f32)
+        .collect();
+    let (kept, _) = postprocess_object(&one.net.grasps, &one.prepared.points, &nb, &around, &post);
     let want: Vec<_> = kept
         .iter()
         .map(|k| grasp_from_kept(&one.net, &one.prepared, k))
@@ -185,7 +196,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
         let one = pipe
             .run(&ctx, &frame(SegmentChoice::Ids(vec![sg.id])))
             .unwrap();
-        same_with_neighbours(&all, k, &one, &format!("segment {}", sg.id));
+        same_with_neighbours(&all, k, &one, &[], &format!("segment {}", sg.id));
     }
     let (a, b) = (&all.segments[0].result, &all.segments[1].result);
     assert_ne!(a.crop, b.crop, "two segments, two crops");
@@ -264,12 +275,25 @@ fn depth_segments_fit_each_scale_and_share_one_camera() {
         &tg_gpu::models::tgs::camera::CondCamera::default(),
     );
     assert_eq!(shared, expect);
+    // The scene around the objects: the depth's valid pixels of neither segment, lifted through the shared
+    // camera (here the band's left and right halves are the segments, the rows above and below the scene).
+    let free: Vec<bool> = ids.iter().map(|&i| i == 0).collect();
+    let (pts, keep) =
+        tg_gpu::io::depth::depth_to_cloud(&depth(), &shared, Some(&free), None).unwrap();
+    let scene: Vec<f32> = pts
+        .chunks_exact(3)
+        .zip(keep.unwrap())
+        .filter(|&(_, k)| k)
+        .flat_map(|(p, _)| p.iter().copied())
+        .collect();
+    assert_eq!(scene.len(), 3 * free.iter().filter(|&&f| f).count());
     for (k, sg) in all.segments.iter().enumerate() {
         assert_eq!(sg.result.scale_source, "depth");
         let one = pipe
             .run(&ctx, &frame(SegmentChoice::Ids(vec![sg.id]), Some(shared)))
             .unwrap();
-        same_with_neighbours(&all, k, &one, &format!("depth, segment {}", sg.id));
+        // The single-segment frame's own scene is its segment's complement; the comparison gives the frame's.
+        same_with_neighbours(&all, k, &one, &scene, &format!("depth, segment {}", sg.id));
     }
     // Each object's cloud lies at its own depth: the left (nearer) segment's mean z is the smaller.
     let z = |r: &FrameGrasps| r.prepared.mean[2];

@@ -395,18 +395,26 @@ pub fn postprocess_cloud(
     postprocess_geometry(grasps, sample_mask, &geo, o, go)
 }
 
-/// The image path's post-processing of one object's reconstruction `points` (the network frame; no mask, no
-/// table): the object is the target, and the open hand must also clear `neighbours` (N×3 in the same frame: a
-/// segmented frame's other objects), in the geometric checks (`SceneGeometry::with_neighbours`) and in the
-/// network-only path's collision test alike. With no neighbours it is `postprocess_cloud` on the object alone.
+/// The image path's post-processing of one object's reconstruction `points` (the network frame): the object is
+/// the target; the open hand must also clear `neighbours` (N×3 in the same frame: a segmented frame's other
+/// reconstructed objects) and `scene` (N×3 in the same frame: the observed scene around the objects, a depth
+/// image's pixels of no selected object), in the geometric checks and in the network-only path's collision test
+/// alike. The support plane is fitted to `scene` alone (`SceneGeometry::with_neighbours`: the reconstructions are
+/// no support); with no scene there is none. With neither it is `postprocess_cloud` on the object alone.
 pub fn postprocess_object(
     grasps: &[f32],
     points: &[f32],
     neighbours: &[f32],
+    scene: &[f32],
     o: &PostOptions,
 ) -> (Vec<Kept>, PostStats) {
     let Some(go) = &o.geometric else {
-        let all: Vec<f32> = points.iter().chain(neighbours).copied().collect();
+        let all: Vec<f32> = points
+            .iter()
+            .chain(neighbours)
+            .chain(scene)
+            .copied()
+            .collect();
         let (keep, st) = postprocess(grasps, None, &all, o);
         return (
             keep.iter()
@@ -415,7 +423,13 @@ pub fn postprocess_object(
             st,
         );
     };
-    let geo = SceneGeometry::with_neighbours(points, None, neighbours);
+    let geo = if scene.is_empty() {
+        SceneGeometry::with_neighbours(points, None, neighbours)
+    } else {
+        let all: Vec<f32> = points.iter().chain(scene).copied().collect();
+        let mask: Vec<bool> = (0..all.len() / 3).map(|i| i < points.len() / 3).collect();
+        SceneGeometry::with_neighbours(&all, Some(&mask), neighbours)
+    };
     postprocess_geometry(grasps, None, &geo, o, go)
 }
 

@@ -28,8 +28,8 @@
 //! the ONE submission records, segment after segment, the reconstruction, the frame transform (the segment's own
 //! scale), Contact-GraspNet and the copy into the segment's own part of the result buffer (a `ResultLayout` per
 //! segment, 256-byte aligned); ONE readback; each segment post-processed on its own cloud with the other
-//! segments' clouds as obstacles for the open hand (`neighbour_points`; no table: there is no cloud of it on
-//! this path). The intermediates
+//! segments' clouds as obstacles for the open hand (`neighbour_points`), and with a depth image the scene
+//! around the objects as support and obstacles (`scene_points`). The intermediates
 //! come from the pool and are reused from one segment to the next in command order; input sets and result space
 //! grow to the largest segment count seen, so a steady loop allocates nothing. One forward per segment, not a
 //! batch dimension (every TGS and Contact-GraspNet kernel takes one image or cloud; a batch would change them
@@ -396,6 +396,9 @@ pub struct Ticket {
     injected: bool,
     /// One per reconstructed crop, in result-slot order (one for a frame without a segmentation map).
     segments: Vec<SegmentTicket>,
+    /// The observed scene around the objects in the output frame (flat N×3; `scene_points`): obstacles and the
+    /// support for every crop's grasps. Empty without a depth image.
+    scene: Vec<f32>,
 }
 
 /// What `collect` needs of one crop of a frame in flight.
@@ -806,6 +809,7 @@ impl Pipeline {
             scale_source,
             injected,
             segments,
+            scene,
         } = t;
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.wait_readback(pending)?);
         timings.insert(
@@ -834,7 +838,12 @@ impl Pipeline {
             // The frame's other objects are obstacles: their clouds, moved into this one's network frame.
             let clouds: Vec<&Prepared> = outputs.iter().map(|o| &o.1).collect();
             let neighbours = neighbour_points(&clouds, k);
-            let (grasps, stats, cloud) = self.postprocess(net, prepared, &neighbours);
+            let around: Vec<f32> = scene
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| (v as f64 - prepared.mean[i % 3]) as f32)
+                .collect();
+            let (grasps, stats, cloud) = self.postprocess(net, prepared, &neighbours, &around);
             let (net, prepared, scale) = (net.clone(), prepared.clone(), *scale);
             out.push((
                 seg.id,
@@ -889,6 +898,10 @@ impl Pipeline {
                 preps.len()
             )));
         }
+        // With a depth image, the scene around the objects (the table, unselected objects) is their support
+        // and obstacles.
+        let masks: Vec<&[bool]> = preps.iter().map(|(_, p)| p.pre.mask.as_slice()).collect();
+        let scene = scene_points(frame, &masks, &preps[0].1.intrinsics)?;
         timings.push(("preprocess".to_string(), ms(t)));
 
         let k = preps.len();
@@ -927,6 +940,7 @@ impl Pipeline {
             world,
             scale_source: frame.scale.name(),
             injected: injected.is_some(),
+            scene,
             segments: preps
                 .into_iter()
                 .zip(transforms)
@@ -1242,18 +1256,24 @@ impl Pipeline {
         Ok((net, prepared, st4[3] as f64))
     }
 
-    /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud: the
-    /// reconstruction is the whole object, so there is no mask and no table to fit), with `neighbours` (the
-    /// frame's other segments, this cloud's frame) as more obstacles; the grasps, best first, and the cloud in
-    /// the output frame (when `keep_cloud`).
+    /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud, the
+    /// reconstruction as the target), with `neighbours` (the frame's other segments) as more obstacles and
+    /// `scene` (a depth image's pixels of no object: `scene_points`) as the support and obstacles, both in this
+    /// cloud's network frame; the grasps, best first, and the cloud in the output frame (when `keep_cloud`).
     fn postprocess(
         &self,
         net: &CgnOutput,
         prepared: &Prepared,
         neighbours: &[f32],
+        scene: &[f32],
     ) -> (Vec<Grasp>, PostStats, Vec<f32>) {
-        let (keep, stats) =
-            postprocess_object(&net.grasps, &prepared.points, neighbours, &self.opts.post);
+        let (keep, stats) = postprocess_object(
+            &net.grasps,
+            &prepared.points,
+            neighbours,
+            scene,
+            &self.opts.post,
+        );
         let grasps: Vec<Grasp> = keep
             .iter()
             .map(|k| grasp_from_kept(net, prepared, k))
@@ -1270,6 +1290,34 @@ impl Pipeline {
         };
         (grasps, stats, cloud)
     }
+}
+
+/// The observed scene around a frame's objects: with a depth image (`Scale::Depth`), its valid pixels outside
+/// every mask of `masks` (the selected objects', full resolution), lifted through `k` (the camera the frame was
+/// mapped with) and `camera_pose` into
+/// the output frame (flat N×3, metres); else none. The table, and any object not selected, as the depth sees
+/// them: the support plane and obstacles for the grasps (`postprocess_object`).
+pub fn scene_points(frame: &Frame, masks: &[&[bool]], k: &Intrinsics) -> Result<Vec<f32>> {
+    let Scale::Depth(depth) = &frame.scale else {
+        return Ok(Vec::new());
+    };
+    let mut free = vec![true; depth.width * depth.height];
+    for m in masks {
+        for (f, &m) in free.iter_mut().zip(m.iter()) {
+            *f &= !m;
+        }
+    }
+    let pose = frame
+        .camera_pose
+        .map(|m| std::array::from_fn::<f64, 16, _>(|i| m[i / 4][i % 4]));
+    let (pts, keep) = crate::io::depth::depth_to_cloud(depth, k, Some(&free), pose.as_ref())?;
+    let keep = keep.unwrap_or_default();
+    Ok(pts
+        .chunks_exact(3)
+        .zip(keep)
+        .filter(|&(_, k)| k)
+        .flat_map(|(p, _)| p.iter().copied())
+        .collect())
 }
 
 /// Every segment's network cloud but segment `k`'s, moved into segment `k`'s network frame (each cloud is
