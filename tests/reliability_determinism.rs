@@ -1,7 +1,7 @@
 //! Issue 13 item 12: the same input gives byte-identical outputs across processes on the same adapter.
 //! `grasp-cloud --deterministic` (CPU reference: the GPU forward takes several times longer on lavapipe, `bench grasp`; the
 //! soak test repeats GPU forwards where a hardware adapter is present) → JSON, graspnet `.npy`, `--dump`, PNG;
-//! `render` on the GPU adapter and on the CPU → colour and depth PNGs.
+//! `render` on the GPU adapter and on the CPU → colour and depth PNGs; `grasp --png-3d` → its views.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -124,4 +124,32 @@ fn render_pngs_are_byte_identical() {
             },
         );
     }
+}
+
+/// `grasp IMAGE --png-3d --turntable 2` on the tiny fixture: both views byte-identical across two processes (the
+/// views are drawn on the CPU from the frame's readback; the JSON holds timings, so it is not compared).
+#[test]
+fn grasp_png_3d_views_are_byte_identical() {
+    let tiny = root().join("tests/data/tgs-tiny");
+    twice("grasp_png3d", &["v_000.png", "v_001.png"], |d| {
+        [
+            "grasp",
+            tiny.join("input.png").to_str().unwrap(),
+            "--weights",
+            tiny.join("tiny_tgs.safetensors").to_str().unwrap(),
+            "--dinov2",
+            tiny.join("tiny_dinov2_pg.safetensors").to_str().unwrap(),
+            "--camera-distance",
+            "0.5",
+            "--out",
+            d.join("g.json").to_str().unwrap(),
+            "--png-3d",
+            d.join("v.png").to_str().unwrap(),
+            "--turntable",
+            "2",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    });
 }
