@@ -566,6 +566,24 @@ fn to_segment(x: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     ((e[0] - t * d[0]).powi(2) + (e[1] - t * d[1]).powi(2)).sqrt()
 }
 
+/// The arguments the picture tests share: `--out`, every grasp (`--no-threshold`), a 0.5 m camera distance,
+/// the intrinsics `k` and the camera pose file, if any.
+fn pictured_args(out: &std::path::Path, k: &str, pose: Option<PathBuf>) -> Vec<std::ffi::OsString> {
+    let mut a: Vec<std::ffi::OsString> = vec![
+        "--out".into(),
+        out.as_os_str().to_owned(),
+        "--no-threshold".into(),
+        "--camera-distance".into(),
+        "0.5".into(),
+        "--intrinsics".into(),
+        k.into(),
+    ];
+    if let Some(p) = pose {
+        a.extend(["--camera-pose".into(), p.into_os_string()]);
+    }
+    a
+}
+
 /// A camera-to-world pose as the `.npy` `--camera-pose` reads, in `d`.
 fn write_pose(d: &std::path::Path, m: [[f64; 4]; 4]) -> PathBuf {
     let p = d.join("pose.npy");
@@ -679,21 +697,8 @@ fn check_photo_png(tag: &str, k: [f64; 4], pose: Option<[[f64; 4]; 4]>) {
     let d = tmp(tag);
     let (out, png) = (d.join("g.json"), d.join("photo.png"));
     let kk = format!("{},{},{},{}", k[0], k[1], k[2], k[3]);
-    let mut args: Vec<std::ffi::OsString> = [
-        "--out".into(),
-        out.clone().into_os_string(),
-        "--png".into(),
-        png.clone().into_os_string(),
-        "--no-threshold".into(),
-        "--camera-distance".into(),
-        "0.5".into(),
-        "--intrinsics".into(),
-        kk.into(),
-    ]
-    .into();
-    if let Some(m) = pose {
-        args.extend(["--camera-pose".into(), write_pose(&d, m).into_os_string()]);
-    }
+    let mut args = pictured_args(&out, &kk, pose.map(|m| write_pose(&d, m)));
+    args.extend(["--png".into(), png.clone().into_os_string()]);
     let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
     let o = grasp(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -975,25 +980,19 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
     let d = tmp(tag);
     let (out, png, cloud) = (d.join("g.json"), d.join("v.png"), d.join("c.ply"));
     let n_views = 3usize;
-    let mut args: Vec<std::ffi::OsString> = [
-        "--out".into(),
-        out.clone().into_os_string(),
+    let mut args = pictured_args(
+        &out,
+        "280,300,130.5,121.25",
+        pose.map(|m| write_pose(&d, m)),
+    );
+    args.extend([
         "--png-3d".into(),
         png.clone().into_os_string(),
         "--turntable".into(),
         n_views.to_string().into(),
         "--cloud".into(),
         cloud.clone().into_os_string(),
-        "--no-threshold".into(),
-        "--camera-distance".into(),
-        "0.5".into(),
-        "--intrinsics".into(),
-        "280,300,130.5,121.25".into(),
-    ]
-    .into();
-    if let Some(m) = pose {
-        args.extend(["--camera-pose".into(), write_pose(&d, m).into_os_string()]);
-    }
+    ]);
     let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
     let o = grasp(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -1146,9 +1145,9 @@ fn grasp_png_3d_with_a_camera_pose_turns_about_world_z() {
 /// The README's two `--png-3d` pictures (`docs/png3d_view.png`, `docs/png3d_turntable.png`): a known 12 cm box
 /// (`box_cloud`, TGS frame, tall along TGS's up) injected in place of the reconstruction (`run_with_cloud`: the
 /// tiny fixture's reconstruction is meaningless), the real Contact-GraspNet and post-processing on it, drawn by
-/// the same `pictures_3d` as `tg-gpu grasp --png-3d`: the input view and the turntable's quarter turn. Checks
-/// that each best contact lies on the box's splats' colour range is the job of the tests above; this one only
-/// writes (`cargo test --release --test pipeline_grasp png_3d_readme_pictures -- --ignored`).
+/// the same `pictures_3d` as `tg-gpu grasp --png-3d`: the input view and the turntable's quarter turn. It checks
+/// nothing of the pictures (the tests above do); it writes them (`cargo test --release --test pipeline_grasp
+/// png_3d_readme_pictures -- --ignored`).
 #[test]
 #[ignore]
 fn png_3d_readme_pictures() {
