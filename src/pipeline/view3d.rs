@@ -7,9 +7,8 @@
 //! (`Gaussians::isotropic`) whose size is the local point spacing (`geometry::cloud::nearest_distances`) and
 //! whose colour is a neutral shade (a tint of the segment's outline colour with a segmentation map), lit per view
 //! by a light fixed to the camera through the point's local normal, so the shape reads and not only its
-//! silhouette. The splats go
-//! through the CPU reference renderer (`render::render_cpu`), then `grasp::draw::draw_on` draws every gripper
-//! through the same camera (`View3d::camera`).
+//! silhouette. The splats go through the CPU reference renderer (`render::render_cpu`), then
+//! `grasp::draw::draw_on` draws every gripper through the same camera (`View3d::camera`).
 //!
 //! The views (`views`): from the input camera's centre, aimed at the clouds' centroid with the up axis up, at the
 //! image's aspect with the long side clamped to [`VIEW_MIN_SIDE`, `VIEW_MAX_SIDE`], with the one focal length

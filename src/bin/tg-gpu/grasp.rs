@@ -59,9 +59,10 @@ pub struct GraspArgs {
     /// on its contact, the object mask's outline in blue.
     #[arg(long)]
     pub png: Option<std::path::PathBuf>,
-    /// PNG of the reconstruction drawn through the splatter (each cloud point a small splat, lit from the
-    /// camera) with the grippers in the same camera, from the input view (the --png camera, the long side
-    /// clamped to 512..1024 pixels). CPU only, from the frame's one readback.
+    /// PNG of the reconstruction drawn through the splatter (each cloud point a small lit splat) with the
+    /// grippers in the same camera: from the input camera's centre, aimed at the reconstruction, framing it and
+    /// the grippers, at the photo's aspect (the long side clamped to 512..1024 pixels). CPU only, from the
+    /// frame's one readback.
     #[arg(long = "png-3d", value_name = "OUT.png")]
     pub png_3d: Option<std::path::PathBuf>,
     /// With --png-3d: N views turning about the object's up axis (world +z with --camera-pose, else the image's
