@@ -646,6 +646,128 @@ fn to_segment(x: [f64; 2], a: [f64; 2], b: [f64; 2]) -> f64 {
     ((e[0] - t * d[0]).powi(2) + (e[1] - t * d[1]).powi(2)).sqrt()
 }
 
+/// The arguments the picture tests share: `--out`, every grasp (`--no-threshold`), a 0.5 m camera distance,
+/// the intrinsics `k` and the camera pose file, if any.
+fn pictured_args(out: &std::path::Path, k: &str, pose: Option<PathBuf>) -> Vec<std::ffi::OsString> {
+    let mut a: Vec<std::ffi::OsString> = vec![
+        "--out".into(),
+        out.as_os_str().to_owned(),
+        "--no-threshold".into(),
+        "--camera-distance".into(),
+        "0.5".into(),
+        "--intrinsics".into(),
+        k.into(),
+    ];
+    if let Some(p) = pose {
+        a.extend(["--camera-pose".into(), p.into_os_string()]);
+    }
+    a
+}
+
+/// A camera-to-world pose as the `.npy` `--camera-pose` reads, in `d`.
+fn write_pose(d: &std::path::Path, m: [[f64; 4]; 4]) -> PathBuf {
+    let p = d.join("pose.npy");
+    let bytes: Vec<u8> = m.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+    std::fs::write(
+        &p,
+        tg_gpu::io::npy::npy_bytes(tg_gpu::weights::pth::PtDType::F64, &[4, 4], &bytes).unwrap(),
+    )
+    .unwrap();
+    p
+}
+
+/// Where a picture draws one gripper: its contact mark, its fingertips and its outline's segments (pixels).
+struct Drawn {
+    contact: [f64; 2],
+    tips: [[f64; 2]; 2],
+    segments: Vec<([f64; 2], [f64; 2])>,
+}
+
+impl Drawn {
+    /// Is pixel `x` within `r` of the outline or the contact mark?
+    fn near(&self, x: [f64; 2], r: f64) -> bool {
+        self.segments.iter().any(|&(a, b)| to_segment(x, a, b) <= r)
+            || (x[0] - self.contact[0])
+                .abs()
+                .max((x[1] - self.contact[1]).abs())
+                <= r
+    }
+}
+
+/// The JSON's grasps as drawn through `px` (grasps' frame → pixel): the hand's outline (`grasp::draw`'s
+/// `gripper_segments`, at least 3 cm open) and the contact.
+fn drawn_grippers(
+    gs: &[serde_json::Value],
+    px: &dyn Fn([f64; 3]) -> [f64; 2],
+    hand: &tg_gpu::geometry::hand::HandModel,
+) -> Vec<Drawn> {
+    let (z0, z1) = (hand.finger.z0 as f64, hand.finger.z1 as f64);
+    gs.iter()
+        .map(|g| {
+            let m: [[f64; 4]; 4] = serde_json::from_value(g["pose"].clone()).unwrap();
+            let at = |p: [f64; 3]| {
+                px([0, 1, 2].map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]))
+            };
+            let q = (g["signed_width"].as_f64().unwrap().abs() / 2.0).max(0.015);
+            let c: [f64; 3] = serde_json::from_value(g["contact"].clone()).unwrap();
+            Drawn {
+                contact: px(c),
+                tips: [at([-q, 0.0, z1]), at([q, 0.0, z1])],
+                segments: vec![
+                    (at([0.0, 0.0, 0.0]), at([0.0, 0.0, z0])),
+                    (at([-q, 0.0, z0]), at([q, 0.0, z0])),
+                    (at([-q, 0.0, z0]), at([-q, 0.0, z1])),
+                    (at([q, 0.0, z0]), at([q, 0.0, z1])),
+                ],
+            }
+        })
+        .collect()
+}
+
+/// The marks of `drawn` (best first) on `pic`: the best grasp's contact (in the picture) and its fingertips
+/// (those in the picture) are green, and every contact in the picture with no better gripper drawn within 5 px has
+/// its rank's colour, green (best) to red: [40 + 200 f, 200 − 150 f, 40] with f = rank / n. Returns how many
+/// contacts were checked.
+fn check_marks(drawn: &[Drawn], pic: &image::RgbImage, what: &str) -> usize {
+    let (w, h) = (pic.width() as i64, pic.height() as i64);
+    let colour = |x: [f64; 2]| {
+        let (u, v) = (x[0].round() as i64, x[1].round() as i64);
+        (u >= 0 && v >= 0 && u < w && v < h).then(|| pic.get_pixel(u as u32, v as u32).0)
+    };
+    let n = drawn.len();
+    let rank_colour = |r: usize| {
+        let f = r as f64 / n as f64;
+        [(40.0 + 200.0 * f) as u8, (200.0 - 150.0 * f) as u8, 40]
+    };
+    let best = colour(drawn[0].contact).unwrap_or_else(|| {
+        panic!(
+            "{what}: the best contact {:?} is off the picture",
+            drawn[0].contact
+        )
+    });
+    assert_eq!(
+        best,
+        [40, 200, 40],
+        "{what}: best contact at {:?}",
+        drawn[0].contact
+    );
+    for t in drawn[0].tips {
+        if let Some(c) = colour(t) {
+            assert_eq!(c, [40, 200, 40], "{what}: best fingertip at {t:?}");
+        }
+    }
+    let mut seen = 0;
+    for (r, d) in drawn.iter().enumerate() {
+        if let Some(c) = colour(d.contact) {
+            if !drawn[..r].iter().any(|b| b.near(d.contact, 5.0)) {
+                assert_eq!(c, rank_colour(r), "{what}: grasp {r}'s contact");
+                seen += 1;
+            }
+        }
+    }
+    seen
+}
+
 /// `tg-gpu grasp --png` on the tiny fixture with the given intrinsics (and camera-to-world pose, row-major):
 /// decodes the picture and checks it against projections computed here. Each grasp's contact pixel, where no
 /// better grasp is drawn near it, has its rank's colour (green for the best, the best's two fingertips too); every
@@ -655,29 +777,8 @@ fn check_photo_png(tag: &str, k: [f64; 4], pose: Option<[[f64; 4]; 4]>) {
     let d = tmp(tag);
     let (out, png) = (d.join("g.json"), d.join("photo.png"));
     let kk = format!("{},{},{},{}", k[0], k[1], k[2], k[3]);
-    let mut args: Vec<std::ffi::OsString> = [
-        "--out".into(),
-        out.clone().into_os_string(),
-        "--png".into(),
-        png.clone().into_os_string(),
-        "--no-threshold".into(),
-        "--camera-distance".into(),
-        "0.5".into(),
-        "--intrinsics".into(),
-        kk.into(),
-    ]
-    .into();
-    if let Some(m) = pose {
-        let p = d.join("pose.npy");
-        let bytes: Vec<u8> = m.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
-        std::fs::write(
-            &p,
-            tg_gpu::io::npy::npy_bytes(tg_gpu::weights::pth::PtDType::F64, &[4, 4], &bytes)
-                .unwrap(),
-        )
-        .unwrap();
-        args.extend(["--camera-pose".into(), p.into_os_string()]);
-    }
+    let mut args = pictured_args(&out, &kk, pose.map(|m| write_pose(&d, m)));
+    args.extend(["--png".into(), png.clone().into_os_string()]);
     let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
     let o = grasp(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -702,67 +803,21 @@ fn check_photo_png(tag: &str, k: [f64; 4], pose: Option<[[f64; 4]; 4]>) {
     };
     let px = |p: [f64; 3]| pinhole(k, to_cam(p));
     let hand = tg_gpu::geometry::hand::HandModel::panda();
-    let (z0, z1) = (hand.finger.z0 as f64, hand.finger.z1 as f64);
     let gs = j["grasps"].as_array().unwrap();
     let n = gs.len();
     assert!(n >= 2, "{n} grasps");
-    struct Drawn {
-        contact: [f64; 2],
-        tips: [[f64; 2]; 2],
-        segments: Vec<([f64; 2], [f64; 2])>,
-    }
-    let drawn: Vec<Drawn> = gs
-        .iter()
-        .map(|g| {
-            let m: [[f64; 4]; 4] = serde_json::from_value(g["pose"].clone()).unwrap();
-            let at = |p: [f64; 3]| {
-                px([0, 1, 2].map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3]))
-            };
-            let q = (g["signed_width"].as_f64().unwrap().abs() / 2.0).max(0.015);
-            let c: [f64; 3] = serde_json::from_value(g["contact"].clone()).unwrap();
-            let segments = vec![
-                (at([0.0, 0.0, 0.0]), at([0.0, 0.0, z0])),
-                (at([-q, 0.0, z0]), at([q, 0.0, z0])),
-                (at([-q, 0.0, z0]), at([-q, 0.0, z1])),
-                (at([q, 0.0, z0]), at([q, 0.0, z1])),
-            ];
-            Drawn {
-                contact: px(c),
-                tips: [at([-q, 0.0, z1]), at([q, 0.0, z1])],
-                segments,
-            }
-        })
-        .collect();
-    let colour = |x: [f64; 2]| {
-        let (u, v) = (x[0].round() as i64, x[1].round() as i64);
-        assert!(
-            u >= 0 && v >= 0 && u < w && v < h,
-            "{x:?} is off the {w}×{h} picture"
-        );
-        pic.get_pixel(u as u32, v as u32).0
-    };
-    // Green (best) to red: [40 + 200 f, 200 − 150 f, 40] with f = rank / n.
-    let rank_colour = |r: usize| {
-        let f = r as f64 / n as f64;
-        [(40.0 + 200.0 * f) as u8, (200.0 - 150.0 * f) as u8, 40]
-    };
-    let near = |d: &Drawn, x: [f64; 2], r: f64| {
-        d.segments.iter().any(|&(a, b)| to_segment(x, a, b) <= r)
-            || (x[0] - d.contact[0]).abs().max((x[1] - d.contact[1]).abs()) <= r
-    };
-    assert_eq!(colour(drawn[0].contact), [40, 200, 40], "best contact");
+    let drawn = drawn_grippers(gs, &px, &hand);
+    let near = |d: &Drawn, x: [f64; 2], r: f64| d.near(x, r);
     for t in drawn[0].tips {
-        assert_eq!(colour(t), [40, 200, 40], "best grasp's fingertip at {t:?}");
+        assert!(
+            t[0].round() >= 0.0
+                && t[1].round() >= 0.0
+                && t[0].round() < w as f64
+                && t[1].round() < h as f64,
+            "the best fingertip {t:?} is off the {w}×{h} picture"
+        );
     }
-    let mut ranks_seen = 0;
-    for (r, d) in drawn.iter().enumerate() {
-        let (u, v) = (d.contact[0].round(), d.contact[1].round());
-        let inside = u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64;
-        if inside && !drawn[..r].iter().any(|b| near(b, d.contact, 5.0)) {
-            assert_eq!(colour(d.contact), rank_colour(r), "grasp {r}'s contact");
-            ranks_seen += 1;
-        }
-    }
+    let ranks_seen = check_marks(&drawn, &pic, "photo");
     // The mask: alpha > 127 (the fixture is RGBA on transparent); its outline pixels have a non-object 4-neighbour.
     let obj = |u: i64, v: i64| {
         u >= 0 && v >= 0 && u < w && v < h && photo.get_pixel(u as u32, v as u32)[3] > 127
@@ -990,4 +1045,241 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
             assert!(rigid_ok(&g.pose), "pose {:?}", g.pose);
         }
     }
+}
+
+/// `tg-gpu grasp --png-3d v.png --turntable 3` on the tiny fixture (with `--cloud`, whose points the views are
+/// built around), checked against cameras built here from the rule `pipeline::view3d` documents: from the input
+/// camera's centre (the origin, or the pose's translation), turned by 120°·k about the up axis (−y of the camera,
+/// or the world's +z) through the cloud's centroid, aimed at the centroid with the up axis up, 512×512 (the
+/// 256² photo's long side clamped up), principal point (255.5, 255.5), one focal length framing the sphere of
+/// radius p95 + half the hand's length within 0.9 of the half-side. In every view the best grasp's contact and
+/// fingertips, and every contact with no better gripper drawn near it, have their rank's colour; pixels far from
+/// every projected cloud point and gripper are the white background; the object is drawn (grey splats); the
+/// views differ. No `v.png` itself is written with `--turntable`.
+fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
+    let d = tmp(tag);
+    let (out, png, cloud) = (d.join("g.json"), d.join("v.png"), d.join("c.ply"));
+    let n_views = 3usize;
+    let mut args = pictured_args(
+        &out,
+        "280,300,130.5,121.25",
+        pose.map(|m| write_pose(&d, m)),
+    );
+    args.extend([
+        "--png-3d".into(),
+        png.clone().into_os_string(),
+        "--turntable".into(),
+        n_views.to_string().into(),
+        "--cloud".into(),
+        cloud.clone().into_os_string(),
+    ]);
+    let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+    let o = grasp(&args);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        !png.exists(),
+        "with --turntable only the frames are written"
+    );
+    let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    let ply = tg_gpu::io::ply::Ply::read(&cloud).unwrap();
+    let el = ply.require("vertex").unwrap();
+    let xyz: Vec<Vec<f32>> = ["x", "y", "z"]
+        .iter()
+        .map(|c| el.scalar_f32(c).unwrap())
+        .collect();
+    let pts: Vec<[f64; 3]> = (0..xyz[0].len())
+        .map(|i| [0, 1, 2].map(|c| xyz[c][i] as f64))
+        .collect();
+    let n = pts.len() as f64;
+    let centre = [0, 1, 2].map(|c| pts.iter().map(|p| p[c]).sum::<f64>() / n);
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let dot = |a: [f64; 3], b: [f64; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let cross = |a: [f64; 3], b: [f64; 3]| {
+        [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ]
+    };
+    let unit = |a: [f64; 3]| {
+        let l = dot(a, a).sqrt();
+        a.map(|v| v / l)
+    };
+    let mut dists: Vec<f64> = pts
+        .iter()
+        .map(|&p| dot(sub(p, centre), sub(p, centre)).sqrt())
+        .collect();
+    dists.sort_by(f64::total_cmp);
+    let hand = tg_gpu::geometry::hand::HandModel::panda();
+    let z1 = hand.finger.z1 as f64;
+    let radius = dists[dists.len() * 95 / 100] + 0.5 * z1;
+    let (eye0, up) = match pose {
+        None => ([0.0; 3], [0.0, -1.0, 0.0]),
+        Some(m) => ([m[0][3], m[1][3], m[2][3]], [0.0, 0.0, 1.0]),
+    };
+    let dist = dot(sub(eye0, centre), sub(eye0, centre)).sqrt();
+    let (w, h) = (512u32, 512u32);
+    let focal = 0.9 * 0.5 * 512.0 / (radius / dist).asin().tan();
+    let gs = j["grasps"].as_array().unwrap();
+    let ng = gs.len();
+    assert!(ng >= 2, "{ng} grasps");
+    let mut views = Vec::new();
+    for k in 0..n_views {
+        // Rodrigues: the eye turned about `up` through the centre.
+        let th = std::f64::consts::TAU * k as f64 / n_views as f64;
+        let v = sub(eye0, centre);
+        let (c, s) = (th.cos(), th.sin());
+        let uxv = cross(up, v);
+        let ud = dot(up, v);
+        let eye = [0, 1, 2].map(|i| centre[i] + v[i] * c + uxv[i] * s + up[i] * ud * (1.0 - c));
+        let z = unit(sub(centre, eye));
+        let y = unit([0, 1, 2].map(|i| -up[i] + dot(up, z) * z[i]));
+        let x = cross(y, z);
+        let px = move |p: [f64; 3]| {
+            let q = sub(p, eye);
+            let cam = [dot(x, q), dot(y, q), dot(z, q)];
+            pinhole([focal, focal, 255.5, 255.5], cam)
+        };
+        let path = d.join(format!("v_{k:03}.png"));
+        let pic = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(pic.dimensions(), (w, h), "view {k}");
+        let drawn = drawn_grippers(gs, &px, &hand);
+        let near = |d: &Drawn, x: [f64; 2], r: f64| d.near(x, r);
+        let ranks_seen = check_marks(&drawn, &pic, &format!("view {k}"));
+        // The splats: a grid of where cloud points project (8-px cells, with their neighbours), so "far from
+        // every point" is a lookup.
+        // The grid reaches 4 cells past each edge: a point just off the picture still splats onto it.
+        let (cell, pad) = (8i64, 4i64);
+        let (gw, gh) = (w as i64 / cell + 2 * pad, h as i64 / cell + 2 * pad);
+        let mut occupied = vec![false; (gw * gh) as usize];
+        for &p in &pts {
+            let q = px(p);
+            let (cu, cv) = (
+                (q[0] / cell as f64).floor() as i64 + pad,
+                (q[1] / cell as f64).floor() as i64 + pad,
+            );
+            if cu >= 0 && cv >= 0 && cu < gw && cv < gh {
+                occupied[(cv * gw + cu) as usize] = true;
+            }
+        }
+        // Far: no projected point within 3 cells (24 px, several splat radii at this scale).
+        let far = |u: i64, v: i64| {
+            let (cu, cv) = (u / cell + pad, v / cell + pad);
+            !(-3..=3).any(|dv| {
+                (-3..=3).any(|du| {
+                    let (a, b) = (cu + du, cv + dv);
+                    a >= 0 && b >= 0 && a < gw && b < gh && occupied[(b * gw + a) as usize]
+                })
+            })
+        };
+        let (mut white, mut object) = (0usize, 0usize);
+        for v in 0..h as i64 {
+            for u in 0..w as i64 {
+                let c = pic.get_pixel(u as u32, v as u32).0;
+                let x = [u as f64, v as f64];
+                if drawn.iter().any(|dr| near(dr, x, 4.0)) {
+                    continue;
+                }
+                if far(u, v) {
+                    assert_eq!(c, [255, 255, 255], "view {k}: background pixel ({u}, {v})");
+                    white += 1;
+                } else if c != [255, 255, 255] {
+                    // Splat colours are a lit neutral grey: no channel far from the others.
+                    let (lo, hi) = (*c.iter().min().unwrap(), *c.iter().max().unwrap());
+                    assert!(
+                        hi - lo < 40,
+                        "view {k}: pixel ({u}, {v}) {c:?} is no splat colour"
+                    );
+                    object += 1;
+                }
+            }
+        }
+        eprintln!("{tag} view {k}: {ng} grasps, {ranks_seen} contacts at their rank's colour, {white} background, {object} object pixels");
+        assert!(
+            white > 20_000 && object > 2_000,
+            "view {k}: {white} white, {object} object"
+        );
+        views.push(pic);
+    }
+    assert_ne!(views[0], views[1], "the turntable turns");
+    std::fs::remove_dir_all(d).ok();
+}
+
+#[test]
+fn grasp_png_3d_draws_the_grippers_where_each_view_projects_them() {
+    check_png_3d("png3d", None);
+}
+
+#[test]
+fn grasp_png_3d_with_a_camera_pose_turns_about_world_z() {
+    let (c, s) = (30f64.to_radians().cos(), 30f64.to_radians().sin());
+    let pose = [
+        [1.0, 0.0, 0.0, 0.3],
+        [0.0, c, -s, -0.2],
+        [0.0, s, c, 1.1],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
+    check_png_3d("png3d-world", Some(pose));
+}
+
+/// The README's two `--png-3d` pictures (`docs/png3d_view.png`, `docs/png3d_turntable.png`): a known 12 cm box
+/// (`box_cloud`, TGS frame, tall along TGS's up) injected in place of the reconstruction (`run_with_cloud`: the
+/// tiny fixture's reconstruction is meaningless), the real Contact-GraspNet and post-processing on it, drawn by
+/// the same `pictures_3d` as `tg-gpu grasp --png-3d`: the input view and the turntable's quarter turn. It checks
+/// nothing of the pictures (the tests above do); it writes them (`cargo test --release --test pipeline_grasp
+/// png_3d_readme_pictures -- --ignored`).
+#[test]
+#[ignore]
+fn png_3d_readme_pictures() {
+    use tg_gpu::pipeline::image::{pictures_3d, SegmentGrasps, SegmentsGrasps};
+    let ctx = test_context();
+    let pipe = Pipeline::new(
+        &ctx,
+        &weights(),
+        PipelineOptions {
+            post: tg_gpu::grasp::postprocess::PostOptions {
+                top_k: 5,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    // Turned 35° about TGS's up, so each view sees two of its sides, shaded apart.
+    let (c, si) = (35f32.to_radians().cos(), 35f32.to_radians().sin());
+    let cloud: Vec<f32> = box_cloud(pipe.points(), [0.15, 0.2, 0.3])
+        .chunks_exact(3)
+        .flat_map(|p| [c * p[0] - si * p[1], si * p[0] + c * p[1], p[2]])
+        .collect();
+    let image = scene_image();
+    let frame = Frame {
+        image: (&image).into(),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale: Scale::ObjectSize(0.12),
+        segmap: None,
+    };
+    let r = pipe.run_with_cloud(&ctx, &frame, &cloud).unwrap();
+    assert!(!r.grasps.is_empty());
+    let all = SegmentsGrasps {
+        counts: r.counts,
+        timings_ms: Vec::new(),
+        segments: vec![SegmentGrasps {
+            id: 0,
+            pixels: 0,
+            result: r,
+        }],
+    };
+    let hand = tg_gpu::geometry::hand::HandModel::panda();
+    let t = std::time::Instant::now();
+    let pics = pictures_3d(&frame, &all, false, &hand, Some(4)).unwrap();
+    eprintln!(
+        "{} views of {} splats in {:.0} ms",
+        pics.len(),
+        pipe.points(),
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    std::fs::write(root().join("docs/png3d_view.png"), &pics[0]).unwrap();
+    std::fs::write(root().join("docs/png3d_turntable.png"), &pics[1]).unwrap();
 }

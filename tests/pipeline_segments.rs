@@ -11,12 +11,14 @@ use std::path::{Path, PathBuf};
 
 use common::cli::{s, tg_code};
 use common::{rigid_ok, test_context};
+use tg_gpu::grasp::postprocess::postprocess_object;
 use tg_gpu::io::depth::{DepthImage, Intrinsics};
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::model::TgsWeights;
+use tg_gpu::pipeline::cloud::{grasp_from_kept, Prepared};
 use tg_gpu::pipeline::image::{
-    Frame, FrameGrasps, FrameSegmap, Pipeline, PipelineOptions, PipelineWeights, Scale,
-    SegmentChoice, MIN_SEGMENT_PIXELS,
+    neighbour_points, Frame, FrameGrasps, FrameSegmap, Pipeline, PipelineOptions, PipelineWeights,
+    Scale, SegmentChoice, SegmentsGrasps, MIN_SEGMENT_PIXELS,
 };
 use tg_gpu::weights::SafeTensors;
 
@@ -58,10 +60,68 @@ fn two_or_three(w: usize, h: usize, three: bool) -> Vec<u32> {
         .collect()
 }
 
-/// Segment `what` of a multi-segment frame against the single-segment frame of the same segment: the same crop,
-/// scale and intrinsics, the same network output and cloud, the same grasps (bit for bit: the same kernels on the
-/// same inputs, only in another slot of the same submission).
-fn same(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
+/// Segment `k` of a multi-segment frame `all` against the single-segment frame `one` of the same segment: the
+/// same crop, scale, intrinsics, network output and cloud (bit for bit: the same kernels on the same inputs, only
+/// in another slot of the same submission), and the grasps the single frame's network output gives when
+/// post-processed with the frame's other segments' clouds as obstacles (`neighbour_points`: moved into this
+/// segment's network frame).
+fn same_with_neighbours(
+    all: &SegmentsGrasps,
+    k: usize,
+    one: &FrameGrasps,
+    scene: &[f32],
+    what: &str,
+) {
+    let a = &all.segments[k].result;
+    same_network(a, one, what);
+    let clouds: Vec<&Prepared> = all.segments.iter().map(|s| &s.result.prepared).collect();
+    let nb = neighbour_points(&clouds, k);
+    let others: usize =
+        clouds.iter().map(|p| p.points.len()).sum::<usize>() - a.prepared.points.len();
+    assert_eq!(nb.len(), others, "{what}: every other segment's points");
+    // In the output frame (plus this segment's mean) the neighbours are the other clouds (plus their means).
+    let mut at = 0;
+    for (j, c) in clouds.iter().enumerate().filter(|&(j, _)| j != k) {
+        for (q, p) in nb[at..at + c.points.len()]
+            .chunks_exact(3)
+            .zip(c.points.chunks_exact(3))
+        {
+            for d in 0..3 {
+                let (got, want) = (q[d] as f64 + a.prepared.mean[d], p[d] as f64 + c.mean[d]);
+                // f32 rounding of a coordinate within a few metres of the mean.
+                assert!(
+                    (got - want).abs() < 1e-5,
+                    "{what}: segment slot {j}, {got} vs {want}"
+                );
+            }
+        }
+        at += c.points.len();
+    }
+    eprintln!(
+        "{what}: {} grasps alone, {} with the other segments as obstacles",
+        one.grasps.len(),
+        a.grasps.len()
+    );
+    let post = PipelineOptions::default().post;
+    let around: Vec<f32> = scene
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| (v as f64 - a.prepared.mean[i % 3]) as f32)
+        .collect();
+    let (kept, _) = postprocess_object(&one.net.grasps, &one.prepared.points, &nb, &around, &post);
+    let want: Vec<_> = kept
+        .iter()
+        .map(|k| grasp_from_kept(&one.net, &one.prepared, k))
+        .collect();
+    assert_eq!(a.grasps.len(), want.len(), "{what}: grasp count");
+    for (x, y) in a.grasps.iter().zip(&want) {
+        assert_eq!(x.pose, y.pose, "{what}: pose");
+        assert_eq!(x.score, y.score, "{what}: score");
+    }
+}
+
+/// The same crop, scale, intrinsics, network output and cloud.
+fn same_network(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
     assert_eq!(a.crop, b.crop, "{what}: crop");
     assert_eq!(a.scale, b.scale, "{what}: scale");
     assert_eq!(a.intrinsics, b.intrinsics, "{what}: intrinsics");
@@ -69,6 +129,11 @@ fn same(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
     assert_eq!(a.net.fps_idx0, b.net.fps_idx0, "{what}: sample rows");
     assert_eq!(a.prepared.points, b.prepared.points, "{what}: cloud");
     assert_eq!(a.prepared.mean, b.prepared.mean, "{what}: mean");
+}
+
+/// Two results of the same frame: everything equal, the grasps too.
+fn same(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
+    same_network(a, b, what);
     assert_eq!(a.grasps.len(), b.grasps.len(), "{what}: grasp count");
     for (x, y) in a.grasps.iter().zip(&b.grasps) {
         assert_eq!(x.pose, y.pose, "{what}: pose");
@@ -116,7 +181,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
     );
     let got: Vec<u32> = all.segments.iter().map(|s| s.id).collect();
     assert_eq!(got, vec![3, 8]);
-    for sg in &all.segments {
+    for (k, sg) in all.segments.iter().enumerate() {
         assert_eq!(sg.pixels, ids.iter().filter(|&&i| i == sg.id).count());
         let r = &sg.result;
         assert!(!r.grasps.is_empty(), "segment {}: no grasp", sg.id);
@@ -131,7 +196,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
         let one = pipe
             .run(&ctx, &frame(SegmentChoice::Ids(vec![sg.id])))
             .unwrap();
-        same(r, &one, &format!("segment {}", sg.id));
+        same_with_neighbours(&all, k, &one, &[], &format!("segment {}", sg.id));
     }
     let (a, b) = (&all.segments[0].result, &all.segments[1].result);
     assert_ne!(a.crop, b.crop, "two segments, two crops");
@@ -210,12 +275,25 @@ fn depth_segments_fit_each_scale_and_share_one_camera() {
         &tg_gpu::models::tgs::camera::CondCamera::default(),
     );
     assert_eq!(shared, expect);
-    for sg in &all.segments {
+    // The scene around the objects: the depth's valid pixels of neither segment, lifted through the shared
+    // camera (here the band's left and right halves are the segments, the rows above and below the scene).
+    let free: Vec<bool> = ids.iter().map(|&i| i == 0).collect();
+    let (pts, keep) =
+        tg_gpu::io::depth::depth_to_cloud(&depth(), &shared, Some(&free), None).unwrap();
+    let scene: Vec<f32> = pts
+        .chunks_exact(3)
+        .zip(keep.unwrap())
+        .filter(|&(_, k)| k)
+        .flat_map(|(p, _)| p.iter().copied())
+        .collect();
+    assert_eq!(scene.len(), 3 * free.iter().filter(|&&f| f).count());
+    for (k, sg) in all.segments.iter().enumerate() {
         assert_eq!(sg.result.scale_source, "depth");
         let one = pipe
             .run(&ctx, &frame(SegmentChoice::Ids(vec![sg.id]), Some(shared)))
             .unwrap();
-        same(&sg.result, &one, &format!("depth, segment {}", sg.id));
+        // The single-segment frame's own scene is its segment's complement; the comparison gives the frame's.
+        same_with_neighbours(&all, k, &one, &scene, &format!("depth, segment {}", sg.id));
     }
     // Each object's cloud lies at its own depth: the left (nearer) segment's mean z is the smaller.
     let z = |r: &FrameGrasps| r.prepared.mean[2];
@@ -260,7 +338,7 @@ fn run(args: &[String]) -> (Option<i32>, String) {
 
 /// `tg-gpu grasp --segmap` end to end: exit 0, the JSON grouped by segment id (3 then 8) with per-segment counts,
 /// flags, scale and crop and the frame's one submission; `--npy` one [n, 17] array whose object-id column holds
-/// each segment's id for its rows in order; `--png` the photo's size.
+/// each segment's id for its rows in order; `--png` the photo's size; `--png-3d` both segments' splats.
 #[test]
 fn grasp_command_with_a_segmap() {
     let d = tmp("cli");
@@ -268,7 +346,12 @@ fn grasp_command_with_a_segmap() {
     let ids = two_or_three(w, h, false);
     let seg = d.join("seg.png");
     write_segmap_png(&seg, w, h, &ids);
-    let (out, npy, png) = (d.join("g.json"), d.join("g.npy"), d.join("p.png"));
+    let (out, npy, png, png3d) = (
+        d.join("g.json"),
+        d.join("g.npy"),
+        d.join("p.png"),
+        d.join("p3.png"),
+    );
     let (code, msg) = run(&grasp_args(&[
         "--segmap",
         s(&seg),
@@ -280,6 +363,8 @@ fn grasp_command_with_a_segmap() {
         s(&npy),
         "--png",
         s(&png),
+        "--png-3d",
+        s(&png3d),
     ]));
     assert_eq!(code, Some(0), "{msg}");
     let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
@@ -316,6 +401,23 @@ fn grasp_command_with_a_segmap() {
     assert_eq!(col, expect_ids, "object-id column");
     let img = image::open(&png).unwrap();
     assert_eq!((img.width(), img.height()), (w as u32, h as u32));
+    // `--png-3d`: both segments' reconstructions, each tinted by its outline colour (segment 3 cyan
+    // [0, 200, 220]: blue well over red; segment 8 magenta [255, 80, 200]: red well over green), at 512² (the
+    // 256² photo's long side clamped up).
+    let v = image::open(&png3d).unwrap().to_rgb8();
+    assert_eq!(v.dimensions(), (512, 512));
+    let cyan = v
+        .pixels()
+        .filter(|p| p[2] as i32 > p[0] as i32 + 30)
+        .count();
+    let magenta = v
+        .pixels()
+        .filter(|p| p[0] as i32 > p[1] as i32 + 30 && p[2] > p[1])
+        .count();
+    assert!(
+        cyan > 500 && magenta > 500,
+        "{cyan} cyan, {magenta} magenta pixels"
+    );
 }
 
 /// Each bad input: exit ≠ 0, an error naming the input and what is wrong, no output written, and no GPU opened

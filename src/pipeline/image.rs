@@ -29,7 +29,9 @@
 //! (`TgsInputs`: every `queue.write_buffer` lands before the whole submission, so the crops cannot share one), and
 //! the ONE submission records, segment after segment, the reconstruction, the frame transform (the segment's own
 //! scale), Contact-GraspNet and the copy into the segment's own part of the result buffer (a `ResultLayout` per
-//! segment, 256-byte aligned); ONE readback; each segment post-processed on its own cloud. The intermediates
+//! segment, 256-byte aligned); ONE readback; each segment post-processed on its own cloud with the other
+//! segments' clouds as obstacles for the open hand (`neighbour_points`), and with a depth image the scene
+//! around the objects as support and obstacles (`scene_points`). The intermediates
 //! come from the pool and are reused from one segment to the next in command order; input sets and result space
 //! grow to the largest segment count seen, so a steady loop allocates nothing. One forward per segment, not a
 //! batch dimension (every TGS and Contact-GraspNet kernel takes one image or cloud; a batch would change them
@@ -43,7 +45,7 @@ use crate::geometry::plausible::{
 };
 use crate::gpu::{Context, Counts, DType, PendingReadback, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
-use crate::grasp::postprocess::{postprocess_cloud, PostOptions, PostStats};
+use crate::grasp::postprocess::{postprocess_object, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::io::image::RgbaImage;
 use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
@@ -407,6 +409,9 @@ pub struct Ticket {
     injected: bool,
     /// One per reconstructed crop, in result-slot order (one for a frame without a segmentation map).
     segments: Vec<SegmentTicket>,
+    /// The observed scene around the objects in the output frame (flat N×3; `scene_points`): obstacles and the
+    /// support for every crop's grasps. Empty without a depth image.
+    scene: Vec<f32>,
 }
 
 /// What `collect` needs of one crop of a frame in flight.
@@ -817,6 +822,7 @@ impl Pipeline {
             scale_source,
             injected,
             segments,
+            scene,
         } = t;
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.wait_readback(pending)?);
         timings.insert(
@@ -835,11 +841,23 @@ impl Pipeline {
             )));
         }
         let t = Instant::now();
+        let outputs = (0..segments.len())
+            .map(|k| {
+                self.network_output(&words[k * stride..k * stride + total], segments[k].offset)
+            })
+            .collect::<Result<Vec<_>>>()?;
         let mut out = Vec::with_capacity(segments.len());
-        for (k, seg) in segments.into_iter().enumerate() {
-            let (net, prepared, scale) =
-                self.network_output(&words[k * stride..k * stride + total], seg.offset)?;
-            let (grasps, stats, cloud) = self.postprocess(&net, &prepared);
+        for (k, (seg, (net, prepared, scale))) in segments.into_iter().zip(&outputs).enumerate() {
+            // The frame's other objects are obstacles: their clouds, moved into this one's network frame.
+            let clouds: Vec<&Prepared> = outputs.iter().map(|o| &o.1).collect();
+            let neighbours = neighbour_points(&clouds, k);
+            let around: Vec<f32> = scene
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| (v as f64 - prepared.mean[i % 3]) as f32)
+                .collect();
+            let (grasps, stats, cloud) = self.postprocess(net, prepared, &neighbours, &around);
+            let (net, prepared, scale) = (net.clone(), prepared.clone(), *scale);
             out.push((
                 seg.id,
                 FrameGrasps {
@@ -893,6 +911,10 @@ impl Pipeline {
                 preps.len()
             )));
         }
+        // With a depth image, the scene around the objects (the table, unselected objects) is their support
+        // and obstacles.
+        let masks: Vec<&[bool]> = preps.iter().map(|(_, p)| p.pre.mask.as_slice()).collect();
+        let scene = scene_points(frame, &masks, &preps[0].1.intrinsics)?;
         timings.push(("preprocess".to_string(), ms(t)));
 
         let k = preps.len();
@@ -931,6 +953,7 @@ impl Pipeline {
             world,
             scale_source: frame.scale.name(),
             injected: injected.is_some(),
+            scene,
             segments: preps
                 .into_iter()
                 .zip(transforms)
@@ -1258,21 +1281,22 @@ impl Pipeline {
         Ok((net, prepared, st4[3] as f64))
     }
 
-    /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud: the
-    /// reconstruction is the whole object, so there is no mask and no table to fit); the grasps, best first, and
-    /// the cloud in the output frame (when `keep_cloud`).
+    /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud, the
+    /// reconstruction as the target), with `neighbours` (the frame's other segments) as more obstacles and
+    /// `scene` (a depth image's pixels of no object: `scene_points`) as the support and obstacles, both in this
+    /// cloud's network frame; the grasps, best first, and the cloud in the output frame (when `keep_cloud`).
     fn postprocess(
         &self,
         net: &CgnOutput,
         prepared: &Prepared,
+        neighbours: &[f32],
+        scene: &[f32],
     ) -> (Vec<Grasp>, PostStats, Vec<f32>) {
-        let (keep, stats) = postprocess_cloud(
+        let (keep, stats) = postprocess_object(
             &net.grasps,
-            None,
             &prepared.points,
-            &prepared.points,
-            None,
-            [0.0; 3],
+            neighbours,
+            scene,
             &self.opts.post,
         );
         let grasps: Vec<Grasp> = keep
@@ -1291,6 +1315,52 @@ impl Pipeline {
         };
         (grasps, stats, cloud)
     }
+}
+
+/// The observed scene around a frame's objects: with a depth image (`Scale::Depth`), its valid pixels outside
+/// every mask of `masks` (the selected objects', full resolution), lifted through `k` (the camera the frame was
+/// mapped with) and `camera_pose` into
+/// the output frame (flat N×3, metres); else none. The table, and any object not selected, as the depth sees
+/// them: the support plane and obstacles for the grasps (`postprocess_object`).
+pub fn scene_points(frame: &Frame, masks: &[&[bool]], k: &Intrinsics) -> Result<Vec<f32>> {
+    let Scale::Depth(depth) = &frame.scale else {
+        return Ok(Vec::new());
+    };
+    let mut free = vec![true; depth.width * depth.height];
+    for m in masks {
+        for (f, &m) in free.iter_mut().zip(m.iter()) {
+            *f &= !m;
+        }
+    }
+    let pose = frame
+        .camera_pose
+        .map(|m| std::array::from_fn::<f64, 16, _>(|i| m[i / 4][i % 4]));
+    let (pts, keep) = crate::io::depth::depth_to_cloud(depth, k, Some(&free), pose.as_ref())?;
+    let keep = keep.unwrap_or_default();
+    Ok(pts
+        .chunks_exact(3)
+        .zip(keep)
+        .filter(|&(_, k)| k)
+        .flat_map(|(p, _)| p.iter().copied())
+        .collect())
+}
+
+/// Every segment's network cloud but segment `k`'s, moved into segment `k`'s network frame (each cloud is
+/// centred on its own mean: a point p of segment j is p + mean_j − mean_k there), flat N×3: the obstacles the
+/// open hand at segment `k`'s grasps must clear besides its own object.
+pub fn neighbour_points(clouds: &[&Prepared], k: usize) -> Vec<f32> {
+    let own = clouds[k].mean;
+    clouds
+        .iter()
+        .enumerate()
+        .filter(|&(j, _)| j != k)
+        .flat_map(|(_, p)| {
+            let d: [f64; 3] = std::array::from_fn(|c| p.mean[c] - own[c]);
+            p.points
+                .chunks_exact(3)
+                .flat_map(move |q| (0..3).map(move |c| (q[c] as f64 + d[c]) as f32))
+        })
+        .collect()
 }
 
 /// TGS's condition camera over the whole `width`×`height` image (the square around it, centred): the one camera
@@ -1344,6 +1414,48 @@ pub struct GraspJob {
     pub png: Option<std::path::PathBuf>,
     pub npy: Option<std::path::PathBuf>,
     pub cloud: Option<std::path::PathBuf>,
+    /// The reconstruction and the grippers through the splatter (`pipeline::view3d`), from the input view; with
+    /// `turntable` N, N views `<stem>_<k:03>.png` beside it instead (view 0 the input view).
+    pub png_3d: Option<std::path::PathBuf>,
+    /// With `png_3d`: the number of views orbiting the object (1 to `view3d::MAX_TURNTABLE`).
+    pub turntable: Option<usize>,
+}
+
+/// The files `--png-3d` writes: the path itself, or with `--turntable N` its N frames (`<stem>_<k:03>.png`).
+/// Checked here, before any work: a `.png` path, and 1 to `view3d::MAX_TURNTABLE` views.
+pub fn png_3d_paths(
+    png_3d: Option<&std::path::Path>,
+    turntable: Option<usize>,
+) -> Result<Vec<std::path::PathBuf>> {
+    use crate::pipeline::view3d::MAX_TURNTABLE;
+    let Some(p) = png_3d else {
+        return match turntable {
+            Some(_) => Err(Error::input(
+                "--turntable turns the --png-3d view, and no --png-3d was given",
+            )),
+            None => Ok(Vec::new()),
+        };
+    };
+    if !p
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        return Err(Error::input(format!(
+            "--png-3d `{}`: expected a path ending in .png",
+            p.display()
+        )));
+    }
+    match turntable {
+        None => Ok(vec![p.to_path_buf()]),
+        Some(0) => Err(Error::input("--turntable 0: expected at least 1 view")),
+        Some(n) if n > MAX_TURNTABLE => Err(Error::input(format!(
+            "--turntable {n}: expected at most {MAX_TURNTABLE} views"
+        ))),
+        Some(n) => Ok((0..n)
+            .map(|k| crate::pipeline::reconstruct::frame_path(p, k))
+            .collect()),
+    }
 }
 
 /// What a job did.
@@ -1391,6 +1503,9 @@ impl GraspJob {
             if let Some(p) = p {
                 set.output(opt, p);
             }
+        }
+        for p in png_3d_paths(self.png_3d.as_deref(), self.turntable)? {
+            set.output("--png-3d", &p);
         }
         let scales = [
             self.depth.is_some(),
@@ -1569,16 +1684,8 @@ pub fn segments_photo_png(
     r: &SegmentsGrasps,
     hand: &crate::geometry::hand::HandModel,
 ) -> Result<Vec<u8>> {
-    let first = r
-        .segments
-        .first()
-        .ok_or_else(|| Error::input("no segment to draw"))?;
-    let k = first.result.intrinsics;
-    if r.segments.iter().any(|s| s.result.intrinsics != k) {
-        return Err(Error::input(
-            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
-        ));
-    }
+    let k = shared_intrinsics(r)?;
+    let first = &r.segments[0];
     let outline: Vec<u32> = match &frame.segmap {
         Some(sm) => sm
             .ids
@@ -1605,6 +1712,76 @@ pub fn segments_photo_png(
         &groups,
         hand,
     )
+}
+
+/// `--png-3d`: every segment's (or the one object's) reconstructed cloud as splats with its grippers, through the
+/// camera the frame was mapped with (`view3d::views`: the input view, or `turntable` views about the up axis).
+/// CPU only, from the frame's one readback; the result needs its clouds (`PipelineOptions::keep_cloud`).
+pub fn pictures_3d(
+    frame: &Frame,
+    r: &SegmentsGrasps,
+    segmented: bool,
+    hand: &crate::geometry::hand::HandModel,
+    turntable: Option<usize>,
+) -> Result<Vec<Vec<u8>>> {
+    use crate::pipeline::view3d::{render_views, Object3d};
+    let views = views_3d(frame, r, hand, turntable)?;
+    let objects: Vec<Object3d> = r
+        .segments
+        .iter()
+        .map(|s| Object3d {
+            segment: segmented.then_some(s.id),
+            cloud: &s.result.cloud,
+            grasps: &s.result.grasps,
+        })
+        .collect();
+    render_views(&objects, &views, hand)
+}
+
+/// The `--png-3d` views of a frame's result (`view3d::views` through the camera the segments share, about the
+/// clouds' centroid); what a test projects through to find the grippers.
+pub fn views_3d(
+    frame: &Frame,
+    r: &SegmentsGrasps,
+    hand: &crate::geometry::hand::HandModel,
+    turntable: Option<usize>,
+) -> Result<Vec<crate::pipeline::view3d::View3d>> {
+    use crate::pipeline::view3d::{centroid, scene_radius, up_axis, views, Object3d};
+    let k = shared_intrinsics(r)?;
+    let objects: Vec<Object3d> = r
+        .segments
+        .iter()
+        .map(|s| Object3d {
+            segment: None,
+            cloud: &s.result.cloud,
+            grasps: &s.result.grasps,
+        })
+        .collect();
+    let centre = centroid(&objects)?;
+    views(
+        &photo_camera(frame, k),
+        frame.image.width,
+        frame.image.height,
+        centre,
+        scene_radius(&objects, centre, hand),
+        up_axis(frame.camera_pose.is_some()),
+        turntable,
+    )
+}
+
+/// The one camera (intrinsics) every segment of `r` was mapped with: the camera their pictures are drawn through.
+fn shared_intrinsics(r: &SegmentsGrasps) -> Result<Intrinsics> {
+    let first = r
+        .segments
+        .first()
+        .ok_or_else(|| Error::input("no segment to draw"))?;
+    let k = first.result.intrinsics;
+    if r.segments.iter().any(|s| s.result.intrinsics != k) {
+        return Err(Error::input(
+            "the segments were mapped with different intrinsics; they cannot be drawn through one camera",
+        ));
+    }
+    Ok(k)
 }
 
 /// The input photo, alpha composited over white.
@@ -1658,7 +1835,8 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         PipelineOptions {
             post,
             gripper: GripperParams::of_hand(&job.gripper.hand),
-            keep_cloud: job.cloud.is_some(),
+            // `--png-3d` draws the cloud that rides in the readback anyway: it adds no GPU work.
+            keep_cloud: job.cloud.is_some() || job.png_3d.is_some(),
             cond_view: job.cond_view,
             ..Default::default()
         },
@@ -1765,6 +1943,13 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         }
         if let Some(p) = &job.png {
             set.put(p, photo_png(&frame, r, &job.gripper.hand)?)?;
+        }
+    }
+    let paths_3d = png_3d_paths(job.png_3d.as_deref(), job.turntable)?;
+    if !paths_3d.is_empty() {
+        let pictures = pictures_3d(&frame, &all, segmented, &job.gripper.hand, job.turntable)?;
+        for (p, bytes) in paths_3d.iter().zip(pictures) {
+            set.put(p, bytes)?;
         }
     }
     if let Some(p) = &job.cloud {
