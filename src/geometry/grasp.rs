@@ -303,12 +303,15 @@ pub fn measure_opening(
     })
 }
 
+/// Points of a slab: (index, grasp-frame coordinates).
+type SlabPoints = Vec<(usize, [f32; 3])>;
+
 thread_local! {
     /// Per-thread scratch of the per-candidate queries: the checks run for every grasp × variant of every frame,
     /// and a fresh Vec for each query was most of a frame's host allocations.
-    static OPENING_SCRATCH: std::cell::RefCell<(Vec<(usize, [f32; 3])>, Vec<f32>)> =
+    static OPENING_SCRATCH: std::cell::RefCell<(SlabPoints, Vec<f32>)> =
         const { std::cell::RefCell::new((Vec::new(), Vec::new())) };
-    static TERMS_SCRATCH: std::cell::RefCell<Vec<(usize, [f32; 3])>> =
+    static TERMS_SCRATCH: std::cell::RefCell<SlabPoints> =
         const { std::cell::RefCell::new(Vec::new()) };
 }
 
@@ -342,7 +345,7 @@ fn slab_points(
     target: &[[f32; 3]],
     x_seed: f32,
     search: f32,
-    out: &mut Vec<(usize, [f32; 3])>,
+    out: &mut SlabPoints,
 ) {
     let fg = &hand.finger;
     let centre = f.to_world([x_seed, 0.0, 0.5 * (fg.z0 + fg.z1)]);

@@ -342,7 +342,7 @@ impl Cut {
     /// translation, this is `crop_resize` up to Pillow's 8-bit intermediate rounding (`tests/kernels_warp.rs`).
     pub fn warp<'i>(self, img: impl Into<RgbaView<'i>>, h: &Homography) -> Result<Preprocessed> {
         let img: RgbaView = img.into();
-        let mut pre = premultiply_rgba(&img.data);
+        let mut pre = premultiply_rgba(img.data);
         for (i, px) in pre.chunks_exact_mut(4).enumerate() {
             if !self.keep(i) {
                 px.fill(0);
