@@ -459,6 +459,8 @@ impl Context {
         let e1 = pollster::block_on(val.pop());
         let e2 = pollster::block_on(oom.pop());
         if let Some(e) = e1.or(e2) {
+            // On a lost device every object is invalid, so the scope reports that first: say the loss.
+            self.check_lost(what)?;
             return Err(scope_error(what, e));
         }
         self.take_uncaptured(what)?;

@@ -653,6 +653,8 @@ impl<'a> Stage<'a> {
             let e1 = pollster::block_on(val.pop());
             let e2 = pollster::block_on(oom.pop());
             if let Some(e) = e1.or(e2) {
+                // On a lost device every object is invalid, so the scope reports that first: say the loss.
+                self.ctx.check_lost(&self.label)?;
                 return Err(crate::gpu::context::scope_error(&self.label, e));
             }
         }
