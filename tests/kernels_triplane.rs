@@ -33,6 +33,9 @@ fn triplane_sample_matches_cpu() {
         // ±0.9 covers the outside of the ±0.6 box (zero padding and half-outside taps); add exact box corners.
         let mut pts = rng.vec_uniform(3 * n, -0.9, 0.9);
         pts[..6].copy_from_slice(&[0.6, -0.6, 0.0, -0.6, 0.6, 0.6]);
+        // And one point past every tap (0.9 = 1.5 box half-widths: both bilinear taps lie outside any plane of ≥ 1
+        // texel), so the all-zero path is always exercised, not only when the random points reach it.
+        pts[6..9].copy_from_slice(&[0.9, -0.9, 0.9]);
         let want = triplane_sample_cpu(&planes, c, h, w, &pts, 0.6);
         let pt = ctx.upload_f32(&planes, &[3, c, h, w]).unwrap();
         let xt = ctx.upload_f32(&pts, &[n, 3]).unwrap();
