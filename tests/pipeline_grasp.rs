@@ -277,6 +277,13 @@ fn steady_state_frames_allocate_nothing_and_read_back_once() {
             "frame {i} rewrote {} uniforms",
             c.uniform_writes
         );
+        // Every kernel lookup and bind group comes from the stage's plan: no shared cache is consulted, so no
+        // registry lock is taken per dispatch.
+        assert_eq!(
+            c.shared_lookups, 0,
+            "frame {i}: {} lookups the stage plan did not answer",
+            c.shared_lookups
+        );
         // (the result buffer is padded to its 256-byte slot)
         let want = (4 * pipe.result_layout().total).div_ceil(256) * 256;
         assert_eq!(c.readback_bytes, want, "frame {i}: bytes read back");

@@ -117,6 +117,7 @@ pub(crate) struct Counters {
     pub bind_groups: std::sync::atomic::AtomicUsize,
     pub uniform_writes: std::sync::atomic::AtomicUsize,
     pub readback_bytes: std::sync::atomic::AtomicUsize,
+    pub shared_lookups: std::sync::atomic::AtomicUsize,
 }
 
 impl Counters {
@@ -144,6 +145,9 @@ pub struct Counts {
     pub uniform_writes: usize,
     /// Bytes brought back to the host by readbacks.
     pub readback_bytes: usize,
+    /// Kernel and bind-group lookups a stage's plan could not answer, which went to the context's shared caches
+    /// (under their locks). A stage recorded again with the same kernels and buffers makes none.
+    pub shared_lookups: usize,
 }
 
 impl std::ops::Sub for Counts {
@@ -159,6 +163,7 @@ impl std::ops::Sub for Counts {
             upload_bytes: self.upload_bytes - o.upload_bytes,
             uniform_writes: self.uniform_writes - o.uniform_writes,
             readback_bytes: self.readback_bytes - o.readback_bytes,
+            shared_lookups: self.shared_lookups - o.shared_lookups,
         }
     }
 }
@@ -448,6 +453,7 @@ impl Context {
             upload_bytes: c.upload_bytes.load(Relaxed),
             uniform_writes: c.uniform_writes.load(Relaxed),
             readback_bytes: c.readback_bytes.load(Relaxed),
+            shared_lookups: c.shared_lookups.load(Relaxed),
         }
     }
 

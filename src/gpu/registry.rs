@@ -603,15 +603,29 @@ impl BindCache {
 }
 
 /// A `Context::kernel` call already answered: its arguments as given and the pipeline they resolved to.
-struct FastEntry {
+pub(crate) struct FastEntry {
     spec: usize,
     entry: String,
     overrides: Vec<(String, u32)>,
-    kernel: Arc<CompiledKernel>,
+    pub(crate) kernel: Arc<CompiledKernel>,
 }
 
 impl FastEntry {
-    fn is(&self, spec: usize, entry: &str, overrides: &[(&str, u32)]) -> bool {
+    pub(crate) fn new(
+        spec: usize,
+        entry: &str,
+        overrides: &[(&str, u32)],
+        kernel: Arc<CompiledKernel>,
+    ) -> FastEntry {
+        FastEntry {
+            spec,
+            entry: entry.to_string(),
+            overrides: overrides.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
+            kernel,
+        }
+    }
+
+    pub(crate) fn is(&self, spec: usize, entry: &str, overrides: &[(&str, u32)]) -> bool {
         self.spec == spec
             && self.entry == entry
             && self.overrides.len() == overrides.len()
@@ -638,9 +652,8 @@ pub(crate) struct Registry {
     /// `Context::kernel`'s calls by a hash of their arguments (each bucket checked exactly).
     fast: Mutex<HashMap<u64, Vec<FastEntry>>>,
     pub(crate) bind_groups: Mutex<BindCache>,
-    /// Stage label → the uniform buffer of each of its dispatches, in recording order, with the bytes last
-    /// written (`Stage::bind_group`): a stage recorded again with the same params rewrites none of them.
-    pub(crate) uniform_plans: Mutex<HashMap<String, Vec<PlannedUniform>>>,
+    /// Stage label → its plan (`StagePlan`): what the stage recorded last time, reused where this time matches.
+    pub(crate) stage_plans: Mutex<HashMap<String, StagePlan>>,
     next_id: AtomicU64,
 }
 
@@ -651,9 +664,43 @@ pub(crate) struct PlannedUniform {
     pub(crate) bytes: Vec<u8>,
 }
 
-/// Most stage labels with a uniform plan; past it the plans are dropped and rebuilt (labels are a fixed set in
-/// the pipelines, so this bounds only a caller that makes labels per call).
-pub(crate) const UNIFORM_PLAN_CAP: usize = 256;
+/// One dispatch's bind group in a stage's plan, with its key and its buffers held weakly (as `BindEntry` does:
+/// while the plan holds them, a key match is the same buffers).
+pub(crate) struct PlannedBind {
+    pub(crate) key: BindKey,
+    pub(crate) group: wgpu::BindGroup,
+    pub(crate) buffers: [std::sync::Weak<wgpu::Buffer>; MAX_BIND_SLOTS],
+}
+
+impl PlannedBind {
+    /// The plan's group, when `key` is its key and every buffer in it is still alive.
+    pub(crate) fn matches(&self, key: &BindKey) -> bool {
+        self.key == *key && self.buffers[..key.1].iter().all(|b| b.strong_count() > 0)
+    }
+}
+
+/// The i-th dispatch of a stage as last recorded.
+#[derive(Default)]
+pub(crate) struct PlannedDispatch {
+    /// Its own uniform buffer (queue writes land before the whole submission, not in command order, so two
+    /// dispatches never share one), rewritten only when the params changed.
+    pub(crate) uniform: Option<PlannedUniform>,
+    pub(crate) bind: Option<PlannedBind>,
+}
+
+/// A stage label's plan, built by its first recording and checked, entry by entry, by every later one: the j-th
+/// kernel lookup (`Stage::kernel`) and the i-th dispatch's uniform and bind group. A steady-state frame finds
+/// every entry equal and so takes no registry lock, allocates no bind group and writes no uniform per dispatch;
+/// an entry that differs is rebuilt in place through the shared caches.
+#[derive(Default)]
+pub(crate) struct StagePlan {
+    pub(crate) dispatches: Vec<PlannedDispatch>,
+    pub(crate) kernels: Vec<FastEntry>,
+}
+
+/// Most stage labels with a plan; past it the plans are dropped and rebuilt (labels are a fixed set in the
+/// pipelines, so this bounds only a caller that makes labels per call).
+pub(crate) const STAGE_PLAN_CAP: usize = 256;
 
 impl Registry {
     /// Compute pipelines built so far (one per kernel and constant set).
@@ -708,6 +755,34 @@ pub fn reflect_slots(name: &str, module: &naga::Module) -> Result<Vec<Slot>> {
     Ok(found.into_iter().map(|(_, s)| s).collect())
 }
 
+/// Checked on every kernel lookup, before any cache: a cached pipeline must not be handed out under another type.
+pub(crate) fn check_params_type<P: 'static>(spec: &ShaderSpec) -> Result<()> {
+    if (spec.params.type_id)() != std::any::TypeId::of::<P>() {
+        return Err(Error::kernel(
+            spec.name,
+            format!(
+                "the ShaderSpec's params layout is {}, not the Shader's params type {}",
+                spec.params.rust_type,
+                std::any::type_name::<P>()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+impl<P> Kernel<P> {
+    pub(crate) fn compiled(&self) -> &Arc<CompiledKernel> {
+        &self.compiled
+    }
+
+    pub(crate) fn from_compiled(compiled: Arc<CompiledKernel>) -> Kernel<P> {
+        Kernel {
+            compiled,
+            _params: PhantomData,
+        }
+    }
+}
+
 impl Context {
     /// The pipeline for `entry` of `shader` with constants `overrides` (defaults otherwise), built once and cached.
     pub fn kernel<P: bytemuck::Pod>(
@@ -717,17 +792,7 @@ impl Context {
         overrides: &[(&str, u32)],
     ) -> Result<Kernel<P>> {
         let spec = shader.spec();
-        // Checked on every call, before the cache: a cached pipeline must not be handed out under another type.
-        if (spec.params.type_id)() != std::any::TypeId::of::<P>() {
-            return Err(Error::kernel(
-                spec.name,
-                format!(
-                    "the ShaderSpec's params layout is {}, not the Shader's params type {}",
-                    spec.params.rust_type,
-                    std::any::type_name::<P>()
-                ),
-            ));
-        }
+        check_params_type::<P>(spec)?;
         let spec_addr = spec as *const ShaderSpec as usize;
         // The per-dispatch path: a call made before with these very arguments finds its pipeline without
         // allocating (no key String, no resolved constant list).
@@ -752,12 +817,12 @@ impl Context {
             .unwrap_or_else(|e| e.into_inner())
             .entry(fast)
             .or_default()
-            .push(FastEntry {
-                spec: spec_addr,
-                entry: entry.to_string(),
-                overrides: overrides.iter().map(|(n, v)| (n.to_string(), *v)).collect(),
-                kernel: k.compiled.clone(),
-            });
+            .push(FastEntry::new(
+                spec_addr,
+                entry,
+                overrides,
+                k.compiled.clone(),
+            ));
         Ok(k)
     }
 

@@ -7,7 +7,8 @@ use std::sync::Arc;
 
 use crate::gpu::pool::BufferPool;
 use crate::gpu::registry::{
-    BindCache, CompiledKernel, Kernel, PlannedUniform, Slot, UNIFORM_PLAN_CAP,
+    check_params_type, BindCache, BindKey, CompiledKernel, FastEntry, Kernel, PlannedBind,
+    PlannedUniform, Shader, Slot, StagePlan, MAX_BIND_SLOTS, STAGE_PLAN_CAP,
 };
 use crate::gpu::tensor::{DType, Tensor};
 use crate::gpu::Context;
@@ -53,13 +54,13 @@ pub struct Stage<'a> {
     /// before `enc`, so it ends before the encoder drops.
     pass: Option<wgpu::ComputePass<'static>>,
     enc: wgpu::CommandEncoder,
-    /// This stage's uniform plan (taken from the registry under its label, given back at the submit): the
-    /// uniform of its i-th dispatch is `plan[i]`, one buffer per dispatch (queue writes land before the whole
-    /// submission, not in command order, so two dispatches never share one) and rewritten only when its params
-    /// changed since the stage was last recorded.
-    plan: Vec<PlannedUniform>,
-    /// Dispatches with a uniform recorded so far.
+    /// This stage's plan (taken from the registry under its label, given back at the submit): what the stage
+    /// recorded last time, per kernel lookup and per dispatch, reused wherever this recording matches it.
+    plan: StagePlan,
+    /// Dispatches recorded so far (the index of the next one in `plan.dispatches`).
     planned: usize,
+    /// `Stage::kernel` lookups so far (the index of the next one in `plan.kernels`).
+    looked_up: usize,
     profile: Option<Profile<'a>>,
     /// (validation, out-of-memory): the tuple drops in field order, which must be the reverse of the pushes.
     scope: Option<(wgpu::ErrorScopeGuard, wgpu::ErrorScopeGuard)>,
@@ -184,7 +185,7 @@ impl Context {
         });
         let plan = self
             .registry
-            .uniform_plans
+            .stage_plans
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .remove(label)
@@ -196,6 +197,7 @@ impl Context {
             enc,
             plan,
             planned: 0,
+            looked_up: 0,
             profile,
             scope: Some((val, oom)),
         }
@@ -304,6 +306,74 @@ impl<'a> Stage<'a> {
             .clear_buffer(&t.buf, t.offset, Some(t.binding_size()));
     }
 
+    /// The kernel for `entry` of `shader` with constants `overrides`, as [`Context::kernel`] gives it; the stage's
+    /// plan answers a lookup made in the same place last time without taking the registry's lock.
+    pub fn kernel<P: bytemuck::Pod>(
+        &mut self,
+        shader: &'static Shader<P>,
+        entry: &str,
+        overrides: &[(&str, u32)],
+    ) -> Result<Kernel<P>> {
+        let spec = shader.spec();
+        check_params_type::<P>(spec)?;
+        let addr = spec as *const _ as usize;
+        let j = self.looked_up;
+        self.looked_up += 1;
+        if let Some(e) = self.plan.kernels.get(j) {
+            if e.is(addr, entry, overrides) {
+                return Ok(Kernel::from_compiled(e.kernel.clone()));
+            }
+        }
+        crate::gpu::context::Counters::bump(&self.ctx.counters.shared_lookups);
+        let k = self.ctx.kernel(shader, entry, overrides)?;
+        let e = FastEntry::new(addr, entry, overrides, k.compiled().clone());
+        if j < self.plan.kernels.len() {
+            self.plan.kernels[j] = e;
+        } else {
+            self.plan.kernels.push(e);
+        }
+        Ok(k)
+    }
+
+    /// The uniform of dispatch `i` holding `params`: the plan's buffer, rewritten only when the params changed.
+    fn planned_uniform(&mut self, i: usize, params: &[u8]) -> Arc<wgpu::Buffer> {
+        let size = params.len().div_ceil(16) as u64 * 16;
+        let ctx = self.ctx;
+        let d = &mut self.plan.dispatches[i];
+        if d.uniform
+            .as_ref()
+            .is_none_or(|u| u.bytes.len() != params.len())
+        {
+            d.uniform = None;
+        }
+        let u = d.uniform.get_or_insert_with(|| PlannedUniform {
+            buf: ctx.pool.acquire(
+                &ctx.device,
+                size,
+                wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+            ),
+            // Never equal to real params of this length on the first comparison below.
+            bytes: Vec::new(),
+        });
+        if u.bytes != params {
+            // Only the params' own bytes go up (a queue write needs whole words); the padding up to the binding
+            // size is never read by the shader.
+            if params.len().is_multiple_of(4) {
+                self.ctx.queue.write_buffer(&u.buf, 0, params);
+            } else {
+                let mut padded = params.to_vec();
+                padded.resize(size as usize, 0);
+                self.ctx.queue.write_buffer(&u.buf, 0, &padded);
+            }
+            u.bytes.clear();
+            u.bytes.extend_from_slice(params);
+            crate::gpu::context::Counters::bump(&self.ctx.counters.uniform_writes);
+        }
+        u.buf.clone()
+    }
+
+    /// The bind group of the next dispatch of `k`: the plan's when its key matches (no lock, no allocation), else
+    /// the context's bind cache's (created there when new), kept in the plan for the next recording.
     fn bind_group(
         &mut self,
         k: &CompiledKernel,
@@ -321,9 +391,12 @@ impl<'a> Stage<'a> {
                 ),
             ));
         }
-        let mut slots: Vec<(&Arc<wgpu::Buffer>, u64, u64)> = Vec::with_capacity(k.slots.len());
-        let ub;
-        if has_uniform {
+        let i = self.planned;
+        self.planned += 1;
+        if self.plan.dispatches.len() <= i {
+            self.plan.dispatches.push(Default::default());
+        }
+        let ub = if has_uniform {
             if params.is_empty() {
                 return Err(Error::kernel(
                     &k.name,
@@ -342,47 +415,21 @@ impl<'a> Stage<'a> {
                     ));
                 }
             }
-            let size = params.len().div_ceil(16) as u64 * 16;
-            let i = self.planned;
-            self.planned += 1;
-            let fits = self
-                .plan
-                .get(i)
-                .is_some_and(|u| u.bytes.len() == params.len());
-            if !fits {
-                let buf = self.ctx.pool.acquire(
-                    &self.ctx.device,
-                    size,
-                    wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                );
-                let u = PlannedUniform {
-                    buf,
-                    // Never equal to real params of this length on the first comparison below.
-                    bytes: Vec::new(),
-                };
-                if i < self.plan.len() {
-                    self.plan[i] = u;
-                } else {
-                    self.plan.push(u);
-                }
-            }
-            let u = &mut self.plan[i];
-            if u.bytes != params {
-                // Only the params' own bytes go up (a queue write needs whole words); the padding up to the
-                // binding size is never read by the shader.
-                if params.len().is_multiple_of(4) {
-                    self.ctx.queue.write_buffer(&u.buf, 0, params);
-                } else {
-                    let mut padded = params.to_vec();
-                    padded.resize(size as usize, 0);
-                    self.ctx.queue.write_buffer(&u.buf, 0, &padded);
-                }
-                u.bytes.clear();
-                u.bytes.extend_from_slice(params);
-                crate::gpu::context::Counters::bump(&self.ctx.counters.uniform_writes);
-            }
-            ub = u.buf.clone();
-            slots.push((&ub, 0, size));
+            Some((
+                self.planned_uniform(i, params),
+                params.len().div_ceil(16) as u64 * 16,
+            ))
+        } else {
+            None
+        };
+        // The slots in a fixed array (a kernel has at most MAX_BIND_SLOTS, checked when it was reflected).
+        let n = k.slots.len();
+        let mut slots: [Option<(&Arc<wgpu::Buffer>, u64, u64)>; MAX_BIND_SLOTS] =
+            [None; MAX_BIND_SLOTS];
+        let mut at = 0;
+        if let Some((b, size)) = &ub {
+            slots[0] = Some((b, 0, *size));
+            at = 1;
         }
         let max = self.ctx.limits.max_storage_buffer_binding_size;
         for t in tensors {
@@ -396,9 +443,44 @@ impl<'a> Stage<'a> {
                     ),
                 ));
             }
-            slots.push((&t.buf, t.offset, t.binding_size()));
+            slots[at] = Some((&t.buf, t.offset, t.binding_size()));
+            at += 1;
         }
-        let key = BindCache::key(k.id, &slots);
+        let mut ids = [(0usize, 0u64, 0u64); MAX_BIND_SLOTS];
+        for (d, s) in ids.iter_mut().zip(&slots[..n]) {
+            if let Some((b, off, size)) = s {
+                *d = (Arc::as_ptr(b) as usize, *off, *size);
+            }
+        }
+        let key: BindKey = (k.id, n, ids);
+        if let Some(p) = &self.plan.dispatches[i].bind {
+            if p.matches(&key) {
+                return Ok(p.group.clone());
+            }
+        }
+        let live: Vec<(&Arc<wgpu::Buffer>, u64, u64)> =
+            slots[..n].iter().flatten().copied().collect();
+        let bg = self.shared_bind_group(k, &live)?;
+        self.plan.dispatches[i].bind = Some(PlannedBind {
+            key,
+            group: bg.clone(),
+            buffers: std::array::from_fn(|j| {
+                slots[j]
+                    .map(|(b, _, _)| Arc::downgrade(b))
+                    .unwrap_or_default()
+            }),
+        });
+        Ok(bg)
+    }
+
+    /// The bind group for `slots` from the context's cache, created when absent.
+    fn shared_bind_group(
+        &self,
+        k: &CompiledKernel,
+        slots: &[(&Arc<wgpu::Buffer>, u64, u64)],
+    ) -> Result<wgpu::BindGroup> {
+        crate::gpu::context::Counters::bump(&self.ctx.counters.shared_lookups);
+        let key = BindCache::key(k.id, slots);
         let mut cache = self
             .ctx
             .registry
@@ -565,16 +647,16 @@ impl<'a> Stage<'a> {
         Ok(())
     }
 
-    /// Return this stage's uniform plan to the registry under its label, for the next stage of that label.
+    /// Return this stage's plan to the registry under its label, for the next stage of that label.
     fn give_back_plan(&mut self) {
         let plan = std::mem::take(&mut self.plan);
         let mut plans = self
             .ctx
             .registry
-            .uniform_plans
+            .stage_plans
             .lock()
             .unwrap_or_else(|e| e.into_inner());
-        if plans.len() >= UNIFORM_PLAN_CAP && !plans.contains_key(&self.label) {
+        if plans.len() >= STAGE_PLAN_CAP && !plans.contains_key(&self.label) {
             plans.clear();
         }
         match plans.get_mut(&self.label) {

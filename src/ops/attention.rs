@@ -293,7 +293,7 @@ pub fn attention_into(
             if tiles.bq == 0 || tiles.bk == 0 {
                 return Err(Error::shape("attention", format!("tiles {tiles:?}")));
             }
-            let kern = st.ctx().kernel(
+            let kern = st.kernel(
                 &ATTENTION,
                 "attention",
                 &[("BQ", tiles.bq), ("BK", tiles.bk), ("D", HEAD_DIM as u32)],
@@ -335,7 +335,7 @@ pub fn attention_into(
                     ),
                 ));
             }
-            let kern = st.ctx().kernel(
+            let kern = st.kernel(
                 &ATTENTION_BLOCKED,
                 "main",
                 &[("RQ", b.rq), ("DL", dl), ("SPLIT_LOG2", split_log2)],

@@ -98,7 +98,7 @@ pub fn ball_query3(
             format!("{n} sources, {m} centres, cap {cap}"),
         ));
     }
-    let k = st.ctx().kernel(&BALL_QUERY, "ball_query", &[])?;
+    let k = st.kernel(&BALL_QUERY, "ball_query", &[])?;
     let nbr = st.alloc(&[3, m, cap], DType::U32)?;
     let cnt = st.alloc(&[3, m], DType::U32)?;
     let edges = st.alloc(&[3, m, cap + 1], DType::U32)?;

@@ -137,10 +137,9 @@ pub fn batchnorm_train_with(
         }
     };
     let consts = [("VEC4", (v == 4) as u32)];
-    let ctx = st.ctx();
-    let kp = ctx.kernel(&BATCHNORM, "partial", &consts)?;
-    let kr = ctx.kernel(&BATCHNORM, "reduce", &consts)?;
-    let ka = ctx.kernel(&BATCHNORM, "apply", &consts)?;
+    let kp = st.kernel(&BATCHNORM, "partial", &consts)?;
+    let kr = st.kernel(&BATCHNORM, "reduce", &consts)?;
+    let ka = st.kernel(&BATCHNORM, "apply", &consts)?;
     let t = [x, gamma, beta, &part, &stats, &y];
     for phase in 0..2 {
         let p = Params { phase, ..base };

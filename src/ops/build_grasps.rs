@@ -129,7 +129,7 @@ pub fn build_grasps(
             format!("heads {:?} for {n} points", heads.shape),
         ));
     }
-    let k = st.ctx().kernel(&BUILD_GRASPS, "build_grasps", &[])?;
+    let k = st.kernel(&BUILD_GRASPS, "build_grasps", &[])?;
     let out = st.alloc(&[n, GRASP_STRIDE], DType::F32)?;
     let p = BgParams {
         n: n as u32,

@@ -151,7 +151,7 @@ pub fn conv2d(
         x_ps: xs[2],
         _p0: 0,
     };
-    let k = st.ctx().kernel(&CONV, "im2col", &[("WG", WG)])?;
+    let k = st.kernel(&CONV, "im2col", &[("WG", WG)])?;
     st.dispatch_linear(
         &k,
         &p,
@@ -274,7 +274,7 @@ pub fn conv_transpose2d_with(
     let y = st.alloc_f32(&[b, cout, ho, wo])?;
     let bias_or = bias.unwrap_or(wt);
     if kernel == ConvTransposeKernel::Gather {
-        let k = st.ctx().kernel(&CONV, "conv_transpose2d", &[("WG", WG)])?;
+        let k = st.kernel(&CONV, "conv_transpose2d", &[("WG", WG)])?;
         let groups = (y.numel() as u32).div_ceil(WG);
         st.dispatch_linear(&k, &p, &[x, wt, bias_or, &y], groups)?;
         return Ok(y);
@@ -296,7 +296,7 @@ pub fn conv_transpose2d_with(
         wo: p.w,
         ..*p
     };
-    let k_cols = st.ctx().kernel(&CONV, "im2col", &[("WG", WG)])?;
+    let k_cols = st.kernel(&CONV, "im2col", &[("WG", WG)])?;
     let cols = st.alloc_f32(&[b * h * w, cin])?;
     let pc = unit(&p);
     st.dispatch_linear(
@@ -326,7 +326,7 @@ pub fn conv_transpose2d_with(
     drop(cols);
     drop(wtt);
     p.x_bs = 0;
-    let k_ps = st.ctx().kernel(&CONV, "pixel_shuffle", &[("WG", WG)])?;
+    let k_ps = st.kernel(&CONV, "pixel_shuffle", &[("WG", WG)])?;
     let groups = (y.numel() as u32).div_ceil(WG);
     st.dispatch_linear(&k_ps, &p, &[&patches, wt, bias_or, &y], groups)?;
     Ok(y)

@@ -85,7 +85,7 @@ fn launch(
 ) -> Result<()> {
     match kernel {
         EwKernel::Scalar => {
-            let k = st.ctx().kernel(&ELEMENTWISE, entry, &[("WG", WG)])?;
+            let k = st.kernel(&ELEMENTWISE, entry, &[("WG", WG)])?;
             st.dispatch_linear(&k, &p, &[a, b, y], p.n.div_ceil(WG))
         }
         EwKernel::Vec4 { per_invocation: v } => {
@@ -103,9 +103,7 @@ fn launch(
             p.bmod /= 4;
             p.h /= 4;
             let wg = ELEMENTWISE_BLOCKED.consts[0].1;
-            let k = st
-                .ctx()
-                .kernel(&ELEMENTWISE_BLOCKED, entry, &[("WG", wg), ("V", v)])?;
+            let k = st.kernel(&ELEMENTWISE_BLOCKED, entry, &[("WG", wg), ("V", v)])?;
             st.dispatch_linear(&k, &p, &[a, b, y], p.n.div_ceil(wg * v))
         }
     }

@@ -184,7 +184,7 @@ pub fn fps_with(
             "subgroup argmax asked for, but the device has no subgroups",
         ));
     }
-    let k = st.ctx().kernel(
+    let k = st.kernel(
         &FPS,
         "fps",
         &[("R", cfg.cached), ("SUBGROUPS", cfg.subgroups as u32)],

@@ -382,9 +382,7 @@ impl GaussianMlp {
             _c: 0,
             layers: self.table,
         };
-        let k = st
-            .ctx()
-            .kernel(&GAUSSIAN_MLP, "gaussian_mlp", &[("HMAX", self.hmax)])?;
+        let k = st.kernel(&GAUSSIAN_MLP, "gaussian_mlp", &[("HMAX", self.hmax)])?;
         st.dispatch_linear(
             &k,
             &p,

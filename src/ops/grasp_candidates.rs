@@ -142,9 +142,7 @@ pub fn grasp_candidates(
             format!("{} variants, expected 1..={MAX_VARIANTS}", variants.len()),
         ));
     }
-    let k = st
-        .ctx()
-        .kernel(&GRASP_CANDIDATES, "grasp_candidates", &[])?;
+    let k = st.kernel(&GRASP_CANDIDATES, "grasp_candidates", &[])?;
     let m = n_grasps * variants.len();
     let out = st.alloc(&[m, CAND_STRIDE], DType::F32)?;
     let mut p = CandParams {

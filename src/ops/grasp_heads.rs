@@ -147,7 +147,7 @@ pub fn point_layer(
             ),
         ));
     }
-    let k = st.ctx().kernel(&GRASP_HEADS, "point_layer", &[])?;
+    let k = st.kernel(&GRASP_HEADS, "point_layer", &[])?;
     let y = st.alloc(&[rows, l.out], DType::F32)?;
     let p = PlParams {
         rows: rows as u32,
@@ -354,7 +354,7 @@ pub fn concat_gpu(
             format!("{:?} ({c1} cols) and {:?} ({c2} cols)", x1.shape, x2.shape),
         ));
     }
-    let k = st.ctx().kernel(&GRASP_HEADS, "concat", &[])?;
+    let k = st.kernel(&GRASP_HEADS, "concat", &[])?;
     let w = pad4(c1 + c2);
     let y = st.alloc(&[rows, w], DType::F32)?;
     let p = pl_params(rows, c1, c2, w, NONE, NONE);
@@ -472,7 +472,7 @@ impl MlpForm for MatmulMlp {
             return Ok((h, 0));
         };
         let rows = h.numel() / self.out;
-        let k = st.ctx().kernel(&GRASP_HEADS, "affine", &[])?;
+        let k = st.kernel(&GRASP_HEADS, "affine", &[])?;
         let y = st.alloc(&[rows, self.out], DType::F32)?;
         let p = pl_params(rows, 0, 0, self.out, 0, self.out as u32);
         st.dispatch_linear(

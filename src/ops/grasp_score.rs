@@ -337,9 +337,7 @@ pub fn grasp_score_wg(
             format!("{wg} threads per candidate: need a power of two up to 256 (tree reduction)"),
         ));
     }
-    let k = st
-        .ctx()
-        .kernel(&GRASP_SCORE, "grasp_score", &[("WG", wg)])?;
+    let k = st.kernel(&GRASP_SCORE, "grasp_score", &[("WG", wg)])?;
     let status = st.alloc(&[n], DType::U32)?;
     let values = st.alloc(&[n, SCORE_STRIDE], DType::F32)?;
     let hand = &o.hand;

@@ -94,7 +94,7 @@ pub fn indirect_args(
         _p: 0,
         per_group: pg,
     };
-    let k = st.ctx().kernel(&INDIRECT_ARGS, "indirect_args", &[])?;
+    let k = st.kernel(&INDIRECT_ARGS, "indirect_args", &[])?;
     st.dispatch(&k, &p, &[total, &count, &args], [1, 1, 1])?;
     Ok(IndirectArgs { count, args })
 }

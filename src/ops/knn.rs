@@ -84,7 +84,7 @@ pub fn knn(st: &mut Stage, src: &Tensor, qry: &Tensor) -> Result<Tensor> {
     if m == 0 {
         return Ok(out);
     }
-    let k = st.ctx().kernel(&KNN, "knn", &[])?;
+    let k = st.kernel(&KNN, "knn", &[])?;
     let p = Params {
         n: n as u32,
         m: m as u32,

@@ -260,7 +260,7 @@ pub fn layernorm_into_with(
         _p: [0; 2],
     };
     let (spec, wg) = kernel.spec(&LAYERNORM, &LAYERNORM_BLOCKED);
-    let k = st.ctx().kernel(spec, "layernorm", &[("WG", wg)])?;
+    let k = st.kernel(spec, "layernorm", &[("WG", wg)])?;
     let (w, b) = affine.map(|a| (a.weight, a.bias)).unwrap_or((x, x));
     st.dispatch_linear(&k, &p, &[x, w, b, modulation.unwrap_or(x), y], rows as u32)
 }
@@ -326,7 +326,7 @@ pub fn groupnorm_with(
         _p: [0; 2],
     };
     let (spec, wg) = kernel.spec(&LAYERNORM, &LAYERNORM_BLOCKED);
-    let k = st.ctx().kernel(spec, "groupnorm", &[("WG", wg)])?;
+    let k = st.kernel(spec, "groupnorm", &[("WG", wg)])?;
     let (w, b) = affine.map(|a| (a.weight, a.bias)).unwrap_or((x, x));
     st.dispatch_linear(&k, &p, &[x, w, b, x, &y], (samples * groups) as u32)?;
     Ok(y)

@@ -428,7 +428,7 @@ fn dispatch_tiled(st: &mut Stage, p: &Params, t: [&Tensor; 5], tiles: MatmulTile
     } else {
         "main"
     };
-    let k_ = st.ctx().kernel(
+    let k_ = st.kernel(
         &MATMUL,
         entry,
         &[
@@ -472,7 +472,7 @@ fn dispatch_blocked(st: &mut Stage, p: &Params, t: [&Tensor; 5], block: MatmulBl
             ),
         ));
     }
-    let k_ = st.ctx().kernel(
+    let k_ = st.kernel(
         &MATMUL_BLOCKED,
         "main",
         &[("RM", block.rm), ("RN4", block.rn / 4), ("LC", block.lc)],

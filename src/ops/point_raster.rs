@@ -265,11 +265,10 @@ pub fn point_raster(
         ));
     }
     let t = cam.transform(size)?;
-    let ctx = st.ctx();
-    let k_init = ctx.kernel(&POINT_RASTER, "init", &[])?;
-    let k_depth = ctx.kernel(&POINT_RASTER, "min_depth", &[])?;
-    let k_index = ctx.kernel(&POINT_RASTER, "min_index", &[])?;
-    let k_assign = ctx.kernel(&POINT_RASTER, "assign", &[])?;
+    let k_init = st.kernel(&POINT_RASTER, "init", &[])?;
+    let k_depth = st.kernel(&POINT_RASTER, "min_depth", &[])?;
+    let k_index = st.kernel(&POINT_RASTER, "min_index", &[])?;
+    let k_assign = st.kernel(&POINT_RASTER, "assign", &[])?;
     let zbuf = st.alloc(&[size * size], DType::U32)?;
     let pix = st.alloc(&[size * size], DType::I32)?;
     let src = st.alloc(&[n], DType::I32)?;
@@ -296,7 +295,7 @@ pub fn point_raster(
 #[doc(hidden)]
 pub fn div_rn_test(st: &mut Stage, abk: &Tensor) -> Result<Tensor> {
     let n = abk.numel() / 3;
-    let k = st.ctx().kernel(&POINT_RASTER, "div_test", &[])?;
+    let k = st.kernel(&POINT_RASTER, "div_test", &[])?;
     let out = st.alloc(&[n], DType::I32)?;
     let scratch = st.alloc(&[1], DType::U32)?;
     let p = RasterParams {

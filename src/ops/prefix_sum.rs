@@ -52,10 +52,9 @@ fn scan_level(
     n: u32,
     cfg: SortConfig,
 ) -> Result<Tensor> {
-    let ctx = st.ctx();
     let nblocks = n.div_ceil(cfg.block());
     let sums = st.alloc(&[nblocks as usize], DType::U32)?;
-    let k = ctx.kernel(&PREFIX_SUM, "scan_blocks", &cfg.consts())?;
+    let k = st.kernel(&PREFIX_SUM, "scan_blocks", &cfg.consts())?;
     let p = Params {
         n,
         shift: 0,
@@ -68,7 +67,7 @@ fn scan_level(
     }
     let scanned = st.alloc(&[nblocks as usize], DType::U32)?;
     let total = scan_level(st, &sums, &scanned, nblocks, cfg)?;
-    let k = ctx.kernel(&PREFIX_SUM, "add_offsets", &cfg.consts())?;
+    let k = st.kernel(&PREFIX_SUM, "add_offsets", &cfg.consts())?;
     st.dispatch_linear(&k, &p, &[input, out, &scanned], nblocks)?;
     Ok(total)
 }

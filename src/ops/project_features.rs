@@ -149,9 +149,7 @@ pub fn project_features(
     if total >= u32::MAX as usize {
         return Err(Error::shape(op, format!("{n}×{width} outputs")));
     }
-    let k = st
-        .ctx()
-        .kernel(&PROJECT_FEATURES, "project_features", &[])?;
+    let k = st.kernel(&PROJECT_FEATURES, "project_features", &[])?;
     let out = st.alloc(&[n, width], DType::F32)?;
     let p = FeatParams {
         n: n as u32,

@@ -126,7 +126,6 @@ pub fn sort_pairs(
     cfg: SortConfig,
 ) -> Result<(Tensor, Tensor)> {
     check_sort_args("sort_pairs", keys, vals, n, bits, cfg)?;
-    let ctx = st.ctx();
     let len = [n.max(1)];
     let bufs = [
         (st.alloc(&len, DType::U32)?, st.alloc(&len, DType::U32)?),
@@ -135,8 +134,8 @@ pub fn sort_pairs(
     let passes = bits.div_ceil(4).max(1);
     let nblocks = (n as u32).div_ceil(cfg.block()).max(1);
     let hist = st.alloc(&[RADIX as usize * nblocks as usize], DType::U32)?;
-    let kh = ctx.kernel(&RADIX_SORT, "histogram", &cfg.consts())?;
-    let ks = ctx.kernel(&RADIX_SORT, "scatter", &cfg.consts())?;
+    let kh = st.kernel(&RADIX_SORT, "histogram", &cfg.consts())?;
+    let ks = st.kernel(&RADIX_SORT, "scatter", &cfg.consts())?;
     if n == 0 {
         st.zero(&bufs[0].0);
         st.zero(&bufs[0].1);
@@ -188,7 +187,6 @@ pub fn sort_pairs_counted(
 ) -> Result<(Tensor, Tensor)> {
     check_sort_args("sort_pairs_counted", keys, vals, capacity, bits, cfg)?;
     check_u32("sort_pairs_counted count", count, 1)?;
-    let ctx = st.ctx();
     let len = [capacity.max(1)];
     let bufs = [
         (st.alloc(&len, DType::U32)?, st.alloc(&len, DType::U32)?),
@@ -205,8 +203,8 @@ pub fn sort_pairs_counted(
         OnOverflow::Clamp,
         &[cfg.block()],
     )?;
-    let kh = ctx.kernel(&RADIX_SORT, "histogram", &cfg.counted_consts())?;
-    let ks = ctx.kernel(&RADIX_SORT, "scatter", &cfg.counted_consts())?;
+    let kh = st.kernel(&RADIX_SORT, "histogram", &cfg.counted_consts())?;
+    let ks = st.kernel(&RADIX_SORT, "scatter", &cfg.counted_consts())?;
     for pass in 0..passes {
         let p = Params {
             n: capacity as u32,

@@ -216,14 +216,12 @@ pub fn resample_with(
             .iter()
             .all(|&g| g <= st.ctx().limits.max_compute_workgroups_per_dimension)
         {
-            let k = st
-                .ctx()
-                .kernel(&RESAMPLE, "resample_rows", &[("WG", ROWS_WG), ("R", rows)])?;
+            let k = st.kernel(&RESAMPLE, "resample_rows", &[("WG", ROWS_WG), ("R", rows)])?;
             st.dispatch(&k, &p, &[x, &y], groups)?;
             return Ok(y);
         }
     }
-    let k = st.ctx().kernel(&RESAMPLE, "resample", &[("WG", WG)])?;
+    let k = st.kernel(&RESAMPLE, "resample", &[("WG", WG)])?;
     st.dispatch_linear(&k, &p, &[x, &y], (y.numel() as u32).div_ceil(WG))?;
     Ok(y)
 }

@@ -346,7 +346,7 @@ pub fn sa_branch(
             ),
         ));
     }
-    let k = st.ctx().kernel(&SA_MLP, "sa_mlp", &[])?;
+    let k = st.kernel(&SA_MLP, "sa_mlp", &[])?;
     let u32s = |v: usize| v as u32;
     let p = SaParams {
         m: u32s(m),
@@ -506,7 +506,7 @@ pub fn sa_branch_gemm(
     };
     let h0 = match uv {
         None => {
-            let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_l0", &[])?;
+            let k = st.kernel(&SA_MLP_GEMM, "edge_l0", &[])?;
             let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
             let p = GroupParams {
                 c: br.o[0] as u32,
@@ -520,7 +520,7 @@ pub fn sa_branch_gemm(
             h
         }
         Some((u, v)) => {
-            let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_uv", &[])?;
+            let k = st.kernel(&SA_MLP_GEMM, "edge_uv", &[])?;
             let h = st.alloc(&[rows, br.o[0]], DType::F32)?;
             let p = GroupParams {
                 c: br.o[0] as u32,
@@ -540,7 +540,7 @@ pub fn sa_branch_gemm(
     drop(h0);
     let h2 = matmul(st, &h1, &mm.w[2], Some(&mm.b[2]), Act::Relu)?;
     drop(h1);
-    let k = st.ctx().kernel(&SA_MLP_GEMM, "edge_max", &[])?;
+    let k = st.kernel(&SA_MLP_GEMM, "edge_max", &[])?;
     let p = GroupParams {
         c: br.o[2] as u32,
         sc: br.off[6] as u32,

@@ -246,7 +246,7 @@ pub fn plane_cells(st: &mut Stage, points: &Tensor, res: usize) -> Result<PlaneC
     st.zero(&counts);
     let f1 = st.alloc(&[1], DType::F32)?;
     let f2 = st.alloc(&[1], DType::F32)?;
-    let k = st.ctx().kernel(&SCATTER_POOL, "cells", &[])?;
+    let k = st.kernel(&SCATTER_POOL, "cells", &[])?;
     st.dispatch_linear(
         &k,
         &params,
@@ -282,8 +282,7 @@ pub fn pool_concat(st: &mut Stage, cells: &PlaneCells, feat: &Tensor, c: usize) 
     let u1 = st.alloc(&[1], DType::U32)?;
     let u2 = st.alloc(&[1], DType::U32)?;
     let f1 = st.alloc(&[1], DType::F32)?;
-    let ctx = st.ctx();
-    let km = ctx.kernel(&SCATTER_POOL, "pool_max", &[])?;
+    let km = st.kernel(&SCATTER_POOL, "pool_max", &[])?;
     let c_ = &cells;
     st.dispatch_linear(
         &km,
@@ -301,7 +300,7 @@ pub fn pool_concat(st: &mut Stage, cells: &PlaneCells, feat: &Tensor, c: usize) 
         ],
         ((ns * c) as u32).div_ceil(WG),
     )?;
-    let kg = ctx.kernel(&SCATTER_POOL, "pool_gather", &[])?;
+    let kg = st.kernel(&SCATTER_POOL, "pool_gather", &[])?;
     st.dispatch_linear(
         &kg,
         &p,
@@ -330,7 +329,7 @@ pub fn plane_mean(st: &mut Stage, cells: &PlaneCells, feat: &Tensor, c: usize) -
     let u1 = st.alloc(&[1], DType::U32)?;
     let u2 = st.alloc(&[1], DType::U32)?;
     let f1 = st.alloc(&[1], DType::F32)?;
-    let k = st.ctx().kernel(&SCATTER_POOL, "plane_mean", &[])?;
+    let k = st.kernel(&SCATTER_POOL, "plane_mean", &[])?;
     st.dispatch_linear(
         &k,
         &p,

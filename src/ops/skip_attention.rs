@@ -55,7 +55,7 @@ pub fn rel_pos(st: &mut Stage, pos: &Tensor, idx: &Tensor) -> Result<Tensor> {
         d: 3,
         _p: 0,
     };
-    let k = st.ctx().kernel(&SKIP_ATTENTION, "rel_pos", &[])?;
+    let k = st.kernel(&SKIP_ATTENTION, "rel_pos", &[])?;
     st.dispatch_linear(
         &k,
         &p,
@@ -89,7 +89,7 @@ pub fn qk_pe(st: &mut Stage, q: &Tensor, k: &Tensor, pe: &Tensor, idx: &Tensor) 
         d: d as u32,
         _p: 0,
     };
-    let kern = st.ctx().kernel(&SKIP_ATTENTION, "qk_pe", &[])?;
+    let kern = st.kernel(&SKIP_ATTENTION, "qk_pe", &[])?;
     st.dispatch_linear(
         &kern,
         &p,
@@ -126,7 +126,7 @@ pub fn softmax_agg(
         d: d as u32,
         _p: 0,
     };
-    let k = st.ctx().kernel(&SKIP_ATTENTION, "softmax_agg", &[])?;
+    let k = st.kernel(&SKIP_ATTENTION, "softmax_agg", &[])?;
     // The pos/idx slots are unused by this entry; v stands in for both (read-only aliases are fine).
     st.dispatch_linear(
         &k,

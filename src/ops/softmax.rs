@@ -59,7 +59,7 @@ pub fn softmax_with(st: &mut Stage, x: &Tensor, kernel: RowKernel) -> Result<Ten
     let rows = x.numel() / dim;
     let y = st.alloc_f32(&x.shape)?;
     let (spec, wg) = kernel.spec(&SOFTMAX, &SOFTMAX_BLOCKED);
-    let k = st.ctx().kernel(spec, "softmax", &[("WG", wg)])?;
+    let k = st.kernel(spec, "softmax", &[("WG", wg)])?;
     st.dispatch_linear(
         &k,
         &Params {

@@ -85,7 +85,7 @@ pub fn pack_into(st: &mut Stage, dst: &Tensor, off: usize, src: PackSrc) -> Resu
         mode,
         scale: 1.0,
     };
-    let k = st.ctx().kernel(&SPD_OPS, "pack", &[])?;
+    let k = st.kernel(&SPD_OPS, "pack", &[])?;
     // In zero mode the source slot is unused; any read-only buffer other than dst would do, but a storage buffer
     // bound read-only and read-write in one dispatch is a conflict, so bind a 1-element scratch.
     if mode == 1 {
@@ -118,7 +118,7 @@ pub fn colmax(st: &mut Stage, x: &Tensor) -> Result<Tensor> {
         mode: 0,
         scale: 1.0,
     };
-    let k = st.ctx().kernel(&SPD_OPS, "colmax", &[])?;
+    let k = st.kernel(&SPD_OPS, "colmax", &[])?;
     st.dispatch_linear(&k, &p, &[x, x, &out], c as u32)?;
     Ok(out)
 }
@@ -152,7 +152,7 @@ pub fn child_points(
         mode: 0,
         scale,
     };
-    let k = st.ctx().kernel(&SPD_OPS, "child_points", &[])?;
+    let k = st.kernel(&SPD_OPS, "child_points", &[])?;
     st.dispatch_linear(
         &k,
         &p,

@@ -93,7 +93,7 @@ pub fn three_nn(st: &mut Stage, src: &Tensor, tgt: &Tensor) -> Result<(Tensor, T
             format!("{n} sources, need at least 3"),
         ));
     }
-    let k = st.ctx().kernel(&THREE_NN, "three_nn", &[])?;
+    let k = st.kernel(&THREE_NN, "three_nn", &[])?;
     let idx = st.alloc(&[m, 3], DType::U32)?;
     let w = st.alloc(&[m, 3], DType::F32)?;
     // The module's feat/out slots are unused by this entry point; bind a small scratch for `out`.
@@ -129,7 +129,7 @@ pub fn interpolate(
             format!("features {:?} are not rows of {c}", feat.shape),
         ));
     }
-    let k = st.ctx().kernel(&THREE_NN, "interp", &[])?;
+    let k = st.kernel(&THREE_NN, "interp", &[])?;
     let out = st.alloc(&[m, c], DType::F32)?;
     let p = NnParams {
         n: n as u32,

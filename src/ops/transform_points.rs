@@ -137,8 +137,6 @@ pub fn transform_points(
         scale,
         fit_to,
     };
-    let k = st
-        .ctx()
-        .kernel(&TRANSFORM_POINTS, "transform_points", &[])?;
+    let k = st.kernel(&TRANSFORM_POINTS, "transform_points", &[])?;
     st.dispatch(&k, &p, &[points, out, meta], [1, 1, 1])
 }

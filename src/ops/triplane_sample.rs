@@ -82,7 +82,7 @@ pub fn triplane_sample(
         _b: 0,
         _c: 0,
     };
-    let k = st.ctx().kernel(&TRIPLANE_SAMPLE, "sample", &[])?;
+    let k = st.kernel(&TRIPLANE_SAMPLE, "sample", &[])?;
     st.dispatch_linear(
         &k,
         &p,
@@ -192,7 +192,7 @@ fn layout_dispatch(
         _b: 0,
         _c: 0,
     };
-    let k = st.ctx().kernel(&TRIPLANE_SAMPLE, entry, &[])?;
+    let k = st.kernel(&TRIPLANE_SAMPLE, entry, &[])?;
     st.dispatch_linear(&k, &p, &[src, aux, out], (out.numel() as u32).div_ceil(WG))
 }
 

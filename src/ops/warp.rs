@@ -198,7 +198,7 @@ pub fn warp(st: &mut Stage, src: &Tensor, w: usize, h: usize, plan: &WarpPlan) -
         fs: plan.fs.map(|v| v as f32),
         _p: [0; 2],
     };
-    let k = st.ctx().kernel(&WARP, "warp", &[])?;
+    let k = st.kernel(&WARP, "warp", &[])?;
     st.dispatch_linear(
         &k,
         &p,

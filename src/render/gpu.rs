@@ -421,7 +421,7 @@ fn record_frame(
         base: 0,
         _p: 0,
     };
-    let k = ctx.kernel(&SPLAT_PROJECT, "project", &[("WG", WG)])?;
+    let k = st.kernel(&SPLAT_PROJECT, "project", &[("WG", WG)])?;
     for c in &scene.chunks {
         let pc = ProjectParams {
             n: c.len as u32,
@@ -439,7 +439,7 @@ fn record_frame(
         num_tiles,
         grid_x: gx,
     };
-    let k = ctx.kernel(&SPLAT_GATHER, "gather_counts", &[("WG", WG)])?;
+    let k = st.kernel(&SPLAT_GATHER, "gather_counts", &[("WG", WG)])?;
     st.dispatch_linear(
         &k,
         &ep,
@@ -462,7 +462,7 @@ fn record_frame(
         num_tiles,
         grid_x: gx,
     };
-    let k = ctx.kernel(&SPLAT_EMIT, "emit", &[("WG", WG)])?;
+    let k = st.kernel(&SPLAT_EMIT, "emit", &[("WG", WG)])?;
     st.dispatch_linear(
         &k,
         &ep,
@@ -494,9 +494,9 @@ fn record_frame(
         _p: [0; 2],
     };
     let bufs = [&tile_keys, &ranges, &live.count];
-    let k = ctx.kernel(&SPLAT_TILE_RANGES, "clear_ranges", &[("WG", WG)])?;
+    let k = st.kernel(&SPLAT_TILE_RANGES, "clear_ranges", &[("WG", WG)])?;
     st.dispatch_linear(&k, &rp, &bufs, num_tiles.div_ceil(WG))?;
-    let k = ctx.kernel(&SPLAT_TILE_RANGES, "tile_ranges", &[("WG", WG)])?;
+    let k = st.kernel(&SPLAT_TILE_RANGES, "tile_ranges", &[("WG", WG)])?;
     st.dispatch_indirect(&k, &rp, &bufs, &live.args, IndirectArgs::at(0))?;
     let npx = (cam.width * cam.height) as usize;
     // Colour, depth and the intersection total in one allocation, so the frame comes back in one transfer; depth
@@ -522,7 +522,7 @@ fn record_frame(
         grid_x: gx,
         _p: 0,
     };
-    let k = ctx.kernel(&SPLAT_RASTERIZE, "rasterize", &[])?;
+    let k = st.kernel(&SPLAT_RASTERIZE, "rasterize", &[])?;
     st.dispatch(
         &k,
         &rp,

@@ -179,7 +179,7 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
                     .unwrap_or_else(|| "?".into()),
                 b.per_frame.dispatches,
                 b.record_ms,
-                b.readback_bytes
+                b.per_frame.readback_bytes
             );
             println!("stages recorded: {}", b.stages.join(", "));
             if let Some(s) = &b.segments {

@@ -30,8 +30,6 @@ pub struct PipelineBench {
     pub host_allocations: Option<usize>,
     /// Host milliseconds recording the last frame's submission.
     pub record_ms: f64,
-    /// Bytes the frame's one readback carries.
-    pub readback_bytes: usize,
     /// The stages the frame recorded.
     pub stages: Vec<&'static str>,
     /// GFLOP of one frame (the recorded reconstruction + Contact-GraspNet) and of the whole reconstruction alone.
@@ -281,7 +279,6 @@ pub fn bench_pipeline(
         host_allocations,
         record_ms,
         // What the readbacks carried (the context's count): the result buffer, padded to its 256-byte slots.
-        readback_bytes: per_frame.readback_bytes,
         stages,
         gflop_frame: total / 1e9,
         gflop_whole_reconstruction: whole / 1e9,
@@ -378,7 +375,6 @@ fn bench_segments(
         weight_bytes,
         host_allocations,
         record_ms,
-        readback_bytes: per_frame.readback_bytes,
         stages,
         gflop_frame: f64::NAN,
         gflop_whole_reconstruction: f64::NAN,
