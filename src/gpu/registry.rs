@@ -755,8 +755,12 @@ pub fn reflect_slots(name: &str, module: &naga::Module) -> Result<Vec<Slot>> {
     Ok(found.into_iter().map(|(_, s)| s).collect())
 }
 
-/// Checked on every kernel lookup, before any cache: a cached pipeline must not be handed out under another type.
-pub(crate) fn check_params_type<P: 'static>(spec: &ShaderSpec) -> Result<()> {
+/// A shader's spec and its address (the kernel caches' identity for it), checked on every kernel lookup before
+/// any cache: a cached pipeline must not be handed out under another params type.
+pub(crate) fn checked_spec<P: bytemuck::Pod>(
+    shader: &'static Shader<P>,
+) -> Result<(&'static ShaderSpec, usize)> {
+    let spec = shader.spec();
     if (spec.params.type_id)() != std::any::TypeId::of::<P>() {
         return Err(Error::kernel(
             spec.name,
@@ -767,7 +771,7 @@ pub(crate) fn check_params_type<P: 'static>(spec: &ShaderSpec) -> Result<()> {
             ),
         ));
     }
-    Ok(())
+    Ok((spec, spec as *const ShaderSpec as usize))
 }
 
 impl<P> Kernel<P> {
@@ -791,9 +795,7 @@ impl Context {
         entry: &str,
         overrides: &[(&str, u32)],
     ) -> Result<Kernel<P>> {
-        let spec = shader.spec();
-        check_params_type::<P>(spec)?;
-        let spec_addr = spec as *const ShaderSpec as usize;
+        let (spec, spec_addr) = checked_spec(shader)?;
         // The per-dispatch path: a call made before with these very arguments finds its pipeline without
         // allocating (no key String, no resolved constant list).
         let fast = fast_hash(spec_addr, entry, overrides);

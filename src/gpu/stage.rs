@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 use crate::gpu::pool::BufferPool;
 use crate::gpu::registry::{
-    check_params_type, BindCache, BindKey, CompiledKernel, FastEntry, Kernel, PlannedBind,
+    checked_spec, BindCache, BindKey, CompiledKernel, FastEntry, Kernel, PlannedBind,
     PlannedUniform, Shader, Slot, StagePlan, MAX_BIND_SLOTS, STAGE_PLAN_CAP,
 };
 use crate::gpu::tensor::{DType, Tensor};
@@ -314,9 +314,7 @@ impl<'a> Stage<'a> {
         entry: &str,
         overrides: &[(&str, u32)],
     ) -> Result<Kernel<P>> {
-        let spec = shader.spec();
-        check_params_type::<P>(spec)?;
-        let addr = spec as *const _ as usize;
+        let (_, addr) = checked_spec(shader)?;
         let j = self.looked_up;
         self.looked_up += 1;
         if let Some(e) = self.plan.kernels.get(j) {
