@@ -507,7 +507,7 @@ fn result_layout_packs_every_region_once() {
     assert_eq!(next, l.total);
     assert_eq!(l.grasps.shape, [s, GRASP_STRIDE]);
     assert_eq!(
-        (l.sample_rows.shape.as_slice(), l.sample_rows.dtype),
+        (&l.sample_rows.shape[..], l.sample_rows.dtype),
         (&[s][..], DType::U32)
     );
     assert_eq!(l.cloud.shape, [n, 3]);

@@ -22,7 +22,7 @@ fn validation_error_mid_stage_is_an_error_naming_the_stage() {
     });
     let bad = Tensor {
         buf: Arc::new(bad_buf),
-        shape: vec![4],
+        shape: [4].into(),
         dtype: DType::F32,
         offset: 0,
     };

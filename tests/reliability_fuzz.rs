@@ -354,7 +354,7 @@ fn seeds(name: &str) -> Vec<Vec<u8>> {
             &[tg_gpu::weights::pth::PthTensor {
                 name: "a".into(),
                 dtype: PtDType::F16,
-                shape: vec![2, 2],
+                shape: [2, 2].into(),
                 data: vec![0, 60, 0, 60, 0, 188, 0, 0],
             }],
             &[("aliases", "{\"b\":\"a\"}".into())],

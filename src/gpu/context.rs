@@ -524,6 +524,7 @@ impl Context {
         shape: &[usize],
         dtype: DType,
     ) -> Result<Tensor> {
+        let dims = crate::gpu::tensor::Shape::new(shape)?;
         let numel = checked_numel(shape, dtype).ok_or_else(|| {
             Error::shape(
                 "upload",
@@ -557,7 +558,7 @@ impl Context {
         self.queue.write_buffer(&buf, 0, &pad4(bytes));
         Ok(Tensor {
             buf: Arc::new(buf),
-            shape: shape.to_vec(),
+            shape: dims,
             dtype,
             offset: 0,
         })

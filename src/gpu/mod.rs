@@ -12,4 +12,4 @@ pub use context::{
 };
 pub use registry::{CompiledKernel, Kernel, ParamsLayout, Shader, ShaderSpec, Slot};
 pub use stage::{split_groups, PendingReadback, Readback, Stage, MAX_GROUPS_PER_DIM};
-pub use tensor::{DType, Tensor};
+pub use tensor::{DType, Shape, Tensor, MAX_RANK};

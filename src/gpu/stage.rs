@@ -219,6 +219,7 @@ impl<'a> Stage<'a> {
 
     /// A pooled tensor (poisoned with 0xFF bytes when the context's poison flag is on).
     pub fn alloc(&mut self, shape: &[usize], dtype: DType) -> Result<Tensor> {
+        let dims = crate::gpu::tensor::Shape::new(shape)?;
         let max = self.ctx.limits.max_storage_buffer_binding_size;
         let Some(bytes) = crate::gpu::context::checked_numel(shape, dtype) else {
             return Err(Error::shape(
@@ -247,7 +248,7 @@ impl<'a> Stage<'a> {
         }
         Ok(Tensor {
             buf,
-            shape: shape.to_vec(),
+            shape: dims,
             dtype,
             offset: 0,
         })
@@ -719,7 +720,7 @@ impl<'a> Stage<'a> {
                 self.enc.resolve_query_set(set, 0..2 * n, &qbuf, 0);
                 let t = Tensor {
                     buf: qbuf,
-                    shape: vec![2 * n as usize * 2],
+                    shape: [2 * n as usize * 2].into(),
                     dtype: DType::U32,
                     offset: 0,
                 };

@@ -56,7 +56,7 @@ fn write_rows(ctx: &Context, t: &Tensor, src: &[[f32; 3]]) -> Result<()> {
         return Ok(());
     }
     let rows = Tensor {
-        shape: vec![src.len(), 3],
+        shape: [src.len(), 3].into(),
         ..t.clone()
     };
     ctx.write(&rows, src.as_flattened())

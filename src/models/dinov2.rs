@@ -489,7 +489,7 @@ pub struct Dinov2 {
 fn rows_view(t: &Tensor, row0: usize, rows: usize, width: usize) -> Tensor {
     Tensor {
         buf: t.buf.clone(),
-        shape: vec![rows, width],
+        shape: [rows, width].into(),
         dtype: DType::F32,
         offset: t.offset + (row0 * width * 4) as u64,
     }

@@ -188,7 +188,7 @@ pub fn geglu_with(st: &mut Stage, x: &Tensor, kernel: EwKernel) -> Result<Tensor
         ));
     }
     let h = w / 2;
-    let mut shape = x.shape.clone();
+    let mut shape = x.shape;
     *shape.last_mut().expect("non-empty shape") = h;
     let y = st.alloc_f32(&shape)?;
     let p = Params {

@@ -282,7 +282,7 @@ pub fn matmul_add(
 /// y = act(x · Wᵀ + bias) + residual into a new pooled tensor of shape `[..x.shape[..-1], n]`, with the kernel
 /// `MatmulKernel::auto` picks.
 pub fn matmul_epilogue(st: &mut Stage, x: &Tensor, w: &Tensor, ep: Epilogue) -> Result<Tensor> {
-    let mut shape = x.shape.clone();
+    let mut shape = x.shape;
     let n = *w.shape.first().unwrap_or(&0);
     if let Some(last) = shape.last_mut() {
         *last = n;

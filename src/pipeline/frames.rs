@@ -128,7 +128,25 @@ fn points_of(cloud: &[f32], what: &str) -> Result<Vec<Vec3>> {
 
 // The f64 a user meant by an f32 option (1.9f32 → 1.9, not 1.899999976): the shortest decimal that round-trips.
 fn meant(x: f32) -> f64 {
-    x.to_string().parse().unwrap_or(x as f64)
+    // Formatted on the stack: this runs per grid point of every frame's map (no allocation per call).
+    struct Buf([u8; 64], usize);
+    impl std::fmt::Write for Buf {
+        fn write_str(&mut self, s: &str) -> std::fmt::Result {
+            let end = self.1 + s.len();
+            let dst = self.0.get_mut(self.1..end).ok_or(std::fmt::Error)?;
+            dst.copy_from_slice(s.as_bytes());
+            self.1 = end;
+            Ok(())
+        }
+    }
+    let mut b = Buf([0; 64], 0);
+    if std::fmt::Write::write_fmt(&mut b, format_args!("{x}")).is_err() {
+        return x as f64;
+    }
+    std::str::from_utf8(&b.0[..b.1])
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(x as f64)
 }
 
 /// f_t in condition pixels, in f64 (`CondCamera::intrinsics` rounds the same value to f32).

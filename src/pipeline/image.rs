@@ -43,7 +43,7 @@ use std::time::Instant;
 use crate::geometry::plausible::{
     check_depth_range, check_scale, CAMERA_DISTANCE_M, OBJECT_SIZE_M,
 };
-use crate::gpu::{Context, Counts, DType, PendingReadback, Stage, Tensor};
+use crate::gpu::{Context, Counts, DType, PendingReadback, Shape, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_object, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
@@ -427,6 +427,9 @@ struct SegmentTicket {
 pub const RECORD_TIMING: &str = "  of which host recording";
 
 /// A frame's reconstruction on the GPU: the point branch or the whole forward.
+// The point branch stays inline: a grasp frame's only `Recon`, built once per crop and never moved in a loop;
+// boxing it would add a heap allocation to every frame.
+#[allow(clippy::large_enum_variant)]
 enum Recon {
     Points(TgsPoints),
     Whole(Box<TgsOutput>),
@@ -494,7 +497,7 @@ pub struct Pipeline {
 pub struct Region {
     /// Offset from the buffer's start, in 32-bit words.
     pub word: usize,
-    pub shape: Vec<usize>,
+    pub shape: Shape,
     /// A 32-bit type (`F32`, `U32`, `I32`): one word per element.
     pub dtype: DType,
 }
@@ -518,7 +521,7 @@ impl Region {
     pub fn view(&self, buf: &Tensor) -> Tensor {
         Tensor {
             buf: buf.buf.clone(),
-            shape: self.shape.clone(),
+            shape: self.shape,
             dtype: self.dtype,
             offset: buf.offset + 4 * self.word as u64,
         }
@@ -565,7 +568,7 @@ impl ResultLayout {
     /// The layout for `samples` sampled points and an `n`-point cloud.
     pub fn new(samples: usize, n: usize) -> ResultLayout {
         let mut next = 0;
-        let mut region = |shape: Vec<usize>, dtype: DType| {
+        let mut region = |shape: Shape, dtype: DType| {
             debug_assert_eq!(dtype.size(), 4, "the result buffer packs 32-bit words");
             let r = Region {
                 word: next,
@@ -575,10 +578,10 @@ impl ResultLayout {
             next = r.end();
             r
         };
-        let grasps = region(vec![samples, GRASP_STRIDE], DType::F32);
-        let sample_rows = region(vec![samples], DType::U32);
-        let cloud = region(vec![n, 3], DType::F32);
-        let mean_scale = region(vec![4], DType::F32);
+        let grasps = region([samples, GRASP_STRIDE].into(), DType::F32);
+        let sample_rows = region([samples].into(), DType::U32);
+        let cloud = region([n, 3].into(), DType::F32);
+        let mean_scale = region([4].into(), DType::F32);
         ResultLayout {
             grasps,
             sample_rows,
@@ -685,7 +688,7 @@ impl Pipeline {
         let r = self.result.borrow();
         Tensor {
             buf: r.buf.clone(),
-            shape: vec![self.layout.total],
+            shape: [self.layout.total].into(),
             dtype: DType::U32,
             offset: r.offset + 4 * (k * self.slot_words()) as u64,
         }
@@ -976,7 +979,7 @@ impl Pipeline {
     fn cloud_slot(&self, clouds: &Tensor, i: usize) -> Tensor {
         Tensor {
             buf: clouds.buf.clone(),
-            shape: vec![self.n, 3],
+            shape: [self.n, 3].into(),
             dtype: DType::F32,
             offset: clouds.offset + (4 * self.cloud_words() * i) as u64,
         }
@@ -1227,7 +1230,7 @@ impl Pipeline {
         let r = self.result.borrow();
         let used = Tensor {
             buf: r.buf.clone(),
-            shape: vec![crops * self.slot_words()],
+            shape: [crops * self.slot_words()].into(),
             dtype: DType::U32,
             offset: r.offset,
         };

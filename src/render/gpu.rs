@@ -506,11 +506,11 @@ fn record_frame(
     let total_at = depth_at + npx;
     let image = st.alloc(&[total_at + 1], DType::F32)?;
     let rgba = Tensor {
-        shape: vec![npx, 4],
+        shape: [npx, 4].into(),
         ..image.clone()
     };
     let depth = Tensor {
-        shape: vec![npx],
+        shape: [npx].into(),
         offset: image.offset + 4 * depth_at as u64,
         ..image.clone()
     };
@@ -530,7 +530,7 @@ fn record_frame(
         [gx, gy, 1],
     )?;
     let total_slot = Tensor {
-        shape: vec![1],
+        shape: [1].into(),
         dtype: DType::U32,
         offset: image.offset + 4 * total_at as u64,
         ..image.clone()

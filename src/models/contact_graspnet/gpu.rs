@@ -180,7 +180,7 @@ impl CgnEngine {
     pub fn input_view(&self, n: usize) -> Tensor {
         Tensor {
             buf: self.input.buf.clone(),
-            shape: vec![n, 3],
+            shape: [n, 3].into(),
             dtype: DType::F32,
             offset: 0,
         }
@@ -401,7 +401,7 @@ impl CgnEngine {
         }
         let view = |word: usize, t: &Tensor| Tensor {
             buf: self.result.buf.clone(),
-            shape: t.shape.clone(),
+            shape: t.shape,
             dtype: t.dtype,
             offset: 4 * word as u64,
         };
@@ -411,7 +411,7 @@ impl CgnEngine {
         st.copy(&g.grasps, &view(g0, &g.grasps))?;
         let packed = Tensor {
             buf: self.result.buf.clone(),
-            shape: vec![end],
+            shape: [end].into(),
             dtype: DType::U32,
             offset: 0,
         };

@@ -71,38 +71,53 @@ use crate::ops::warp::pillow_cubic as bicubic_filter;
 
 const PRECISION_BITS: u32 = 32 - 8 - 2;
 
-/// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc`: per output index, (first input index, fixed-point weights).
-fn coeffs(in_size: usize, out_size: usize) -> Vec<(usize, Vec<i32>)> {
+/// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc`: per output index, the first input index and its
+/// fixed-point weights, all in one flat array (three allocations per axis, not two per output index).
+struct Coeffs {
+    /// Per output index: (first input index, start in `weights`, tap count).
+    taps: Vec<(usize, usize, usize)>,
+    weights: Vec<i32>,
+}
+
+impl Coeffs {
+    fn iter(&self) -> impl Iterator<Item = (usize, &[i32])> {
+        self.taps
+            .iter()
+            .map(|&(x0, at, n)| (x0, &self.weights[at..at + n]))
+    }
+}
+
+fn coeffs(in_size: usize, out_size: usize) -> Coeffs {
     let scale = in_size as f64 / out_size as f64;
     let filterscale = scale.max(1.0);
     let support = 2.0 * filterscale;
-    (0..out_size)
-        .map(|xx| {
-            let center = (xx as f64 + 0.5) * scale;
-            let ss = 1.0 / filterscale;
-            let xmin = ((center - support + 0.5) as isize).max(0) as usize;
-            let xmax = ((center + support + 0.5) as isize).min(in_size as isize) as usize;
-            let mut k: Vec<f64> = (xmin..xmax)
-                .map(|x| bicubic_filter((x as f64 - center + 0.5) * ss))
-                .collect();
-            let ww: f64 = k.iter().sum();
-            if ww != 0.0 {
-                k.iter_mut().for_each(|v| *v /= ww);
+    let one = (1u32 << PRECISION_BITS) as f64;
+    let mut out = Coeffs {
+        taps: Vec::with_capacity(out_size),
+        weights: Vec::new(),
+    };
+    let mut k: Vec<f64> = Vec::new();
+    for xx in 0..out_size {
+        let center = (xx as f64 + 0.5) * scale;
+        let ss = 1.0 / filterscale;
+        let xmin = ((center - support + 0.5) as isize).max(0) as usize;
+        let xmax = ((center + support + 0.5) as isize).min(in_size as isize) as usize;
+        k.clear();
+        k.extend((xmin..xmax).map(|x| bicubic_filter((x as f64 - center + 0.5) * ss)));
+        let ww: f64 = k.iter().sum();
+        if ww != 0.0 {
+            k.iter_mut().for_each(|v| *v /= ww);
+        }
+        out.taps.push((xmin, out.weights.len(), k.len()));
+        out.weights.extend(k.iter().map(|&v| {
+            if v < 0.0 {
+                (-0.5 + v * one) as i32
+            } else {
+                (0.5 + v * one) as i32
             }
-            let one = (1u32 << PRECISION_BITS) as f64;
-            let ki = k
-                .iter()
-                .map(|&v| {
-                    if v < 0.0 {
-                        (-0.5 + v * one) as i32
-                    } else {
-                        (0.5 + v * one) as i32
-                    }
-                })
-                .collect();
-            (xmin, ki)
-        })
-        .collect()
+        }));
+    }
+    out
 }
 
 fn clip8(v: i64) -> u8 {
@@ -191,7 +206,7 @@ mod tests {
     #[test]
     fn coefficients_sum_to_one_in_fixed_point() {
         for &(i, o) in &[(256, 252), (1024, 252), (100, 252)] {
-            for (_, k) in coeffs(i, o) {
+            for (_, k) in coeffs(i, o).iter() {
                 let s: i64 = k.iter().map(|&v| v as i64).sum();
                 assert!(
                     (s - (1 << PRECISION_BITS)).abs() <= k.len() as i64,
