@@ -228,8 +228,11 @@ unsafe impl std::alloc::GlobalAlloc for ThreadCounting {
 #[global_allocator]
 static ALLOCATOR: ThreadCounting = ThreadCounting;
 
-/// Most host allocations a steady frame of the tiny fixture may make on its thread (measured: see the test).
-const HOST_ALLOCATIONS_BOUND: usize = 20_000;
+/// Most host allocations a steady frame of the tiny fixture may make on its thread: measured 2,657 (4,671 before
+/// tensor shapes went inline, a Vec per tensor clone and view), so a bound of 4,000 fails if the per-tensor or
+/// per-dispatch allocations come back (235 dispatches, several tensors each) while leaving wgpu's own recording
+/// and the CPU post-processing room to vary.
+const HOST_ALLOCATIONS_BOUND: usize = 4_000;
 
 fn thread_allocations() -> usize {
     THREAD_ALLOCATIONS.with(|n| n.get())

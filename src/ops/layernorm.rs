@@ -191,10 +191,11 @@ pub fn layernorm_into(
 }
 
 fn ln_vec4_ok(x: &Tensor, affine: Option<Affine>, modulation: Option<&Tensor>, y: &Tensor) -> bool {
-    let mut ts = vec![x, y];
-    ts.extend(affine.iter().flat_map(|a| [a.weight, a.bias]));
-    ts.extend(modulation);
-    x.dim_back(0).is_multiple_of(4) && aligned16(&ts)
+    // (checked per dispatch: no list built)
+    x.dim_back(0).is_multiple_of(4)
+        && aligned16(&[x, y])
+        && affine.is_none_or(|a| aligned16(&[a.weight, a.bias]))
+        && modulation.is_none_or(|m| aligned16(&[m]))
 }
 
 /// As `layernorm_into` with the tree kernel of an explicit workgroup size (a power of two).
@@ -287,9 +288,10 @@ pub fn groupnorm(
 
 /// The subgroup GroupNorm reads whole vec4 of one group: C / groups must be a multiple of 4.
 fn gn_vec4_ok(x: &Tensor, groups: usize, affine: Option<Affine>) -> bool {
-    let mut ts = vec![x];
-    ts.extend(affine.iter().flat_map(|a| [a.weight, a.bias]));
-    groups > 0 && (x.dim_back(0) / groups).is_multiple_of(4) && aligned16(&ts)
+    groups > 0
+        && (x.dim_back(0) / groups).is_multiple_of(4)
+        && aligned16(&[x])
+        && affine.is_none_or(|a| aligned16(&[a.weight, a.bias]))
 }
 
 /// As `groupnorm` with an explicit kernel (refused where it cannot run).
