@@ -7,7 +7,9 @@ use tg_gpu::geometry::cloud::nearest_distances;
 use tg_gpu::geometry::hand::HandModel;
 use tg_gpu::grasp::draw::Pinhole;
 use tg_gpu::io::depth::Intrinsics;
-use tg_gpu::pipeline::view3d::{render_views, scene_radius, views, Object3d, VIEW_MIN_SIDE};
+use tg_gpu::pipeline::view3d::{
+    render_views, scene_radius, views, FrameGaussians, Object3d, VIEW_MIN_SIDE,
+};
 use tg_gpu::render::{render_cpu, Camera, Gaussians, RenderOptions};
 
 fn k() -> Intrinsics {
@@ -166,6 +168,7 @@ fn splats_land_where_the_view_projects_the_points() {
         segment: None,
         cloud: &cloud,
         grasps: &[],
+        gaussians: None,
     }];
     let hand = HandModel::panda();
     let centre = [0.0, 0.0, 0.6];
@@ -197,4 +200,125 @@ fn splats_land_where_the_view_projects_the_points() {
     assert!(inside > 1000 && outside > 1000, "{inside} {outside}");
     let none: [Object3d; 0] = [];
     assert!(render_views(&none, &vs, &hand).is_err());
+}
+
+/// Row-major rotation of the unit quaternion (w, x, y, z).
+fn quat_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let [w, x, y, z] = q.map(|v| v / n);
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
+        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
+        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+fn mat_vec(a: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    std::array::from_fn(|i| (0..3).map(|k| a[i][k] * v[k]).sum())
+}
+
+/// Fresh random anisotropic Gaussians with degree-3 colours (TGS's), moved by a random similarity into the grasps'
+/// frame and rendered from a camera there (`seen_from` its eye), equal the untouched Gaussians rendered through
+/// that camera moved into TGS's frame instead (w2c·similarity, divided by the scale: the same pinhole image),
+/// which needs no SH rotation. The two differ only by f32 rounding (the blend's cut-offs may flip on a few
+/// pixels: a bound of 0.01 per channel, mean 1e-4). The naive move that keeps the SH coefficients as they are is
+/// visibly different, so the check sees a missing rotation of the colours' directions; so is the degree-0 part
+/// alone, so the colours' view dependence is exercised.
+#[test]
+fn frame_gaussians_render_as_the_camera_moved_into_tgs_frame() {
+    let mut rng = tg_gpu::rng::Rng::fresh("frame_gaussians");
+    let n = 300;
+    let tgs = Gaussians {
+        means: (0..n)
+            .map(|_| std::array::from_fn(|_| rng.range(-0.4, 0.4)))
+            .collect(),
+        scales: (0..n)
+            .map(|_| std::array::from_fn(|_| rng.range(0.01, 0.07)))
+            .collect(),
+        rotations: (0..n)
+            .map(|_| std::array::from_fn(|_| rng.normal()))
+            .collect(),
+        opacities: (0..n).map(|_| rng.range(0.3, 0.9)).collect(),
+        sh: rng.vec_normal(n * 16 * 3, 0.4),
+        sh_degree: 3,
+    };
+    let q: [f64; 4] = std::array::from_fn(|_| rng.normal() as f64);
+    let r = quat_mat(q);
+    let scale = 1.4;
+    let translation = [0.1, -0.15, 2.2];
+    let fg = FrameGaussians {
+        tgs: tgs.clone(),
+        rotation: r,
+        scale,
+        translation,
+    };
+    // The camera in the grasps' frame: a small tilt, its centre off the origin.
+    let rc = quat_mat([1.0, 0.08, -0.05, 0.03]);
+    let eye = [0.05, 0.02, -0.1];
+    let tc = mat_vec(&rc, eye).map(|v| -v);
+    let f32m = |m: [[f64; 3]; 3]| m.map(|row| row.map(|v| v as f32));
+    let cam = Camera {
+        width: 160,
+        height: 120,
+        fx: 150.0,
+        fy: 150.0,
+        cx: 80.0,
+        cy: 60.0,
+        rot: f32m(rc),
+        trans: tc.map(|v| v as f32),
+    };
+    let moved = fg.seen_from(eye);
+    assert_eq!(moved.sh_degree, 0);
+    let opts = RenderOptions::default();
+    let a = render_cpu(&moved, &cam, &opts).unwrap();
+    // p_cam = Rc·(s·R·p + t) + tc, divided by s: rot Rc·R, trans (Rc·t + tc)/s.
+    let rt = mat_vec(&rc, translation);
+    let cam_tgs = Camera {
+        rot: f32m(mat_mul(&rc, &r)),
+        trans: std::array::from_fn(|i| ((rt[i] + tc[i]) / scale) as f32),
+        ..cam.clone()
+    };
+    let b = render_cpu(&tgs, &cam_tgs, &opts).unwrap();
+    let diff = |x: &[f32], y: &[f32]| {
+        let d: Vec<f32> = x.iter().zip(y).map(|(p, q)| (p - q).abs()).collect();
+        (
+            d.iter().copied().fold(0f32, f32::max),
+            d.iter().sum::<f32>() / d.len() as f32,
+        )
+    };
+    let covered = b.alpha.iter().filter(|&&v| v > 0.5).count();
+    assert!(covered > 2000, "the Gaussians cover {covered} pixels");
+    let (worst, mean) = diff(&a.rgb, &b.rgb);
+    eprintln!("moved vs camera moved: max {worst:.2e}, mean {mean:.2e} over {covered} covered pixels");
+    assert!(worst < 0.01 && mean < 1e-4, "max {worst}, mean {mean}");
+    let (worst_a, _) = diff(&a.alpha, &b.alpha);
+    assert!(worst_a < 0.01, "alpha off by {worst_a}");
+    // The naive move (positions and shapes, SH as decoded) and the DC colour alone are both wrong here.
+    let naive = Gaussians {
+        sh: tgs.sh.clone(),
+        sh_degree: 3,
+        ..moved.clone()
+    };
+    let dc_only = Gaussians {
+        sh: (0..n)
+            .flat_map(|i| tgs.sh[i * 48..i * 48 + 3].to_vec())
+            .collect(),
+        sh_degree: 0,
+        ..moved.clone()
+    };
+    for (what, g) in [("naive", naive), ("dc only", dc_only)] {
+        let c = render_cpu(&g, &cam, &opts).unwrap();
+        let (_, m) = diff(&c.rgb, &b.rgb);
+        eprintln!("{what}: mean {m:.2e}");
+        assert!(m > 100.0 * mean.max(1e-6), "{what}: mean {m}");
+    }
+    // The map itself: a centre lands at s·R·p + t.
+    let p = tgs.means[7].map(f64::from);
+    let want: [f64; 3] = std::array::from_fn(|i| scale * mat_vec(&r, p)[i] + translation[i]);
+    let got = moved.means[7].map(f64::from);
+    assert!(norm(sub(got, want)) < 1e-5, "{got:?} vs {want:?}");
 }

@@ -81,6 +81,11 @@ pub struct PipelineOptions {
     pub gripper: GripperParams,
     /// Also read back the cloud in the output frame (for `--cloud`); it rides in the one readback.
     pub keep_cloud: bool,
+    /// Also bring back the 3D Gaussians (for `--png-3d`, `view3d::Source::Gaussians`): every reconstructed frame
+    /// then records the whole forward ([`Record::Whole`], whatever `record` says) and copies the Gaussians into its
+    /// part of the result buffer (`ResultLayout::gaussians`), so they ride in the one readback
+    /// (`FrameGrasps::gaussians`). Off by default: a grasps-only frame records and reads back nothing for them.
+    pub keep_gaussians: bool,
     /// What each frame records of the reconstruction. The grasps read the dense cloud alone, so the default is
     /// [`Record::Points`] (the point branch: well under half of the whole forward's FLOPs, `bench pipeline`);
     /// [`Record::Whole`] records the whole forward to the Gaussians (the same cloud, bit for bit).
@@ -98,6 +103,7 @@ impl Default for PipelineOptions {
             post: PostOptions::default(),
             gripper: GripperParams::default(),
             keep_cloud: true,
+            keep_gaussians: false,
             record: Record::Points,
             cond_view: CondView::Warp,
         }
@@ -387,6 +393,9 @@ pub struct FrameGrasps {
     pub mask: Vec<bool>,
     /// The network's cloud in `frame` (when `keep_cloud`).
     pub cloud: Vec<f32>,
+    /// The reconstruction's Gaussians and the map into `frame` (when `keep_gaussians`; None for an injected cloud,
+    /// which has none).
+    pub gaussians: Option<crate::pipeline::view3d::FrameGaussians>,
     /// The raw per-point network output (for `--dump`-style tools) and what grasps were built from.
     pub net: CgnOutput,
     pub prepared: Prepared,
@@ -419,6 +428,8 @@ struct SegmentTicket {
     /// The segment id and its pixels (None: a frame without a segmentation map).
     id: Option<(u32, usize)>,
     offset: [f64; 3],
+    /// The frame transform's rotation and pre-scale translation (s·(A·p + t0)): what moves the Gaussians.
+    map: PointMap,
     pre: Preprocessed,
     intrinsics: Intrinsics,
 }
@@ -549,8 +560,39 @@ pub struct ResultLayout {
     pub cloud: Region,
     /// `[4]` f32: the mean the frame transform took out (x, y, z) and the scale it applied.
     pub mean_scale: Region,
+    /// The Gaussians, in TGS's frame (`PipelineOptions::keep_gaussians`; None: not read back).
+    pub gaussians: Option<GaussianRegions>,
     /// Words in the whole buffer.
     pub total: usize,
+}
+
+/// Where a frame's Gaussians lie in its result buffer: one f32 region per Gaussian-decoder output, each of its
+/// tensor's shape (`models::gaussian_decoder::Gaussians`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GaussianRegions {
+    /// `[n, 3]` centres.
+    pub xyz: Region,
+    /// `[n, 1]` opacity in (0, 1).
+    pub opacity: Region,
+    /// `[n, 3]` scales (standard deviations).
+    pub scaling: Region,
+    /// `[n, 4]` quaternions (w, x, y, z).
+    pub rotation: Region,
+    /// `[n, K, 3]` SH coefficients, coefficient-major.
+    pub shs: Region,
+}
+
+impl GaussianRegions {
+    /// Every region by name, in buffer order.
+    pub fn regions(&self) -> [(&'static str, &Region); 5] {
+        [
+            ("gaussians.xyz", &self.xyz),
+            ("gaussians.opacity", &self.opacity),
+            ("gaussians.scaling", &self.scaling),
+            ("gaussians.rotation", &self.rotation),
+            ("gaussians.shs", &self.shs),
+        ]
+    }
 }
 
 /// A readback sliced by `ResultLayout::slice`.
@@ -559,11 +601,22 @@ pub struct ResultWords<'w> {
     pub sample_rows: &'w [u32],
     pub cloud: &'w [f32],
     pub mean_scale: &'w [f32],
+    /// xyz, opacity, scaling, rotation, shs (when the layout has them).
+    pub gaussians: Option<[&'w [f32]; 5]>,
 }
 
 impl ResultLayout {
     /// The layout for `samples` sampled points and an `n`-point cloud.
     pub fn new(samples: usize, n: usize) -> ResultLayout {
+        Self::build(samples, n, None)
+    }
+
+    /// [`ResultLayout::new`] with the `n` Gaussians (`sh_coeffs` SH coefficients per colour) after the rest.
+    pub fn with_gaussians(samples: usize, n: usize, sh_coeffs: usize) -> ResultLayout {
+        Self::build(samples, n, Some(sh_coeffs))
+    }
+
+    fn build(samples: usize, n: usize, sh_coeffs: Option<usize>) -> ResultLayout {
         let mut next = 0;
         let mut region = |shape: Vec<usize>, dtype: DType| {
             debug_assert_eq!(dtype.size(), 4, "the result buffer packs 32-bit words");
@@ -579,23 +632,35 @@ impl ResultLayout {
         let sample_rows = region(vec![samples], DType::U32);
         let cloud = region(vec![n, 3], DType::F32);
         let mean_scale = region(vec![4], DType::F32);
+        let gaussians = sh_coeffs.map(|k| GaussianRegions {
+            xyz: region(vec![n, 3], DType::F32),
+            opacity: region(vec![n, 1], DType::F32),
+            scaling: region(vec![n, 3], DType::F32),
+            rotation: region(vec![n, 4], DType::F32),
+            shs: region(vec![n, k, 3], DType::F32),
+        });
         ResultLayout {
             grasps,
             sample_rows,
             cloud,
             mean_scale,
+            gaussians,
             total: next,
         }
     }
 
     /// Every region by name, in buffer order.
-    pub fn regions(&self) -> [(&'static str, &Region); 4] {
-        [
+    pub fn regions(&self) -> Vec<(&'static str, &Region)> {
+        let mut v = vec![
             ("grasps", &self.grasps),
             ("sample_rows", &self.sample_rows),
             ("cloud", &self.cloud),
             ("mean_scale", &self.mean_scale),
-        ]
+        ];
+        if let Some(g) = &self.gaussians {
+            v.extend(g.regions());
+        }
+        v
     }
 
     /// Slice a readback of the whole buffer into its parts.
@@ -612,6 +677,9 @@ impl ResultLayout {
             sample_rows: self.sample_rows.words(words),
             cloud: self.cloud.f32s(words),
             mean_scale: self.mean_scale.f32s(words),
+            gaussians: self.gaussians.as_ref().map(|g| {
+                [&g.xyz, &g.opacity, &g.scaling, &g.rotation, &g.shs].map(|r| r.f32s(words))
+            }),
         })
     }
 }
@@ -646,7 +714,11 @@ impl Pipeline {
             )));
         }
         let samples = crate::models::contact_graspnet::level_sizes(n)[0];
-        let layout = ResultLayout::new(samples, n);
+        let layout = if opts.keep_gaussians {
+            ResultLayout::with_gaussians(samples, n, w.tgs.decoder.sh_coefs())
+        } else {
+            ResultLayout::new(samples, n)
+        };
         let result = ctx.upload(&vec![0u32; layout.total], &[layout.total], DType::U32)?;
         let slot = tgs.new_inputs(ctx)?;
         Ok(Pipeline {
@@ -858,6 +930,10 @@ impl Pipeline {
                 .collect();
             let (grasps, stats, cloud) = self.postprocess(net, prepared, &neighbours, &around);
             let (net, prepared, scale) = (net.clone(), prepared.clone(), *scale);
+            let gaussians = match injected {
+                true => None,
+                false => self.frame_gaussians(&words[k * stride..k * stride + total], &seg, scale)?,
+            };
             out.push((
                 seg.id,
                 FrameGrasps {
@@ -871,11 +947,12 @@ impl Pipeline {
                     intrinsics: seg.intrinsics,
                     mask: seg.pre.mask,
                     cloud,
+                    gaussians,
                     net,
                     prepared,
                     timings_ms: Vec::new(),
                     counts: Counts::default(),
-                    stages: stages_for(self.opts.record, !injected),
+                    stages: stages_for(self.record(), !injected),
                 },
             ));
         }
@@ -934,6 +1011,7 @@ impl Pipeline {
                 (None, Some(clouds)) => &self.cloud_slot(clouds, i),
                 (None, None) => {
                     recon = self.record_reconstruction(&mut st, &slots[i])?;
+                    self.record_gaussians_copy(&mut st, &recon, &res)?;
                     recon.points()
                 }
             };
@@ -960,6 +1038,7 @@ impl Pipeline {
                 .map(|((id, prep), tr)| SegmentTicket {
                     id,
                     offset: tr.offset,
+                    map: tr.map,
                     pre: prep.pre,
                     intrinsics: prep.intrinsics,
                 })
@@ -1077,7 +1156,7 @@ impl Pipeline {
             Some(c) => ctx.write(&self.injected, c),
             None => preps.iter().zip(slots).try_for_each(|((_, p), slot)| {
                 self.tgs
-                    .write_inputs_into(ctx, slot, &p.image, &self.cond, self.opts.record)
+                    .write_inputs_into(ctx, slot, &p.image, &self.cond, self.record())
             }),
         }
     }
@@ -1114,6 +1193,8 @@ impl Pipeline {
         for (i, slot) in slots.iter().enumerate().take(k) {
             let out = self.record_reconstruction(&mut st, slot)?;
             st.copy(out.points(), &self.cloud_slot(&clouds, i))?;
+            // The Gaussians go straight to the crop's part of the result buffer, read back with the grasps.
+            self.record_gaussians_copy(&mut st, &out, &self.result_slot(i))?;
         }
         let rb = st.read_back(&clouds);
         st.submit()?;
@@ -1173,12 +1254,40 @@ impl Pipeline {
         Ok(FrameTransform { map, offset })
     }
 
-    /// Step 4 (recorded): the reconstruction, as much of it as `PipelineOptions::record` asks for.
+    /// What a frame records of the reconstruction: the whole forward when its Gaussians are kept, else
+    /// `PipelineOptions::record`.
+    fn record(&self) -> Record {
+        if self.opts.keep_gaussians {
+            Record::Whole
+        } else {
+            self.opts.record
+        }
+    }
+
+    /// Step 4 (recorded): the reconstruction, as much of it as the frame's outputs ask for (`record`).
     fn record_reconstruction(&self, st: &mut Stage, inp: &TgsInputs) -> Result<Recon> {
-        Ok(match self.opts.record {
+        Ok(match self.record() {
             Record::Points => Recon::Points(self.tgs.forward_points_from(st, inp)?),
             Record::Whole => Recon::Whole(Box::new(self.tgs.forward_from(st, inp)?)),
         })
+    }
+
+    /// Step 4b (recorded, with `keep_gaussians`): the Gaussians into the crop's part `res` of the result buffer.
+    fn record_gaussians_copy(&self, st: &mut Stage, recon: &Recon, res: &Tensor) -> Result<()> {
+        let (Some(l), Recon::Whole(o)) = (&self.layout.gaussians, recon) else {
+            return Ok(());
+        };
+        let g = &o.gaussians;
+        for (t, r) in [
+            (&g.xyz, &l.xyz),
+            (&g.opacity, &l.opacity),
+            (&g.scaling, &l.scaling),
+            (&g.rotation, &l.rotation),
+            (&g.shs, &l.shs),
+        ] {
+            st.copy(t, &r.view(res))?;
+        }
+        Ok(())
     }
 
     /// Step 5 (recorded): TGS's cloud → the output frame at metric scale, centred, written straight into
@@ -1279,6 +1388,62 @@ impl Pipeline {
             seed: None,
         };
         Ok((net, prepared, st4[3] as f64))
+    }
+
+    /// Step 9a' (CPU, with `keep_gaussians`): the crop's Gaussians from its readback `words`, checked, with the
+    /// similarity its frame transform applied to the cloud (x ↦ s·(A·x + t0) + offset: `scale` is the one the
+    /// transform reported).
+    fn frame_gaussians(
+        &self,
+        words: &[u32],
+        seg: &SegmentTicket,
+        scale: f64,
+    ) -> Result<Option<crate::pipeline::view3d::FrameGaussians>> {
+        let Some([xyz, opacity, scaling, rotation, sh]) = self.layout.slice(words)?.gaussians else {
+            return Ok(None);
+        };
+        if [xyz, opacity, scaling, rotation, sh]
+            .iter()
+            .any(|v| v.iter().any(|x| !x.is_finite()))
+        {
+            return Err(Error::input(
+                "the Gaussian decoder produced non-finite values; check the weights",
+            ));
+        }
+        let n = self.n;
+        let sh_degree = match sh.len() / (3 * n) {
+            1 => 0,
+            4 => 1,
+            9 => 2,
+            16 => 3,
+            k => {
+                return Err(Error::shape(
+                    "gaussian decoder",
+                    format!("{k} SH coefficients per colour is not (d+1)² for d ≤ 3"),
+                ))
+            }
+        };
+        let rows = |v: &[f32], w: usize| -> Vec<[f32; 4]> {
+            v.chunks_exact(w)
+                .map(|r| std::array::from_fn(|c| r.get(c).copied().unwrap_or(0.0)))
+                .collect()
+        };
+        let three = |v: &[f32]| rows(v, 3).into_iter().map(|r| [r[0], r[1], r[2]]).collect();
+        let tgs = crate::render::Gaussians {
+            means: three(xyz),
+            scales: three(scaling),
+            rotations: rows(rotation, 4),
+            opacities: opacity.to_vec(),
+            sh: sh.to_vec(),
+            sh_degree,
+        };
+        let m = &seg.map;
+        Ok(Some(crate::pipeline::view3d::FrameGaussians {
+            tgs,
+            rotation: m.a.map(|r| r.map(f64::from)),
+            scale,
+            translation: std::array::from_fn(|c| scale * m.t0[c] as f64 + seg.offset[c]),
+        }))
     }
 
     /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud, the
@@ -1419,6 +1584,9 @@ pub struct GraspJob {
     pub png_3d: Option<std::path::PathBuf>,
     /// With `png_3d`: the number of views orbiting the object (1 to `view3d::MAX_TURNTABLE`).
     pub turntable: Option<usize>,
+    /// With `png_3d`: what it draws (None: `view3d::Source::Gaussians`, which makes the frame record the whole
+    /// forward and read its Gaussians back; `Cloud` adds no GPU work).
+    pub png_3d_source: Option<crate::pipeline::view3d::Source>,
 }
 
 /// The files `--png-3d` writes: the path itself, or with `--turntable N` its N frames (`<stem>_<k:03>.png`).
@@ -1506,6 +1674,11 @@ impl GraspJob {
         }
         for p in png_3d_paths(self.png_3d.as_deref(), self.turntable)? {
             set.output("--png-3d", &p);
+        }
+        if self.png_3d_source.is_some() && self.png_3d.is_none() {
+            return Err(Error::input(
+                "--png-3d-source chooses what --png-3d draws, and no --png-3d was given",
+            ));
         }
         let scales = [
             self.depth.is_some(),
@@ -1714,9 +1887,10 @@ pub fn segments_photo_png(
     )
 }
 
-/// `--png-3d`: every segment's (or the one object's) reconstructed cloud as splats with its grippers, through the
-/// camera the frame was mapped with (`view3d::views`: the input view, or `turntable` views about the up axis).
-/// CPU only, from the frame's one readback; the result needs its clouds (`PipelineOptions::keep_cloud`).
+/// `--png-3d`: every segment's (or the one object's) reconstruction with its grippers, through the camera the
+/// frame was mapped with (`view3d::views`: the input view, or `turntable` views about the up axis): its Gaussians
+/// where the result has them (`PipelineOptions::keep_gaussians`), else its cloud as splats. CPU only, from the
+/// frame's one readback; the result needs its clouds (`PipelineOptions::keep_cloud`), which frame the views.
 pub fn pictures_3d(
     frame: &Frame,
     r: &SegmentsGrasps,
@@ -1733,6 +1907,7 @@ pub fn pictures_3d(
             segment: segmented.then_some(s.id),
             cloud: &s.result.cloud,
             grasps: &s.result.grasps,
+            gaussians: s.result.gaussians.as_ref(),
         })
         .collect();
     render_views(&objects, &views, hand)
@@ -1755,6 +1930,7 @@ pub fn views_3d(
             segment: None,
             cloud: &s.result.cloud,
             grasps: &s.result.grasps,
+            gaussians: None,
         })
         .collect();
     let centre = centroid(&objects)?;
@@ -1835,8 +2011,11 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         PipelineOptions {
             post,
             gripper: GripperParams::of_hand(&job.gripper.hand),
-            // `--png-3d` draws the cloud that rides in the readback anyway: it adds no GPU work.
+            // `--png-3d` frames its views on the cloud that rides in the readback anyway; only its Gaussians
+            // (the default source) add GPU work: the whole forward and their copy into the readback.
             keep_cloud: job.cloud.is_some() || job.png_3d.is_some(),
+            keep_gaussians: job.png_3d.is_some()
+                && job.png_3d_source.unwrap_or_default() == crate::pipeline::view3d::Source::Gaussians,
             cond_view: job.cond_view,
             ..Default::default()
         },

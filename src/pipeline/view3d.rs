@@ -1,14 +1,25 @@
 //! `tg-gpu grasp --png-3d`: the reconstruction drawn through the splatter with the grippers drawn in the same
 //! camera, from the input view and, with `--turntable N`, N views orbiting the object about its up axis.
 //!
-//! CPU only, from what the frame's one readback brought back (the dense cloud and the grasps): nothing is added
-//! to the GPU's work, asked or not. The image path records the reconstruction's point branch only
-//! (`Record::Points`), so there are no Gaussians to draw: each cloud point becomes a small round splat
-//! (`Gaussians::isotropic`) whose size is the local point spacing (`geometry::cloud::nearest_distances`) and
-//! whose colour is a neutral shade (a tint of the segment's outline colour with a segmentation map), lit per view
-//! by a light fixed to the camera through the point's local normal, so the shape reads and not only its
-//! silhouette. The splats go through the CPU reference renderer (`render::render_cpu`), then
-//! `grasp::draw::draw_on` draws every gripper through the same camera (`View3d::camera`).
+//! CPU only, from what the frame's one readback brought back: nothing is added to the GPU's work unless the
+//! picture asks for the Gaussians. Two sources (`--png-3d-source`, [`Source`]):
+//! - **The Gaussians** (the default): the frame records the whole TGS forward (`Record::Whole`) and its Gaussians
+//!   ride in the one readback (`PipelineOptions::keep_gaussians`). Each object's Gaussians are moved from TGS's
+//!   frame into the grasps' frame by the frame's similarity x ↦ s·R·x + t ([`FrameGaussians`]): the scale
+//!   multiplies positions and scales, R rotates positions and the quaternions (q ↦ q_R·q). TGS's colours are SH of
+//!   degree 3 (`renderer.gs_net.out_layers.4` is 48 wide: 16 coefficients × 3), defined for directions in TGS's
+//!   frame, so for each view every Gaussian's colour is evaluated (`render::cpu::eval_sh`) at the direction camera
+//!   → Gaussian taken back into TGS's frame (Rᵀ·d) and drawn as that view's degree-0 colour: exactly what the
+//!   renderer would compute with the camera moved into TGS's frame instead (tested), without rotating SH bands.
+//! - **The dense cloud**: each cloud point becomes a small round splat (`Gaussians::isotropic`) whose size is the
+//!   local point spacing (`geometry::cloud::nearest_distances`) and whose colour is a neutral shade (a tint of the
+//!   segment's outline colour with a segmentation map), lit per view by a light fixed to the camera through the
+//!   point's local normal, so the shape reads and not only its silhouette. A grasps-only frame records nothing
+//!   more for it (the cloud rides in the readback anyway). An object without Gaussians (an injected cloud,
+//!   `Pipeline::run_with_cloud`) is always drawn this way.
+//!
+//! Either way the scene goes through the CPU reference renderer (`render::render_cpu`), then `grasp::draw::draw_on`
+//! draws every gripper through the same camera (`View3d::camera`), over the object (no depth test).
 //!
 //! The views (`views`): from the input camera's centre, aimed at the clouds' centroid with the up axis up, at the
 //! image's aspect with the long side clamped to [`VIEW_MIN_SIDE`, `VIEW_MAX_SIDE`], with the one focal length
@@ -22,12 +33,13 @@
 //! rendered scaled so that the centroid lies 2 units deep (a pinhole image does not change under a scaling about
 //! the camera centre), so a camera a few centimetres from the object loses nothing.
 
-use glam::{DMat3, DMat4, DVec3};
+use glam::{DMat3, DMat4, DQuat, DVec3};
 
 use crate::geometry::cloud::{local_normals, nearest_distances};
 use crate::geometry::hand::HandModel;
 use crate::grasp::draw::{draw_on, segment_colour, Pinhole};
 use crate::pipeline::cloud::Grasp;
+use crate::render::cpu::{eval_sh, SH_C0};
 use crate::render::{render_cpu, Camera, Gaussians, RenderOptions};
 use crate::{Error, Result};
 
@@ -54,12 +66,86 @@ const LIGHT: [f64; 3] = [-0.45, -0.7, -0.55];
 const AMBIENT: f32 = 0.3;
 const UNLIT: f32 = 0.75;
 
-/// One object to draw: its cloud (flat xyz in the grasps' frame, metres), its grasps best first, and its segment
-/// id (None: the frame had no segmentation map; drawn in the neutral colour).
+/// What `--png-3d` draws the reconstruction from (see the module doc).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Source {
+    /// The 3D Gaussians (the frame records the whole forward and reads them back).
+    #[default]
+    Gaussians,
+    /// The dense cloud as small splats (no GPU work beyond the grasps').
+    Cloud,
+}
+
+/// One object to draw: its cloud (flat xyz in the grasps' frame, metres), its grasps best first, its segment id
+/// (None: the frame had no segmentation map; drawn in the neutral colour) and its Gaussians (None: drawn as
+/// splats of the cloud). The views are framed on the cloud either way (the Gaussians sit on its points).
 pub struct Object3d<'a> {
     pub segment: Option<u32>,
     pub cloud: &'a [f32],
     pub grasps: &'a [Grasp],
+    pub gaussians: Option<&'a FrameGaussians>,
+}
+
+/// An object's Gaussians as TGS decoded them (its own frame) and the similarity that puts them in the grasps'
+/// frame: x ↦ `scale`·R·x + `translation` (R = `rotation`, row-major, a rotation: the frame map's and the
+/// camera pose's). The same map the frame transform applies to the dense cloud.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameGaussians {
+    pub tgs: Gaussians,
+    pub rotation: [[f64; 3]; 3],
+    pub scale: f64,
+    pub translation: [f64; 3],
+}
+
+impl FrameGaussians {
+    fn rot(&self) -> DMat3 {
+        DMat3::from_cols_array_2d(&self.rotation).transpose()
+    }
+
+    /// A point of TGS's frame in the grasps' frame.
+    pub fn apply(&self, p: [f64; 3]) -> [f64; 3] {
+        (self.scale * (self.rot() * DVec3::from_array(p)) + DVec3::from_array(self.translation))
+            .to_array()
+    }
+
+    /// The Gaussians in the grasps' frame as a camera at `eye` (grasps' frame) sees them: positions and scales
+    /// through the similarity, quaternions rotated by R, and each colour the SH evaluated at the direction eye →
+    /// Gaussian taken back into TGS's frame, as a degree-0 colour (see the module doc).
+    pub fn seen_from(&self, eye: [f64; 3]) -> Gaussians {
+        let g = &self.tgs;
+        let r = self.rot();
+        let qr = DQuat::from_mat3(&r);
+        let eye = DVec3::from_array(eye);
+        let k = g.sh_coeffs() * 3;
+        let mut out = Gaussians {
+            means: Vec::with_capacity(g.len()),
+            scales: Vec::with_capacity(g.len()),
+            rotations: Vec::with_capacity(g.len()),
+            opacities: g.opacities.clone(),
+            sh: Vec::with_capacity(3 * g.len()),
+            sh_degree: 0,
+        };
+        for i in 0..g.len() {
+            let m = DVec3::from_array(self.apply(g.means[i].map(f64::from)));
+            out.means.push(m.as_vec3().to_array());
+            out.scales
+                .push(g.scales[i].map(|v| (v as f64 * self.scale) as f32));
+            let [w, x, y, z] = g.rotations[i].map(f64::from);
+            let q = DQuat::from_xyzw(x, y, z, w);
+            // The renderers take the zero quaternion as the identity rotation; turned, it is R itself.
+            let q = if q.length_squared() < 1e-24 {
+                qr
+            } else {
+                qr * q
+            };
+            out.rotations
+                .push([q.w as f32, q.x as f32, q.y as f32, q.z as f32]);
+            let d = r.transpose() * (m - eye).normalize_or_zero();
+            let c = eval_sh(g.sh_degree, &g.sh[i * k..(i + 1) * k], d.as_vec3().to_array());
+            out.sh.extend(c.map(|v| v / SH_C0));
+        }
+        out
+    }
 }
 
 /// One view: its size and camera (intrinsics with OpenCV pixel centres, camera-to-frame pose).
@@ -262,14 +348,39 @@ impl Splats {
     }
 }
 
-/// Every view drawn: the objects' splats through the CPU renderer on white, then every object's grippers
-/// (`draw_on`, ranked within the object). Returns one PNG per view, in order.
+impl Splats {
+    /// The splats lit by a light from direction `light` (grasps' frame; see `LIGHT`).
+    fn lit(&self, light: glam::Vec3) -> Result<Gaussians> {
+        let rgb: Vec<[f32; 3]> = self
+            .normals
+            .iter()
+            .map(|n| {
+                let n = glam::Vec3::from_array(*n);
+                let lit = if n == glam::Vec3::ZERO {
+                    UNLIT
+                } else {
+                    AMBIENT + (1.0 - AMBIENT) * n.dot(light).abs()
+                };
+                self.colour.map(|c| c * lit)
+            })
+            .collect();
+        Gaussians::isotropic(self.points.clone(), &self.sigmas, &rgb, SPLAT_OPACITY)
+    }
+}
+
+/// Every view drawn: each object's Gaussians (`FrameGaussians::seen_from` the view's eye), or its cloud's splats,
+/// through the CPU renderer on white, then every object's grippers (`draw_on`, ranked within the object). Returns
+/// one PNG per view, in order.
 pub fn render_views(
     objects: &[Object3d],
     views: &[View3d],
     hand: &HandModel,
 ) -> Result<Vec<Vec<u8>>> {
-    let splats: Vec<Splats> = objects.iter().map(Splats::new).collect();
+    // Splats only for the objects drawn from their cloud (their spacing and normals cost a neighbour search).
+    let splats: Vec<Option<Splats>> = objects
+        .iter()
+        .map(|o| o.gaussians.is_none().then(|| Splats::new(o)))
+        .collect();
     let centre = DVec3::from_array(centroid(objects)?);
     let groups: Vec<&[Grasp]> = objects.iter().map(|o| o.grasps).collect();
     views
@@ -288,28 +399,31 @@ pub fn render_views(
                 )));
             }
             let s = RENDER_DEPTH / depth;
+            let eye = c2w.transform_point3(DVec3::ZERO).to_array();
             let light = c2w
                 .transform_vector3(DVec3::from_array(LIGHT))
                 .normalize()
                 .as_vec3();
-            let mut means = Vec::new();
-            let mut sigmas = Vec::new();
-            let mut rgb = Vec::new();
-            for sp in &splats {
-                for ((p, &sigma), n) in sp.points.iter().zip(&sp.sigmas).zip(&sp.normals) {
-                    let q = DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-                    let n = glam::Vec3::from_array(*n);
-                    let lit = if n == glam::Vec3::ZERO {
-                        UNLIT
-                    } else {
-                        AMBIENT + (1.0 - AMBIENT) * n.dot(light).abs()
-                    };
-                    means.push((q * s).as_vec3().to_array());
-                    sigmas.push(sigma * s as f32);
-                    rgb.push(sp.colour.map(|c| c * lit));
-                }
+            let mut scene = Gaussians::default();
+            for (o, sp) in objects.iter().zip(&splats) {
+                let g = match (o.gaussians, sp) {
+                    (Some(fg), _) => fg.seen_from(eye),
+                    (None, Some(sp)) => sp.lit(light)?,
+                    (None, None) => unreachable!("splats are built for every object without Gaussians"),
+                };
+                scene.means.extend(g.means);
+                scene.scales.extend(g.scales);
+                scene.rotations.extend(g.rotations);
+                scene.opacities.extend(g.opacities);
+                scene.sh.extend(g.sh);
             }
-            let g = Gaussians::isotropic(means, &sigmas, &rgb, SPLAT_OPACITY)?;
+            // Scaled by s about the frame's origin, with the camera's translation scaled alike: the same picture.
+            for m in &mut scene.means {
+                *m = m.map(|x| (x as f64 * s) as f32);
+            }
+            for sc in &mut scene.scales {
+                *sc = sc.map(|x| (x as f64 * s) as f32);
+            }
             let k = v.camera.intrinsics;
             let rot = w2c.to_cols_array_2d();
             let cam = Camera {
@@ -323,7 +437,7 @@ pub fn render_views(
                 rot: std::array::from_fn(|r| std::array::from_fn(|c| rot[c][r] as f32)),
                 trans: std::array::from_fn(|r| (rot[3][r] * s) as f32),
             };
-            let img = render_cpu(&g, &cam, &RenderOptions::default())?;
+            let img = render_cpu(&scene, &cam, &RenderOptions::default())?;
             let rgb8 = crate::render::png::to_8bit(&img, false);
             let canvas = image::RgbImage::from_raw(v.width, v.height, rgb8)
                 .ok_or_else(|| Error::input("--png-3d: the rendered view has the wrong size"))?;

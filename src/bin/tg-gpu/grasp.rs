@@ -64,12 +64,16 @@ pub struct GraspArgs {
     /// on its contact, the object mask's outline in blue.
     #[arg(long)]
     pub png: Option<std::path::PathBuf>,
-    /// PNG of the reconstruction drawn through the splatter (each cloud point a small lit splat) with the
-    /// grippers in the same camera: from the input camera's centre, aimed at the reconstruction, framing it and
-    /// the grippers, at the photo's aspect (the long side clamped to 512..1024 pixels). CPU only, from the
-    /// frame's one readback.
+    /// PNG of the reconstruction drawn through the splatter (its 3D Gaussians, or with --png-3d-source cloud
+    /// each cloud point a small lit splat) with the grippers in the same camera: from the input camera's centre,
+    /// aimed at the reconstruction, framing it and the grippers, at the photo's aspect (the long side clamped to
+    /// 512..1024 pixels). Drawn on the CPU after the frame's one readback.
     #[arg(long = "png-3d", value_name = "OUT.png")]
     pub png_3d: Option<std::path::PathBuf>,
+    /// With --png-3d: `gaussians` (the default) records the whole reconstruction, to its Gaussians, and reads
+    /// them back with the grasps; `cloud` draws the dense cloud the grasps already read back (no GPU work added).
+    #[arg(long = "png-3d-source", value_parser = ["gaussians", "cloud"])]
+    pub png_3d_source: Option<String>,
     /// With --png-3d: N views turning about the object's up axis (world +z with --camera-pose, else the image's
     /// up), written as <stem>_000.png ... (view 0 is the input view).
     #[arg(long, value_name = "N")]
@@ -117,6 +121,7 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         out,
         png,
         png_3d,
+        png_3d_source,
         turntable,
         npy,
         cloud,
@@ -185,6 +190,10 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         cloud: cloud.clone(),
         png_3d: png_3d.clone(),
         turntable: *turntable,
+        png_3d_source: png_3d_source.as_deref().map(|s| match s {
+            "cloud" => tg_gpu::pipeline::view3d::Source::Cloud,
+            _ => tg_gpu::pipeline::view3d::Source::Gaussians,
+        }),
     };
     job.plan()?;
     // Every input (a segmentation map's size, ids and segment sizes too) is read and checked before the GPU.
