@@ -475,6 +475,29 @@ fn grasp_command_bad_inputs_fail_cleanly() {
         ]),
         "none.safetensors",
     );
+    // --png-3d-source chooses what --png-3d draws: alone, or naming no source, it is refused.
+    check(
+        grasp(&[
+            "--png-3d-source".as_ref(),
+            "cloud".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ]),
+        "--png-3d",
+    );
+    let v = d.join("v.png");
+    check(
+        grasp(&[
+            "--png-3d".as_ref(),
+            v.as_os_str(),
+            "--png-3d-source".as_ref(),
+            "mesh".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ]),
+        "--png-3d-source",
+    );
+    assert!(!v.exists(), "a picture written");
     // An output folder that does not exist: refused before any work.
     let nodir = d.join("no/such/g.json");
     check(
@@ -1048,15 +1071,18 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
 }
 
 /// `tg-gpu grasp --png-3d v.png --turntable 3` on the tiny fixture (with `--cloud`, whose points the views are
-/// built around), checked against cameras built here from the rule `pipeline::view3d` documents: from the input
+/// built around), drawing `source` (`--png-3d-source`; None: the default, the Gaussians), checked against cameras built here from the rule `pipeline::view3d` documents: from the input
 /// camera's centre (the origin, or the pose's translation), turned by 120°·k about the up axis (−y of the camera,
 /// or the world's +z) through the cloud's centroid, aimed at the centroid with the up axis up, 512×512 (the
 /// 256² photo's long side clamped up), principal point (255.5, 255.5), one focal length framing the sphere of
 /// radius p95 + half the hand's length within 0.9 of the half-side. In every view the best grasp's contact and
-/// fingertips, and every contact with no better gripper drawn near it, have their rank's colour; pixels far from
-/// every projected cloud point and gripper are the white background; the object is drawn (grey splats); the
-/// views differ. No `v.png` itself is written with `--turntable`.
-fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
+/// fingertips, and every contact with no better gripper drawn near it, have their rank's colour; the views differ;
+/// the frame was one submission and one readback. With the cloud: pixels far from every projected cloud point
+/// and gripper are the white background and the object is drawn (grey splats). With the Gaussians (the tiny
+/// fixture's are seeded blobs of any colour and up to 0.2 TGS units wide) the object covers pixels (not white)
+/// and the view differs from the cloud run's. No `v.png` itself is written with `--turntable`. Returns the
+/// views.
+fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>, source: Option<&str>) -> Vec<image::RgbImage> {
     let d = tmp(tag);
     let (out, png, cloud) = (d.join("g.json"), d.join("v.png"), d.join("c.ply"));
     let n_views = 3usize;
@@ -1073,6 +1099,10 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
         "--cloud".into(),
         cloud.clone().into_os_string(),
     ]);
+    if let Some(s) = source {
+        args.extend(["--png-3d-source".into(), s.into()]);
+    }
+    let splats = source == Some("cloud");
     let args: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
     let o = grasp(&args);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -1081,6 +1111,11 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
         "with --turntable only the frames are written"
     );
     let j: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(
+        (&j["counts"]["submissions"], &j["counts"]["readbacks"]),
+        (&serde_json::json!(1), &serde_json::json!(1)),
+        "{tag}: one submission and one readback"
+    );
     let ply = tg_gpu::io::ply::Ply::read(&cloud).unwrap();
     let el = ply.require("vertex").unwrap();
     let xyz: Vec<Vec<f32>> = ["x", "y", "z"]
@@ -1180,6 +1215,10 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
                 if drawn.iter().any(|dr| near(dr, x, 4.0)) {
                     continue;
                 }
+                if !splats {
+                    object += (c != [255, 255, 255]) as usize;
+                    continue;
+                }
                 if far(u, v) {
                     assert_eq!(c, [255, 255, 255], "view {k}: background pixel ({u}, {v})");
                     white += 1;
@@ -1196,18 +1235,25 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>) {
         }
         eprintln!("{tag} view {k}: {ng} grasps, {ranks_seen} contacts at their rank's colour, {white} background, {object} object pixels");
         assert!(
-            white > 20_000 && object > 2_000,
+            object > 2_000 && (!splats || white > 20_000),
             "view {k}: {white} white, {object} object"
         );
         views.push(pic);
     }
     assert_ne!(views[0], views[1], "the turntable turns");
     std::fs::remove_dir_all(d).ok();
+    views
 }
 
 #[test]
 fn grasp_png_3d_draws_the_grippers_where_each_view_projects_them() {
-    check_png_3d("png3d", None);
+    let cloud = check_png_3d("png3d", None, Some("cloud"));
+    // The default source, the Gaussians: another picture of the same frame (the same grasps and views).
+    let gauss = check_png_3d("png3d-gauss", None, None);
+    for (k, (a, b)) in cloud.iter().zip(&gauss).enumerate() {
+        let differ = a.pixels().zip(b.pixels()).filter(|(p, q)| p != q).count();
+        assert!(differ > 2_000, "view {k}: only {differ} pixels differ from the cloud's picture");
+    }
 }
 
 #[test]
@@ -1219,7 +1265,7 @@ fn grasp_png_3d_with_a_camera_pose_turns_about_world_z() {
         [0.0, s, c, 1.1],
         [0.0, 0.0, 0.0, 1.0],
     ];
-    check_png_3d("png3d-world", Some(pose));
+    check_png_3d("png3d-world", Some(pose), Some("cloud"));
 }
 
 /// The README's two `--png-3d` pictures (`docs/png3d_view.png`, `docs/png3d_turntable.png`): a known 12 cm box
@@ -1282,4 +1328,159 @@ fn png_3d_readme_pictures() {
     );
     std::fs::write(root().join("docs/png3d_view.png"), &pics[0]).unwrap();
     std::fs::write(root().join("docs/png3d_turntable.png"), &pics[1]).unwrap();
+}
+
+/// `PipelineOptions::keep_gaussians`: the frame records the whole forward and its Gaussians ride in the one
+/// readback (one submission, one readback, the result buffer's `gaussians` regions and nothing more read back);
+/// every Gaussian centre, moved by the frame's similarity, lies within the decoder's restricted offset (at most
+/// √3·0.6/32 TGS units, times the scale) of its cloud point; and the `--png-3d` picture (`pictures_3d`) is
+/// the Gaussians: away from the drawn grippers its pixels are, within 8-bit rounding, the untouched Gaussians
+/// rendered here through the view's camera moved into TGS's frame (which needs no SH rotation), and they differ
+/// from the cloud-splat picture of the same frame. The grippers are where the view's camera projects them.
+#[test]
+fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
+    use tg_gpu::pipeline::image::{pictures_3d, views_3d, SegmentGrasps, SegmentsGrasps};
+    use tg_gpu::render::{render_cpu, Camera, RenderOptions};
+    let ctx = test_context();
+    let pipe = Pipeline::new(
+        &ctx,
+        &weights(),
+        PipelineOptions {
+            keep_gaussians: true,
+            post: tg_gpu::grasp::postprocess::PostOptions {
+                threshold: None,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let frame = Frame {
+        image: tg_gpu::io::image::decode_file(&tiny("input.png"))
+            .unwrap()
+            .into(),
+        mask: None,
+        intrinsics: Some(Intrinsics {
+            fx: 280.0,
+            fy: 300.0,
+            cx: 130.5,
+            cy: 121.25,
+        }),
+        camera_pose: None,
+        scale: Scale::CameraDistance(0.5),
+        segmap: None,
+    };
+    pipe.run(&ctx, &frame).unwrap(); // warm-up: pipelines and pool
+    let r = pipe.run(&ctx, &frame).unwrap();
+    let layout = pipe.result_layout();
+    let gl = layout.gaussians.as_ref().expect("the layout holds the Gaussians");
+    assert_eq!(gl.xyz.word, layout.mean_scale.end(), "after the grasps' parts");
+    assert_eq!((r.counts.submissions, r.counts.readbacks), (1, 1));
+    assert_eq!(
+        r.counts.readback_bytes,
+        (4 * layout.total).div_ceil(256) * 256
+    );
+    assert!(r.stages.contains(&"Gaussian decoder"), "{:?}", r.stages);
+    let fg = r.gaussians.clone().expect("the frame's Gaussians");
+    let n = pipe.points();
+    assert_eq!((fg.tgs.len(), fg.tgs.sh_degree), (n, 3));
+    let bound = 3f64.sqrt() * 0.6 / 32.0 * fg.scale + 1e-5;
+    let mut worst = 0f64;
+    for (i, m) in fg.tgs.means.iter().enumerate() {
+        let p = fg.apply(m.map(f64::from));
+        let c = &r.cloud[3 * i..3 * i + 3];
+        worst = worst.max(dist(p, [c[0] as f64, c[1] as f64, c[2] as f64]));
+    }
+    eprintln!("Gaussian centres within {:.2} mm of their points (bound {:.2} mm)", worst * 1e3, bound * 1e3);
+    assert!(worst <= bound, "a centre is {worst} m from its point");
+
+    let hand = tg_gpu::geometry::hand::HandModel::panda();
+    let all = SegmentsGrasps {
+        counts: r.counts,
+        timings_ms: Vec::new(),
+        segments: vec![SegmentGrasps {
+            id: 0,
+            pixels: 0,
+            result: r,
+        }],
+    };
+    let t = std::time::Instant::now();
+    let pic = pictures_3d(&frame, &all, false, &hand, None).unwrap();
+    eprintln!(
+        "one view of {n} Gaussians in {:.0} ms",
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    let pic = image::load_from_memory(&pic[0]).unwrap().to_rgb8();
+    let view = views_3d(&frame, &all, &hand, None).unwrap()[0];
+    let r = &all.segments[0].result;
+    // The view's camera moved into TGS's frame: p_cam = Rc·(s·R·p + t) + tc, divided by s.
+    let m = view.camera.cam_to_world.unwrap();
+    let rc: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[4 * j + i]));
+    let eye = [m[3], m[7], m[11]];
+    let tc: [f64; 3] = std::array::from_fn(|i| -(0..3).map(|k| rc[i][k] * eye[k]).sum::<f64>());
+    let rr: [[f64; 3]; 3] =
+        std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| rc[i][k] * fg.rotation[k][j]).sum()));
+    let rt: [f64; 3] = std::array::from_fn(|i| (0..3).map(|k| rc[i][k] * fg.translation[k]).sum());
+    let k = view.camera.intrinsics;
+    let cam = Camera {
+        width: view.width,
+        height: view.height,
+        fx: k.fx as f32,
+        fy: k.fy as f32,
+        cx: (k.cx + 0.5) as f32,
+        cy: (k.cy + 0.5) as f32,
+        rot: rr.map(|row| row.map(|v| v as f32)),
+        trans: std::array::from_fn(|i| ((rt[i] + tc[i]) / fg.scale) as f32),
+    };
+    let want = render_cpu(&fg.tgs, &cam, &RenderOptions::default()).unwrap();
+    let want8 = tg_gpu::render::png::to_8bit(&want, false);
+    let gs: Vec<serde_json::Value> = r
+        .grasps
+        .iter()
+        .map(|g| {
+            serde_json::json!({
+                "pose": g.pose, "signed_width": g.signed_width, "contact": g.contact
+            })
+        })
+        .collect();
+    let px = |p: [f64; 3]| view.camera.project(p).0;
+    let drawn = drawn_grippers(&gs, &px, &hand);
+    assert!(drawn.len() >= 2, "{} grasps", drawn.len());
+    check_marks(&drawn, &pic, "Gaussian view");
+    let (mut compared, mut off, mut covered) = (0usize, 0usize, 0usize);
+    for y in 0..view.height {
+        for x in 0..view.width {
+            if drawn.iter().any(|d| d.near([x as f64, y as f64], 4.0)) {
+                continue;
+            }
+            let i = (y * view.width + x) as usize;
+            let got = pic.get_pixel(x, y).0;
+            let d = (0..3)
+                .map(|c| (got[c] as i32 - want8[3 * i + c] as i32).abs())
+                .max()
+                .unwrap();
+            compared += 1;
+            off += (d > 1) as usize;
+            covered += (want.alpha[i] > 0.5) as usize;
+        }
+    }
+    eprintln!("{compared} pixels compared, {off} more than 1 off, {covered} covered by the Gaussians");
+    assert!(covered > 2_000, "the Gaussians cover {covered} pixels");
+    assert!(off * 1000 <= compared, "{off} of {compared} pixels differ");
+    // The cloud's splats of the same frame are another picture where the Gaussians are.
+    let mut cloud_only = all;
+    cloud_only.segments[0].result.gaussians = None;
+    let t = std::time::Instant::now();
+    let splat = pictures_3d(&frame, &cloud_only, false, &hand, None).unwrap();
+    eprintln!(
+        "the same view as {n} cloud splats in {:.0} ms",
+        t.elapsed().as_secs_f64() * 1e3
+    );
+    let splat = image::load_from_memory(&splat[0]).unwrap().to_rgb8();
+    let differ = pic
+        .pixels()
+        .zip(splat.pixels())
+        .filter(|(a, b)| a.0.iter().zip(b.0).any(|(p, q)| p.abs_diff(q) > 10))
+        .count();
+    assert!(differ > 2_000, "{differ} pixels differ from the splats");
 }
