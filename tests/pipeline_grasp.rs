@@ -747,11 +747,12 @@ fn drawn_grippers(
         .collect()
 }
 
-/// The marks of `drawn` (best first) on `pic`: the best grasp's contact (in the picture) and its fingertips
-/// (those in the picture) are green, and every contact in the picture with no better gripper drawn within 5 px has
-/// its rank's colour, green (best) to red: [40 + 200 f, 200 − 150 f, 40] with f = rank / n. Returns how many
-/// contacts were checked.
-fn check_marks(drawn: &[Drawn], pic: &image::RgbImage, what: &str) -> usize {
+/// The marks of `drawn` (best first) on `pic`: the best grasp's contact (in the picture) and, with `tips`, its
+/// fingertips (those in the picture) are green, and every contact in the picture with no better gripper drawn
+/// within 5 px has its rank's colour, green (best) to red: [40 + 200 f, 200 − 150 f, 40] with f = rank / n.
+/// (The `--png-3d` views hide a fingertip behind the object, and their callers check the tips apart.) Returns
+/// how many contacts were checked.
+fn check_marks(drawn: &[Drawn], pic: &image::RgbImage, what: &str, tips: bool) -> usize {
     let (w, h) = (pic.width() as i64, pic.height() as i64);
     let colour = |x: [f64; 2]| {
         let (u, v) = (x[0].round() as i64, x[1].round() as i64);
@@ -774,7 +775,7 @@ fn check_marks(drawn: &[Drawn], pic: &image::RgbImage, what: &str) -> usize {
         "{what}: best contact at {:?}",
         drawn[0].contact
     );
-    for t in drawn[0].tips {
+    for t in drawn[0].tips.into_iter().filter(|_| tips) {
         if let Some(c) = colour(t) {
             assert_eq!(c, [40, 200, 40], "{what}: best fingertip at {t:?}");
         }
@@ -840,7 +841,7 @@ fn check_photo_png(tag: &str, k: [f64; 4], pose: Option<[[f64; 4]; 4]>) {
             "the best fingertip {t:?} is off the {w}×{h} picture"
         );
     }
-    let ranks_seen = check_marks(&drawn, &pic, "photo");
+    let ranks_seen = check_marks(&drawn, &pic, "photo", true);
     // The mask: alpha > 127 (the fixture is RGBA on transparent); its outline pixels have a non-object 4-neighbour.
     let obj = |u: i64, v: i64| {
         u >= 0 && v >= 0 && u < w && v < h && photo.get_pixel(u as u32, v as u32)[3] > 127
@@ -1180,7 +1181,7 @@ fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>, source: Option<&str>) ->
         assert_eq!(pic.dimensions(), (w, h), "view {k}");
         let drawn = drawn_grippers(gs, &px, &hand);
         let near = |d: &Drawn, x: [f64; 2], r: f64| d.near(x, r);
-        let ranks_seen = check_marks(&drawn, &pic, &format!("view {k}"));
+        let ranks_seen = check_marks(&drawn, &pic, &format!("view {k}"), false);
         // The splats: a grid of where cloud points project (8-px cells, with their neighbours), so "far from
         // every point" is a lookup.
         // The grid reaches 4 cells past each edge: a point just off the picture still splats onto it.
@@ -1384,15 +1385,45 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
     let fg = r.gaussians.clone().expect("the frame's Gaussians");
     let n = pipe.points();
     assert_eq!((fg.tgs.len(), fg.tgs.sh_degree), (n, 3));
-    let bound = 3f64.sqrt() * 0.6 / 32.0 * fg.scale + 1e-5;
-    let mut worst = 0f64;
-    for (i, m) in fg.tgs.means.iter().enumerate() {
-        let p = fg.apply(m.map(f64::from));
-        let c = &r.cloud[3 * i..3 * i + 3];
-        worst = worst.max(dist(p, [c[0] as f64, c[1] as f64, c[2] as f64]));
-    }
-    eprintln!("Gaussian centres within {:.2} mm of their points (bound {:.2} mm)", worst * 1e3, bound * 1e3);
-    assert!(worst <= bound, "a centre is {worst} m from its point");
+    let centres_on_the_cloud = |r: &tg_gpu::pipeline::image::FrameGrasps, what: &str| {
+        let fg = r.gaussians.as_ref().expect("the frame's Gaussians");
+        let bound = 3f64.sqrt() * 0.6 / 32.0 * fg.scale + 1e-5;
+        let mut worst = 0f64;
+        for (i, m) in fg.tgs.means.iter().enumerate() {
+            let p = fg.apply(m.map(f64::from));
+            let c = &r.cloud[3 * i..3 * i + 3];
+            worst = worst.max(dist(p, [c[0] as f64, c[1] as f64, c[2] as f64]));
+        }
+        eprintln!(
+            "{what}: Gaussian centres within {:.2} mm of their points (bound {:.2} mm)",
+            worst * 1e3,
+            bound * 1e3
+        );
+        assert!(worst <= bound, "{what}: a centre is {worst} m from its point");
+    };
+    centres_on_the_cloud(&r, "camera distance");
+    // A depth frame fits its scale to the depth first: its Gaussians ride in the same result part, moved by the
+    // fitted map. (A flat depth at the cloud's median depth under the object: any fit will do here.)
+    let mut zs: Vec<f32> = r.cloud.chunks_exact(3).map(|p| p[2]).collect();
+    zs.sort_by(f32::total_cmp);
+    let (w, h) = (frame.image.width, frame.image.height);
+    let flat = vec![zs[zs.len() / 2]; w * h];
+    let depth_frame = Frame {
+        image: frame.image.clone(),
+        mask: None,
+        intrinsics: frame.intrinsics,
+        camera_pose: None,
+        scale: Scale::Depth(tg_gpu::io::depth::DepthImage {
+            width: w,
+            height: h,
+            metres: flat.as_slice().into(),
+        }),
+        segmap: None,
+    };
+    let rd = pipe.run(&ctx, &depth_frame).unwrap();
+    assert_eq!(rd.scale_source, "depth");
+    assert!((rd.scale - r.scale).abs() > 1e-6, "the depth fit moved the scale");
+    centres_on_the_cloud(&rd, "depth");
 
     let hand = tg_gpu::geometry::hand::HandModel::panda();
     let all = SegmentsGrasps {
@@ -1446,7 +1477,74 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
     let px = |p: [f64; 3]| view.camera.project(p).0;
     let drawn = drawn_grippers(&gs, &px, &hand);
     assert!(drawn.len() >= 2, "{} grasps", drawn.len());
-    check_marks(&drawn, &pic, "Gaussian view");
+    check_marks(&drawn, &pic, "Gaussian view", false);
+    // The depth test: along the best gripper's outline (drawn last, on top), a point clearly in front of the
+    // surface rendered here (its blended depth where at least half covered, `view3d::surface_depth`, in metres:
+    // TGS's camera depth times the scale) is green, one clearly behind it shows the object; the library spares
+    // a tenth of the object's radius (p95 of the cloud's distances from its centroid).
+    let pts: Vec<[f64; 3]> = r
+        .cloud
+        .chunks_exact(3)
+        .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+        .collect();
+    let centre: [f64; 3] =
+        std::array::from_fn(|c| pts.iter().map(|p| p[c]).sum::<f64>() / pts.len() as f64);
+    let mut ds: Vec<f64> = pts.iter().map(|&p| dist(p, centre)).collect();
+    ds.sort_by(f64::total_cmp);
+    let tol = 0.1 * ds[ds.len() * 95 / 100];
+    let g0 = &r.grasps[0];
+    let q = (g0.signed_width.abs() as f64 / 2.0).max(0.015);
+    let (z0, z1) = (hand.finger.z0 as f64, hand.finger.z1 as f64);
+    let at = |p: [f64; 3]| -> [f64; 3] {
+        let m = g0.pose;
+        std::array::from_fn(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3])
+    };
+    let (mut shown, mut hidden) = (0usize, 0usize);
+    for (a, b) in [
+        ([0.0, 0.0, 0.0], [0.0, 0.0, z0]),
+        ([-q, 0.0, z0], [q, 0.0, z0]),
+        ([-q, 0.0, z0], [-q, 0.0, z1]),
+        ([q, 0.0, z0], [q, 0.0, z1]),
+    ] {
+        for i in 0..=200 {
+            let t = i as f64 / 200.0;
+            let p = at(std::array::from_fn(|c| a[c] + (b[c] - a[c]) * t));
+            let (x, z) = view.camera.project(p);
+            let (u, v) = (x[0].round() as i64, x[1].round() as i64);
+            if u < 0 || v < 0 || u >= view.width as i64 || v >= view.height as i64 {
+                continue;
+            }
+            let xf = [u as f64, v as f64];
+            // Only where no other gripper and no contact mark is drawn near.
+            if drawn[1..].iter().any(|d| d.near(xf, 4.0))
+                || (xf[0] - drawn[0].contact[0]).abs().max((xf[1] - drawn[0].contact[1]).abs()) <= 4.0
+            {
+                continue;
+            }
+            let i = v as usize * view.width as usize + u as usize;
+            let surface = if want.alpha[i] >= 0.5 {
+                want.depth[i] as f64 / want.alpha[i] as f64 * fg.scale
+            } else {
+                f64::INFINITY
+            };
+            let got = pic.get_pixel(u as u32, v as u32).0;
+            if z < surface + 0.8 * tol {
+                assert_eq!(got, [40, 200, 40], "best gripper at ({u}, {v}) in front of the surface");
+                shown += 1;
+            } else if z > surface + 1.2 * tol {
+                let d = (0..3)
+                    .map(|c| (got[c] as i32 - want8[3 * i + c] as i32).abs())
+                    .max()
+                    .unwrap();
+                assert!(d <= 1, "best gripper at ({u}, {v}) behind the surface drawn: {got:?}");
+                hidden += 1;
+            }
+        }
+    }
+    eprintln!("best gripper: {shown} outline points in front of the surface, {hidden} behind it");
+    // The tiny fixture's seeded Gaussians are blobs over the whole view, so its best gripper lies mostly behind
+    // them (`tests/view3d.rs` checks a finger in front of a surface is drawn and one behind hidden).
+    assert!(shown + hidden > 20, "{} outline points checked", shown + hidden);
     let (mut compared, mut off, mut covered) = (0usize, 0usize, 0usize);
     for y in 0..view.height {
         for x in 0..view.width {

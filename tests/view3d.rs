@@ -322,3 +322,85 @@ fn frame_gaussians_render_as_the_camera_moved_into_tgs_frame() {
     let got = moved.means[7].map(f64::from);
     assert!(norm(sub(got, want)) < 1e-5, "{got:?} vs {want:?}");
 }
+
+/// The depth test of the grippers over a rendered view: a gripper straddling a 10 cm square of points at 0.6 m
+/// (`render_views`, the cloud's splats), its baseline tilted towards the camera, so one finger passes 3.2 cm in
+/// front of the square and the other 3.2 cm behind it (the slack is a tenth of the square's radius, about
+/// 6 mm): over the square the front finger is drawn in the best rank's green, the back one is hidden (the
+/// splats' grey shows); off the square both are drawn.
+#[test]
+fn grippers_behind_the_surface_are_hidden() {
+    let cloud: Vec<f32> = (0..51 * 51)
+        .flat_map(|i| {
+            [
+                (i % 51) as f32 * 0.002 - 0.05,
+                (i / 51) as f32 * 0.002 - 0.05,
+                0.6,
+            ]
+        })
+        .collect();
+    // Columns: baseline b, approach × baseline, approach a (the grasps' convention); base at (−0.13, 0, 0.6).
+    let (b, a) = ([0.0, 0.6, 0.8], [1.0, 0.0, 0.0]);
+    let ab = [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ];
+    let base = [-0.13, 0.0, 0.6];
+    let pose: [[f64; 4]; 4] = [
+        [b[0], ab[0], a[0], base[0]],
+        [b[1], ab[1], a[1], base[1]],
+        [b[2], ab[2], a[2], base[2]],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
+    let q = 0.04;
+    let grasp = tg_gpu::pipeline::cloud::Grasp {
+        sample: 0,
+        input_row: 0,
+        score: 1.0,
+        confidence: 1.0,
+        logit: 0.0,
+        width: 2.0 * q as f32,
+        signed_width: 2.0 * q as f32,
+        pose,
+        contact: [0.03, 0.03, 0.6],
+        approach: [1.0, 0.0, 0.0],
+        baseline: [0.0, 0.6, 0.8],
+        fallback: None,
+    };
+    let grasps = [grasp];
+    let objects = [Object3d {
+        segment: None,
+        cloud: &cloud,
+        grasps: &grasps,
+        gaussians: None,
+    }];
+    let hand = HandModel::panda();
+    let centre = [0.0, 0.0, 0.6];
+    let cam = Pinhole {
+        intrinsics: k(),
+        cam_to_world: None,
+    };
+    let vs = views(&cam, 640, 480, centre, scene_radius(&objects, centre, &hand), [0.0, -1.0, 0.0], None).unwrap();
+    let img = image::load_from_memory(&render_views(&objects, &vs, &hand).unwrap()[0])
+        .unwrap()
+        .to_rgb8();
+    let v = &vs[0];
+    let green = [40u8, 200, 40];
+    let finger = |sign: f64, x: f64| [x, base[1] + sign * q * b[1], base[2] + sign * q * b[2]];
+    for i in 0..=40 {
+        // Over the square (x from −0.045 to −0.025) and off it (x from −0.07 to −0.055).
+        let over = -0.045 + 0.02 * i as f64 / 40.0;
+        let off = -0.07 + 0.015 * i as f64 / 40.0;
+        for (sign, x, drawn) in [(-1.0, over, true), (1.0, over, false), (1.0, off, true), (-1.0, off, true)] {
+            let (px, _) = v.camera.project(finger(sign, x));
+            let c = img.get_pixel(px[0].round() as u32, px[1].round() as u32).0;
+            if drawn {
+                assert_eq!(c, green, "finger {sign} at x = {x}: {c:?}");
+            } else {
+                assert_ne!(c, green, "finger {sign} at x = {x} behind the square drawn");
+                assert!(c.iter().max().unwrap() - c.iter().min().unwrap() < 40, "{c:?} is no splat grey");
+            }
+        }
+    }
+}

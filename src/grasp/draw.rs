@@ -49,6 +49,38 @@ fn put(img: &mut image::RgbImage, x: i64, y: i64, c: [u8; 3]) {
 }
 
 fn line(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], c: [u8; 3]) {
+    line_behind(img, a, b, c, None)
+}
+
+/// What hides the grippers drawn over a rendered view ([`draw_over`]): the view's surface depth per pixel
+/// (camera z in the grasps' units, row-major at the image's size, +∞ where nothing covers the pixel) and how far
+/// behind that surface a gripper point may lie and still be drawn (the surface's own depth is a blend of
+/// splats, not a sharp face).
+pub struct Occluder<'a> {
+    pub depth: &'a [f32],
+    pub tolerance: f64,
+}
+
+impl Occluder<'_> {
+    /// Is a point at camera depth `z` drawn at pixel (x, y)? Off the image nothing hides it (nor is it drawn).
+    fn shows(&self, img: &image::RgbImage, x: i64, y: i64, z: f64) -> bool {
+        let (w, h) = (img.width() as i64, img.height() as i64);
+        if x < 0 || y < 0 || x >= w || y >= h {
+            return true;
+        }
+        z <= self.depth[(y * w + x) as usize] as f64 + self.tolerance
+    }
+}
+
+/// `line` with each pixel depth-tested against `occ` (`(occluder, z at a, z at b)`): 1/z is linear along a
+/// projected segment.
+fn line_behind(
+    img: &mut image::RgbImage,
+    a: [f64; 2],
+    b: [f64; 2],
+    c: [u8; 3],
+    occ: Option<(&Occluder, f64, f64)>,
+) {
     // A point just in front of the camera can project millions of pixels away: such a segment is not drawn
     // (rather than walked pixel by pixel off the image).
     let far = 8.0 * img.width().max(img.height()) as f64;
@@ -61,7 +93,16 @@ fn line(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], c: [u8; 3]) {
         let x = (a[0] + (b[0] - a[0]) * t).round() as i64;
         let y = (a[1] + (b[1] - a[1]) * t).round() as i64;
         for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
-            put(img, x + dx, y + dy, c);
+            let shown = match occ {
+                None => true,
+                Some((o, za, zb)) => {
+                    let z = 1.0 / ((1.0 - t) / za + t / zb);
+                    o.shows(img, x + dx, y + dy, z)
+                }
+            };
+            if shown {
+                put(img, x + dx, y + dy, c);
+            }
         }
     }
 }
@@ -292,13 +333,36 @@ pub fn render_depth_png(
 /// point, coloured by its rank within its group (`rank_colour`). Worse ranks are drawn first, so every group's
 /// best grasp lies on top. Returns the PNG's bytes.
 pub fn draw_on(
-    mut img: image::RgbImage,
+    img: image::RgbImage,
     camera: &Pinhole,
     outline: Option<&[u32]>,
     groups: &[&[Grasp]],
     hand: &HandModel,
 ) -> crate::Result<Vec<u8>> {
+    draw_over(img, camera, outline, groups, hand, None)
+}
+
+/// [`draw_on`] over a rendered view whose surface depth is `occluder`: a gripper's outline is drawn only where it
+/// lies in front of the surface (within the occluder's tolerance). The contact marks are drawn whatever is in
+/// front: they mark where each grasp touches, which is on the surface itself.
+pub fn draw_over(
+    mut img: image::RgbImage,
+    camera: &Pinhole,
+    outline: Option<&[u32]>,
+    groups: &[&[Grasp]],
+    hand: &HandModel,
+    occluder: Option<&Occluder>,
+) -> crate::Result<Vec<u8>> {
     let (w, h) = (img.width() as usize, img.height() as usize);
+    if let Some(o) = occluder {
+        if o.depth.len() != w * h {
+            return Err(crate::Error::input(format!(
+                "drawing: a {w}×{h} image needs {} depth values, got {}",
+                w * h,
+                o.depth.len()
+            )));
+        }
+    }
     if let Some(ids) = outline {
         if ids.len() != w * h {
             return Err(crate::Error::input(format!(
@@ -338,7 +402,7 @@ pub fn draw_on(
                 let (pa, za) = camera.project(m.transform_point3(DVec3::from_array(a)).to_array());
                 let (pb, zb) = camera.project(m.transform_point3(DVec3::from_array(b)).to_array());
                 if za > 1e-3 && zb > 1e-3 {
-                    line(&mut img, pa, pb, c);
+                    line_behind(&mut img, pa, pb, c, occluder.map(|o| (o, za, zb)));
                 }
             }
             let (pc, zc) = camera.project(g.contact);

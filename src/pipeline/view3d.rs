@@ -19,7 +19,10 @@
 //!   `Pipeline::run_with_cloud`) is always drawn this way.
 //!
 //! Either way the scene goes through the CPU reference renderer (`render::render_cpu`), then `grasp::draw::draw_on`
-//! draws every gripper through the same camera (`View3d::camera`), over the object (no depth test).
+//! draws every gripper through the same camera (`View3d::camera`) with a depth test against the rendered surface
+//! (`surface_depth`: the renderer's blended depth where a pixel is at least half covered), so a finger behind the
+//! object is hidden; a gripper point up to [`OCCLUSION_SLACK`] of the object's radius behind that surface still
+//! shows (a contact lies on it). The contact marks are drawn on top whatever hides them.
 //!
 //! The views (`views`): from the input camera's centre, aimed at the clouds' centroid with the up axis up, at the
 //! image's aspect with the long side clamped to [`VIEW_MIN_SIDE`, `VIEW_MAX_SIDE`], with the one focal length
@@ -37,7 +40,7 @@ use glam::{DMat3, DMat4, DQuat, DVec3};
 
 use crate::geometry::cloud::{local_normals, nearest_distances};
 use crate::geometry::hand::HandModel;
-use crate::grasp::draw::{draw_on, segment_colour, Pinhole};
+use crate::grasp::draw::{draw_over, segment_colour, Occluder, Pinhole};
 use crate::pipeline::cloud::Grasp;
 use crate::render::cpu::{eval_sh, SH_C0};
 use crate::render::{render_cpu, Camera, Gaussians, RenderOptions};
@@ -180,6 +183,13 @@ pub fn centroid(objects: &[Object3d]) -> Result<[f64; 3]> {
     }
     Ok((sum / n as f64).to_array())
 }
+
+/// A pixel hides the grippers behind it when at least this much of it is covered.
+pub const COVERED: f32 = 0.5;
+/// How far behind the drawn surface a gripper point is still drawn, as a share of the object's radius (the 95th
+/// percentile of the cloud's distances from its centroid): a contact lies on the surface, and the blended depth
+/// of a surface of splats sits a little in front of or behind it.
+pub const OCCLUSION_SLACK: f64 = 0.1;
 
 /// Share of the view's shorter half-side the scene's bounding sphere fills.
 const FILL: f64 = 0.9;
@@ -368,9 +378,27 @@ impl Splats {
     }
 }
 
+/// The surface depth the grippers are tested against (`Occluder`), camera z in the grasps' units: the blended
+/// depth over the covered part (`render::cpu`: Σ zᵢαᵢTᵢ / α) of every pixel at least half covered, +∞ elsewhere;
+/// `s` is the scale the scene was rendered at.
+pub fn surface_depth(depth: &[f32], alpha: &[f32], s: f64) -> Vec<f32> {
+    depth
+        .iter()
+        .zip(alpha)
+        .map(|(&d, &a)| {
+            if a >= COVERED {
+                (d as f64 / a as f64 / s) as f32
+            } else {
+                f32::INFINITY
+            }
+        })
+        .collect()
+}
+
 /// Every view drawn: each object's Gaussians (`FrameGaussians::seen_from` the view's eye), or its cloud's splats,
-/// through the CPU renderer on white, then every object's grippers (`draw_on`, ranked within the object). Returns
-/// one PNG per view, in order.
+/// through the CPU renderer on white, then every object's grippers (`draw_over`, ranked within the object),
+/// hidden where they pass behind the rendered surface (`surface_depth`, with [`OCCLUSION_SLACK`] of the
+/// object's radius to spare). Returns one PNG per view, in order.
 pub fn render_views(
     objects: &[Object3d],
     views: &[View3d],
@@ -381,8 +409,10 @@ pub fn render_views(
         .iter()
         .map(|o| o.gaussians.is_none().then(|| Splats::new(o)))
         .collect();
-    let centre = DVec3::from_array(centroid(objects)?);
+    let c = centroid(objects)?;
+    let centre = DVec3::from_array(c);
     let groups: Vec<&[Grasp]> = objects.iter().map(|o| o.grasps).collect();
+    let tolerance = OCCLUSION_SLACK * (scene_radius(objects, c, hand) - 0.5 * hand.finger.z1 as f64);
     views
         .iter()
         .map(|v| {
@@ -441,7 +471,12 @@ pub fn render_views(
             let rgb8 = crate::render::png::to_8bit(&img, false);
             let canvas = image::RgbImage::from_raw(v.width, v.height, rgb8)
                 .ok_or_else(|| Error::input("--png-3d: the rendered view has the wrong size"))?;
-            draw_on(canvas, &v.camera, None, &groups, hand)
+            let depth = surface_depth(&img.depth, &img.alpha, s);
+            let occluder = Occluder {
+                depth: &depth,
+                tolerance,
+            };
+            draw_over(canvas, &v.camera, None, &groups, hand, Some(&occluder))
         })
         .collect()
 }
