@@ -1083,7 +1083,11 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
 /// fixture's are seeded blobs of any colour and up to 0.2 TGS units wide) the object covers pixels (not white)
 /// and the view differs from the cloud run's. No `v.png` itself is written with `--turntable`. Returns the
 /// views.
-fn check_png_3d(tag: &str, pose: Option<[[f64; 4]; 4]>, source: Option<&str>) -> Vec<image::RgbImage> {
+fn check_png_3d(
+    tag: &str,
+    pose: Option<[[f64; 4]; 4]>,
+    source: Option<&str>,
+) -> Vec<image::RgbImage> {
     let d = tmp(tag);
     let (out, png, cloud) = (d.join("g.json"), d.join("v.png"), d.join("c.ply"));
     let n_views = 3usize;
@@ -1253,7 +1257,10 @@ fn grasp_png_3d_draws_the_grippers_where_each_view_projects_them() {
     let gauss = check_png_3d("png3d-gauss", None, None);
     for (k, (a, b)) in cloud.iter().zip(&gauss).enumerate() {
         let differ = a.pixels().zip(b.pixels()).filter(|(p, q)| p != q).count();
-        assert!(differ > 2_000, "view {k}: only {differ} pixels differ from the cloud's picture");
+        assert!(
+            differ > 2_000,
+            "view {k}: only {differ} pixels differ from the cloud's picture"
+        );
     }
 }
 
@@ -1374,8 +1381,15 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
     pipe.run(&ctx, &frame).unwrap(); // warm-up: pipelines and pool
     let r = pipe.run(&ctx, &frame).unwrap();
     let layout = pipe.result_layout();
-    let gl = layout.gaussians.as_ref().expect("the layout holds the Gaussians");
-    assert_eq!(gl.xyz.word, layout.mean_scale.end(), "after the grasps' parts");
+    let gl = layout
+        .gaussians
+        .as_ref()
+        .expect("the layout holds the Gaussians");
+    assert_eq!(
+        gl.xyz.word,
+        layout.mean_scale.end(),
+        "after the grasps' parts"
+    );
     assert_eq!((r.counts.submissions, r.counts.readbacks), (1, 1));
     assert_eq!(
         r.counts.readback_bytes,
@@ -1399,7 +1413,10 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
             worst * 1e3,
             bound * 1e3
         );
-        assert!(worst <= bound, "{what}: a centre is {worst} m from its point");
+        assert!(
+            worst <= bound,
+            "{what}: a centre is {worst} m from its point"
+        );
     };
     centres_on_the_cloud(&r, "camera distance");
     // A depth frame fits its scale to the depth first: its Gaussians ride in the same result part, moved by the
@@ -1422,7 +1439,10 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
     };
     let rd = pipe.run(&ctx, &depth_frame).unwrap();
     assert_eq!(rd.scale_source, "depth");
-    assert!((rd.scale - r.scale).abs() > 1e-6, "the depth fit moved the scale");
+    assert!(
+        (rd.scale - r.scale).abs() > 1e-6,
+        "the depth fit moved the scale"
+    );
     centres_on_the_cloud(&rd, "depth");
 
     let hand = tg_gpu::geometry::hand::HandModel::panda();
@@ -1449,8 +1469,9 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
     let rc: [[f64; 3]; 3] = std::array::from_fn(|i| std::array::from_fn(|j| m[4 * j + i]));
     let eye = [m[3], m[7], m[11]];
     let tc: [f64; 3] = std::array::from_fn(|i| -(0..3).map(|k| rc[i][k] * eye[k]).sum::<f64>());
-    let rr: [[f64; 3]; 3] =
-        std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| rc[i][k] * fg.rotation[k][j]).sum()));
+    let rr: [[f64; 3]; 3] = std::array::from_fn(|i| {
+        std::array::from_fn(|j| (0..3).map(|k| rc[i][k] * fg.rotation[k][j]).sum())
+    });
     let rt: [f64; 3] = std::array::from_fn(|i| (0..3).map(|k| rc[i][k] * fg.translation[k]).sum());
     let k = view.camera.intrinsics;
     let cam = Camera {
@@ -1517,7 +1538,10 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
             let xf = [u as f64, v as f64];
             // Only where no other gripper and no contact mark is drawn near.
             if drawn[1..].iter().any(|d| d.near(xf, 4.0))
-                || (xf[0] - drawn[0].contact[0]).abs().max((xf[1] - drawn[0].contact[1]).abs()) <= 4.0
+                || (xf[0] - drawn[0].contact[0])
+                    .abs()
+                    .max((xf[1] - drawn[0].contact[1]).abs())
+                    <= 4.0
             {
                 continue;
             }
@@ -1529,14 +1553,21 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
             };
             let got = pic.get_pixel(u as u32, v as u32).0;
             if z < surface + 0.8 * tol {
-                assert_eq!(got, [40, 200, 40], "best gripper at ({u}, {v}) in front of the surface");
+                assert_eq!(
+                    got,
+                    [40, 200, 40],
+                    "best gripper at ({u}, {v}) in front of the surface"
+                );
                 shown += 1;
             } else if z > surface + 1.2 * tol {
                 let d = (0..3)
                     .map(|c| (got[c] as i32 - want8[3 * i + c] as i32).abs())
                     .max()
                     .unwrap();
-                assert!(d <= 1, "best gripper at ({u}, {v}) behind the surface drawn: {got:?}");
+                assert!(
+                    d <= 1,
+                    "best gripper at ({u}, {v}) behind the surface drawn: {got:?}"
+                );
                 hidden += 1;
             }
         }
@@ -1544,7 +1575,11 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
     eprintln!("best gripper: {shown} outline points in front of the surface, {hidden} behind it");
     // The tiny fixture's seeded Gaussians are blobs over the whole view, so its best gripper lies mostly behind
     // them (`tests/view3d.rs` checks a finger in front of a surface is drawn and one behind hidden).
-    assert!(shown + hidden > 20, "{} outline points checked", shown + hidden);
+    assert!(
+        shown + hidden > 20,
+        "{} outline points checked",
+        shown + hidden
+    );
     let (mut compared, mut off, mut covered) = (0usize, 0usize, 0usize);
     for y in 0..view.height {
         for x in 0..view.width {
@@ -1562,7 +1597,9 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
             covered += (want.alpha[i] > 0.5) as usize;
         }
     }
-    eprintln!("{compared} pixels compared, {off} more than 1 off, {covered} covered by the Gaussians");
+    eprintln!(
+        "{compared} pixels compared, {off} more than 1 off, {covered} covered by the Gaussians"
+    );
     assert!(covered > 2_000, "the Gaussians cover {covered} pixels");
     assert!(off * 1000 <= compared, "{off} of {compared} pixels differ");
     // The cloud's splats of the same frame are another picture where the Gaussians are.

@@ -202,15 +202,10 @@ fn splats_land_where_the_view_projects_the_points() {
     assert!(render_views(&none, &vs, &hand).is_err());
 }
 
-/// Row-major rotation of the unit quaternion (w, x, y, z).
+/// Row-major rotation of the quaternion (w, x, y, z), normalised.
 fn quat_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
-    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let [w, x, y, z] = q.map(|v| v / n);
-    [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)],
-        [2.0 * (x * y + w * z), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - w * x)],
-        [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)],
-    ]
+    let m = glam::DMat3::from_quat(glam::DQuat::from_xyzw(q[1], q[2], q[3], q[0]).normalize());
+    m.transpose().to_cols_array_2d()
 }
 
 fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
@@ -293,7 +288,9 @@ fn frame_gaussians_render_as_the_camera_moved_into_tgs_frame() {
     let covered = b.alpha.iter().filter(|&&v| v > 0.5).count();
     assert!(covered > 2000, "the Gaussians cover {covered} pixels");
     let (worst, mean) = diff(&a.rgb, &b.rgb);
-    eprintln!("moved vs camera moved: max {worst:.2e}, mean {mean:.2e} over {covered} covered pixels");
+    eprintln!(
+        "moved vs camera moved: max {worst:.2e}, mean {mean:.2e} over {covered} covered pixels"
+    );
     assert!(worst < 0.01 && mean < 1e-4, "max {worst}, mean {mean}");
     let (worst_a, _) = diff(&a.alpha, &b.alpha);
     assert!(worst_a < 0.01, "alpha off by {worst_a}");
@@ -381,7 +378,16 @@ fn grippers_behind_the_surface_are_hidden() {
         intrinsics: k(),
         cam_to_world: None,
     };
-    let vs = views(&cam, 640, 480, centre, scene_radius(&objects, centre, &hand), [0.0, -1.0, 0.0], None).unwrap();
+    let vs = views(
+        &cam,
+        640,
+        480,
+        centre,
+        scene_radius(&objects, centre, &hand),
+        [0.0, -1.0, 0.0],
+        None,
+    )
+    .unwrap();
     let img = image::load_from_memory(&render_views(&objects, &vs, &hand).unwrap()[0])
         .unwrap()
         .to_rgb8();
@@ -392,14 +398,22 @@ fn grippers_behind_the_surface_are_hidden() {
         // Over the square (x from −0.045 to −0.025) and off it (x from −0.07 to −0.055).
         let over = -0.045 + 0.02 * i as f64 / 40.0;
         let off = -0.07 + 0.015 * i as f64 / 40.0;
-        for (sign, x, drawn) in [(-1.0, over, true), (1.0, over, false), (1.0, off, true), (-1.0, off, true)] {
+        for (sign, x, drawn) in [
+            (-1.0, over, true),
+            (1.0, over, false),
+            (1.0, off, true),
+            (-1.0, off, true),
+        ] {
             let (px, _) = v.camera.project(finger(sign, x));
             let c = img.get_pixel(px[0].round() as u32, px[1].round() as u32).0;
             if drawn {
                 assert_eq!(c, green, "finger {sign} at x = {x}: {c:?}");
             } else {
                 assert_ne!(c, green, "finger {sign} at x = {x} behind the square drawn");
-                assert!(c.iter().max().unwrap() - c.iter().min().unwrap() < 40, "{c:?} is no splat grey");
+                assert!(
+                    c.iter().max().unwrap() - c.iter().min().unwrap() < 40,
+                    "{c:?} is no splat grey"
+                );
             }
         }
     }

@@ -932,7 +932,9 @@ impl Pipeline {
             let (net, prepared, scale) = (net.clone(), prepared.clone(), *scale);
             let gaussians = match injected {
                 true => None,
-                false => self.frame_gaussians(&words[k * stride..k * stride + total], &seg, scale)?,
+                false => {
+                    self.frame_gaussians(&words[k * stride..k * stride + total], &seg, scale)?
+                }
             };
             out.push((
                 seg.id,
@@ -1399,7 +1401,8 @@ impl Pipeline {
         seg: &SegmentTicket,
         scale: f64,
     ) -> Result<Option<crate::pipeline::view3d::FrameGaussians>> {
-        let Some([xyz, opacity, scaling, rotation, sh]) = self.layout.slice(words)?.gaussians else {
+        let Some([xyz, opacity, scaling, rotation, sh]) = self.layout.slice(words)?.gaussians
+        else {
             return Ok(None);
         };
         if [xyz, opacity, scaling, rotation, sh]
@@ -2015,7 +2018,8 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
             // (the default source) add GPU work: the whole forward and their copy into the readback.
             keep_cloud: job.cloud.is_some() || job.png_3d.is_some(),
             keep_gaussians: job.png_3d.is_some()
-                && job.png_3d_source.unwrap_or_default() == crate::pipeline::view3d::Source::Gaussians,
+                && job.png_3d_source.unwrap_or_default()
+                    == crate::pipeline::view3d::Source::Gaussians,
             cond_view: job.cond_view,
             ..Default::default()
         },

@@ -144,7 +144,11 @@ impl FrameGaussians {
             out.rotations
                 .push([q.w as f32, q.x as f32, q.y as f32, q.z as f32]);
             let d = r.transpose() * (m - eye).normalize_or_zero();
-            let c = eval_sh(g.sh_degree, &g.sh[i * k..(i + 1) * k], d.as_vec3().to_array());
+            let c = eval_sh(
+                g.sh_degree,
+                &g.sh[i * k..(i + 1) * k],
+                d.as_vec3().to_array(),
+            );
             out.sh.extend(c.map(|v| v / SH_C0));
         }
         out
@@ -412,7 +416,8 @@ pub fn render_views(
     let c = centroid(objects)?;
     let centre = DVec3::from_array(c);
     let groups: Vec<&[Grasp]> = objects.iter().map(|o| o.grasps).collect();
-    let tolerance = OCCLUSION_SLACK * (scene_radius(objects, c, hand) - 0.5 * hand.finger.z1 as f64);
+    let tolerance =
+        OCCLUSION_SLACK * (scene_radius(objects, c, hand) - 0.5 * hand.finger.z1 as f64);
     views
         .iter()
         .map(|v| {
