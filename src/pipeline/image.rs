@@ -4,19 +4,20 @@
 //! with the real intrinsics given, the original warped into the virtual camera the grasps are mapped through
 //! instead, `CondView::Warp`, so an off-centre object keeps no keystone)
 //! → upload the condition image and camera vectors → ONE submission that records the reconstruction (by default
-//! only its point branch, `Record::Points`: the grasps read the dense cloud alone), maps the dense cloud into the
+//! only its point branch, `Record::Points`: the grasps read the dense cloud alone; the whole forward when the
+//! frame keeps its Gaussians for `--png-3d`, `PipelineOptions::keep_gaussians`), maps the dense cloud into the
 //! camera (or world) frame at metric scale and centres it on the GPU (`transform_points`, writing straight into
 //! Contact-GraspNet's input buffer), runs Contact-GraspNet, copies the grasps, their sample indices, the network's
-//! cloud and the frame's mean/scale into one result buffer, and copies that buffer to the host in the same
-//! submission → ONE readback → the same geometric post-processing as `grasp-cloud` on the CPU.
+//! cloud and the frame's mean/scale (and the kept Gaussians) into one result buffer, and copies that buffer to the
+//! host in the same submission → ONE readback → the same geometric post-processing as `grasp-cloud` on the CPU.
 //!
 //! `Pipeline::submit_inner` and `Pipeline::collect` are that list of steps, one method each: `prepare` →
-//! `upload_inputs` → `frame_transform` (the map and scale) → `record_reconstruction` → `record_frame_transform` →
-//! `record_grasp_network` → `record_result_copy` → `submit_with_read_back` (the `Ticket`) … `collect`:
-//! `network_output` → `postprocess` → the `FrameGrasps`. `run` is submit + collect; a loop keeps N tickets in
-//! flight (`examples/realtime.rs --in-flight N`). The
-//! result buffer's parts (grasps, sample rows, cloud, mean/scale) are named by one `ResultLayout`, built with the
-//! buffer: its `Region`s give the copies' destinations and slice the readback.
+//! `upload_inputs` → `frame_transform` (the map and scale) → `record_reconstruction` (→ `record_gaussians_copy`)
+//! → `record_frame_transform` → `record_grasp_network` → `record_result_copy` → `submit_with_read_back` (the
+//! `Ticket`) … `collect`: `network_output` (→ `frame_gaussians`) → `postprocess` → the `FrameGrasps`. `run` is
+//! submit + collect; a loop keeps N tickets in flight (`examples/realtime.rs --in-flight N`). The result buffer's
+//! parts (grasps, sample rows, cloud, mean/scale, the kept Gaussians) are named by one `ResultLayout`, built with
+//! the buffer: its `Region`s give the copies' destinations and slice the readback.
 //!
 //! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback. With `--depth` the scale and
 //! the offset along the viewing ray are fitted to the depth pixels, which needs the reconstructed cloud on the host
