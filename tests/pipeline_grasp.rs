@@ -536,6 +536,53 @@ fn result_layout_packs_every_region_once() {
     assert!(l.slice(&words[1..]).is_err());
 }
 
+/// `ResultLayout::with_gaussians`: the same regions as `new`, then the five Gaussian regions of their tensors'
+/// shapes, packed after them; the readback's slice gives each; `new` has none.
+#[test]
+fn result_layout_with_gaussians_packs_them_after_the_rest() {
+    use tg_gpu::pipeline::image::ResultLayout;
+    let (s, n, k) = (2048, 16384, 16);
+    let plain = ResultLayout::new(s, n);
+    assert!(plain.gaussians.is_none());
+    let l = ResultLayout::with_gaussians(s, n, k);
+    let mut next = 0;
+    for (name, r) in l.regions() {
+        assert_eq!(r.word, next, "{name} starts where the previous region ends");
+        next = r.end();
+    }
+    assert_eq!(next, l.total);
+    assert_eq!(
+        l.mean_scale, plain.mean_scale,
+        "the grasps' parts are where they were"
+    );
+    let g = l.gaussians.as_ref().unwrap();
+    assert_eq!(g.xyz.word, plain.total);
+    let shapes: Vec<Vec<usize>> = g.regions().iter().map(|(_, r)| r.shape.clone()).collect();
+    assert_eq!(
+        shapes,
+        [
+            vec![n, 3],
+            vec![n, 1],
+            vec![n, 3],
+            vec![n, 4],
+            vec![n, k, 3]
+        ]
+    );
+    assert_eq!(l.total - plain.total, n * (3 + 1 + 3 + 4 + 3 * k));
+    let words: Vec<u32> = (0..l.total as u32).collect();
+    let v = l.slice(&words).unwrap();
+    let parts = v.gaussians.unwrap();
+    for (part, (name, r)) in parts.iter().zip(g.regions()) {
+        assert_eq!(part.len(), r.len(), "{name}");
+        assert_eq!(
+            part[0].to_bits(),
+            r.word as u32,
+            "{name} starts at its word"
+        );
+    }
+    assert!(plain.slice(&words).is_err(), "a readback of another layout");
+}
+
 /// A grasps-only frame (the default: the point branch alone) gives the grasps of a whole-forward frame on the same
 /// input, bit for bit (the same cloud reaches the network), with fewer dispatches; both read back once.
 #[test]

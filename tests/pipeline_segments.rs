@@ -226,6 +226,75 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
     );
 }
 
+/// `PipelineOptions::keep_gaussians` on a two-segment frame: still one submission and one readback, and each
+/// segment's Gaussians are its own (its own crop, reconstruction and scale): moved by its map, every centre lies
+/// within the decoder's restricted offset (√3·0.6/32 TGS units, times its scale) of its own cloud point; the
+/// grasps are those of the grasps-only frame.
+#[test]
+fn segments_keep_their_own_gaussians() {
+    let ctx = test_context();
+    let w8 = weights();
+    let image = tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap();
+    let (w, h) = (image.width, image.height);
+    let ids = two_or_three(w, h, false);
+    let frame = Frame {
+        image: (&image).into(),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale: Scale::ObjectSize(0.12),
+        segmap: Some(FrameSegmap {
+            width: w,
+            height: h,
+            ids: ids.clone(),
+            segments: SegmentChoice::All,
+        }),
+    };
+    let run = |keep_gaussians: bool| {
+        let opts = PipelineOptions {
+            keep_gaussians,
+            ..Default::default()
+        };
+        let pipe = Pipeline::new(&ctx, &w8, opts).unwrap();
+        pipe.run_segments(&ctx, &frame).unwrap()
+    };
+    let plain = run(false);
+    let kept = run(true);
+    assert_eq!((kept.counts.submissions, kept.counts.readbacks), (1, 1));
+    for (sg, p) in kept.segments.iter().zip(&plain.segments) {
+        assert!(p.result.gaussians.is_none());
+        same(&sg.result, &p.result, &format!("segment {}", sg.id));
+        let r = &sg.result;
+        let fg = r.gaussians.as_ref().expect("the segment's Gaussians");
+        let bound = 3f64.sqrt() * 0.6 / 32.0 * fg.scale + 1e-5;
+        assert!((fg.scale - r.scale).abs() < 1e-9, "its own scale");
+        let worst = fg
+            .tgs
+            .means
+            .iter()
+            .zip(r.cloud.chunks_exact(3))
+            .map(|(m, c)| {
+                let p = fg.apply(m.map(f64::from));
+                (0..3)
+                    .map(|k| (p[k] - c[k] as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .fold(0f64, f64::max);
+        assert!(
+            worst <= bound,
+            "segment {}: a centre {worst} m off (bound {bound})",
+            sg.id
+        );
+    }
+    let (a, b) = (&kept.segments[0].result, &kept.segments[1].result);
+    assert_ne!(
+        a.gaussians.as_ref().unwrap().tgs,
+        b.gaussians.as_ref().unwrap().tgs,
+        "two segments, two reconstructions"
+    );
+}
+
 /// Without intrinsics, the segments of a frame share one camera (TGS's over the whole image), so they sit in one
 /// camera frame; with `--depth` every segment's scale is fitted to its own pixels, the reconstructions are read
 /// back together (2 submissions, 2 readbacks for the whole frame), and each segment equals its single-segment
@@ -338,7 +407,8 @@ fn run(args: &[String]) -> (Option<i32>, String) {
 
 /// `tg-gpu grasp --segmap` end to end: exit 0, the JSON grouped by segment id (3 then 8) with per-segment counts,
 /// flags, scale and crop and the frame's one submission; `--npy` one [n, 17] array whose object-id column holds
-/// each segment's id for its rows in order; `--png` the photo's size; `--png-3d` both segments' splats.
+/// each segment's id for its rows in order; `--png` the photo's size; `--png-3d --png-3d-source cloud` both
+/// segments' splats.
 #[test]
 fn grasp_command_with_a_segmap() {
     let d = tmp("cli");
@@ -365,6 +435,8 @@ fn grasp_command_with_a_segmap() {
         s(&png),
         "--png-3d",
         s(&png3d),
+        "--png-3d-source",
+        "cloud",
     ]));
     assert_eq!(code, Some(0), "{msg}");
     let doc: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
