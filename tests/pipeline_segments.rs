@@ -141,6 +141,29 @@ fn same(a: &FrameGrasps, b: &FrameGrasps, what: &str) {
     }
 }
 
+/// A frame of `image` with the segmentation map `ids` (its size) selecting `segments`, each segment's scale fitted
+/// to a 12 cm object, through `intrinsics` (None: TGS's camera over the whole image).
+fn segmap_frame<'a>(
+    image: &'a tg_gpu::io::image::Rgba8,
+    ids: &[u32],
+    intrinsics: Option<Intrinsics>,
+    segments: SegmentChoice,
+) -> Frame<'a> {
+    Frame {
+        image: image.into(),
+        mask: None,
+        intrinsics,
+        camera_pose: None,
+        scale: Scale::ObjectSize(0.12),
+        segmap: Some(FrameSegmap {
+            width: image.width,
+            height: image.height,
+            ids: ids.to_vec(),
+            segments,
+        }),
+    }
+}
+
 /// Two segments in one frame: one submission and one readback, ids in order, each equal to its single-segment
 /// frame; the segments differ from each other (their own crops and scales); the second multi-segment frame creates
 /// no buffer; `--segment` order is kept; `run` refuses a frame of several segments.
@@ -159,19 +182,7 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
         cx: 127.0,
         cy: 129.5,
     };
-    let frame = |segments: SegmentChoice| Frame {
-        image: (&image).into(),
-        mask: None,
-        intrinsics: Some(k),
-        camera_pose: None,
-        scale: Scale::ObjectSize(0.12),
-        segmap: Some(FrameSegmap {
-            width: w,
-            height: h,
-            ids: ids.clone(),
-            segments,
-        }),
-    };
+    let frame = |segments| segmap_frame(&image, &ids, Some(k), segments);
     let all = pipe.run_segments(&ctx, &frame(SegmentChoice::All)).unwrap();
     assert_eq!(
         (all.counts.submissions, all.counts.readbacks),
@@ -237,19 +248,7 @@ fn segments_keep_their_own_gaussians() {
     let image = tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap();
     let (w, h) = (image.width, image.height);
     let ids = two_or_three(w, h, false);
-    let frame = Frame {
-        image: (&image).into(),
-        mask: None,
-        intrinsics: None,
-        camera_pose: None,
-        scale: Scale::ObjectSize(0.12),
-        segmap: Some(FrameSegmap {
-            width: w,
-            height: h,
-            ids: ids.clone(),
-            segments: SegmentChoice::All,
-        }),
-    };
+    let frame = segmap_frame(&image, &ids, None, SegmentChoice::All);
     let run = |keep_gaussians: bool| {
         let opts = PipelineOptions {
             keep_gaussians,
