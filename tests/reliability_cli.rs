@@ -317,7 +317,7 @@ fn outputs_are_checked_before_any_work() {
     std::fs::remove_dir_all(&d).ok();
 }
 
-/// `grasp --png-3d [--turntable N]`: every bad output is refused by the plan, before the weights are read or a
+/// `grasp --png-3d [--turntable N] [--png-3d-source S]`: every bad output or flag is refused by the plan, before the weights are read or a
 /// GPU opened, naming the flag or file, with nothing written (no frame of a turntable either).
 #[test]
 fn grasp_png_3d_outputs_are_checked_before_any_work() {
@@ -363,6 +363,14 @@ fn grasp_png_3d_outputs_are_checked_before_any_work() {
         &["--turntable 100000", "at most 3600"],
     );
     check(&["--turntable", "3"], &["--turntable", "no --png-3d"]);
+    check(
+        &["--png-3d-source", "cloud"],
+        &["--png-3d-source", "no --png-3d"],
+    );
+    check(
+        &["--png-3d", s(&v), "--png-3d-source", "mesh"],
+        &["--png-3d-source", "mesh"],
+    );
     check(
         &["--png-3d", s(&d.join("v.jpg"))],
         &["--png-3d", "v.jpg", ".png"],

@@ -127,7 +127,8 @@ fn render_pngs_are_byte_identical() {
 }
 
 /// `grasp IMAGE --png-3d --turntable 2` on the tiny fixture: both views byte-identical across two processes (the
-/// views are drawn on the CPU from the frame's readback; the JSON holds timings, so it is not compared).
+/// views are drawn on the CPU from the frame's readback, here its Gaussians, the default source; the JSON holds
+/// timings, so it is not compared).
 #[test]
 fn grasp_png_3d_views_are_byte_identical() {
     let tiny = root().join("tests/data/tgs-tiny");
