@@ -1,7 +1,8 @@
 //! Headless PNGs of grasps drawn as gripper wireframes (CPU raster, no GPU or window needed): over a cloud
 //! (`render_png`, an orthographic view) or on the image the grasps came from, through its camera (`Pinhole`):
 //! the depth image (`render_depth_png`, for a depth-image input) or the input photo (`draw_on` over it, the image
-//! path); both draw the segment outlines and grippers with `draw_on`.
+//! path); both draw the segment outlines and grippers with `draw_on`. Over a rendered view (`grasp --png-3d`),
+//! `draw_over` also hides each gripper where it passes behind the view's surface depth (`Occluder`).
 //!
 //! View: orthographic, looking down at 50° elevation from azimuth −60° around the cloud's z axis (z up, the
 //! training frame); points shaded by depth, target-mask points orange; each grasp as the outline of the hand `View::hand` (the run's gripper) — stem from

@@ -18,8 +18,8 @@
 //!   more for it (the cloud rides in the readback anyway). An object without Gaussians (an injected cloud,
 //!   `Pipeline::run_with_cloud`) is always drawn this way.
 //!
-//! Either way the scene goes through the CPU reference renderer (`render::render_cpu`), then `grasp::draw::draw_on`
-//! draws every gripper through the same camera (`View3d::camera`) with a depth test against the rendered surface
+//! Either way the scene goes through the CPU reference renderer (`render::render_cpu`), then
+//! `grasp::draw::draw_over` draws every gripper through the same camera (`View3d::camera`) with a depth test against the rendered surface
 //! (`surface_depth`: the renderer's blended depth where a pixel is at least half covered), so a finger behind the
 //! object is hidden; a gripper point up to [`OCCLUSION_SLACK`] of the object's radius behind that surface still
 //! shows (a contact lies on it). The contact marks are drawn on top whatever hides them.
@@ -117,6 +117,8 @@ impl FrameGaussians {
     pub fn seen_from(&self, eye: [f64; 3]) -> Gaussians {
         let g = &self.tgs;
         let r = self.rot();
+        // A proper rotation (the frame map's and the camera pose's, both checked rigid): a quaternion exists.
+        debug_assert!(r.determinant() > 0.0, "the frame map reflects");
         let qr = DQuat::from_mat3(&r);
         let eye = DVec3::from_array(eye);
         let k = g.sh_coeffs() * 3;
