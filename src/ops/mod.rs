@@ -8,6 +8,7 @@ pub mod ball_query;
 pub mod batchnorm;
 pub mod build_grasps;
 pub mod conv;
+pub mod depth_fit;
 pub mod elementwise;
 pub mod fps;
 pub mod gaussian_mlp;
@@ -71,4 +72,5 @@ pub static SHADERS: &[&ShaderSpec] = &[
     grasp_candidates::GRASP_CANDIDATES.spec(),
     grasp_score::GRASP_SCORE.spec(),
     warp::WARP.spec(),
+    depth_fit::DEPTH_FIT.spec(),
 ];

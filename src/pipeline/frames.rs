@@ -50,6 +50,7 @@ use crate::io::depth::{DepthImage, Intrinsics};
 use crate::io::image::RgbaView;
 use crate::models::tgs::camera::CondCamera;
 use crate::models::tgs::image::COND_SIZE;
+use crate::ops::depth_fit::{self, DepthFitGeometry, DepthFitOut};
 use crate::ops::warp::Homography;
 use crate::pipeline::preprocess::{CropBox, Cut, FILL_RATIO_DEN, FILL_RATIO_NUM};
 use crate::{Error, Result};
@@ -59,10 +60,6 @@ pub type Mat3 = [[f64; 3]; 3];
 pub type Mat4 = [[f64; 4]; 4];
 pub type Vec3 = [f64; 3];
 
-/// Smallest inlier threshold of the depth fit, relative to the depth (1e-4: 0.05 mm at 0.5 m). Only noiseless
-/// depth reaches it (the MAD term rules otherwise); it must stay below the sub-millimetre residuals of the points
-/// just behind a silhouette that the z-buffer lets through, which would otherwise flatten the fitted relief.
-pub const DEPTH_TAU_FLOOR: f64 = 1e-4;
 /// Tolerance for `camera_to_world`: max |RᵀR − I| entry, |det − 1| and the last row (`io::pose`'s, shared with
 /// `grasp-cloud`).
 pub use crate::io::pose::RIGID_TOL;
@@ -100,11 +97,6 @@ fn compose(r: DMat3, t: DVec3) -> Mat4 {
         t.extend(1.0),
     ))
 }
-/// Determinant of a row-major 3×3 as r₀·(r₁ × r₂).
-fn det_rows(m: &Mat3) -> f64 {
-    vec3(m[0]).dot(vec3(m[1]).cross(vec3(m[2])))
-}
-
 fn points_of(cloud: &[f32], what: &str) -> Result<Vec<Vec3>> {
     if cloud.is_empty() || !cloud.len().is_multiple_of(3) {
         return Err(Error::input(format!(
@@ -561,7 +553,7 @@ pub struct DepthFit {
     pub threshold_m: f64,
     /// False when the visible depth relief was too small to separate scale from offset (offset fixed at 0).
     pub offset_fitted: bool,
-    /// Cost evaluations of the offset search.
+    /// Candidate offsets evaluated (2K + 1 per round of `ops::depth_fit`).
     pub evaluations: usize,
 }
 
@@ -613,7 +605,7 @@ pub fn fit_scale(map: &FrameMap, cloud: &[f32], source: &ScaleSource) -> Result<
             Ok(done(map.with_scale(size / ext, 0.0)?, None))
         }
         ScaleSource::Depth { depth, mask } => {
-            let (s, off, stats) = fit_depth(map, &pts, depth, mask)?;
+            let (s, off, stats) = fit_depth(map, cloud, depth, mask)?;
             Ok(done(map.with_scale(s, off)?, Some(stats)))
         }
     }
@@ -631,86 +623,58 @@ pub fn largest_extent(pts: &[Vec3]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-fn median(v: &mut [f64]) -> f64 {
-    let n = v.len();
-    let (_, m, _) = v.select_nth_unstable_by(n / 2, |a, b| a.total_cmp(b));
-    *m
+/// The depth fit's camera for `map` at scale 1 and offset 0 (`ops::depth_fit`): v = R·p + d_eff·axis.
+pub fn depth_fit_geometry(map: &FrameMap) -> DepthFitGeometry {
+    let k = &map.intrinsics;
+    DepthFitGeometry {
+        r: map.r,
+        t1: map.axis.map(|v| v * map.distance_per_scale),
+        axis: map.axis,
+        k: [k.fx, k.fy, k.cx, k.cy],
+        width: map.crop.width,
+        height: map.crop.height,
+    }
 }
 
-/// Depth at original pixel-edge coordinates `x`: a least-squares plane through the valid, masked pixels of the 3×3
-/// block around the nearest pixel that agree with the block's median to 1 % (one surface: outlier pixels and the
-/// background across a silhouette drop out), evaluated at `x`; the median itself when the agreeing pixels are
-/// collinear or fewer than 3; None when the block has no valid masked pixel.
-fn sample_depth(depth: &DepthImage, mask: &[bool], x: [f64; 2]) -> Option<f64> {
-    let (w, h) = (depth.width as isize, depth.height as isize);
-    let (u, v) = (x[0] - 0.5, x[1] - 0.5);
-    let (c0, r0) = (u.round() as isize, v.round() as isize);
-    let mut px: [(f64, f64, f64); 9] = [(0.0, 0.0, 0.0); 9];
-    let mut n = 0;
-    for r in r0 - 1..=r0 + 1 {
-        for c in c0 - 1..=c0 + 1 {
-            if c < 0 || r < 0 || c >= w || r >= h {
-                continue;
-            }
-            let i = (r * w + c) as usize;
-            let z = depth.metres[i] as f64;
-            if mask[i] && z.is_finite() && z > 0.0 {
-                px[n] = (c as f64 - u, r as f64 - v, z);
-                n += 1;
-            }
-        }
+/// The error a depth fit's status stands for (`valid`: the valid depth pixels under the mask; `depth_name`
+/// names the depth image), or None when it holds.
+pub fn depth_fit_error(out: &DepthFitOut, valid: usize, depth_name: &str) -> Option<Error> {
+    match out.status {
+        depth_fit::STATUS_OK => None,
+        depth_fit::STATUS_TOO_FEW => Some(Error::input(format!(
+            "{depth_name}: depth fit: only {} visible reconstruction points fall on valid depth pixels under \
+             the mask ({valid} such pixels); expected at least {} — is the depth registered to the image?",
+            out.count,
+            depth_fit::MIN_OBS
+        ))),
+        _ => Some(Error::input(format!(
+            "{depth_name}: depth fit failed (scale {}); the depth does not match the reconstruction",
+            out.count
+        ))),
     }
-    if n == 0 {
-        return None;
-    }
-    let mut zs: Vec<f64> = px[..n].iter().map(|p| p.2).collect();
-    let zmed = median(&mut zs);
-    let keep: Vec<(f64, f64, f64)> = px[..n]
-        .iter()
-        .filter(|p| (p.2 - zmed).abs() <= 0.01 * zmed)
-        .copied()
-        .collect();
-    if keep.len() < 3 {
-        return Some(zmed);
-    }
-    // normal equations of z = a + b·du + c·dv; a is the depth at x (du = dv = 0)
-    let mut m = [[0.0; 3]; 3];
-    let mut rhs = [0.0; 3];
-    for &(du, dv, z) in &keep {
-        let f = [1.0, du, dv];
-        for i in 0..3 {
-            for j in 0..3 {
-                m[i][j] += f[i] * f[j];
-            }
-            rhs[i] += f[i] * z;
-        }
-    }
-    let d = det_rows(&m);
-    if d.abs() < 1e-9 * keep.len() as f64 {
-        return Some(zmed);
-    }
-    // Cramer's rule for the first unknown
-    let ma = [
-        [rhs[0], m[0][1], m[0][2]],
-        [rhs[1], m[1][1], m[1][2]],
-        [rhs[2], m[2][1], m[2][2]],
-    ];
-    Some(det_rows(&ma) / d)
 }
 
-/// Robust fit of scale σ and offset δ along `axis` to the masked depth. Write the metric point as
-/// q = σ·(v + e·axis) with v the scale-1 camera coordinates and e = δ/σ: the pixel a point lands on depends on e
-/// only (scaling about the camera centre keeps rays), so for each e the observed depths are fixed and σ(e) is a
-/// 1-D robust fit (median ratio). e is chosen by minimising the median absolute depth residual over the visible
-/// points (least median of squares: robust to half the points being outliers; a visible point that lands on no
-/// valid masked pixel counts as an outlier) on a grid over ±(the cloud's largest extent), refined by golden
-/// section, then polished on a truncated quadratic (inliers: 3·1.4826·MAD, floored at `DEPTH_TAU_FLOOR` of the depth); then σ
-/// is refitted by least squares over the inliers.
-/// Without enough depth relief among the seen points (std < 1 % of their depth) e cannot be separated from σ and
-/// is fixed at 0.
+impl DepthFit {
+    /// The statistics of a fit's outcome.
+    pub fn of(out: &DepthFitOut) -> DepthFit {
+        DepthFit {
+            visible: out.visible,
+            observed: out.observed,
+            inliers: out.inliers,
+            rms_m: out.rms_m,
+            threshold_m: out.threshold_m,
+            offset_fitted: out.offset_fitted,
+            evaluations: out.evaluations,
+        }
+    }
+}
+
+/// Robust fit of scale σ and offset δ along `axis` to the masked depth: the CPU reference of the kernel the
+/// pipeline records (`ops::depth_fit`, whose module doc is the estimator: LMedS over the visible points,
+/// unobserved = outlier, then inlier least squares for σ).
 fn fit_depth(
     map: &FrameMap,
-    pts: &[Vec3],
+    cloud: &[f32],
     depth: &DepthImage,
     mask: &[bool],
 ) -> Result<(f64, f64, DepthFit)> {
@@ -730,227 +694,18 @@ fn fit_depth(
             w * h
         )));
     }
-    let valid = (0..w * h)
-        .filter(|&i| mask[i] && depth.metres[i].is_finite() && depth.metres[i] > 0.0)
-        .count();
+    let (enc, area) = depth_fit::encode_depth(&depth.metres, mask);
+    let valid = enc.iter().filter(|&&z| z > 0.0).count();
     if valid == 0 {
         return Err(Error::input(
             "depth image: no valid depth pixel (finite, > 0) under the object mask; expected at least one",
         ));
     }
-    let m1 = map.with_scale(1.0, 0.0)?;
-    let v: Vec<Vec3> = pts.iter().map(|&p| m1.apply(p)).collect();
-    let visible = visible_points(&m1, &v, mask);
-    let a = map.axis;
-    // (model depth at scale 1, observed depth) per visible point that lands on a valid masked pixel
-    let observe = |e: f64| -> Vec<(f64, f64)> {
-        visible
-            .iter()
-            .filter_map(|&i| {
-                let q = (vec3(v[i]) + vec3(a) * e).to_array();
-                let px = m1.project(q)?;
-                sample_depth(depth, mask, px).map(|z| (q[2], z))
-            })
-            .collect()
-    };
-    const MIN_OBS: usize = 3;
-    let too_few = |n: usize| {
-        Error::input(format!(
-            "depth fit: only {n} visible reconstruction points fall on valid depth pixels under the mask \
-             ({valid} such pixels); expected at least {MIN_OBS} — is the depth registered to the image?"
-        ))
-    };
-    let n_vis = visible.len();
-    // σ(e) by median ratio and the LMedS cost over all visible points (unobserved = +∞)
-    let calls = std::cell::Cell::new(0usize);
-    let eval = |e: f64| -> Option<(f64, f64, usize)> {
-        calls.set(calls.get() + 1);
-        let obs = observe(e);
-        if obs.len() < MIN_OBS || obs.len() * 2 <= n_vis {
-            return None;
-        }
-        let mut ratios: Vec<f64> = obs.iter().map(|&(m, z)| z / m).collect();
-        let s = median(&mut ratios);
-        let mut res: Vec<f64> = obs.iter().map(|&(m, z)| (z - s * m).abs()).collect();
-        res.resize(n_vis, f64::INFINITY);
-        Some((median(&mut res), s, obs.len()))
-    };
-    let obs0 = observe(0.0);
-    if obs0.len() < MIN_OBS {
-        return Err(too_few(obs0.len()));
+    let out = depth_fit::depth_fit_cpu(cloud, &enc, area, &depth_fit_geometry(map))?;
+    if let Some(e) = depth_fit_error(&out, valid, "depth image") {
+        return Err(e);
     }
-    let n0 = obs0.len() as f64;
-    let mean0 = obs0.iter().map(|o| o.0).sum::<f64>() / n0;
-    let std0 = (obs0.iter().map(|o| (o.0 - mean0).powi(2)).sum::<f64>() / n0).sqrt();
-    let offset_fitted = std0 >= 0.01 * mean0;
-    let mut e = 0.0;
-    if offset_fitted {
-        let span = largest_extent(pts);
-        const GRID: usize = 64;
-        let step = 2.0 * span / GRID as f64;
-        let cost = |e: f64| eval(e).map_or(f64::INFINITY, |c| c.0);
-        let mut best = (cost(0.0), 0.0);
-        for k in 0..=GRID {
-            let x = -span + step * k as f64;
-            let c = cost(x);
-            if c < best.0 {
-                best = (c, x);
-            }
-        }
-        let (x, c) = golden(&cost, best.1 - step, best.1 + step, 1e-6 * span);
-        e = if c <= best.0 { x } else { best.1 };
-        // The median is robust but coarse; polish e on a truncated quadratic (inliers by the MAD at the LMedS
-        // optimum) over the same bracket, which uses every inlier's residual.
-        if let Some((_, s_e, _)) = eval(e) {
-            let mut absr: Vec<f64> = observe(e)
-                .iter()
-                .map(|&(m, z)| (z - s_e * m).abs())
-                .collect();
-            let mut zs: Vec<f64> = observe(e).iter().map(|o| o.1).collect();
-            let tau = (3.0 * 1.4826 * median(&mut absr)).max(DEPTH_TAU_FLOOR * median(&mut zs));
-            let trunc = |x: f64| -> f64 {
-                let Some((_, s_x, _)) = eval(x) else {
-                    return f64::INFINITY;
-                };
-                let obs = observe(x);
-                let s_ls = ls_scale(&obs, s_x, tau).unwrap_or(s_x);
-                let sse: f64 = obs
-                    .iter()
-                    .map(|&(m, z)| (z - s_ls * m).powi(2).min(tau * tau))
-                    .sum();
-                sse + tau * tau * (n_vis - obs.len()) as f64
-            };
-            let (x, c) = golden(&trunc, e - step, e + step, 1e-6 * span);
-            if c <= trunc(e) {
-                e = x;
-            }
-        }
-    }
-    let (_, s0, _) = eval(e)
-        .or_else(|| eval(0.0))
-        .ok_or_else(|| too_few(obs0.len()))?;
-    let obs = observe(e);
-    // least squares on the inliers for σ (e fixed)
-    let mut s = s0;
-    let mut stats = DepthFit {
-        visible: n_vis,
-        observed: obs.len(),
-        inliers: 0,
-        rms_m: 0.0,
-        threshold_m: 0.0,
-        offset_fitted,
-        evaluations: calls.get(),
-    };
-    let mut zs: Vec<f64> = obs.iter().map(|o| o.1).collect();
-    let z_med = median(&mut zs);
-    let floor = DEPTH_TAU_FLOOR * z_med;
-    for _ in 0..5 {
-        let mut absr: Vec<f64> = obs.iter().map(|&(m, z)| (z - s * m).abs()).collect();
-        let tau = (3.0 * 1.4826 * median(&mut absr)).max(floor);
-        let inl: Vec<(f64, f64)> = obs
-            .iter()
-            .filter(|&&(m, z)| (z - s * m).abs() <= tau)
-            .copied()
-            .collect();
-        if inl.len() < MIN_OBS {
-            return Err(too_few(inl.len()));
-        }
-        s = inl.iter().map(|o| o.0 * o.1).sum::<f64>() / inl.iter().map(|o| o.0 * o.0).sum::<f64>();
-        let ss: f64 = inl.iter().map(|&(m, z)| (z - s * m).powi(2)).sum();
-        stats.inliers = inl.len();
-        stats.rms_m = (ss / inl.len() as f64).sqrt();
-        stats.threshold_m = tau;
-    }
-    if !(s.is_finite() && s > 0.0) {
-        return Err(Error::input(format!(
-            "depth fit failed (scale {s}); the depth does not match the reconstruction"
-        )));
-    }
-    Ok((s, s * e, stats))
-}
-
-/// Least squares σ for z ≈ σ·m over the observations within `tau` of the guess `s`; None with fewer than 3.
-fn ls_scale(obs: &[(f64, f64)], s: f64, tau: f64) -> Option<f64> {
-    let inl = obs.iter().filter(|&&(m, z)| (z - s * m).abs() <= tau);
-    let (mut zm, mut mm, mut n) = (0.0, 0.0, 0);
-    for &(m, z) in inl {
-        zm += z * m;
-        mm += m * m;
-        n += 1;
-    }
-    (n >= 3).then(|| zm / mm)
-}
-
-/// Golden-section minimum of `f` on [lo, hi] to `tol`: (argmin, min) among the probes.
-fn golden(f: &dyn Fn(f64) -> f64, mut lo: f64, mut hi: f64, tol: f64) -> (f64, f64) {
-    let g = 0.5 * (5f64.sqrt() - 1.0);
-    let (mut x1, mut x2) = (hi - g * (hi - lo), lo + g * (hi - lo));
-    let (mut c1, mut c2) = (f(x1), f(x2));
-    while hi - lo > tol.max(1e-12) {
-        if c1 <= c2 {
-            hi = x2;
-            (x2, c2) = (x1, c1);
-            x1 = hi - g * (hi - lo);
-            c1 = f(x1);
-        } else {
-            lo = x1;
-            (x1, c1) = (x2, c2);
-            x2 = lo + g * (hi - lo);
-            c2 = f(x2);
-        }
-    }
-    if c1 <= c2 {
-        (x1, c1)
-    } else {
-        (x2, c2)
-    }
-}
-
-/// Indices of the points (scale-1 camera coordinates) visible from the camera: a z-buffer over cells sized so that
-/// about six front-surface points share a cell; a point is visible when within 3 cell widths (metric, at its depth)
-/// of its cell's nearest point — steep faces up to ~70° pass, the far side of the object does not.
-fn visible_points(m1: &FrameMap, v: &[Vec3], mask: &[bool]) -> Vec<usize> {
-    let (w, h) = (m1.crop.width, m1.crop.height);
-    let proj: Vec<Option<(usize, usize)>> = v
-        .iter()
-        .map(|&q| {
-            let p = m1.project(q)?;
-            let (c, r) = (p[0].floor(), p[1].floor());
-            (c >= 0.0 && r >= 0.0 && (c as usize) < w && (r as usize) < h)
-                .then_some((c as usize, r as usize))
-        })
-        .collect();
-    let n_in = proj
-        .iter()
-        .filter(|p| p.is_some_and(|(c, r)| mask[r * w + c]))
-        .count()
-        .max(1);
-    let area = mask.iter().filter(|&&m| m).count() as f64;
-    let cell = (12.0 * area / n_in as f64).sqrt().max(1.0);
-    let (gw, gh) = (
-        (w as f64 / cell).ceil() as usize,
-        (h as f64 / cell).ceil() as usize,
-    );
-    let cell_of = |(c, r): (usize, usize)| {
-        ((r as f64 / cell) as usize).min(gh - 1) * gw + ((c as f64 / cell) as usize).min(gw - 1)
-    };
-    let mut zmin = vec![f64::INFINITY; gw * gh];
-    for (i, p) in proj.iter().enumerate() {
-        if let Some(p) = p {
-            let k = cell_of(*p);
-            zmin[k] = zmin[k].min(v[i][2]);
-        }
-    }
-    let f = m1.intrinsics.fx.min(m1.intrinsics.fy);
-    proj.iter()
-        .enumerate()
-        .filter_map(|(i, p)| {
-            let z = v[i][2];
-            let tol = 3.0 * cell * z / f;
-            p.filter(|_| z <= zmin[cell_of(p.unwrap())] + tol)
-                .map(|_| i)
-        })
-        .collect()
+    Ok((out.sigma, out.delta, DepthFit::of(&out)))
 }
 
 // ---------------------------------------------------------------- rigid transforms (camera → world)
