@@ -1,8 +1,10 @@
 // Map a point cloud into the grasp network's frame in one workgroup: p' = s·(A·p + t0), then centre on the mean.
 // s is the given scale, or (fit_extent = 1) target / (largest axis-aligned extent of the input), so an object of
 // known size needs no readback. Reductions are fixed-order trees over WG threads (deterministic).
+// With SCALE_BUFFER = 1, s is read from the device (scale_src[0], e.g. a depth fit recorded before it in the same
+// submission) and fit_extent / scale are ignored.
 // Outputs: out = p' − mean (n × 3), stats = (mean.x, mean.y, mean.z, s).
-// Host constants: WG (a power of two).
+// Host constants: WG (a power of two), SCALE_BUFFER (0 or 1).
 
 struct Params {
     a0: vec4<f32>,   // row 0 of A, t0.x in w
@@ -18,6 +20,9 @@ struct Params {
 @group(0) @binding(1) var<storage, read> src: array<f32>;         // n x 3
 @group(0) @binding(2) var<storage, read_write> out: array<f32>;   // n x 3
 @group(0) @binding(3) var<storage, read_write> stats: array<f32>;  // 4
+#if SCALE_BUFFER
+@group(0) @binding(4) var<storage, read> scale_src: array<f32>;    // s at element 0
+#end
 
 var<workgroup> red_a: array<vec3<f32>, WG>;
 var<workgroup> red_b: array<vec3<f32>, WG>;
@@ -35,6 +40,9 @@ fn mapped(q: vec3<f32>, s: f32) -> vec3<f32> {
 fn transform_points(@builtin(local_invocation_id) lid: vec3<u32>) {
     let t = lid.x;
     var s = p.scale;
+#if SCALE_BUFFER
+    s = scale_src[0];
+#else
     if (p.fit_extent == 1u) {
         var lo = vec3<f32>(3.4e38);
         var hi = vec3<f32>(-3.4e38);
@@ -57,6 +65,7 @@ fn transform_points(@builtin(local_invocation_id) lid: vec3<u32>) {
         s = p.fit_to / max(max(e.x, e.y), max(e.z, 1e-30));
         workgroupBarrier();
     }
+#end
     var acc = vec3<f32>(0.0);
     for (var i = t; i < p.n; i = i + WG) {
         acc = acc + mapped(load(i), s);

@@ -7,7 +7,9 @@
 mod common;
 
 use common::{max_abs, test_context, Rng};
-use tg_gpu::ops::transform_points::{transform_points, transform_points_cpu, MapScale, PointMap};
+use tg_gpu::ops::transform_points::{
+    transform_points, transform_points_cpu, transform_points_scaled, MapScale, PointMap,
+};
 
 fn rotation(rng: &mut Rng) -> [[f32; 3]; 3] {
     // A random unit quaternion → rotation matrix.
@@ -89,4 +91,51 @@ fn transform_points_rejects_bad_shapes() {
         transform_points(st, &src, &m, &out, &stats)
     });
     assert!(r.is_err());
+}
+
+/// The buffer-driven form: s read from the device (a depth fit's σ) gives the fixed-scale reference's output.
+#[test]
+fn transform_points_scaled_matches_cpu() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("transform_points_scaled");
+    for n in [1usize, 2053, 16384] {
+        let pts = rng.vec_uniform(3 * n, -0.7, 0.6);
+        let s = rng.range(0.1, 3.0);
+        let m = PointMap {
+            a: rotation(&mut rng),
+            t0: [
+                rng.range(-1.0, 1.0),
+                rng.range(-1.0, 1.0),
+                rng.range(0.5, 2.0),
+            ],
+            // ignored by the scaled form: a different value would show
+            scale: MapScale::FitExtent(7.0),
+        };
+        let (want, want_stats) = transform_points_cpu(
+            &pts,
+            &PointMap {
+                scale: MapScale::Fixed(s),
+                ..m
+            },
+        );
+        let src = ctx.upload_f32(&pts, &[n, 3]).unwrap();
+        let scale = ctx.upload_f32(&[s, rng.range(5.0, 9.0)], &[2]).unwrap();
+        let (out, stats) = ctx
+            .run("transform_points_scaled test", |st| {
+                let out = st.alloc_f32(&[n, 3])?;
+                let stats = st.alloc_f32(&[4])?;
+                transform_points_scaled(st, &src, &m, &scale, &out, &stats)?;
+                Ok((out, stats))
+            })
+            .unwrap();
+        let got = ctx.download_f32(&out).unwrap();
+        let got_stats = ctx.download_f32(&stats).unwrap();
+        let mag = s as f64 * 3.0;
+        let e = max_abs(&got, &want);
+        let es = max_abs(&got_stats, &want_stats);
+        eprintln!("n {n} s {s}: points {e:.2e}, stats {es:.2e}");
+        // the bound of `transform_points_matches_cpu`
+        assert!(e < 1e-5 * mag.max(1.0), "points off by {e}");
+        assert!(es < 1e-5 * mag.max(1.0), "mean/scale off by {es}");
+    }
 }

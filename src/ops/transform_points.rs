@@ -2,7 +2,8 @@
 //! (TGS object frame → camera or world frame) and s either given or fitted so the largest axis-aligned extent of
 //! the input equals a known object size; then the cloud is centred on its mean, which the network expects. The
 //! mean and the scale used come back beside the points so the caller can restore the frame without a readback
-//! of its own.
+//! of its own. `transform_points_scaled` reads s from a device buffer instead (a depth fit's σ, recorded before
+//! it in the same submission: `ops::depth_fit`).
 
 use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::params_layout;
@@ -11,7 +12,7 @@ use crate::{Error, Result};
 pub static TRANSFORM_POINTS: Shader<Params> = Shader::new(ShaderSpec {
     name: "transform_points",
     source: include_str!("../../shaders/transform_points.wgsl"),
-    consts: &[("WG", WG)],
+    consts: &[("WG", WG), ("SCALE_BUFFER", 0)],
     floats: &[],
     params: params_layout!(Params {
         a0,
@@ -101,12 +102,42 @@ pub fn transform_points_cpu(points: &[f32], m: &PointMap) -> (Vec<f32>, [f32; 4]
     )
 }
 
+/// As `transform_points` with s = `scale[0]` (f32), read on the device when the dispatch runs; `m.scale` is
+/// ignored.
+pub fn transform_points_scaled(
+    st: &mut Stage,
+    points: &Tensor,
+    m: &PointMap,
+    scale: &Tensor,
+    out: &Tensor,
+    meta: &Tensor,
+) -> Result<()> {
+    if scale.dtype != DType::F32 || scale.numel() == 0 {
+        return Err(Error::shape(
+            "transform_points",
+            format!("scale {:?}: expected f32 with s at element 0", scale.shape),
+        ));
+    }
+    record(st, points, m, Some(scale), out, meta)
+}
+
 /// GPU form: writes the centred points into `out` (`[n, 3]`, may be a view of a larger buffer) and
 /// (mean, s) into `meta` (4 floats).
 pub fn transform_points(
     st: &mut Stage,
     points: &Tensor,
     m: &PointMap,
+    out: &Tensor,
+    meta: &Tensor,
+) -> Result<()> {
+    record(st, points, m, None, out, meta)
+}
+
+fn record(
+    st: &mut Stage,
+    points: &Tensor,
+    m: &PointMap,
+    scale_src: Option<&Tensor>,
     out: &Tensor,
     meta: &Tensor,
 ) -> Result<()> {
@@ -137,8 +168,20 @@ pub fn transform_points(
         scale,
         fit_to,
     };
-    let k = st
-        .ctx()
-        .kernel(&TRANSFORM_POINTS, "transform_points", &[])?;
-    st.dispatch(&k, &p, &[points, out, meta], [1, 1, 1])
+    match scale_src {
+        None => {
+            let k = st
+                .ctx()
+                .kernel(&TRANSFORM_POINTS, "transform_points", &[])?;
+            st.dispatch(&k, &p, &[points, out, meta], [1, 1, 1])
+        }
+        Some(s) => {
+            let k = st.ctx().kernel(
+                &TRANSFORM_POINTS,
+                "transform_points",
+                &[("SCALE_BUFFER", 1)],
+            )?;
+            st.dispatch(&k, &p, &[points, out, meta, s], [1, 1, 1])
+        }
+    }
 }
