@@ -947,9 +947,9 @@ fn frames_in_flight_equal_blocking_frames() {
 }
 
 /// A successful depth frame: the depth image is rendered (z-buffer, holes filled from neighbours) from the cloud
-/// of a frame at a known camera distance, so the depth fit must recover that frame's scale; the frame is 2
-/// submissions and 2 readbacks (the reconstruction with its cloud's readback, then the rest) and, repeated,
-/// creates no buffer.
+/// of a frame at a known camera distance, so the depth fit must recover that frame's scale; the frame is 1
+/// submission and 1 readback (the fit runs on the GPU between the reconstruction and the frame transform, and its
+/// outcome rides in the readback) and, repeated, creates no buffer.
 #[test]
 fn depth_frame_recovers_the_scale_of_the_depth() {
     use tg_gpu::io::depth::DepthImage;
@@ -1031,10 +1031,16 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
         assert!(rel < 0.005, "scale {} against {}", r.scale, known.scale);
         assert_eq!(
             (r.counts.submissions, r.counts.readbacks),
-            (2, 2),
+            (1, 1),
             "{:?}",
             r.counts
         );
+        // the fit's statistics come back in the readback
+        let fit = r.depth_fit.as_ref().expect("a depth frame reports its fit");
+        eprintln!("  {fit:?}");
+        assert!(fit.visible > 0 && fit.observed <= fit.visible && fit.inliers <= fit.observed);
+        assert!(fit.inliers >= 3 && fit.rms_m.is_finite() && fit.threshold_m > 0.0);
+        assert!(known.depth_fit.is_none());
         if round == 1 {
             assert_eq!(
                 r.counts.buffers, 0,

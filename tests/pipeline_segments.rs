@@ -227,8 +227,8 @@ fn segments_of_a_frame_in_one_submission_equal_single_segment_frames() {
 }
 
 /// Without intrinsics, the segments of a frame share one camera (TGS's over the whole image), so they sit in one
-/// camera frame; with `--depth` every segment's scale is fitted to its own pixels, the reconstructions are read
-/// back together (2 submissions, 2 readbacks for the whole frame), and each segment equals its single-segment
+/// camera frame; with `--depth` every segment's scale is fitted to its own pixels on the GPU, in the frame's one
+/// submission (1 submission, 1 readback for the whole frame), and each segment equals its single-segment
 /// depth frame given the same shared camera.
 #[test]
 fn depth_segments_fit_each_scale_and_share_one_camera() {
@@ -263,7 +263,7 @@ fn depth_segments_fit_each_scale_and_share_one_camera() {
         .unwrap();
     assert_eq!(
         (all.counts.submissions, all.counts.readbacks),
-        (2, 2),
+        (1, 1),
         "{:?}",
         all.counts
     );

@@ -163,9 +163,33 @@ pub struct CropDoc {
 /// The metric scale of an image-path frame.
 #[derive(Serialize, Debug, Clone)]
 pub struct ScaleDoc<'a> {
+    /// A depth frame's fit (`pipeline::frames::DepthFit`); absent for the other sources.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth_fit: Option<DepthFitDoc>,
     pub metres_per_tgs_unit: f64,
     pub nominal: bool,
     pub source: &'a str,
+}
+
+/// What a depth frame's scale fit found (`pipeline::frames::DepthFit`).
+#[derive(Serialize, Debug, Clone)]
+pub struct DepthFitDoc {
+    /// Candidate offsets evaluated.
+    pub evaluations: usize,
+    /// Observations kept by the final inlier threshold.
+    pub inliers: usize,
+    /// Visible points that fell on a valid masked depth pixel.
+    pub observed: usize,
+    /// False when the depth's relief was too small to separate the offset from the scale (offset 0).
+    pub offset_fitted: bool,
+    /// The fitted shift along the crop centre's ray, metres.
+    pub offset_m: f64,
+    /// RMS depth residual of the inliers, metres.
+    pub rms_m: f64,
+    /// The final inlier threshold, metres.
+    pub threshold_m: f64,
+    /// Reconstruction points judged visible from the camera.
+    pub visible: usize,
 }
 
 fn wide3(v: [f32; 3]) -> [f64; 3] {

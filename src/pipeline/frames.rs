@@ -555,6 +555,8 @@ pub struct DepthFit {
     pub offset_fitted: bool,
     /// Candidate offsets evaluated (2K + 1 per round of `ops::depth_fit`).
     pub evaluations: usize,
+    /// The fitted offset δ along the crop centre's ray (metres).
+    pub offset_m: f64,
 }
 
 /// The chosen scale.
@@ -665,6 +667,7 @@ impl DepthFit {
             threshold_m: out.threshold_m,
             offset_fitted: out.offset_fitted,
             evaluations: out.evaluations,
+            offset_m: out.delta,
         }
     }
 }

@@ -44,7 +44,7 @@ use crate::geometry::plausible::{
     check_depth_range, check_scale, CAMERA_DISTANCE_M, OBJECT_SIZE_M,
 };
 use crate::gpu::{Context, Counts, DType, PendingReadback, Stage, Tensor};
-use crate::grasp::output::{CountsDoc, CropDoc, GraspDoc, ScaleDoc};
+use crate::grasp::output::{CountsDoc, CropDoc, DepthFitDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_object, PostOptions, PostStats};
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::io::image::RgbaImage;
@@ -54,12 +54,14 @@ use crate::models::tgs::camera::CondCamera;
 use crate::models::tgs::image::{cond_from_rgba, CondImage, COND_SIZE};
 use crate::models::tgs::model::{Record, Tgs, TgsInputs, TgsOutput, TgsPoints, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
-use crate::ops::transform_points::{transform_points, MapScale, PointMap};
+use crate::ops::depth_fit::{depth_fit, encode_depth, DepthFitGeometry, DepthFitOut};
+use crate::ops::transform_points::{transform_points, transform_points_scaled, MapScale, PointMap};
 use crate::outputs::OutputPlan;
 use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
 pub use crate::pipeline::frames::CondView;
 use crate::pipeline::frames::{
-    camera_to_world, default_intrinsics, fit_scale, warp_view, FrameMap, Rigid, ScaleSource,
+    camera_to_world, default_intrinsics, depth_fit_error, depth_fit_geometry, warp_view, DepthFit,
+    FrameMap, Rigid,
 };
 use crate::pipeline::preprocess::{cut, object_mask, CropBox, Mask, MaskSource, Preprocessed};
 pub use crate::pipeline::scene::SegmentChoice;
@@ -376,6 +378,8 @@ pub struct FrameGrasps {
     /// metres per TGS unit, and where it came from.
     pub scale: f64,
     pub scale_source: &'static str,
+    /// A depth frame's fit statistics (from the frame's one readback).
+    pub depth_fit: Option<DepthFit>,
     pub mask_source: MaskSource,
     /// The square the condition image was cut from; for a warped frame (`CondView::Warp`) the square whose centre's
     /// ray and side define the virtual camera (`frames::warp_view`, fractional pixels).
@@ -419,6 +423,8 @@ struct SegmentTicket {
     /// The segment id and its pixels (None: a frame without a segmentation map).
     id: Option<(u32, usize)>,
     offset: [f64; 3],
+    /// A depth frame's (valid pixels, offset direction): the fit's outcome rides in the readback.
+    fit: Option<(usize, [f64; 3])>,
     pre: Preprocessed,
     intrinsics: Intrinsics,
 }
@@ -487,6 +493,9 @@ pub struct Pipeline {
     slots: std::cell::RefCell<Vec<TgsInputs>>,
     /// `[n, 3]` a cloud given in place of the reconstruction (`run_with_cloud`: geometry tests, known objects).
     injected: Tensor,
+    /// One depth input per crop of a depth frame (`ops::depth_fit::encode_depth`: the depth under the crop's
+    /// mask), made when a frame first needs it at its image size and reused after.
+    depth_in: std::cell::RefCell<Vec<Tensor>>,
 }
 
 /// One part of the frame's result buffer: where it starts (in 32-bit words), its shape and element type.
@@ -549,6 +558,9 @@ pub struct ResultLayout {
     pub cloud: Region,
     /// `[4]` f32: the mean the frame transform took out (x, y, z) and the scale it applied.
     pub mean_scale: Region,
+    /// `[ops::depth_fit::OUT_WORDS]` f32: a depth frame's fit (σ, δ, its status and statistics:
+    /// `DepthFitOut::from_words`); unused by other frames.
+    pub depth_fit: Region,
     /// Words in the whole buffer.
     pub total: usize,
 }
@@ -559,6 +571,7 @@ pub struct ResultWords<'w> {
     pub sample_rows: &'w [u32],
     pub cloud: &'w [f32],
     pub mean_scale: &'w [f32],
+    pub depth_fit: &'w [f32],
 }
 
 impl ResultLayout {
@@ -579,22 +592,25 @@ impl ResultLayout {
         let sample_rows = region(vec![samples], DType::U32);
         let cloud = region(vec![n, 3], DType::F32);
         let mean_scale = region(vec![4], DType::F32);
+        let depth_fit = region(vec![crate::ops::depth_fit::OUT_WORDS], DType::F32);
         ResultLayout {
             grasps,
             sample_rows,
             cloud,
             mean_scale,
+            depth_fit,
             total: next,
         }
     }
 
     /// Every region by name, in buffer order.
-    pub fn regions(&self) -> [(&'static str, &Region); 4] {
+    pub fn regions(&self) -> [(&'static str, &Region); 5] {
         [
             ("grasps", &self.grasps),
             ("sample_rows", &self.sample_rows),
             ("cloud", &self.cloud),
             ("mean_scale", &self.mean_scale),
+            ("depth_fit", &self.depth_fit),
         ]
     }
 
@@ -612,6 +628,7 @@ impl ResultLayout {
             sample_rows: self.sample_rows.words(words),
             cloud: self.cloud.f32s(words),
             mean_scale: self.mean_scale.f32s(words),
+            depth_fit: self.depth_fit.f32s(words),
         })
     }
 }
@@ -632,6 +649,20 @@ struct FrameTransform {
     map: PointMap,
     /// Added to the kernel's mean on the host (the map's constant part, which centring takes out).
     offset: [f64; 3],
+    /// With a depth image: the fit recorded before the transform, whose σ the transform reads on the device.
+    fit: Option<FitPlan>,
+}
+
+/// A crop's depth fit (`ops::depth_fit`): its camera, its depth input and what collect needs of it.
+struct FitPlan {
+    geometry: DepthFitGeometry,
+    /// The depth under the crop's mask (`encode_depth`) and the mask's pixels.
+    depth: Vec<f32>,
+    area: usize,
+    /// Valid depth pixels under the mask (for the error of a failed fit).
+    valid: usize,
+    /// The output-frame direction the fitted offset δ moves the cloud's mean along (per metre of δ).
+    dir: [f64; 3],
 }
 
 impl Pipeline {
@@ -659,6 +690,7 @@ impl Pipeline {
             result: std::cell::RefCell::new(result),
             slots: std::cell::RefCell::new(vec![slot]),
             injected: ctx.upload_f32(&vec![0f32; 3 * n], &[n, 3])?,
+            depth_in: std::cell::RefCell::new(Vec::new()),
         })
     }
 
@@ -843,11 +875,17 @@ impl Pipeline {
         let t = Instant::now();
         let outputs = (0..segments.len())
             .map(|k| {
-                self.network_output(&words[k * stride..k * stride + total], segments[k].offset)
+                self.network_output(
+                    &words[k * stride..k * stride + total],
+                    segments[k].offset,
+                    segments[k].fit,
+                )
             })
             .collect::<Result<Vec<_>>>()?;
         let mut out = Vec::with_capacity(segments.len());
-        for (k, (seg, (net, prepared, scale))) in segments.into_iter().zip(&outputs).enumerate() {
+        for (k, (seg, (net, prepared, scale, depth_fit))) in
+            segments.into_iter().zip(&outputs).enumerate()
+        {
             // The frame's other objects are obstacles: their clouds, moved into this one's network frame.
             let clouds: Vec<&Prepared> = outputs.iter().map(|o| &o.1).collect();
             let neighbours = neighbour_points(&clouds, k);
@@ -866,6 +904,7 @@ impl Pipeline {
                     frame: if world { "world" } else { "camera" },
                     scale,
                     scale_source,
+                    depth_fit: depth_fit.clone(),
                     mask_source: seg.pre.mask_source,
                     crop: seg.pre.crop,
                     intrinsics: seg.intrinsics,
@@ -889,10 +928,10 @@ impl Pipeline {
     }
 
     /// A frame, step by step: CPU preprocessing (one crop per selected segment) → upload each crop's inputs into
-    /// its own set → the frame transforms (their scale may need the reconstructions first: `--depth`) → ONE
-    /// submission recording, crop by crop, the reconstruction, the frame transform, Contact-GraspNet and the
-    /// copies into the crop's part of the result buffer, with its readback requested → the ticket; `collect`
-    /// then waits, post-processes on the CPU and builds the result.
+    /// its own set → the frame transforms (with `--depth`, each crop's depth input uploaded too) → ONE
+    /// submission recording, crop by crop, the reconstruction, the depth fit (`--depth`), the frame transform,
+    /// Contact-GraspNet and the copies into the crop's part of the result buffer, with its readback requested →
+    /// the ticket; `collect` then waits, post-processes on the CPU and builds the result.
     fn submit_inner(
         &self,
         ctx: &Context,
@@ -922,22 +961,23 @@ impl Pipeline {
         let gpu_start = Instant::now();
         let slots = self.slots.borrow();
         self.upload_inputs(ctx, &slots, &preps, injected)?;
-        let (transforms, early) = self.frame_transforms(ctx, frame, &slots, &preps, injected)?;
+        let transforms = self.frame_transforms(ctx, frame, &preps)?;
+        let depth_in = self.depth_in.borrow();
         let t_record = Instant::now();
         let mut st = ctx.stage("image → grasps");
         for (i, transform) in transforms.iter().enumerate() {
             let res = self.result_slot(i);
             // This crop's reconstruction is dropped at the end of its turn, so the next crop's reuses its buffers.
             let recon;
-            let cloud_tgs = match (injected, &early) {
-                (Some(_), _) => &self.injected,
-                (None, Some(clouds)) => &self.cloud_slot(clouds, i),
-                (None, None) => {
+            let cloud_tgs = match injected {
+                Some(_) => &self.injected,
+                None => {
                     recon = self.record_reconstruction(&mut st, &slots[i])?;
                     recon.points()
                 }
             };
-            let net_in = self.record_frame_transform(&mut st, cloud_tgs, &transform.map, &res)?;
+            let net_in =
+                self.record_frame_transform(&mut st, cloud_tgs, transform, depth_in.get(i), &res)?;
             let g = self.record_grasp_network(&mut st)?;
             self.record_result_copy(&mut st, &g, &net_in, &res)?;
         }
@@ -960,26 +1000,12 @@ impl Pipeline {
                 .map(|((id, prep), tr)| SegmentTicket {
                     id,
                     offset: tr.offset,
+                    fit: tr.fit.map(|f| (f.valid, f.dir)),
                     pre: prep.pre,
                     intrinsics: prep.intrinsics,
                 })
                 .collect(),
         })
-    }
-
-    /// Words from one crop's cloud to the next's in a depth frame's clouds buffer (aligned for binding).
-    fn cloud_words(&self) -> usize {
-        (3 * self.n).next_multiple_of(SLOT_ALIGN_WORDS)
-    }
-
-    /// Crop `i`'s `[n, 3]` cloud in the clouds buffer of a depth frame's first submission.
-    fn cloud_slot(&self, clouds: &Tensor, i: usize) -> Tensor {
-        Tensor {
-            buf: clouds.buf.clone(),
-            shape: vec![self.n, 3],
-            dtype: DType::F32,
-            offset: clouds.offset + (4 * self.cloud_words() * i) as u64,
-        }
     }
 
     /// Step 1 (CPU): the frame's crops — one per selected segment of its segmentation map (checked: the map's
@@ -1082,95 +1108,85 @@ impl Pipeline {
         }
     }
 
-    /// Step 3: each crop's frame transform (map and scale). With `--depth` the scales are fitted to the
-    /// reconstructed clouds, so every crop's reconstruction runs first in one submission of its own, its cloud
-    /// copied into a `[k, n, 3]` buffer read back once; that buffer is returned to feed the grasp stage (nothing is
-    /// recomputed).
+    /// Step 3: each crop's frame transform (map and scale). With `--depth` the scale is fitted on the device
+    /// (`ops::depth_fit`, recorded after the crop's reconstruction in the frame's one submission), so the crop's
+    /// depth input (the depth under its mask) is written here into its own buffer.
     #[allow(clippy::type_complexity)]
     fn frame_transforms(
         &self,
         ctx: &Context,
         frame: &Frame,
-        slots: &[TgsInputs],
         preps: &[(Option<(u32, usize)>, Prepped)],
-        injected: Option<&[f32]>,
-    ) -> Result<(Vec<FrameTransform>, Option<Tensor>)> {
-        let Scale::Depth(_) = &frame.scale else {
-            let t = preps
-                .iter()
-                .map(|(_, p)| self.frame_transform(frame, p, None))
-                .collect::<Result<Vec<_>>>()?;
-            return Ok((t, None));
-        };
-        if let Some(c) = injected {
-            return Ok((
-                vec![self.frame_transform(frame, &preps[0].1, Some(c))?],
-                None,
-            ));
-        }
-        let k = preps.len();
-        let mut st = ctx.stage("tgs (for the depth fit)");
-        let clouds = st.alloc_f32(&[k * self.cloud_words()])?;
-        for (i, slot) in slots.iter().enumerate().take(k) {
-            let out = self.record_reconstruction(&mut st, slot)?;
-            st.copy(out.points(), &self.cloud_slot(&clouds, i))?;
-        }
-        let rb = st.read_back(&clouds);
-        st.submit()?;
-        let host: Vec<f32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb)?);
+    ) -> Result<Vec<FrameTransform>> {
         let t = preps
             .iter()
-            .enumerate()
-            .map(|(i, (_, p))| {
-                let at = self.cloud_words() * i;
-                self.frame_transform(frame, p, Some(&host[at..at + 3 * self.n]))
-            })
+            .map(|(_, p)| self.frame_transform(frame, p))
             .collect::<Result<Vec<_>>>()?;
-        Ok((t, Some(clouds)))
+        let mut inputs = self.depth_in.borrow_mut();
+        for (i, plan) in t.iter().enumerate() {
+            let Some(plan) = &plan.fit else { continue };
+            let px = plan.depth.len();
+            if inputs.len() <= i {
+                inputs.push(ctx.upload_f32(&plan.depth, &[px])?);
+            } else if inputs[i].numel() != px {
+                inputs[i] = ctx.upload_f32(&plan.depth, &[px])?;
+            } else {
+                ctx.write(&inputs[i], &plan.depth)?;
+            }
+        }
+        Ok(t)
     }
 
-    /// One crop's frame transform; `cloud` is its reconstruction (TGS frame) when the scale is fitted to depth.
-    fn frame_transform(
-        &self,
-        frame: &Frame,
-        prep: &Prepped,
-        cloud: Option<&[f32]>,
-    ) -> Result<FrameTransform> {
+    /// One crop's frame transform, with its depth fit's plan when the scale is fitted to depth.
+    fn frame_transform(&self, frame: &Frame, prep: &Prepped) -> Result<FrameTransform> {
         let map = &prep.map;
         // The map is p ↦ s·(R·p + d_eff·axis) + offset·axis (camera frame); with a pose, world = R_w·cam + t_w.
         // The kernel applies s·(A·p + t0) and centres; the constant part c only moves the mean, which it takes out
-        // again, so c is added back to the mean on the host.
+        // again, so c is added back to the mean on the host (a depth fit's offset once its outcome is read back).
         let t1 = map.axis.map(|v| v * map.distance_per_scale);
-        let (scale, offset_m) = match &frame.scale {
-            Scale::Nominal => (MapScale::Fixed(1.0), 0.0),
-            Scale::CameraDistance(d) => (MapScale::Fixed((d / map.distance_per_scale) as f32), 0.0),
-            Scale::ObjectSize(m) => (MapScale::FitExtent(*m as f32), 0.0),
+        let (scale, fit) = match &frame.scale {
+            Scale::Nominal => (MapScale::Fixed(1.0), None),
+            Scale::CameraDistance(d) => {
+                (MapScale::Fixed((d / map.distance_per_scale) as f32), None)
+            }
+            Scale::ObjectSize(m) => (MapScale::FitExtent(*m as f32), None),
             Scale::Depth(depth) => {
-                let cloud = cloud.ok_or_else(|| {
-                    Error::Device("the depth fit needs the reconstruction on the host".into())
-                })?;
-                let fit = fit_scale(
-                    map,
-                    cloud,
-                    &ScaleSource::Depth {
-                        depth,
-                        mask: &prep.pre.mask,
-                    },
-                )?;
-                (MapScale::Fixed(fit.map.scale as f32), fit.map.offset)
+                let (w, h) = (map.crop.width, map.crop.height);
+                if (depth.width, depth.height) != (w, h) || prep.pre.mask.len() != w * h {
+                    return Err(Error::input(format!(
+                        "the depth image is {}×{}, the object mask {} pixels; expected the image's size {w}×{h}",
+                        depth.width,
+                        depth.height,
+                        prep.pre.mask.len()
+                    )));
+                }
+                let (enc, area) = encode_depth(&depth.metres, &prep.pre.mask);
+                let valid = enc.iter().filter(|&&z| z > 0.0).count();
+                let dir = match &prep.pose {
+                    Some(p) => p.rotate(map.axis),
+                    None => map.axis,
+                };
+                let plan = FitPlan {
+                    geometry: depth_fit_geometry(map),
+                    depth: enc,
+                    area,
+                    valid,
+                    dir,
+                };
+                // the scale comes from the fit's buffer (`transform_points_scaled`)
+                (MapScale::Fixed(1.0), Some(plan))
             }
         };
-        let c_cam = map.axis.map(|v| v * offset_m);
         let (a, t0, offset) = match &prep.pose {
-            Some(p) => (p.rotate_mat(&map.r), p.rotate(t1), p.apply(c_cam)),
-            None => (map.r, t1, c_cam),
+            Some(p) => (p.rotate_mat(&map.r), p.rotate(t1), p.t),
+            None => (map.r, t1, [0.0; 3]),
         };
         let map = PointMap {
             a: a.map(|row| row.map(|v| v as f32)),
             t0: t0.map(|v| v as f32),
             scale,
         };
-        Ok(FrameTransform { map, offset })
+        Ok(FrameTransform { map, offset, fit })
     }
 
     /// Step 4 (recorded): the reconstruction, as much of it as `PipelineOptions::record` asks for.
@@ -1181,19 +1197,33 @@ impl Pipeline {
         })
     }
 
-    /// Step 5 (recorded): TGS's cloud → the output frame at metric scale, centred, written straight into
-    /// Contact-GraspNet's input buffer (returned); the mean and scale go to the crop's part `res` of the result
-    /// buffer.
+    /// Step 5 (recorded): with a depth image, the fit of the crop's scale and offset to it (`ops::depth_fit`;
+    /// its outcome copied into the crop's part `res` of the result buffer); then TGS's cloud → the output frame at
+    /// metric scale (the fit's σ read on the device, else the host's), centred, written straight into
+    /// Contact-GraspNet's input buffer (returned); the mean and scale go to `res`.
     fn record_frame_transform(
         &self,
         st: &mut Stage,
         cloud_tgs: &Tensor,
-        map: &PointMap,
+        tr: &FrameTransform,
+        depth_in: Option<&Tensor>,
         res: &Tensor,
     ) -> Result<Tensor> {
         let net_in = self.cgn.input_view(self.n);
         let mean_scale = self.layout.mean_scale.view(res);
-        transform_points(st, cloud_tgs, map, &net_in, &mean_scale)?;
+        match (&tr.fit, depth_in) {
+            (Some(plan), Some(depth)) => {
+                let fit = depth_fit(st, cloud_tgs, depth, plan.area, &plan.geometry)?;
+                transform_points_scaled(st, cloud_tgs, &tr.map, &fit, &net_in, &mean_scale)?;
+                st.copy(&fit, &self.layout.depth_fit.view(res))?;
+            }
+            (Some(_), None) => {
+                return Err(Error::Device(
+                    "a depth frame's crop has no depth input".into(),
+                ))
+            }
+            (None, _) => transform_points(st, cloud_tgs, &tr.map, &net_in, &mean_scale)?,
+        }
         Ok(net_in)
     }
 
@@ -1242,8 +1272,29 @@ impl Pipeline {
         &self,
         words: &[u32],
         offset: [f64; 3],
-    ) -> Result<(CgnOutput, Prepared, f64)> {
+        fit: Option<(usize, [f64; 3])>,
+    ) -> Result<(CgnOutput, Prepared, f64, Option<DepthFit>)> {
         let r = self.layout.slice(words)?;
+        // A depth frame's fit first: a failed one explains whatever followed it.
+        let mut offset = offset;
+        let depth = match fit {
+            None => None,
+            Some((valid, dir)) => {
+                let out = DepthFitOut::from_words(r.depth_fit)?;
+                if let Some(e) = depth_fit_error(&out, valid, "the depth image") {
+                    return Err(e);
+                }
+                if !(out.delta.is_finite() && out.sigma.is_finite()) {
+                    return Err(Error::input(
+                        "the depth fit produced a non-finite scale or offset; check the depth image",
+                    ));
+                }
+                for k in 0..3 {
+                    offset[k] += dir[k] * out.delta;
+                }
+                Some(DepthFit::of(&out))
+            }
+        };
         if let Some(bad) = r.sample_rows.iter().find(|&&i| i as usize >= self.n) {
             return Err(Error::Device(format!(
                 "the grasp network returned sample row {bad} for a {}-point cloud",
@@ -1278,7 +1329,7 @@ impl Pipeline {
             mask: None,
             seed: None,
         };
-        Ok((net, prepared, st4[3] as f64))
+        Ok((net, prepared, st4[3] as f64, depth))
     }
 
     /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud, the
@@ -1880,6 +1931,16 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
         submissions: all.counts.submissions,
     };
     let scale_doc = |r: &FrameGrasps| ScaleDoc {
+        depth_fit: r.depth_fit.as_ref().map(|f| DepthFitDoc {
+            evaluations: f.evaluations,
+            inliers: f.inliers,
+            observed: f.observed,
+            offset_fitted: f.offset_fitted,
+            offset_m: f.offset_m,
+            rms_m: f.rms_m,
+            threshold_m: f.threshold_m,
+            visible: f.visible,
+        }),
         metres_per_tgs_unit: r.scale,
         nominal: r.scale_source == "nominal",
         source: r.scale_source,
