@@ -234,18 +234,15 @@ fn sample_depth(x: vec2<f32>) -> f32 {
     var du: array<f32, 9>;
     var dv: array<f32, 9>;
     var n = 0u;
-    for (var dr = -1; dr <= 1; dr = dr + 1) {
-        for (var dc = -1; dc <= 1; dc = dc + 1) {
-            let r = r0 + dr;
-            let c = c0 + dc;
-            if (c < 0 || r < 0 || c >= i32(p.w) || r >= i32(p.h)) {
-                continue;
-            }
+    for (var j = 0; j < 9; j = j + 1) {
+        let r = r0 + j / 3 - 1;
+        let c = c0 + j % 3 - 1;
+        if (c >= 0 && r >= 0 && c < i32(p.w) && r < i32(p.h)) {
             let z = depth[u32(r) * p.w + u32(c)];
             if (z > 0.0) {
                 zs[n] = z;
-                du[n] = f32(dc);
-                dv[n] = f32(dr);
+                du[n] = f32(c - c0);
+                dv[n] = f32(r - r0);
                 n = n + 1u;
             }
         }
@@ -253,17 +250,21 @@ fn sample_depth(x: vec2<f32>) -> f32 {
     if (n == 0u) {
         return -1.0;
     }
-    var sorted = zs;
-    for (var a = 1u; a < n; a = a + 1u) {
-        let key = sorted[a];
-        var b = a;
-        while (b > 0u && sorted[b - 1u] > key) {
-            sorted[b] = sorted[b - 1u];
-            b = b - 1u;
+    // the median (rank n/2): the first value with at most n/2 below it and more than n/2 at or below it
+    let rank = n / 2u;
+    var zmed = zs[0];
+    for (var a = 0u; a < n; a = a + 1u) {
+        var below = 0u;
+        var upto = 0u;
+        for (var b = 0u; b < n; b = b + 1u) {
+            below = below + select(0u, 1u, zs[b] < zs[a]);
+            upto = upto + select(0u, 1u, zs[b] <= zs[a]);
         }
-        sorted[b] = key;
+        if (below <= rank && upto > rank) {
+            zmed = zs[a];
+            break;
+        }
     }
-    let zmed = sorted[n / 2u];
     // normal equations of z = a + b·du + c·dv
     var m00 = 0.0; var m01 = 0.0; var m02 = 0.0; var m11 = 0.0; var m12 = 0.0; var m22 = 0.0;
     var q0 = 0.0; var q1 = 0.0; var q2 = 0.0;

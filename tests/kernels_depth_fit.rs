@@ -12,15 +12,16 @@
 //! implementations keep different ones: measured, σ then differs by up to ~1.5e-3 and δ by ~1 mm. Two such fits
 //! are equally consistent with the depth: each lands the median point within the other's residual, so the bound
 //! is on where they put the cloud: every point within the final inlier threshold τ (3·1.4826·MAD, about 4.4 noise
-//! standard deviations) of the other fit's, σ within 1 %, and the visible, observed and inlier counts to 1 % (+2).
+//! standard deviations) of the other fit's, σ within 1 %, the visible count to 1 % (+2); and where the two kept
+//! the same offset, σ to 1e-4 and the observed and inlier counts to 1 % (+2).
 //!
 
 mod common;
 
 use common::{test_context, Rng};
 use tg_gpu::ops::depth_fit::{
-    depth_fit, depth_fit_cpu, encode_depth, DepthFitGeometry, DepthFitOut, STATUS_OK,
-    STATUS_TOO_FEW,
+    depth_fit, depth_fit_cpu, depth_fit_with_scratch, encode_depth, sample_depth, DepthFitGeometry,
+    DepthFitOut, STATUS_OK, STATUS_TOO_FEW, WORK_CAM, WORK_E_FINAL,
 };
 
 fn rotation(rng: &mut Rng) -> [[f64; 3]; 3] {
@@ -216,9 +217,26 @@ fn depth_fit_matches_cpu() {
             "GPU and CPU fits land the cloud {dl} m apart"
         );
         assert!(ds < 0.01, "σ {} against {}", got.sigma, want.sigma);
+        // the visibility does not depend on the offset search: always alike
         assert!(close_count(got.visible, want.visible, n), "visible");
-        assert!(close_count(got.observed, want.observed, n), "observed");
-        assert!(close_count(got.inliers, want.inliers, n), "inliers");
+        // the same candidates kept (offsets alike to far below a final-round step, span/K³ ≈ 3e-5·span): the
+        // same observations and inliers, to the few boundary flips, and σ to the inliers' average of them
+        let span = ax.iter().fold(0.0f64, |a, &b| a.max(2.0 * b));
+        if (got.e - want.e).abs() <= 1e-6 * span {
+            assert!(
+                ds < 1e-4,
+                "σ {} against {} at the same offset",
+                got.sigma,
+                want.sigma
+            );
+            assert!(close_count(got.observed, want.observed, n), "observed");
+            assert!(close_count(got.inliers, want.inliers, n), "inliers");
+        } else {
+            eprintln!(
+                "  the two kept different candidates (e {} against {})",
+                got.e, want.e
+            );
+        }
         // and the reference lands the cloud where the depth was rendered from (the estimator is not a no-op):
         // scale and offset trade along the ray (a relief of a few cm at ~0.4 m separates them weakly), so the
         // bound is on the points' metric positions, not on σ alone: 1.5 cm (measured up to 9.2 mm over 30 seeds; a scale 10 % off lands them 4–9 cm off)
@@ -256,4 +274,82 @@ fn depth_fit_reports_too_few_observations() {
     assert_eq!(got.status, STATUS_TOO_FEW);
     assert_eq!(got.count, want.count);
     assert!(got.sigma.is_finite() && got.delta.is_finite());
+}
+
+/// The kernel's stages one by one: its scale-1 camera points against R·p + t1, and its final observations against
+/// the reference's `sample_depth` at the kernel's own points and offset, on a depth of independent random values
+/// per pixel (so a wrong tap, median or plane shows) with invalid pixels. Bounds: the camera points are a 3-term
+/// f32 dot product plus a translation (1e-6 of the magnitude); an observation is a ≤ 9-term plane fit of depths
+/// in [0.4, 0.6] (1e-5 relative). The reference projects the kernel's f32 point in f64, ~1e-5 px from the
+/// kernel's own projection, so a point that close to a pixel edge may pick the next block: at most 0.2 % may.
+#[test]
+fn depth_fit_stages_match_cpu() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("depth_fit stages");
+    let (w, h) = (97usize, 61usize);
+    let g = geometry(&mut rng, w, h, 1.9);
+    let n = 3001;
+    let pts = ellipsoid(&mut rng, n, [0.3, 0.2, 0.25]);
+    let metres: Vec<f32> = (0..w * h)
+        .map(|_| {
+            if rng.below(20) == 0 {
+                f32::NAN
+            } else {
+                rng.range(0.4, 0.6)
+            }
+        })
+        .collect();
+    let mask: Vec<bool> = (0..w * h).map(|_| rng.below(10) != 0).collect();
+    let (enc, area) = encode_depth(&metres, &mask);
+    let cloud: Vec<f32> = pts.iter().flat_map(|p| p.map(|v| v as f32)).collect();
+    let c = ctx.upload_f32(&cloud, &[n, 3]).unwrap();
+    let d = ctx.upload_f32(&enc, &[h, w]).unwrap();
+    let (out, work, obs) = ctx
+        .run("depth_fit stages test", |st| {
+            depth_fit_with_scratch(st, &c, &d, area, &g)
+        })
+        .unwrap();
+    let out = DepthFitOut::from_words(&ctx.download_f32(&out).unwrap()).unwrap();
+    let work = ctx.download_f32(&work).unwrap();
+    let obs = ctx.download_f32(&obs).unwrap();
+    let e = work[WORK_E_FINAL] as f64;
+    let (mut worst_v, mut checked, mut off, mut visible) = (0f64, 0, 0, 0);
+    for (i, p) in pts.iter().enumerate() {
+        let v = &work[WORK_CAM + 4 * i..WORK_CAM + 4 * i + 4];
+        for r in 0..3 {
+            let want = g.r[r][0] * p[0] + g.r[r][1] * p[1] + g.r[r][2] * p[2] + g.t1[r];
+            worst_v = worst_v.max((v[r] as f64 - want).abs());
+        }
+        assert!(v[3] == 0.0 || v[3] == 1.0, "visible flag {}", v[3]);
+        if v[3] == 0.0 {
+            continue;
+        }
+        visible += 1;
+        let q = [0, 1, 2].map(|k| v[k] as f64 + g.axis[k] * e);
+        let x = [
+            g.k[0] * q[0] / q[2] + g.k[2] + 0.5,
+            g.k[1] * q[1] / q[2] + g.k[3] + 0.5,
+        ];
+        let want = sample_depth(&g, &enc, x);
+        let (gm, gz) = (obs[2 * i] as f64, obs[2 * i + 1] as f64);
+        checked += 1;
+        let ok = match want {
+            None => gm == 0.0,
+            Some(z) => (gz - z).abs() <= 1e-5 * z && (gm - q[2]).abs() <= 1e-5 * q[2],
+        };
+        if !ok {
+            off += 1;
+            eprintln!("point {i} at {x:?}: kernel ({gm}, {gz}), reference {want:?}");
+        }
+    }
+    eprintln!(
+        "camera points within {worst_v:.2e}; {checked} visible observations at e = {e:.5}, {off} off; {out:?}"
+    );
+    assert!(worst_v < 1e-6 * 3.0, "camera points off by {worst_v}");
+    assert_eq!(visible, out.visible);
+    assert!(checked > 100, "only {checked} visible points");
+    assert!(
+        off * 500 <= checked,
+        "{off} of {checked} observations differ"
+    );
 }

@@ -107,7 +107,10 @@ pub const BIG: f32 = 3.0e38;
 
 /// Words of the fit's outcome (`DepthFitOut::from_words`): what the frame's readback carries.
 pub const OUT_WORDS: usize = 16;
-const CAM: usize = 576;
+/// Where `work` (`depth_fit_with_scratch`) holds the camera points and the chosen offset.
+pub const WORK_CAM: usize = 576;
+pub const WORK_E_FINAL: usize = 10;
+const CAM: usize = WORK_CAM;
 const ATOM_HEADER: usize = 16;
 
 /// The outcome's status: the fit holds.
@@ -252,6 +255,19 @@ pub fn depth_fit(
     area: usize,
     g: &DepthFitGeometry,
 ) -> Result<Tensor> {
+    Ok(depth_fit_with_scratch(st, cloud, depth, area, g)?.0)
+}
+
+/// `depth_fit` with its scratch, for tests of its stages: (outcome, work, observations). `work` holds the chosen
+/// e at `WORK_E_FINAL` and the scale-1 camera points `[n, 4]` (x, y, z, visible 0/1) from `WORK_CAM`; the
+/// observations `[2K + 1, n]` (model z, depth; model z 0 = none) hold the chosen offset's in row 0.
+pub fn depth_fit_with_scratch(
+    st: &mut Stage,
+    cloud: &Tensor,
+    depth: &Tensor,
+    area: usize,
+    g: &DepthFitGeometry,
+) -> Result<(Tensor, Tensor, Tensor)> {
     let n = check(cloud, depth, g)?;
     let pixels = g.width * g.height;
     let cands = (2 * K + 1) as usize;
@@ -309,7 +325,7 @@ pub fn depth_fit(
     p.round = ROUNDS;
     st.dispatch(&observe, &p, &t, [per_point, 1, 1])?;
     st.dispatch(&kern("depth_fit_final")?, &p, &t, [1, 1, 1])?;
-    Ok(out)
+    Ok((out, work, obs))
 }
 
 // ---------------------------------------------------------------- CPU reference (f64)
@@ -340,8 +356,9 @@ fn pixel_of(g: &DepthFitGeometry, q: [f64; 3]) -> Option<usize> {
         .then(|| r as usize * g.width + c as usize)
 }
 
-/// The kernel's `sample_depth` (see the module doc, step 2): None when the block has no valid masked pixel.
-fn sample_depth(g: &DepthFitGeometry, depth: &[f32], x: [f64; 2]) -> Option<f64> {
+/// The kernel's `sample_depth` at pixel-edge coordinates `x` (see the module doc, step 2): None when the block
+/// has no valid masked pixel.
+pub fn sample_depth(g: &DepthFitGeometry, depth: &[f32], x: [f64; 2]) -> Option<f64> {
     let (u, v) = (x[0] - 0.5, x[1] - 0.5);
     let cf = (u + 0.5).floor().clamp(-2.0, g.width as f64 + 2.0);
     let rf = (v + 0.5).floor().clamp(-2.0, g.height as f64 + 2.0);

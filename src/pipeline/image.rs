@@ -18,11 +18,14 @@
 //! result buffer's parts (grasps, sample rows, cloud, mean/scale) are named by one `ResultLayout`, built with the
 //! buffer: its `Region`s give the copies' destinations and slice the readback.
 //!
-//! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback. With `--depth` the scale and
-//! the offset along the viewing ray are fitted to the depth pixels, which needs the reconstructed cloud on the host
-//! first: the reconstruction is submitted on its own with its cloud read back in that submission, so a depth frame
-//! is 2 submissions and 2 readbacks. Every weight is uploaded by `Pipeline::new`; after the first frame a frame
-//! creates no buffer, bind group or pipeline.
+//! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback, with `--depth` too: the
+//! scale and the offset along the viewing ray are fitted to the depth pixels ON THE GPU (`ops::depth_fit`,
+//! recorded after the crop's reconstruction: the depth image under the crop's mask is a frame input, uploaded
+//! with the condition image), the frame transform reads the fitted σ from the fit's buffer
+//! (`transform_points_scaled`), and the fit's outcome (σ, δ, its status and statistics) rides in the one readback
+//! (`ResultLayout::depth_fit`); collect raises a failed fit's error from its status and adds δ's shift to the
+//! mean. Every weight is uploaded by `Pipeline::new`; after the first frame a frame creates no buffer, bind group
+//! or pipeline.
 //!
 //! A frame with a segmentation map selecting several segments (`Pipeline::run_segments`, `tg-gpu grasp
 //! --segmap`) is one crop per segment: each is preprocessed on its own box and written into its own input set
@@ -35,8 +38,8 @@
 //! come from the pool and are reused from one segment to the next in command order; input sets and result space
 //! grow to the largest segment count seen, so a steady loop allocates nothing. One forward per segment, not a
 //! batch dimension (every TGS and Contact-GraspNet kernel takes one image or cloud; a batch would change them
-//! all, and is not measured); with `--depth` the segments' reconstructions share the first
-//! submission and its one readback (still 2 and 2 per frame).
+//! all, and is not measured); with `--depth` each segment's fit is recorded after its own reconstruction, on its
+//! own depth input (the depth under its mask), in the same one submission.
 
 use std::time::Instant;
 
@@ -780,8 +783,8 @@ impl Pipeline {
     /// frame k. Frames in flight share the pipeline's intermediates and result buffer safely (the queue runs
     /// submissions in order, and each frame's result is copied into its own staging buffer in its submission);
     /// each ticket holds that staging buffer, so N tickets in flight hold N (pooled: after the first N frames,
-    /// none is created). With `Scale::Depth` the depth fit needs the reconstruction on the host first, so
-    /// `submit` waits for that part. A frame whose segmentation map selects several segments is an error here:
+    /// none is created). With `Scale::Depth` the depth fit is recorded into the same submission (nothing waits).
+    /// A frame whose segmentation map selects several segments is an error here:
     /// [`Pipeline::submit_segments`] takes it.
     pub fn submit(&self, ctx: &Context, frame: &Frame) -> Result<Ticket> {
         self.submit_inner(ctx, frame, None, false)
