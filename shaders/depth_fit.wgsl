@@ -397,6 +397,22 @@ fn wg_sum(lid: u32, x: f32) -> f32 {
     return s;
 }
 
+// Over candidate row c's observations within `tau` of z = s·m: (Σ m·z, Σ m², count), for σ's least squares.
+fn inlier_sums(lid: u32, c: u32, cnt: u32, s: f32, tau: f32) -> vec3<f32> {
+    var a = 0.0;
+    var b = 0.0;
+    var ni = 0.0;
+    for (var i = lid; i < cnt; i = i + WG) {
+        let o = obs[c * p.n + i];
+        if (o.x > 0.0 && abs(o.y - s * o.x) <= tau) {
+            a = a + o.x * o.y;
+            b = b + o.x * o.x;
+            ni = ni + 1.0;
+        }
+    }
+    return vec3<f32>(wg_sum(lid, a), wg_sum(lid, b), wg_sum(lid, ni));
+}
+
 fn is_valid(n_obs: f32, n_vis: f32) -> bool {
     return n_obs >= f32(MIN_OBS) && 2.0 * n_obs > n_vis;
 }
@@ -444,23 +460,10 @@ fn depth_fit_cost(@builtin(local_invocation_id) lid3: vec3<u32>, @builtin(workgr
         }
     } else {
         let tau = work[S_TAU];
-        var a = 0.0;
-        var b = 0.0;
-        var ni = 0.0;
-        for (var i = lid; i < cnt; i = i + WG) {
-            let o = obs[c * p.n + i];
-            if (o.x > 0.0 && abs(o.y - sig * o.x) <= tau) {
-                a = a + o.x * o.y;
-                b = b + o.x * o.x;
-                ni = ni + 1.0;
-            }
-        }
-        let sa = wg_sum(lid, a);
-        let sb = wg_sum(lid, b);
-        let sn = wg_sum(lid, ni);
+        let ls = inlier_sums(lid, c, cnt, sig, tau);
         var s_ls = sig;
-        if (sn >= f32(MIN_OBS)) {
-            s_ls = sa / sb;
+        if (ls.z >= f32(MIN_OBS)) {
+            s_ls = ls.x / ls.y;
         }
         var q = 0.0;
         for (var i = lid; i < cnt; i = i + WG) {
@@ -595,21 +598,9 @@ fn depth_fit_final(@builtin(local_invocation_id) lid3: vec3<u32>) {
     for (var it = 0u; it < REFITS; it = it + 1u) {
         let mad = select_rank(lid, 0u, cnt, KEY_RESID, s, half);
         let t = max(INLIER_K * MAD * mad, floor_m);
-        var a = 0.0;
-        var b = 0.0;
-        var ni = 0.0;
-        for (var i = lid; i < cnt; i = i + WG) {
-            let o = obs[i];
-            if (o.x > 0.0 && abs(o.y - s * o.x) <= t) {
-                a = a + o.x * o.y;
-                b = b + o.x * o.x;
-                ni = ni + 1.0;
-            }
-        }
-        let sa = wg_sum(lid, a);
-        let sb = wg_sum(lid, b);
-        let sn = wg_sum(lid, ni);
-        let s_new = sa / max(sb, 1e-30);
+        let ls = inlier_sums(lid, 0u, cnt, s, t);
+        let sn = ls.z;
+        let s_new = ls.x / max(ls.y, 1e-30);
         var q = 0.0;
         for (var i = lid; i < cnt; i = i + WG) {
             let o = obs[i];

@@ -18,34 +18,11 @@
 
 mod common;
 
-use common::{test_context, Rng};
+use common::{random_rotation, test_context, Rng};
 use tg_gpu::ops::depth_fit::{
     depth_fit, depth_fit_cpu, depth_fit_with_scratch, encode_depth, sample_depth, DepthFitGeometry,
     DepthFitOut, STATUS_OK, STATUS_TOO_FEW, WORK_CAM, WORK_E_FINAL,
 };
-
-fn rotation(rng: &mut Rng) -> [[f64; 3]; 3] {
-    let q: Vec<f64> = (0..4).map(|_| rng.normal() as f64).collect();
-    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let (w, x, y, z) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
-}
 
 /// A random camera looking at the origin of the cloud from `dist` (scale 1) along a ray near the optical axis.
 fn geometry(rng: &mut Rng, w: usize, h: usize, dist: f64) -> DepthFitGeometry {
@@ -58,7 +35,7 @@ fn geometry(rng: &mut Rng, w: usize, h: usize, dist: f64) -> DepthFitGeometry {
     let axis = a.map(|v| v / n);
     let f = w as f64 * rng.range(0.9, 1.3) as f64;
     DepthFitGeometry {
-        r: rotation(rng),
+        r: random_rotation(rng),
         t1: axis.map(|v| v * dist),
         axis,
         k: [
@@ -316,9 +293,9 @@ fn depth_fit_stages_match_cpu() {
     let (mut worst_v, mut checked, mut off, mut visible) = (0f64, 0, 0, 0);
     for (i, p) in pts.iter().enumerate() {
         let v = &work[WORK_CAM + 4 * i..WORK_CAM + 4 * i + 4];
-        for r in 0..3 {
-            let want = g.r[r][0] * p[0] + g.r[r][1] * p[1] + g.r[r][2] * p[2] + g.t1[r];
-            worst_v = worst_v.max((v[r] as f64 - want).abs());
+        for ((row, t), got) in g.r.iter().zip(g.t1).zip(v) {
+            let want = row[0] * p[0] + row[1] * p[1] + row[2] * p[2] + t;
+            worst_v = worst_v.max((*got as f64 - want).abs());
         }
         assert!(v[3] == 0.0 || v[3] == 1.0, "visible flag {}", v[3]);
         if v[3] == 0.0 {

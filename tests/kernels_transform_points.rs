@@ -6,33 +6,13 @@
 
 mod common;
 
-use common::{max_abs, test_context, Rng};
+use common::{max_abs, random_rotation, test_context, Rng};
 use tg_gpu::ops::transform_points::{
     transform_points, transform_points_cpu, transform_points_scaled, MapScale, PointMap,
 };
 
 fn rotation(rng: &mut Rng) -> [[f32; 3]; 3] {
-    // A random unit quaternion → rotation matrix.
-    let q: Vec<f32> = (0..4).map(|_| rng.normal()).collect();
-    let n = q.iter().map(|v| v * v).sum::<f32>().sqrt();
-    let (w, x, y, z) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
+    random_rotation(rng).map(|row| row.map(|v| v as f32))
 }
 
 #[test]

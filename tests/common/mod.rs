@@ -93,3 +93,27 @@ pub fn extract_from_wheel(wheel: &std::path::Path, member: &str, to: &std::path:
 pub mod scene;
 
 pub mod cli;
+
+/// A random rotation (row-major): a normal 4-vector as a unit quaternion.
+pub fn random_rotation(rng: &mut Rng) -> [[f64; 3]; 3] {
+    let q: Vec<f64> = (0..4).map(|_| rng.normal() as f64).collect();
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let (w, x, y, z) = (q[0] / n, q[1] / n, q[2] / n, q[3] / n);
+    [
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - w * z),
+            2.0 * (x * z + w * y),
+        ],
+        [
+            2.0 * (x * y + w * z),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - w * x),
+        ],
+        [
+            2.0 * (x * z - w * y),
+            2.0 * (y * z + w * x),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
+    ]
+}
