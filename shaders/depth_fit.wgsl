@@ -131,9 +131,10 @@ fn cand_e(k: u32) -> f32 {
     return work[S_CENTER] + work[S_HALF] * (f32(i32(k) - i32(K)) / f32(K));
 }
 
+// One invocation per word of atoms; the workgroups may be laid out in 2-D past 65535 (linear wid.x + wid.y·nwg.x).
 @compute @workgroup_size(WG)
-fn depth_fit_clear(@builtin(global_invocation_id) gid: vec3<u32>) {
-    let i = gid.x;
+fn depth_fit_clear(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>) {
+    let i = gid.x + gid.y * nwg.x * WG;
     if (i < A_ZBUF) {
         var v = 0u;
         if (i >= A_LO && i < A_LO + 3u) {
@@ -440,15 +441,20 @@ fn depth_fit_cost(@builtin(local_invocation_id) lid3: vec3<u32>, @builtin(workgr
         }
     }
     let n_obs = wg_sum(lid, k_obs);
-    let mean = wg_sum(lid, k_m) / max(n_obs, 1.0);
-    var k_v = 0.0;
-    for (var i = lid; i < cnt; i = i + WG) {
-        let o = obs[c * p.n + i];
-        if (o.x > 0.0) {
-            k_v = k_v + (o.x - mean) * (o.x - mean);
+    // the relief test reads round 0's centre only
+    var mean = 0.0;
+    var sd = 0.0;
+    if (p.round == 0u) {
+        mean = wg_sum(lid, k_m) / max(n_obs, 1.0);
+        var k_v = 0.0;
+        for (var i = lid; i < cnt; i = i + WG) {
+            let o = obs[c * p.n + i];
+            if (o.x > 0.0) {
+                k_v = k_v + (o.x - mean) * (o.x - mean);
+            }
         }
+        sd = sqrt(wg_sum(lid, k_v) / max(n_obs, 1.0));
     }
-    let sd = sqrt(wg_sum(lid, k_v) / max(n_obs, 1.0));
     let valid = is_valid(n_obs, n_vis);
     let sig = select_rank(lid, c, cnt, KEY_RATIO, 0.0, u32(n_obs) / 2u);
     var cost = BIG;

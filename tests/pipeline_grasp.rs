@@ -505,10 +505,16 @@ fn result_layout_packs_every_region_once() {
     );
     assert_eq!(l.cloud.shape, [n, 3]);
     assert_eq!(l.mean_scale.shape, [4]);
+    assert_eq!(
+        l.depth_fit.shape,
+        [tg_gpu::ops::depth_fit::OUT_WORDS],
+        "a depth frame's fit outcome"
+    );
     let words: Vec<u32> = (0..l.total as u32).collect();
     let v = l.slice(&words).unwrap();
     assert_eq!(v.sample_rows[0] as usize, l.sample_rows.word);
     assert_eq!(v.mean_scale.len(), 4);
+    assert_eq!(v.depth_fit.len(), tg_gpu::ops::depth_fit::OUT_WORDS);
     assert_eq!(v.cloud.len(), 3 * n);
     assert!(l.slice(&words[1..]).is_err());
 }

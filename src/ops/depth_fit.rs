@@ -228,10 +228,15 @@ impl DepthFitOut {
 
 fn check(cloud: &Tensor, depth: &Tensor, g: &DepthFitGeometry) -> Result<usize> {
     let n = cloud.numel() / 3;
-    if n == 0 || cloud.numel() != 3 * n || cloud.dtype != DType::F32 {
+    // per-point dispatches are 1-D
+    if n == 0 || cloud.numel() != 3 * n || cloud.dtype != DType::F32 || n > 65535 * WG as usize {
         return Err(Error::shape(
             "depth_fit",
-            format!("cloud {:?}: expected [n, 3] f32 with n > 0", cloud.shape),
+            format!(
+                "cloud {:?}: expected [n, 3] f32 with 0 < n ≤ {}",
+                cloud.shape,
+                65535 * WG as usize
+            ),
         ));
     }
     if g.width == 0 || g.height == 0 || depth.numel() != g.width * g.height {

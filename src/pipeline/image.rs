@@ -15,13 +15,13 @@
 //! `record_grasp_network` → `record_result_copy` → `submit_with_read_back` (the `Ticket`) … `collect`:
 //! `network_output` → `postprocess` → the `FrameGrasps`. `run` is submit + collect; a loop keeps N tickets in
 //! flight (`examples/realtime.rs --in-flight N`). The
-//! result buffer's parts (grasps, sample rows, cloud, mean/scale) are named by one `ResultLayout`, built with the
+//! result buffer's parts (grasps, sample rows, cloud, mean/scale, depth fit) are named by one `ResultLayout`, built with the
 //! buffer: its `Region`s give the copies' destinations and slice the readback.
 //!
 //! Per frame, from the counters (`FrameGrasps::counts`): 1 submission and 1 readback, with `--depth` too: the
 //! scale and the offset along the viewing ray are fitted to the depth pixels ON THE GPU (`ops::depth_fit`,
-//! recorded after the crop's reconstruction: the depth image under the crop's mask is a frame input, uploaded
-//! with the condition image), the frame transform reads the fitted σ from the fit's buffer
+//! recorded after the crop's reconstruction: the depth image under the crop's mask is a frame input, written
+//! before the submission as the condition image is), the frame transform reads the fitted σ from the fit's buffer
 //! (`transform_points_scaled`), and the fit's outcome (σ, δ, its status and statistics) rides in the one readback
 //! (`ResultLayout::depth_fit`); collect raises a failed fit's error from its status and adds δ's shift to the
 //! mean. Every weight is uploaded by `Pipeline::new`; after the first frame a frame creates no buffer, bind group
