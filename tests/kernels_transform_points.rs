@@ -11,8 +11,17 @@ use tg_gpu::ops::transform_points::{
     transform_points, transform_points_cpu, transform_points_scaled, MapScale, PointMap,
 };
 
-fn rotation(rng: &mut Rng) -> [[f32; 3]; 3] {
-    random_rotation(rng).map(|row| row.map(|v| v as f32))
+/// A random rotation and translation (the camera 0.5–2 in front) with `scale`.
+fn random_map(rng: &mut Rng, scale: MapScale) -> PointMap {
+    PointMap {
+        a: random_rotation(rng).map(|row| row.map(|v| v as f32)),
+        t0: [
+            rng.range(-1.0, 1.0),
+            rng.range(-1.0, 1.0),
+            rng.range(0.5, 2.0),
+        ],
+        scale,
+    }
 }
 
 #[test]
@@ -26,15 +35,7 @@ fn transform_points_matches_cpu() {
         (16384, MapScale::FitExtent(0.3)),
     ] {
         let pts = rng.vec_uniform(3 * n, -0.7, 0.6);
-        let m = PointMap {
-            a: rotation(&mut rng),
-            t0: [
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(0.5, 2.0),
-            ],
-            scale,
-        };
+        let m = random_map(&mut rng, scale);
         let (want, want_stats) = transform_points_cpu(&pts, &m);
         let src = ctx.upload_f32(&pts, &[n, 3]).unwrap();
         let (out, stats) = ctx
@@ -81,16 +82,8 @@ fn transform_points_scaled_matches_cpu() {
     for n in [1usize, 2053, 16384] {
         let pts = rng.vec_uniform(3 * n, -0.7, 0.6);
         let s = rng.range(0.1, 3.0);
-        let m = PointMap {
-            a: rotation(&mut rng),
-            t0: [
-                rng.range(-1.0, 1.0),
-                rng.range(-1.0, 1.0),
-                rng.range(0.5, 2.0),
-            ],
-            // ignored by the scaled form: a different value would show
-            scale: MapScale::FitExtent(7.0),
-        };
+        // the scale is ignored by the scaled form: a different value would show
+        let m = random_map(&mut rng, MapScale::FitExtent(7.0));
         let (want, want_stats) = transform_points_cpu(
             &pts,
             &PointMap {
