@@ -538,10 +538,16 @@ fn result_layout_packs_every_region_once() {
     );
     assert_eq!(l.cloud.shape, [n, 3]);
     assert_eq!(l.mean_scale.shape, [4]);
+    assert_eq!(
+        l.depth_fit.shape,
+        [tg_gpu::ops::depth_fit::OUT_WORDS],
+        "a depth frame's fit outcome"
+    );
     let words: Vec<u32> = (0..l.total as u32).collect();
     let v = l.slice(&words).unwrap();
     assert_eq!(v.sample_rows[0] as usize, l.sample_rows.word);
     assert_eq!(v.mean_scale.len(), 4);
+    assert_eq!(v.depth_fit.len(), tg_gpu::ops::depth_fit::OUT_WORDS);
     assert_eq!(v.cloud.len(), 3 * n);
     assert!(l.slice(&words[1..]).is_err());
 }
@@ -1028,9 +1034,9 @@ fn frames_in_flight_equal_blocking_frames() {
 }
 
 /// A successful depth frame: the depth image is rendered (z-buffer, holes filled from neighbours) from the cloud
-/// of a frame at a known camera distance, so the depth fit must recover that frame's scale; the frame is 2
-/// submissions and 2 readbacks (the reconstruction with its cloud's readback, then the rest) and, repeated,
-/// creates no buffer.
+/// of a frame at a known camera distance, so the depth fit must recover that frame's scale; the frame is 1
+/// submission and 1 readback (the fit runs on the GPU between the reconstruction and the frame transform, and its
+/// outcome rides in the readback) and, repeated, creates no buffer.
 #[test]
 fn depth_frame_recovers_the_scale_of_the_depth() {
     use tg_gpu::io::depth::DepthImage;
@@ -1112,10 +1118,16 @@ fn depth_frame_recovers_the_scale_of_the_depth() {
         assert!(rel < 0.005, "scale {} against {}", r.scale, known.scale);
         assert_eq!(
             (r.counts.submissions, r.counts.readbacks),
-            (2, 2),
+            (1, 1),
             "{:?}",
             r.counts
         );
+        // the fit's statistics come back in the readback
+        let fit = r.depth_fit.as_ref().expect("a depth frame reports its fit");
+        eprintln!("  {fit:?}");
+        assert!(fit.visible > 0 && fit.observed <= fit.visible && fit.inliers <= fit.observed);
+        assert!(fit.inliers >= 3 && fit.rms_m.is_finite() && fit.threshold_m > 0.0);
+        assert!(known.depth_fit.is_none());
         if round == 1 {
             assert_eq!(
                 r.counts.buffers, 0,
