@@ -433,7 +433,7 @@ fn variants_keep_the_tcp_and_prefer_deeper_support() {
         fb.tcp(&PANDA)
     );
     assert!(f0.tcp(&PANDA)[2] > 0.057 && (w - 0.04).abs() < 1e-5);
-    assert!((s - combined_score(grasps[1], &b, &o)).abs() < 1e-7);
+    assert!((s - combined_score(grasps[1], &b, g.view, &o)).abs() < 1e-7);
 }
 
 #[test]

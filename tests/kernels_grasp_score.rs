@@ -257,6 +257,8 @@ fn box_scene_for(
             obstacles,
             plane,
             centroid,
+            // A camera direction, so the ranking's view term is live in every comparison of the two paths.
+            view: Some(rand_dir(rng)),
         },
         grasps,
         n: n_grasps,
@@ -651,7 +653,7 @@ fn score_matches_cpu_on_a_box_scene() {
             assert_eq!(c.evaluated(), evaluate_frame(f, seed, &sc.geo, &o));
         }
         // and the best variant per grasp is best_variant's.
-        let best = best_variants(&cpu, variants.len(), &sc.grasps, &o);
+        let best = best_variants(&cpu, variants.len(), &sc.grasps, sc.geo.view, &o);
         for (i, b) in best.iter().enumerate() {
             assert_eq!(*b, best_variant(&sc.grasps, i, &sc.geo, &o), "grasp {i}");
         }
@@ -740,8 +742,8 @@ fn scorer_end_to_end_and_no_new_allocations() {
         "{h:?}, {skipped} fragile"
     );
     // Best variant per grasp: the same choice where no variant of the grasp is fragile.
-    let bg = best_variants(&gpu, variants.len(), &grasps, &o);
-    let bc = best_variants(&cpu, variants.len(), &grasps, &o);
+    let bg = best_variants(&gpu, variants.len(), &grasps, sc.geo.view, &o);
+    let bc = best_variants(&cpu, variants.len(), &grasps, sc.geo.view, &o);
     for i in 0..sc.n {
         let frag = (0..variants.len()).any(|v| {
             let (f, seed) = candidate(&cand, i * variants.len() + v);
@@ -870,8 +872,8 @@ fn real_scene_matches_cpu() {
     let cand = grasp_candidates_cpu(&net.grasps, n, &variants, &o.hand);
     let gpu_same_r = with_rotation_of(&gpu, &cpu);
     compare("real scene", &gpu_same_r, &cpu, &cand, &geo, &o);
-    let bg = best_variants(&gpu, variants.len(), &net.grasps, &o);
-    let bc = best_variants(&cpu, variants.len(), &net.grasps, &o);
+    let bg = best_variants(&gpu, variants.len(), &net.grasps, geo.view, &o);
+    let bc = best_variants(&cpu, variants.len(), &net.grasps, geo.view, &o);
     let same = bg
         .iter()
         .zip(&bc)
@@ -896,6 +898,7 @@ fn real_scene_matches_cpu() {
             &gpu,
             variants.len(),
             &net.grasps,
+            geo.view,
             Some(&sm),
             &po,
             &o,
@@ -952,6 +955,7 @@ fn errors_and_empty_inputs() {
         obstacles: vec![],
         plane: None,
         centroid: [0.0; 3],
+        view: None,
     };
     scorer.set_scene(&ctx, &none).unwrap();
     let mut st = ctx.stage("empty scene");
@@ -985,7 +989,8 @@ fn postprocess_scored_equals_postprocess_geometry() {
             Some(&mask[..]),
         ),
     ] {
-        let (a, sa) = postprocess_scored(&scores, variants.len(), &sc.grasps, m, &o, &go);
+        let (a, sa) =
+            postprocess_scored(&scores, variants.len(), &sc.grasps, sc.geo.view, m, &o, &go);
         let (b, sb) = postprocess_geometry(&sc.grasps, m, &sc.geo, &o, &go);
         assert_eq!(format!("{sa:?}"), format!("{sb:?}"));
         assert_eq!(format!("{a:?}"), format!("{b:?}"));

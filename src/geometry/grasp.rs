@@ -22,6 +22,7 @@ use super::cloud::{drop_isolated, drop_sparse, local_normals, voxel_downsample};
 use super::hand::{HandBox, HandModel, PANDA};
 use super::plane::{fit_plane, Plane};
 use super::unit;
+use super::view::{estimate_view, VIEW_REGION};
 
 #[inline]
 fn v3(a: [f32; 3]) -> Vec3 {
@@ -121,6 +122,9 @@ pub struct SceneGeometry {
     pub plane: Option<Plane>,
     /// Mean of the target points.
     pub centroid: [f32; 3],
+    /// Unit direction from the scene towards the camera that saw it (`view::estimate_view`), for a single-view
+    /// cloud with a support plane; None otherwise (no view term in the ranking).
+    pub view: Option<[f32; 3]>,
 }
 
 /// Support plane inlier band (m) and the least share of the non-target points it must hold to count.
@@ -149,15 +153,37 @@ pub fn support_band(others: &[[f32; 3]], plane: &Plane) -> f32 {
 }
 
 impl SceneGeometry {
-    /// `points` N×3 flat, `mask` per point (true = target). Without a mask every point is the target and no
-    /// support plane is fitted (an object-only cloud has faces that are no support).
+    /// `points` N×3 flat, `mask` per point (true = target), one camera's view. Without a mask every point is
+    /// the target and no support plane is fitted (an object-only cloud has faces that are no support). With a
+    /// support plane the camera's direction is estimated from the points (`view::estimate_view`).
     pub fn new(points: &[f32], mask: Option<&[bool]>) -> SceneGeometry {
-        Self::with_neighbours(points, mask, &[])
+        let mut g = Self::with_neighbours(points, mask, &[]);
+        if let Some(pl) = g.plane {
+            // The points near the target on the estimate's 3 mm grid, and how many of the target's own.
+            let c = v3(g.centroid);
+            let near = |want: Option<bool>| -> Vec<[f32; 3]> {
+                let pts: Vec<[f32; 3]> = points
+                    .chunks_exact(3)
+                    .enumerate()
+                    .filter(|&(i, p)| {
+                        want.is_none_or(|w| mask.is_some_and(|m| m[i] == w))
+                            && p.iter().all(|v| v.is_finite())
+                            && v3([p[0], p[1], p[2]]).distance_squared(c)
+                                < VIEW_REGION * VIEW_REGION
+                    })
+                    .map(|(_, p)| [p[0], p[1], p[2]])
+                    .collect();
+                voxel_downsample(&pts, OBSTACLE_VOXEL)
+            };
+            g.view = estimate_view(&near(None), near(Some(true)).len(), g.centroid, pl.n);
+        }
+        g
     }
 
     /// `new`, with `neighbours` (N×3 flat, the same frame) as more obstacles: other objects the open hand must
     /// clear that are neither target nor support (no plane is fitted to them), e.g. a segmented frame's other
-    /// reconstructions on the image path. Downsampled and filtered as the other obstacles are.
+    /// reconstructions on the image path. Downsampled and filtered as the other obstacles are. No view is
+    /// estimated: a reconstruction is no single view.
     pub fn with_neighbours(
         points: &[f32],
         mask: Option<&[bool]>,
@@ -223,6 +249,7 @@ impl SceneGeometry {
             obstacles,
             plane,
             centroid,
+            view: None,
         }
     }
 }
@@ -397,6 +424,20 @@ pub fn narrow_term(op: &Opening, hand: &HandModel) -> f32 {
     (1.0 - op.width() / hand.max_opening).clamp(0.0, 1.0)
 }
 
+/// The view term of a grasp frame, in [0, 1]: (1 − a·v)/2 for the approach a and the direction v towards the
+/// camera (`SceneGeometry::view`): 1 approaching along the line of sight, ½ across it, 0 from behind the object;
+/// 1 when no view is known. Not one of the kernels' `Terms`: the ranking (`combined_score`) reads it from the
+/// fitted frame. A hand that comes along the line of sight sweeps space the camera saw to be empty, and its
+/// fingers close on the seen rim; one that comes from the side puts its far finger where the object's unseen
+/// back is. On DEV objects 1-80 with ideal depth, grasps whose approach made more than about 55° with the line of
+/// sight (a·(−v) < 0.6) collided in 0.15 of their trials and succeeded in 0.81, against no collision and 0.96
+/// success within 35° of it (a·(−v) ≥ 0.8).
+pub fn view_term(f: &Frame, view: Option<[f32; 3]>) -> f32 {
+    view.map_or(1.0, |v| {
+        (0.5 * (1.0 - v3(f.axis(2)).dot(v3(v)))).clamp(0.0, 1.0)
+    })
+}
+
 /// Depth of the surface layer (m) a pad touches on closing.
 pub const CONTACT_BAND: f32 = 0.004;
 /// Length scale (m) of the centroid term: a grasp this far off the centroid line keeps e⁻¹ of the term.
@@ -471,7 +512,7 @@ pub struct GeoOptions {
     /// kernels always test the hand, so with this off the checks run on the CPU.
     pub collision: bool,
     /// Ranking score = conf^w_conf · antipodal^w_antipodal · support^w_support · centroid^w_centroid ·
-    /// upright^w_upright · level^w_level · narrow^w_narrow.
+    /// upright^w_upright · level^w_level · narrow^w_narrow · view^w_view.
     pub w_conf: f32,
     pub w_antipodal: f32,
     pub w_support: f32,
@@ -479,6 +520,7 @@ pub struct GeoOptions {
     pub w_upright: f32,
     pub w_level: f32,
     pub w_narrow: f32,
+    pub w_view: f32,
     /// Variants tried per network grasp (best kept): tilts about the closing line through the TCP (degrees)
     /// and moves deeper along the approach (m); the network's own pose is always tried.
     pub tilts_deg: Vec<f32>,
@@ -508,6 +550,9 @@ impl Default for GeoOptions {
             // And a narrow opening: wide grasps drop the object (`narrow_term`; DEV objects 1-40 with D435
             // noise: s@1 0.933 → 1.000 at weight 0.5, 0.975 at 1.0).
             w_narrow: 0.5,
+            // And along the camera's line of sight, when the cloud says where the camera was (`view_term`; DEV
+            // objects 1-80, ideal depth: collisions 0.046 → 0.018, s@10 0.911 → 0.938).
+            w_view: 2.0,
             hand: PANDA,
             tilts_deg: vec![-20.0, 20.0],
             depths: vec![0.01, 0.02],

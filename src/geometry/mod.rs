@@ -9,6 +9,7 @@
 //!   their options (`GeoOptions`), what a passing grasp is (`Fitted`) and what they read (`SceneGeometry`).
 //! - `plausible`: whether an input is geometry a gripper can act on (cloud extent in metres, distinct points,
 //!   depth range, scale bounds, a non-empty target), checked before any network.
+//! - `view`: the direction towards the camera of a single-view cloud, from its points alone.
 //!
 //! Vectors are glam's (`Vec3` here, f32 like the kernels); public structs keep `[f32; 3]` where they are rows
 //! of GPU buffers.
@@ -18,6 +19,7 @@ pub mod grasp;
 pub mod hand;
 pub mod plane;
 pub mod plausible;
+pub mod view;
 
 use glam::Vec3;
 

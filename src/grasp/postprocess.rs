@@ -22,7 +22,7 @@
 //! All geometry here is in the network's (centred) frame, metres. Grasp frame: origin at the hand base, x the
 //! closing (baseline) axis, z the approach; contacts at z = the hand's `tcp_depth` (0.1034 for the Panda).
 
-use crate::geometry::grasp::{narrow_term, Frame, SceneGeometry, Terms};
+use crate::geometry::grasp::{narrow_term, view_term, Frame, SceneGeometry, Terms};
 pub use crate::geometry::grasp::{Fitted, GeoOptions};
 use crate::geometry::hand::HandModel;
 
@@ -327,8 +327,9 @@ pub fn evaluate_frame(f: Frame, x_seed: f32, g: &SceneGeometry, o: &GeoOptions) 
     score_candidate_cpu(f, x_seed, g, o).evaluated()
 }
 
-/// The ranking score of `evaluate_frame`'s terms.
-pub fn combined_score(conf: f32, fit: &Fitted, o: &GeoOptions) -> f32 {
+/// The ranking score of `evaluate_frame`'s terms, with `view` the scene's direction towards the camera
+/// (`SceneGeometry::view`).
+pub fn combined_score(conf: f32, fit: &Fitted, view: Option<[f32; 3]>, o: &GeoOptions) -> f32 {
     let t = &fit.terms;
     weighted(conf, o.w_conf)
         * weighted(t.antipodal, o.w_antipodal)
@@ -337,6 +338,7 @@ pub fn combined_score(conf: f32, fit: &Fitted, o: &GeoOptions) -> f32 {
         * weighted(t.upright, o.w_upright)
         * weighted(t.level, o.w_level)
         * weighted(narrow_term(&fit.opening, &o.hand), o.w_narrow)
+        * weighted(view_term(&fit.frame, view), o.w_view)
 }
 
 /// Grasp `i` and its variants (tilted about the closing line, moved deeper along the approach), each checked
@@ -357,7 +359,7 @@ pub fn best_variant(
         for &a in std::iter::once(&0.0).chain(o.tilts_deg.iter().filter(|&&a| a != 0.0)) {
             let f = f0.tilted(a.to_radians(), &o.hand).deeper(d);
             if let Some(fit) = evaluate_frame(f, x_seed, g, o) {
-                let s = combined_score(conf, &fit, o);
+                let s = combined_score(conf, &fit, g.view, o);
                 if best.as_ref().is_none_or(|b| s > b.1) {
                     best = Some((fit, s));
                 }

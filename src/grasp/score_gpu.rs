@@ -192,11 +192,13 @@ pub fn score_cpu(
 
 /// Per grasp, the best-scoring variant that passed (`combined_score` with the grasp's confidence; ties keep the
 /// earlier variant, so the network's own pose wins ties) as `postprocess::best_variant` returns it: (the fitted
-/// grasp, its score). `scores` are `n_variants` per grasp, grasp-major, for the first rows of `grasps`.
+/// grasp, its score). `scores` are `n_variants` per grasp, grasp-major, for the first rows of `grasps`; `view` is
+/// the scene's (`SceneGeometry::view`).
 pub fn best_variants(
     scores: &[CandidateScore],
     n_variants: usize,
     grasps: &[f32],
+    view: Option<[f32; 3]>,
     o: &GeoOptions,
 ) -> Vec<Option<(Fitted, f32)>> {
     scores
@@ -206,7 +208,7 @@ pub fn best_variants(
             let conf = grasps[i * GRASP_STRIDE + 1];
             let mut best: Option<(Fitted, f32)> = None;
             for fit in vs.iter().filter_map(CandidateScore::evaluated) {
-                let s = combined_score(conf, &fit, o);
+                let s = combined_score(conf, &fit, view, o);
                 if best.as_ref().is_none_or(|b| s > b.1) {
                     best = Some((fit, s));
                 }
@@ -219,15 +221,17 @@ pub fn best_variants(
 /// `postprocess::postprocess_geometry` from the GPU scorer's results (`download` of a `record` over the first
 /// rows of `grasps` with `n_variants` variants each): the best variant per grasp by `best_variants`, then the
 /// same mask pool, fallbacks, ranking, NMS and top-k. Rows past the scored ones count as failing every check.
+/// `view` is the scored scene's `SceneGeometry::view`.
 pub fn postprocess_scored(
     scores: &[CandidateScore],
     n_variants: usize,
     grasps: &[f32],
+    view: Option<[f32; 3]>,
     sample_mask: Option<&[bool]>,
     o: &PostOptions,
     go: &GeoOptions,
 ) -> (Vec<Kept>, PostStats) {
-    let best = best_variants(scores, n_variants, grasps, go);
+    let best = best_variants(scores, n_variants, grasps, view, go);
     postprocess_ranked(grasps, sample_mask, o, go, |i| {
         best.get(i).copied().flatten()
     })

@@ -941,9 +941,15 @@ pub fn rank_grasps(
         .map(|m| net.fps_idx0.iter().map(|&i| m[i as usize]).collect());
     let sm = sample_mask.as_deref();
     let (keep, stats) = match (&scores, geo, &post.geometric) {
-        (Some((scores, nv)), _, Some(go)) if post.collision => {
-            postprocess_scored(scores, *nv, &net.grasps, sm, post, go)
-        }
+        (Some((scores, nv)), _, Some(go)) if post.collision => postprocess_scored(
+            scores,
+            *nv,
+            &net.grasps,
+            geo.and_then(|g| g.view),
+            sm,
+            post,
+            go,
+        ),
         (None, Some(geo), Some(go)) => postprocess_geometry(&net.grasps, sm, geo, post, go),
         _ => postprocess_cloud(
             &net.grasps,
