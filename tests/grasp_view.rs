@@ -24,7 +24,7 @@ fn single_view(rng: &mut Rng) -> (Vec<f32>, Vec<bool>, Vec3) {
                 rng.range(0.03, 0.08) as f64,
                 rng.range(0.03, 0.12) as f64,
             ],
-            yaw: rng.range(0.0, 3.14) as f64,
+            yaw: rng.range(0.0, std::f32::consts::PI) as f64,
         }
     } else {
         Shape::Cylinder {

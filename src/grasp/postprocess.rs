@@ -7,7 +7,9 @@
 //! (flange, palm, arm stub, pads and finger bases at 0.08 m) comes within the clearance of a cloud point or of
 //! the fitted support plane (the hand is `GeoOptions::hand`, a Panda by default); the survivors are ranked by confidence × antipodality × pad support × centroid
 //! term × upright² (the approach against the support plane's normal) × level² (the closing line parallel to
-//! it), thinned by NMS on the TCP and the rotation, and cut to top-k. The contact is re-derived from the cloud: the near surface on the closing line.
+//! it) × narrow^0.5 (the opening's unused stroke) × view² (the approach along the camera's line of sight, when
+//! the cloud says where the camera was: `SceneGeometry::view`), thinned by NMS on the TCP and the rotation, and
+//! cut to top-k. The contact is re-derived from the cloud: the near surface on the closing line.
 //! The threshold filters: only grasps that passed the checks with a confidence above it are returned, unless
 //! `PostOptions::fallback` is on; then the list is filled up to top-k, after every passing grasp, with the checked
 //! grasps below the threshold (by score) or, when no grasp passed the checks, with the network's unchecked
