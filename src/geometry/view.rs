@@ -35,30 +35,42 @@ pub const VIEW_MAX_COST: f32 = 0.4;
 /// Coarse directions on the hemisphere (spacing ≈ 7°), then three refinements about the best.
 const VIEW_COARSE: usize = 400;
 
+/// Per-direction scratch of `view_cost`: the per-column nearest depths and each point's (column, depth).
+#[derive(Default)]
+struct Scratch {
+    nearest: Vec<f32>,
+    cells: Vec<(u32, f32)>,
+}
+
 /// The estimate's cost of direction `d` (towards the camera, orthographic columns along it): the points of
 /// `points` more than `VIEW_GAP` behind the nearest one of their `VIEW_CELL` column, over a square grid of
-/// ±`VIEW_REGION` about `centre`. `scratch` holds the per-column nearest depths.
-fn view_cost(points: &[[f32; 3]], centre: Vec3, d: Vec3, scratch: &mut Vec<f32>) -> usize {
+/// ±`VIEW_REGION` about `centre`. The count stops once it passes `bound` (a direction no better than the best so
+/// far needs no exact cost).
+fn view_cost(points: &[[f32; 3]], centre: Vec3, d: Vec3, bound: usize, s: &mut Scratch) -> usize {
     let side = (2.0 * VIEW_REGION / VIEW_CELL).ceil() as usize + 1;
-    scratch.clear();
-    scratch.resize(side * side, f32::NEG_INFINITY);
+    s.nearest.clear();
+    s.nearest.resize(side * side, f32::NEG_INFINITY);
+    s.cells.clear();
     let (u, w) = d.any_orthonormal_pair();
-    let cell = |p: Vec3| -> Option<(usize, f32)> {
-        let q = p - centre;
+    for &p in points {
+        let q = Vec3::from_array(p) - centre;
         let i = ((q.dot(u) + VIEW_REGION) / VIEW_CELL).floor();
         let j = ((q.dot(w) + VIEW_REGION) / VIEW_CELL).floor();
-        let ok = i >= 0.0 && j >= 0.0 && (i as usize) < side && (j as usize) < side;
-        ok.then(|| (i as usize * side + j as usize, q.dot(d)))
-    };
-    for &p in points {
-        if let Some((k, t)) = cell(Vec3::from_array(p)) {
-            scratch[k] = scratch[k].max(t);
+        if i >= 0.0 && j >= 0.0 && (i as usize) < side && (j as usize) < side {
+            let (k, t) = (i as usize * side + j as usize, q.dot(d));
+            s.nearest[k] = s.nearest[k].max(t);
+            s.cells.push((k as u32, t));
         }
     }
-    let hidden = points
-        .iter()
-        .filter(|&&p| cell(Vec3::from_array(p)).is_some_and(|(k, t)| t < scratch[k] - VIEW_GAP))
-        .count();
+    let mut hidden = 0;
+    for &(k, t) in &s.cells {
+        if t < s.nearest[k as usize] - VIEW_GAP {
+            hidden += 1;
+            if hidden > bound {
+                break;
+            }
+        }
+    }
     hidden
 }
 
@@ -78,8 +90,8 @@ pub fn estimate_view(
     if n_target < 64 {
         return None;
     }
-    let mut scratch = Vec::new();
-    let mut cost = |d: Vec3| view_cost(points, centre, d, &mut scratch);
+    let mut scratch = Scratch::default();
+    let mut cost = |d: Vec3, bound: usize| view_cost(points, centre, d, bound, &mut scratch);
     // Fibonacci directions on the hemisphere about `up` (excluding a 3° band at the horizon: a camera level with
     // the support sees no table).
     let t = up.any_orthonormal_pair();
@@ -90,7 +102,7 @@ pub fn estimate_view(
         let r = (1.0 - z * z).sqrt();
         let ph = golden * i as f32;
         let d = up * z + t.0 * (r * ph.cos()) + t.1 * (r * ph.sin());
-        let c = cost(d);
+        let c = cost(d, best.map_or(usize::MAX, |(b, _)| b));
         if best.is_none_or(|(b, _)| c < b) {
             best = Some((c, d));
         }
@@ -107,7 +119,7 @@ pub fn estimate_view(
             if d.dot(up) <= 0.0 {
                 continue;
             }
-            let cd = cost(d);
+            let cd = cost(d, bc);
             if cd < bc {
                 (bc, bd) = (cd, d);
             }
