@@ -69,21 +69,25 @@ fn single_view(rng: &mut Rng) -> (Vec<f32>, Vec<bool>, Vec3) {
 #[test]
 fn the_camera_direction_comes_from_a_single_view() {
     let mut rng = Rng::fresh("view_estimate");
-    let mut worst = 0f32;
+    let mut errs = Vec::new();
     for case in 0..6 {
         let (pts, mask, eye) = single_view(&mut rng);
         let g = SceneGeometry::new(&pts, Some(&mask));
         let v = Vec3::from_array(g.view.unwrap_or_else(|| panic!("case {case}: no view")));
         let want = (eye - Vec3::from_array(g.centroid)).normalize();
         let deg = v.dot(want).clamp(-1.0, 1.0).acos().to_degrees();
-        worst = worst.max(deg);
         // Orthographic estimate of a perspective view: the rays through a ≤ 12 cm object at ≥ 0.5 m spread by up
-        // to ±7°, and a small or flat object leaves a shallow minimum. On the benchmark's rendered objects the
-        // error was 1–8° (14° once, a flat object); here it stays under 15° in 200 runs of 6 cases (see below).
-        // What the ranking needs is the side the camera saw: allow 20°, where a wrong side is 60° or more.
-        assert!(deg < 20.0, "case {case}: view off by {deg:.1}°");
+        // to ±7°, and a small or flat object leaves a shallow minimum. In 300 cases (50 runs) the median was about
+        // 4°, 1 in 100 cases past 20° and the worst 27°. What the ranking needs is the side the camera saw: allow
+        // 35° per case, where a wrong side is 60° or more.
+        assert!(deg < 35.0, "case {case}: view off by {deg:.1}°");
+        errs.push(deg);
     }
-    eprintln!("worst view error {worst:.1}°");
+    // And the estimate is no fixed guess: straight up would be 25–50° off for these cameras (40–65° elevation).
+    errs.sort_by(f32::total_cmp);
+    let median = 0.5 * (errs[2] + errs[3]);
+    eprintln!("view errors {errs:.1?}°, median {median:.1}°");
+    assert!(median < 10.0, "median view error {median:.1}°");
 }
 
 /// The box of `the_camera_direction_comes_from_a_single_view`'s kind sampled on every face (as a fused or
