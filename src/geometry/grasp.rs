@@ -551,7 +551,8 @@ impl Default for GeoOptions {
             // noise: s@1 0.933 → 1.000 at weight 0.5, 0.975 at 1.0).
             w_narrow: 0.5,
             // And along the camera's line of sight, when the cloud says where the camera was (`view_term`; DEV
-            // objects 1-80, ideal depth: collisions 0.046 → 0.018, s@10 0.911 → 0.938).
+            // objects 1-80, ideal depth: collisions 0.046 → 0.017, s@10 0.911 → 0.939; D435 noise: collisions
+            // 0.016 → 0.008, s@10 0.886 → 0.882).
             w_view: 2.0,
             hand: PANDA,
             tilts_deg: vec![-20.0, 20.0],
