@@ -7,7 +7,9 @@
 //! (flange, palm, arm stub, pads and finger bases at 0.08 m) comes within the clearance of a cloud point or of
 //! the fitted support plane (the hand is `GeoOptions::hand`, a Panda by default); the survivors are ranked by confidence × antipodality × pad support × centroid
 //! term × upright² (the approach against the support plane's normal) × level² (the closing line parallel to
-//! it), thinned by NMS on the TCP and the rotation, and cut to top-k. The contact is re-derived from the cloud: the near surface on the closing line.
+//! it) × narrow^0.5 (the opening's unused stroke) × view² (the approach along the camera's line of sight, when
+//! the cloud says where the camera was: `SceneGeometry::view`), thinned by NMS on the TCP and the rotation, and
+//! cut to top-k. The contact is re-derived from the cloud: the near surface on the closing line.
 //! The threshold filters: only grasps that passed the checks with a confidence above it are returned, unless
 //! `PostOptions::fallback` is on; then the list is filled up to top-k, after every passing grasp, with the checked
 //! grasps below the threshold (by score) or, when no grasp passed the checks, with the network's unchecked
@@ -22,7 +24,7 @@
 //! All geometry here is in the network's (centred) frame, metres. Grasp frame: origin at the hand base, x the
 //! closing (baseline) axis, z the approach; contacts at z = the hand's `tcp_depth` (0.1034 for the Panda).
 
-use crate::geometry::grasp::{narrow_term, Frame, SceneGeometry, Terms};
+use crate::geometry::grasp::{narrow_term, view_term, Frame, SceneGeometry, Terms};
 pub use crate::geometry::grasp::{Fitted, GeoOptions};
 use crate::geometry::hand::HandModel;
 
@@ -327,8 +329,9 @@ pub fn evaluate_frame(f: Frame, x_seed: f32, g: &SceneGeometry, o: &GeoOptions) 
     score_candidate_cpu(f, x_seed, g, o).evaluated()
 }
 
-/// The ranking score of `evaluate_frame`'s terms.
-pub fn combined_score(conf: f32, fit: &Fitted, o: &GeoOptions) -> f32 {
+/// The ranking score of `evaluate_frame`'s terms, with `view` the scene's direction towards the camera
+/// (`SceneGeometry::view`).
+pub fn combined_score(conf: f32, fit: &Fitted, view: Option<[f32; 3]>, o: &GeoOptions) -> f32 {
     let t = &fit.terms;
     weighted(conf, o.w_conf)
         * weighted(t.antipodal, o.w_antipodal)
@@ -337,6 +340,7 @@ pub fn combined_score(conf: f32, fit: &Fitted, o: &GeoOptions) -> f32 {
         * weighted(t.upright, o.w_upright)
         * weighted(t.level, o.w_level)
         * weighted(narrow_term(&fit.opening, &o.hand), o.w_narrow)
+        * weighted(view_term(&fit.frame, view), o.w_view)
 }
 
 /// Grasp `i` and its variants (tilted about the closing line, moved deeper along the approach), each checked
@@ -357,7 +361,7 @@ pub fn best_variant(
         for &a in std::iter::once(&0.0).chain(o.tilts_deg.iter().filter(|&&a| a != 0.0)) {
             let f = f0.tilted(a.to_radians(), &o.hand).deeper(d);
             if let Some(fit) = evaluate_frame(f, x_seed, g, o) {
-                let s = combined_score(conf, &fit, o);
+                let s = combined_score(conf, &fit, g.view, o);
                 if best.as_ref().is_none_or(|b| s > b.1) {
                     best = Some((fit, s));
                 }
