@@ -2,6 +2,9 @@
 //! them as one submission and checks the stage's error scope. Nothing is read back inside a stage: a size known only
 //! on the device is dispatched indirectly (`dispatch_indirect`, arguments from `ops::indirect_args`).
 //! A profiled stage also writes a timestamp pair around every dispatch (where the adapter has timestamp queries).
+//! Each stage label keeps a plan of its last recording (`registry::StagePlan`): a stage recorded again looks its
+//! kernels up, and finds its dispatches' uniforms and bind groups, in that plan, without the context's locks or
+//! any allocation while they match (`Counts::shared_lookups` counts the lookups it could not answer).
 
 use std::sync::Arc;
 
