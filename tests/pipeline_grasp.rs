@@ -1456,8 +1456,8 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
         .expect("the layout holds the Gaussians");
     assert_eq!(
         gl.xyz.word,
-        layout.mean_scale.end(),
-        "after the grasps' parts"
+        layout.depth_fit.end(),
+        "after the grasps' parts and the depth fit's"
     );
     assert_eq!((r.counts.submissions, r.counts.readbacks), (1, 1));
     assert_eq!(
