@@ -1474,18 +1474,7 @@ impl Pipeline {
             ));
         }
         let n = self.n;
-        let sh_degree = match sh.len() / (3 * n) {
-            1 => 0,
-            4 => 1,
-            9 => 2,
-            16 => 3,
-            k => {
-                return Err(Error::shape(
-                    "gaussian decoder",
-                    format!("{k} SH coefficients per colour is not (d+1)² for d ≤ 3"),
-                ))
-            }
-        };
+        let sh_degree = crate::render::gaussian_ply::sh_degree_of(sh.len() / (3 * n))?;
         let rows = |v: &[f32], w: usize| -> Vec<[f32; 4]> {
             v.chunks_exact(w)
                 .map(|r| std::array::from_fn(|c| r.get(c).copied().unwrap_or(0.0)))

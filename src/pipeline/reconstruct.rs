@@ -345,18 +345,7 @@ impl HostGaussians {
         let sh = ctx.download_f32(&gs.shs)?;
         let n = xyz.len() / 3;
         let coeffs = sh.len() / (3 * n.max(1));
-        let degree = match coeffs {
-            1 => 0,
-            4 => 1,
-            9 => 2,
-            16 => 3,
-            k => {
-                return Err(Error::shape(
-                    "gaussian decoder",
-                    format!("{k} SH coefficients per colour is not (d+1)² for d ≤ 3"),
-                ))
-            }
-        };
+        let degree = crate::render::gaussian_ply::sh_degree_of(coeffs)?;
         for v in [&xyz, &opacity, &scaling, &rotation, &sh] {
             check_finite("Gaussians", v)?;
         }

@@ -41,6 +41,21 @@ pub struct Gaussians {
     pub sh_degree: u32,
 }
 
+/// The SH degree d ≤ 3 whose (d + 1)² coefficients per colour are `coeffs`; an error naming the Gaussian decoder
+/// otherwise.
+pub fn sh_degree_of(coeffs: usize) -> crate::Result<u32> {
+    match coeffs {
+        1 => Ok(0),
+        4 => Ok(1),
+        9 => Ok(2),
+        16 => Ok(3),
+        k => Err(crate::Error::shape(
+            "gaussian decoder",
+            format!("{k} SH coefficients per colour is not (d+1)² for d ≤ 3"),
+        )),
+    }
+}
+
 impl Gaussians {
     pub fn len(&self) -> usize {
         self.means.len()
