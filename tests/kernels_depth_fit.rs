@@ -216,13 +216,16 @@ fn depth_fit_matches_cpu() {
         }
         // and the reference lands the cloud where the depth was rendered from (the estimator is not a no-op):
         // scale and offset trade along the ray (a relief of a few cm at ~0.4 m separates them weakly), so the
-        // bound is on the points' metric positions, not on σ alone: 1.5 cm (measured up to 9.2 mm over 30 seeds; a scale 10 % off lands them 4–9 cm off)
+        // bound is on the points' metric positions, not on σ alone. At these image sizes a pixel covers ~6 mm of the
+        // object, so the residual scale τ reaches 11 mm and the ridge is shallow: measured over 330 seeds (990
+        // fits), at most 9.1 mm but once 15.0 mm (τ 10.9 mm). The bound, 2.5 cm, still fails an estimator that is
+        // off: a scale 10 % off lands the cloud 4–9 cm off.
         let worst = apart((want.sigma, want.delta), (sigma, delta));
         eprintln!(
             "  reference lands the cloud within {:.2} mm of the truth",
             worst * 1e3
         );
-        assert!(worst < 1.5e-2, "landing error {worst} m");
+        assert!(worst < 2.5e-2, "landing error {worst} m");
     }
 }
 
