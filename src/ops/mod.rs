@@ -19,6 +19,7 @@ pub mod indirect_args;
 pub mod knn;
 pub mod layernorm;
 pub mod matmul;
+pub mod neighbour_points;
 pub mod point_raster;
 pub mod prefix_sum;
 pub mod project_features;
@@ -73,4 +74,5 @@ pub static SHADERS: &[&ShaderSpec] = &[
     grasp_score::GRASP_SCORE.spec(),
     warp::WARP.spec(),
     depth_fit::DEPTH_FIT.spec(),
+    neighbour_points::NEIGHBOUR_POINTS.spec(),
 ];

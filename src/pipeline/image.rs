@@ -101,6 +101,23 @@ pub struct PipelineOptions {
     /// loses the crop's keystone; [`CondView::Crop`] is the official crop + resize. A frame without intrinsics is
     /// always cropped: its camera is TGS's over the crop, for which the warp is that crop.
     pub cond_view: CondView,
+    /// Where a frame's post-processing runs (`PostDevice`): on the GPU it rides in the frame's one submission and
+    /// only the ranked grasps come back.
+    pub post_device: PostDevice,
+}
+
+/// Where the image path's post-processing (scene geometry of the reconstruction, the grasp checks, ranking, NMS
+/// and top-k) runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PostDevice {
+    /// On the GPU on a hardware adapter; on the CPU on a software one, where the CPU code is faster (measured:
+    /// `bench pipeline` and `bench pipeline --gpu-scoring` print both).
+    #[default]
+    Auto,
+    /// Always on the CPU, after the readback of the network's rows and cloud.
+    Cpu,
+    /// Always on the GPU (`--gpu-scoring`), in the frame's submission.
+    Gpu,
 }
 
 impl Default for PipelineOptions {
@@ -112,6 +129,7 @@ impl Default for PipelineOptions {
             keep_gaussians: false,
             record: Record::Points,
             cond_view: CondView::Warp,
+            post_device: PostDevice::Auto,
         }
     }
 }
@@ -424,6 +442,9 @@ pub struct Ticket {
     world: bool,
     scale_source: &'static str,
     injected: bool,
+    /// Post-processed on the GPU in the frame's submission: the readback holds the ranked grasps
+    /// (`Pipeline::ranked_layout`), not the network's rows.
+    on_gpu: bool,
     /// One per reconstructed crop, in result-slot order (one for a frame without a segmentation map).
     segments: Vec<SegmentTicket>,
     /// The observed scene around the objects in the output frame (flat N×3; `scene_points`): obstacles and the
@@ -466,7 +487,7 @@ impl Recon {
 }
 
 /// The stages a frame records for `record` (with `reconstruction` false when the cloud is injected).
-fn stages_for(record: Record, reconstruction: bool) -> Vec<&'static str> {
+fn stages_for(record: Record, reconstruction: bool, post_on_gpu: bool) -> Vec<&'static str> {
     let mut v = Vec::new();
     if reconstruction {
         v.extend([
@@ -486,7 +507,21 @@ fn stages_for(record: Record, reconstruction: bool) -> Vec<&'static str> {
         }
     }
     v.extend(["frame transform", "Contact-GraspNet", "result copy"]);
+    if post_on_gpu {
+        v.extend(["scene geometry", "grasp checks", "ranking"]);
+    }
     v
+}
+
+/// Words of a crop's `ranked` region: the ranked list and statistics, then each kept grasp's network row and
+/// sample row (at most `top_k` grasps; every sample with `top_k` = 0).
+fn ranked_words(samples: usize, top_k: usize) -> usize {
+    let rows = if top_k == 0 {
+        samples
+    } else {
+        top_k.min(samples)
+    };
+    64 + rows * (64 + GRASP_STRIDE + 1)
 }
 
 /// Words between the starts of two crops' parts of a buffer: a storage binding's offset must be a multiple of the
@@ -501,8 +536,14 @@ pub struct Pipeline {
     cgn: CgnEngine,
     /// Points of the dense cloud (from the weights: coarse points × SPD up factors).
     n: usize,
-    /// Where each part of one crop's result lives (built once; crop k's starts at word `k · layout.total`).
+    /// Where each part of one crop's result lives when the host post-processes (built once; crop k's starts at
+    /// word `k · slot_words(layout)`).
     layout: ResultLayout,
+    /// The same for a frame post-processed on the GPU (`PostDevice`; None when the pipeline never does).
+    ranked_layout: Option<ResultLayout>,
+    /// The device-only parts of each crop's result (`Region::scratch`: the network's rows for the GPU
+    /// post-processing), grown as the result buffer is.
+    scratch: std::cell::RefCell<Tensor>,
     /// The frame's one readback, packed as 32-bit words: one `layout` per crop, for as many crops as the largest
     /// frame so far had (grown, never per frame).
     result: std::cell::RefCell<Tensor>,
@@ -516,14 +557,30 @@ pub struct Pipeline {
     depth_in: std::cell::RefCell<Vec<Tensor>>,
 }
 
-/// One part of the frame's result buffer: where it starts (in 32-bit words), its shape and element type.
+/// One crop's parts of the result buffer (read back) and of the scratch buffer (device-only).
+struct Slot {
+    res: Tensor,
+    scratch: Tensor,
+}
+
+impl Slot {
+    /// `r` over the buffer it lives in.
+    fn at(&self, r: &Region) -> Tensor {
+        r.view(if r.scratch { &self.scratch } else { &self.res })
+    }
+}
+
+/// One part of a crop's result space: where it starts (in 32-bit words), its shape and element type, and whether
+/// it lives in the scratch buffer (device-only, never read back) instead of the result buffer.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Region {
-    /// Offset from the buffer's start, in 32-bit words.
+    /// Offset from the start of its buffer's crop slot, in 32-bit words.
     pub word: usize,
     pub shape: Shape,
     /// A 32-bit type (`F32`, `U32`, `I32`): one word per element.
     pub dtype: DType,
+    /// In the scratch buffer (the frame's post-processing reads it on the device; it is not read back).
+    pub scratch: bool,
 }
 
 impl Region {
@@ -551,8 +608,11 @@ impl Region {
         }
     }
 
-    /// The region's words in a readback of the whole buffer.
+    /// The region's words in a readback of the whole buffer (none for a scratch region: it is not read back).
     pub fn words<'w>(&self, all: &'w [u32]) -> &'w [u32] {
+        if self.scratch {
+            return &[];
+        }
         &all[self.word..self.end()]
     }
 
@@ -566,6 +626,10 @@ impl Region {
 /// The layout of the result buffer a frame reads back in one go: each part the host needs, packed one after the
 /// other. Built in one place (`ResultLayout::new`, when the pipeline is made) and used both to record the copies
 /// into the buffer (`Region::view`) and to slice the readback (`ResultLayout::slice`).
+///
+/// With the post-processing on the GPU (`ResultLayout::ranked`) the network's rows, their sample rows and (unless
+/// the cloud is kept) the cloud are scratch regions: the frame's geometry, scoring and ranking read them on the
+/// device and only the ranked grasps come back.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ResultLayout {
     /// `[S, GRASP_STRIDE]` f32: the grasp network's per-sample rows (logit, confidence, widths, axes, pose, …).
@@ -574,6 +638,9 @@ pub struct ResultLayout {
     pub sample_rows: Region,
     /// `[n, 3]` f32: the network's input cloud (output frame, metric, centred).
     pub cloud: Region,
+    /// The GPU post-processing's outcome (`RANKED` words: `ops::grasp_rank`'s list and statistics, then each
+    /// kept grasp's network row and sample row); None when the host post-processes.
+    pub ranked: Option<Region>,
     /// `[4]` f32: the mean the frame transform took out (x, y, z) and the scale it applied.
     pub mean_scale: Region,
     /// `[ops::depth_fit::OUT_WORDS]` f32: a depth frame's fit (σ, δ, its status and statistics:
@@ -581,8 +648,10 @@ pub struct ResultLayout {
     pub depth_fit: Region,
     /// The Gaussians, in TGS's frame (`PipelineOptions::keep_gaussians`; None: not read back).
     pub gaussians: Option<GaussianRegions>,
-    /// Words in the whole buffer.
+    /// Words of one crop's slot in the result buffer (what is read back).
     pub total: usize,
+    /// Words of one crop's slot in the scratch buffer (0 when nothing is device-only).
+    pub scratch_total: usize,
 }
 
 /// Where a frame's Gaussians lie in its result buffer: one f32 region per Gaussian-decoder output, each of its
@@ -623,55 +692,82 @@ pub struct ResultWords<'w> {
     pub depth_fit: &'w [f32],
     /// xyz, opacity, scaling, rotation, shs (when the layout has them).
     pub gaussians: Option<[&'w [f32]; 5]>,
+    /// The GPU post-processing's words (when the layout has them).
+    pub ranked: Option<&'w [u32]>,
 }
 
 impl ResultLayout {
     /// The layout for `samples` sampled points and an `n`-point cloud.
     pub fn new(samples: usize, n: usize) -> ResultLayout {
-        Self::build(samples, n, None)
+        Self::build(samples, n, None, None)
     }
 
     /// [`ResultLayout::new`] with the `n` Gaussians (`sh_coeffs` SH coefficients per colour) after the rest.
     pub fn with_gaussians(samples: usize, n: usize, sh_coeffs: usize) -> ResultLayout {
-        Self::build(samples, n, Some(sh_coeffs))
+        Self::build(samples, n, Some(sh_coeffs), None)
     }
 
-    fn build(samples: usize, n: usize, sh_coeffs: Option<usize>) -> ResultLayout {
-        let mut next = 0;
-        let mut region = |shape: Shape, dtype: DType| {
+    /// The layout of a frame post-processed on the GPU: `ranked` words of its outcome read back in place of the
+    /// network's rows, which stay in the scratch buffer with their sample rows, and so does the cloud unless
+    /// `keep_cloud`; the Gaussians (`sh_coeffs`) after the rest as in [`ResultLayout::with_gaussians`].
+    pub fn ranked(
+        samples: usize,
+        n: usize,
+        sh_coeffs: Option<usize>,
+        ranked: usize,
+        keep_cloud: bool,
+    ) -> ResultLayout {
+        Self::build(samples, n, sh_coeffs, Some((ranked, keep_cloud)))
+    }
+
+    fn build(
+        samples: usize,
+        n: usize,
+        sh_coeffs: Option<usize>,
+        ranked: Option<(usize, bool)>,
+    ) -> ResultLayout {
+        // Two word spaces: the result buffer's slot (read back) and the scratch buffer's (device-only).
+        let mut next = [0usize; 2];
+        let mut region = |shape: Shape, dtype: DType, scratch: bool| {
             debug_assert_eq!(dtype.size(), 4, "the result buffer packs 32-bit words");
             let r = Region {
-                word: next,
+                word: next[scratch as usize],
                 shape,
                 dtype,
+                scratch,
             };
-            next = r.end();
+            next[scratch as usize] = r.end();
             r
         };
-        let grasps = region([samples, GRASP_STRIDE].into(), DType::F32);
-        let sample_rows = region([samples].into(), DType::U32);
-        let cloud = region([n, 3].into(), DType::F32);
-        let mean_scale = region([4].into(), DType::F32);
-        let depth_fit = region([crate::ops::depth_fit::OUT_WORDS].into(), DType::F32);
+        let on_gpu = ranked.is_some();
+        let keep_cloud = ranked.is_none_or(|(_, k)| k);
+        let grasps = region([samples, GRASP_STRIDE].into(), DType::F32, on_gpu);
+        let sample_rows = region([samples].into(), DType::U32, on_gpu);
+        let cloud = region([n, 3].into(), DType::F32, !keep_cloud);
+        let mean_scale = region([4].into(), DType::F32, false);
+        let depth_fit = region([crate::ops::depth_fit::OUT_WORDS].into(), DType::F32, false);
         let gaussians = sh_coeffs.map(|k| GaussianRegions {
-            xyz: region([n, 3].into(), DType::F32),
-            opacity: region([n, 1].into(), DType::F32),
-            scaling: region([n, 3].into(), DType::F32),
-            rotation: region([n, 4].into(), DType::F32),
-            shs: region([n, k, 3].into(), DType::F32),
+            xyz: region([n, 3].into(), DType::F32, false),
+            opacity: region([n, 1].into(), DType::F32, false),
+            scaling: region([n, 3].into(), DType::F32, false),
+            rotation: region([n, 4].into(), DType::F32, false),
+            shs: region([n, k, 3].into(), DType::F32, false),
         });
+        let ranked = ranked.map(|(w, _)| region([w].into(), DType::U32, false));
         ResultLayout {
             grasps,
             sample_rows,
             cloud,
+            ranked,
             mean_scale,
             depth_fit,
             gaussians,
-            total: next,
+            total: next[0],
+            scratch_total: next[1],
         }
     }
 
-    /// Every region by name, in buffer order.
+    /// Every region by name, in buffer order (the result buffer's, then the scratch buffer's).
     pub fn regions(&self) -> Vec<(&'static str, &Region)> {
         let mut v = vec![
             ("grasps", &self.grasps),
@@ -683,6 +779,10 @@ impl ResultLayout {
         if let Some(g) = &self.gaussians {
             v.extend(g.regions());
         }
+        if let Some(r) = &self.ranked {
+            v.push(("ranked", r));
+        }
+        v.sort_by_key(|(_, r)| (r.scratch, r.word));
         v
     }
 
@@ -704,6 +804,7 @@ impl ResultLayout {
             gaussians: self.gaussians.as_ref().map(|g| {
                 [&g.xyz, &g.opacity, &g.scaling, &g.rotation, &g.shs].map(|r| r.f32s(words))
             }),
+            ranked: self.ranked.as_ref().map(|r| r.words(words)),
         })
     }
 }
@@ -757,7 +858,26 @@ impl Pipeline {
         } else {
             ResultLayout::new(samples, n)
         };
+        // The GPU checks always test the open hand: without the collision check the host post-processes.
+        let on_gpu = match opts.post_device {
+            PostDevice::Gpu => true,
+            PostDevice::Cpu => false,
+            // (until the GPU post-processing lands: the host everywhere)
+            PostDevice::Auto => ctx.is_software() && !ctx.is_software(),
+        } && opts.post.collision
+            && opts.post.geometric.is_some();
+        let ranked_layout = on_gpu.then(|| {
+            ResultLayout::ranked(
+                samples,
+                n,
+                opts.keep_gaussians.then(|| w.tgs.decoder.sh_coefs()),
+                ranked_words(samples, opts.post.top_k),
+                opts.keep_cloud,
+            )
+        });
         let result = ctx.upload(&vec![0u32; layout.total], &[layout.total], DType::U32)?;
+        let scratch_words = ranked_layout.as_ref().map_or(1, |l| l.scratch_total.max(1));
+        let scratch = ctx.upload(&vec![0u32; scratch_words], &[scratch_words], DType::U32)?;
         let slot = tgs.new_inputs(ctx)?;
         Ok(Pipeline {
             opts,
@@ -766,6 +886,8 @@ impl Pipeline {
             cgn,
             n,
             layout,
+            ranked_layout,
+            scratch: std::cell::RefCell::new(scratch),
             result: std::cell::RefCell::new(result),
             slots: std::cell::RefCell::new(vec![slot]),
             injected: ctx.upload_f32(&vec![0f32; 3 * n], &[n, 3])?,
@@ -779,26 +901,56 @@ impl Pipeline {
         while slots.len() < k {
             slots.push(self.tgs.new_inputs(ctx)?);
         }
-        let words = k * self.slot_words();
-        if self.result.borrow().numel() < words {
-            *self.result.borrow_mut() = ctx.upload(&vec![0u32; words], &[words], DType::U32)?;
+        for (buf, words) in [
+            (&self.result, k * self.widest_slot()),
+            (&self.scratch, k * self.scratch_words()),
+        ] {
+            if buf.borrow().numel() < words {
+                *buf.borrow_mut() = ctx.upload(&vec![0u32; words], &[words], DType::U32)?;
+            }
         }
         Ok(())
     }
 
-    /// Words from one crop's part of the result buffer to the next's (`layout.total`, aligned for binding).
-    fn slot_words(&self) -> usize {
-        self.layout.total.next_multiple_of(SLOT_ALIGN_WORDS)
+    /// Words from one crop's part of the result buffer to the next's in a frame of layout `lay` (its `total`,
+    /// aligned for binding).
+    fn slot_words(lay: &ResultLayout) -> usize {
+        lay.total.next_multiple_of(SLOT_ALIGN_WORDS)
     }
 
-    /// Crop `k`'s part of the result buffer (`[layout.total]` words).
-    fn result_slot(&self, k: usize) -> Tensor {
-        let r = self.result.borrow();
-        Tensor {
-            buf: r.buf.clone(),
-            shape: [self.layout.total].into(),
+    /// The layout of a frame post-processed on the GPU when `on_gpu`, else the host's.
+    fn layout_for(&self, on_gpu: bool) -> &ResultLayout {
+        match (&self.ranked_layout, on_gpu) {
+            (Some(l), true) => l,
+            _ => &self.layout,
+        }
+    }
+
+    /// Result-buffer words per crop that cover either layout.
+    fn widest_slot(&self) -> usize {
+        let r = self.ranked_layout.as_ref().map_or(0, Self::slot_words);
+        r.max(Self::slot_words(&self.layout))
+    }
+
+    /// Words from one crop's part of the scratch buffer to the next's.
+    fn scratch_words(&self) -> usize {
+        self.ranked_layout
+            .as_ref()
+            .map_or(0, |l| l.scratch_total)
+            .next_multiple_of(SLOT_ALIGN_WORDS)
+    }
+
+    /// Crop `k`'s parts of the result and scratch buffers in a frame of layout `lay`.
+    fn result_slot(&self, k: usize, lay: &ResultLayout) -> Slot {
+        let at = |t: &Tensor, words: usize| Tensor {
+            buf: t.buf.clone(),
+            shape: [words].into(),
             dtype: DType::U32,
-            offset: r.offset + 4 * (k * self.slot_words()) as u64,
+            offset: t.offset + 4 * (k * words) as u64,
+        };
+        Slot {
+            res: at(&self.result.borrow(), Self::slot_words(lay)),
+            scratch: at(&self.scratch.borrow(), self.scratch_words()),
         }
     }
 
@@ -812,14 +964,21 @@ impl Pipeline {
         self.n
     }
 
-    /// Words a frame of `crops` crops (segments) reads back: one aligned result part per crop.
+    /// Words a frame of `crops` crops (segments) without a depth image reads back: one aligned result part per
+    /// crop.
     pub fn readback_words(&self, crops: usize) -> usize {
-        crops * self.slot_words()
+        crops * Self::slot_words(self.layout_for(true))
     }
 
-    /// Where each part of the frame's result buffer lives.
+    /// Where each part of the frame's result buffer lives when the host post-processes.
     pub fn result_layout(&self) -> &ResultLayout {
         &self.layout
+    }
+
+    /// The layout of a frame post-processed on the GPU (`PipelineOptions::post_device`; None when this
+    /// pipeline's frames are post-processed on the host). A depth frame always is.
+    pub fn ranked_layout(&self) -> Option<&ResultLayout> {
+        self.ranked_layout.as_ref()
     }
 
     /// Run one frame: [`Pipeline::submit`] then [`Pipeline::collect`].
@@ -932,9 +1091,11 @@ impl Pipeline {
             world,
             scale_source,
             injected,
+            on_gpu,
             segments,
             scene,
         } = t;
+        let lay = self.layout_for(on_gpu);
         let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.wait_readback(pending)?);
         timings.insert(
             1,
@@ -943,7 +1104,7 @@ impl Pipeline {
                 ms(gpu_start),
             ),
         );
-        let (total, stride) = (self.layout.total, self.slot_words());
+        let (total, stride) = (lay.total, Self::slot_words(lay));
         if words.len() != segments.len() * stride {
             return Err(Error::Device(format!(
                 "the frame's readback has {} words, {} segments of {stride}",
@@ -956,6 +1117,7 @@ impl Pipeline {
             .map(|k| {
                 self.network_output(
                     &words[k * stride..k * stride + total],
+                    lay,
                     segments[k].offset,
                     segments[k].fit,
                 )
@@ -965,22 +1127,25 @@ impl Pipeline {
         for (k, (seg, (net, prepared, scale, depth_fit, offset))) in
             segments.into_iter().zip(&outputs).enumerate()
         {
-            // The frame's other objects are obstacles: their clouds, moved into this one's network frame.
-            let clouds: Vec<&Prepared> = outputs.iter().map(|o| &o.1).collect();
-            let neighbours = neighbour_points(&clouds, k);
-            let around: Vec<f32> = scene
-                .iter()
-                .enumerate()
-                .map(|(i, &v)| (v as f64 - prepared.mean[i % 3]) as f32)
-                .collect();
-            let (grasps, stats, cloud) = self.postprocess(net, prepared, &neighbours, &around);
+            // The frame's other objects are obstacles: their clouds, moved into this one's network frame (on
+            // the device when post-processed there).
+            let w = &words[k * stride..k * stride + total];
+            let (grasps, stats, cloud) = if on_gpu {
+                self.ranked_grasps(lay, w, prepared)?
+            } else {
+                let clouds: Vec<&Prepared> = outputs.iter().map(|o| &o.1).collect();
+                let neighbours = neighbour_points(&clouds, k);
+                let around: Vec<f32> = scene
+                    .iter()
+                    .enumerate()
+                    .map(|(i, &v)| (v as f64 - prepared.mean[i % 3]) as f32)
+                    .collect();
+                self.postprocess(net, prepared, &neighbours, &around)
+            };
             let (net, prepared, scale) = (net.clone(), prepared.clone(), *scale);
             let gaussians = match injected {
                 true => None,
-                false => {
-                    let w = &words[k * stride..k * stride + total];
-                    self.frame_gaussians(w, &seg, scale, *offset)?
-                }
+                false => self.frame_gaussians(w, lay, &seg, scale, *offset)?,
             };
             out.push((
                 seg.id,
@@ -1001,7 +1166,7 @@ impl Pipeline {
                     prepared,
                     timings_ms: Vec::new(),
                     counts: Counts::default(),
-                    stages: stages_for(self.record(), !injected),
+                    stages: stages_for(self.record(), !injected, on_gpu),
                 },
             ));
         }
@@ -1050,27 +1215,42 @@ impl Pipeline {
         self.upload_inputs(ctx, &slots, &preps, injected)?;
         let transforms = self.frame_transforms(ctx, frame, &preps)?;
         let depth_in = self.depth_in.borrow();
+        // A depth frame's scene (the table, unselected objects) and its fitted offsets are the host's: its
+        // post-processing stays there.
+        let on_gpu = self.ranked_layout.is_some() && !matches!(frame.scale, Scale::Depth(_));
+        let lay = self.layout_for(on_gpu);
         let t_record = Instant::now();
         let mut st = ctx.stage("image → grasps");
         for (i, transform) in transforms.iter().enumerate() {
-            let res = self.result_slot(i);
+            let res = self.result_slot(i, lay);
             // This crop's reconstruction is dropped at the end of its turn, so the next crop's reuses its buffers.
             let recon;
             let cloud_tgs = match injected {
                 Some(_) => &self.injected,
                 None => {
                     recon = self.record_reconstruction(&mut st, &slots[i])?;
-                    self.record_gaussians_copy(&mut st, &recon, &res)?;
+                    self.record_gaussians_copy(&mut st, &recon, &res, lay)?;
                     recon.points()
                 }
             };
-            let net_in =
-                self.record_frame_transform(&mut st, cloud_tgs, transform, depth_in.get(i), &res)?;
+            let net_in = self.record_frame_transform(
+                &mut st,
+                cloud_tgs,
+                transform,
+                depth_in.get(i),
+                &res,
+                lay,
+            )?;
             let g = self.record_grasp_network(&mut st)?;
-            self.record_result_copy(&mut st, &g, &net_in, &res)?;
+            self.record_result_copy(&mut st, &g, &net_in, &res, lay)?;
+        }
+        if on_gpu {
+            for i in 0..k {
+                self.record_post(&mut st, lay, i, k)?;
+            }
         }
         let recorded = ms(t_record);
-        let pending = self.submit_with_read_back(ctx, st, k)?;
+        let pending = self.submit_with_read_back(ctx, st, k, lay)?;
         timings.push((RECORD_TIMING.to_string(), recorded));
         let world = preps[0].1.pose.is_some();
         Ok(Ticket {
@@ -1081,6 +1261,7 @@ impl Pipeline {
             world,
             scale_source: frame.scale.name(),
             injected: injected.is_some(),
+            on_gpu,
             scene,
             segments: preps
                 .into_iter()
@@ -1297,8 +1478,14 @@ impl Pipeline {
     }
 
     /// Step 4b (recorded, with `keep_gaussians`): the Gaussians into the crop's part `res` of the result buffer.
-    fn record_gaussians_copy(&self, st: &mut Stage, recon: &Recon, res: &Tensor) -> Result<()> {
-        let (Some(l), Recon::Whole(o)) = (&self.layout.gaussians, recon) else {
+    fn record_gaussians_copy(
+        &self,
+        st: &mut Stage,
+        recon: &Recon,
+        res: &Slot,
+        lay: &ResultLayout,
+    ) -> Result<()> {
+        let (Some(l), Recon::Whole(o)) = (&lay.gaussians, recon) else {
             return Ok(());
         };
         let g = &o.gaussians;
@@ -1309,7 +1496,7 @@ impl Pipeline {
             (&g.rotation, &l.rotation),
             (&g.shs, &l.shs),
         ] {
-            st.copy(t, &r.view(res))?;
+            st.copy(t, &res.at(r))?;
         }
         Ok(())
     }
@@ -1324,15 +1511,16 @@ impl Pipeline {
         cloud_tgs: &Tensor,
         tr: &FrameTransform,
         depth_in: Option<&Tensor>,
-        res: &Tensor,
+        res: &Slot,
+        lay: &ResultLayout,
     ) -> Result<Tensor> {
         let net_in = self.cgn.input_view(self.n);
-        let mean_scale = self.layout.mean_scale.view(res);
+        let mean_scale = res.at(&lay.mean_scale);
         match (&tr.fit, depth_in) {
             (Some(plan), Some(depth)) => {
                 let fit = depth_fit(st, cloud_tgs, depth, plan.area, &plan.geometry)?;
                 transform_points_scaled(st, cloud_tgs, &tr.map, &fit, &net_in, &mean_scale)?;
-                st.copy(&fit, &self.layout.depth_fit.view(res))?;
+                st.copy(&fit, &res.at(&lay.depth_fit))?;
             }
             (Some(_), None) => {
                 return Err(Error::Device(
@@ -1355,12 +1543,27 @@ impl Pipeline {
         st: &mut Stage,
         g: &GpuForward,
         net_in: &Tensor,
-        res: &Tensor,
+        res: &Slot,
+        l: &ResultLayout,
     ) -> Result<()> {
-        let l = &self.layout;
-        st.copy(&g.grasps, &l.grasps.view(res))?;
-        st.copy(&g.idx0, &l.sample_rows.view(res))?;
-        st.copy(net_in, &l.cloud.view(res))
+        st.copy(&g.grasps, &res.at(&l.grasps))?;
+        st.copy(&g.idx0, &res.at(&l.sample_rows))?;
+        st.copy(net_in, &res.at(&l.cloud))
+    }
+
+    /// Step 7b (recorded, post-processing on the GPU): crop `i` of `crops`' scene geometry from its network cloud
+    /// (with the other crops' clouds as obstacles), the grasp checks of its network rows, the ranking, NMS and
+    /// top-k, and each kept grasp's network row, into its `ranked` region.
+    fn record_post(
+        &self,
+        _st: &mut Stage,
+        _lay: &ResultLayout,
+        _i: usize,
+        _crops: usize,
+    ) -> Result<()> {
+        Err(Error::Device(
+            "the GPU post-processing is not built yet".into(),
+        ))
     }
 
     /// Step 8: the result buffer's copy to the host rides in the same submission; its map is requested, and
@@ -1370,11 +1573,12 @@ impl Pipeline {
         ctx: &Context,
         mut st: Stage,
         crops: usize,
+        lay: &ResultLayout,
     ) -> Result<PendingReadback> {
         let r = self.result.borrow();
         let used = Tensor {
             buf: r.buf.clone(),
-            shape: [crops * self.slot_words()].into(),
+            shape: [crops * Self::slot_words(lay)].into(),
             dtype: DType::U32,
             offset: r.offset,
         };
@@ -1390,10 +1594,11 @@ impl Pipeline {
     fn network_output(
         &self,
         words: &[u32],
+        lay: &ResultLayout,
         offset: [f64; 3],
         fit: Option<(usize, [f64; 3])>,
     ) -> Result<(CgnOutput, Prepared, f64, Option<DepthFit>, [f64; 3])> {
-        let r = self.layout.slice(words)?;
+        let r = lay.slice(words)?;
         // A depth frame's fit first: a failed one explains whatever followed it.
         let mut offset = offset;
         let depth = match fit {
@@ -1457,12 +1662,12 @@ impl Pipeline {
     fn frame_gaussians(
         &self,
         words: &[u32],
+        lay: &ResultLayout,
         seg: &SegmentTicket,
         scale: f64,
         offset: [f64; 3],
     ) -> Result<Option<crate::pipeline::view3d::FrameGaussians>> {
-        let Some([xyz, opacity, scaling, rotation, sh]) = self.layout.slice(words)?.gaussians
-        else {
+        let Some([xyz, opacity, scaling, rotation, sh]) = lay.slice(words)?.gaussians else {
             return Ok(None);
         };
         if [xyz, opacity, scaling, rotation, sh]
@@ -1496,6 +1701,20 @@ impl Pipeline {
             scale,
             translation: std::array::from_fn(|c| scale * m.t0[c] as f64 + offset[c]),
         }))
+    }
+
+    /// Step 9b (GPU post-processing): the crop's ranked grasps from its readback `words` (layout `lay`), moved
+    /// to the output frame with `prepared`'s mean, and the cloud in the output frame (when `keep_cloud`).
+    fn ranked_grasps(
+        &self,
+        lay: &ResultLayout,
+        words: &[u32],
+        prepared: &Prepared,
+    ) -> Result<(Vec<Grasp>, PostStats, Vec<f32>)> {
+        let _ = (lay, words, prepared);
+        Err(Error::Device(
+            "the GPU post-processing is not built yet".into(),
+        ))
     }
 
     /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud, the
