@@ -1858,6 +1858,8 @@ pub struct GraspJob {
     /// With `png_3d`: what it draws (None: `view3d::Source::Gaussians`, which makes the frame record the whole
     /// forward and read its Gaussians back; `Cloud` adds no GPU work).
     pub png_3d_source: Option<crate::pipeline::view3d::Source>,
+    /// Where the post-processing runs (`PipelineOptions::post_device`).
+    pub post_device: PostDevice,
 }
 
 /// The files `--png-3d` writes: the path itself, or with `--turntable N` its N frames (`<stem>_<k:03>.png`).
@@ -2289,6 +2291,7 @@ pub fn run_job_frame(ctx: &Context, job: &GraspJob, frame: Frame) -> Result<Gras
                 && job.png_3d_source.unwrap_or_default()
                     == crate::pipeline::view3d::Source::Gaussians,
             cond_view: job.cond_view,
+            post_device: job.post_device,
             ..Default::default()
         },
     )?;

@@ -24,6 +24,10 @@ pub enum BenchWhat {
         /// against one object of the same image, interleaved in the same run: both latencies and their ratio.
         #[arg(long, value_name = "N")]
         segments: Option<usize>,
+        /// Post-process on the GPU, in the frame's submission, even on a software adapter (where the host is
+        /// faster and is the default): the readback then holds the ranked grasps only.
+        #[arg(long)]
+        gpu_scoring: bool,
     },
     /// Contact-GraspNet forward + post-processing on a 20000-point cloud: median ms per stage, CPU reference time.
     Grasp(bench_grasp::BenchGraspArgs),
@@ -109,6 +113,7 @@ pub fn run_all(adapter: Option<&str>) -> tg_gpu::Result<()> {
             &cgn,
             3,
             None,
+            false,
             Some(&crate::alloc_count::allocations),
         )?;
         let (p50, p99) = b.p50_p99();
@@ -134,6 +139,7 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
             cgn,
             frames,
             segments,
+            gpu_scoring,
         } => {
             let cgn = resolve(cgn.as_deref(), CGN_WEIGHTS);
             let files = weights.as_deref().zip(dinov2.as_deref());
@@ -143,6 +149,7 @@ pub fn run(adapter: Option<&str>, what: &BenchWhat) -> tg_gpu::Result<()> {
                 &cgn,
                 *frames,
                 *segments,
+                *gpu_scoring,
                 Some(&crate::alloc_count::allocations),
             )?;
             let mut rows = std::mem::take(&mut b.rows);

@@ -97,6 +97,11 @@ pub struct GraspArgs {
     /// Skip the check of the open hand against the reconstructed cloud (the grasps may collide).
     #[arg(long)]
     pub no_collision: bool,
+    /// Post-process on the GPU, in the frame's one submission (scene geometry of the reconstruction, the grasp
+    /// checks, ranking, NMS, top-k), even on a software adapter where the CPU is faster and is the default; the
+    /// readback then holds the ranked grasps only. Frames with --depth are post-processed on the CPU.
+    #[arg(long, conflicts_with = "no_collision")]
+    pub gpu_scoring: bool,
     #[command(flatten)]
     pub gripper: crate::grasp_cloud::GripperArgs,
 }
@@ -128,6 +133,7 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
         top_k,
         threshold,
         no_threshold,
+        gpu_scoring,
         no_collision,
         gripper,
     } = a;
@@ -194,6 +200,11 @@ pub fn run(adapter: Option<&str>, a: &GraspArgs) -> tg_gpu::Result<()> {
             "cloud" => tg_gpu::pipeline::view3d::Source::Cloud,
             _ => tg_gpu::pipeline::view3d::Source::Gaussians,
         }),
+        post_device: if *gpu_scoring {
+            tg_gpu::pipeline::image::PostDevice::Gpu
+        } else {
+            tg_gpu::pipeline::image::PostDevice::Auto
+        },
     };
     job.plan()?;
     // Every input (a segmentation map's size, ids and segment sizes too) is read and checked before the GPU.

@@ -14,7 +14,7 @@ use tg_gpu::gpu::{Context, Counts};
 use tg_gpu::models::contact_graspnet::CgnWeights;
 use tg_gpu::models::tgs::model::{Record, TgsWeights};
 use tg_gpu::pipeline::image::{
-    Frame, Pipeline, PipelineOptions, PipelineWeights, Scale, RECORD_TIMING,
+    Frame, Pipeline, PipelineOptions, PipelineWeights, PostDevice, Scale, RECORD_TIMING,
 };
 use tg_gpu::weights::SafeTensors;
 use tg_gpu::{Error, Result};
@@ -159,6 +159,7 @@ pub fn bench_pipeline(
     cgn: &Path,
     frames: usize,
     segments: Option<usize>,
+    gpu_scoring: bool,
     allocations: Option<&dyn Fn() -> usize>,
 ) -> Result<PipelineBench> {
     if frames == 0 {
@@ -191,7 +192,15 @@ pub fn bench_pipeline(
         cgn: cgn_w,
     };
     let before = ctx.counts();
-    let pipe = Pipeline::new(ctx, &w, PipelineOptions::default())?;
+    let opts = PipelineOptions {
+        post_device: if gpu_scoring {
+            PostDevice::Gpu
+        } else {
+            PostDevice::Auto
+        },
+        ..Default::default()
+    };
+    let pipe = Pipeline::new(ctx, &w, opts)?;
     let weight_bytes = (ctx.counts() - before).upload_bytes;
     let img = bench_image();
     let rgba: Vec<u8> = (0..img.size * img.size)
