@@ -11,6 +11,7 @@ pub mod conv;
 pub mod depth_fit;
 pub mod elementwise;
 pub mod fps;
+pub mod gather_rows;
 pub mod gaussian_mlp;
 pub mod grasp_candidates;
 pub mod grasp_heads;
@@ -75,4 +76,5 @@ pub static SHADERS: &[&ShaderSpec] = &[
     warp::WARP.spec(),
     depth_fit::DEPTH_FIT.spec(),
     neighbour_points::NEIGHBOUR_POINTS.spec(),
+    gather_rows::GATHER_ROWS.spec(),
 ];
