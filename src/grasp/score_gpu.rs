@@ -2,17 +2,22 @@
 //! into the caller's `Stage` and with no readback, the candidate frames of every network grasp × variant
 //! (`ops::grasp_candidates`) and their scoring (`ops::grasp_score`, `evaluate_frame` per candidate), so the
 //! whole check can ride in the network's own submission. `download` brings the per-candidate results back and
-//! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does.
+//! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does. `grasp_rank`
+//! records the rest of the post-processing on the GPU too (`ops::grasp_rank`; reference `postprocess_scored`),
+//! so a frame reads back only its ranked grasps (`unpack_ranked`).
 
-use crate::geometry::grasp::SceneGeometry;
+use crate::geometry::grasp::{SceneGeometry, Terms};
 use crate::geometry::plane::Plane;
 use crate::gpu::{Context, Readback, Stage, Tensor};
 use crate::grasp::postprocess::{
-    combined_score, postprocess_ranked, Fitted, GeoOptions, Kept, PostOptions, PostStats,
+    combined_score, postprocess_ranked, Fallback, Fitted, GeoOptions, Kept, PostOptions, PostStats,
 };
 use crate::ops::build_grasps::GRASP_STRIDE;
 use crate::ops::grasp_candidates::{
     grasp_candidates, grasp_candidates_cpu, Variant, GRASP_CANDIDATES,
+};
+use crate::ops::grasp_rank::{
+    capacity, grasp_rank as rank_op, unpack_rank, RankCode, RankInputs, RankOptions,
 };
 use crate::ops::grasp_score::{
     auto_wg, grasp_score, grasp_score_cpu, unpack_scores, CandidateScore, ScoreScene, GRASP_SCORE,
@@ -235,4 +240,112 @@ pub fn postprocess_scored(
     postprocess_ranked(grasps, sample_mask, o, go, |i| {
         best.get(i).copied().flatten()
     })
+}
+
+/// What `grasp_rank` leaves on the GPU: the ranked grasps and the counts, `ops::grasp_rank`'s layout
+/// ([RANK_HEADER + capacity·RANK_STRIDE] u32; a few KiB at top-k 10). Read it back with `Stage::read_back` or
+/// `Context::download_u32` and turn it into `Kept` with `unpack_ranked`.
+#[derive(Clone, Debug)]
+pub struct RankedTensors {
+    pub out: Tensor,
+    /// Most rows it holds (top-k, or every grasp row when top-k is 0).
+    pub capacity: usize,
+}
+
+/// `postprocess_scored` on the GPU, recorded into `st` after the scorer's `record` (`scored`) with nothing read
+/// back: the best variant per grasp, the mask pool, the threshold, the fallbacks, the stable sort, NMS and top-k of
+/// the rows of `grasps` [rows, GRASP_STRIDE] (the array `scored` was recorded on; rows past the scored ones fail
+/// every check). `sample_mask` is [rows] u32 (non-zero = on the target); `view` the scored scene's
+/// `SceneGeometry::view`. `o.geometric` is not read: `go` stands for it, as in `postprocess_scored`.
+pub fn grasp_rank(
+    st: &mut Stage,
+    grasps: &Tensor,
+    scored: &ScoredTensors,
+    sample_mask: Option<&Tensor>,
+    view: Option<[f32; 3]>,
+    o: &PostOptions,
+    go: &GeoOptions,
+) -> Result<RankedTensors> {
+    let inp = RankInputs {
+        grasps,
+        candidates: &scored.candidates,
+        status: &scored.status,
+        values: &scored.values,
+        n_scored: scored.n_grasps,
+        n_variants: scored.n_variants,
+        mask: sample_mask,
+    };
+    let ro = RankOptions {
+        threshold: o.threshold,
+        mask_filter: o.mask_filter,
+        fallback: o.fallback,
+        nms: o.nms,
+        nms_dist: o.nms_dist,
+        nms_angle_deg: o.nms_angle_deg,
+        top_k: o.top_k,
+        weights: [
+            go.w_conf,
+            go.w_antipodal,
+            go.w_support,
+            go.w_centroid,
+            go.w_upright,
+            go.w_level,
+            go.w_narrow,
+            go.w_view,
+        ],
+        max_opening: go.hand.max_opening,
+        tcp_depth: go.hand.tcp_depth,
+        view,
+    };
+    let out = rank_op(st, &inp, &ro)?;
+    Ok(RankedTensors {
+        out,
+        capacity: capacity(grasps.numel() / GRASP_STRIDE, o.top_k),
+    })
+}
+
+/// The grasps and counts of a downloaded `grasp_rank` output (checked by `ops::grasp_rank::unpack_rank`), as
+/// `postprocess_scored` returns them.
+pub fn unpack_ranked(words: &[u32]) -> Result<(Vec<Kept>, PostStats)> {
+    let (rows, c) = unpack_rank(words)?;
+    let kept = rows
+        .iter()
+        .map(|r| {
+            let unchecked = r.code == RankCode::Unchecked;
+            let [antipodal, support, centroid, upright, level] = r.terms;
+            Kept {
+                index: r.index,
+                pose: r.pose,
+                width: r.width,
+                score: r.score,
+                confidence: r.confidence,
+                contact: (!unchecked).then_some(r.contact),
+                terms: (!unchecked).then_some(Terms {
+                    antipodal,
+                    support,
+                    centroid,
+                    upright,
+                    level,
+                }),
+                fallback: match r.code {
+                    RankCode::Passed => None,
+                    RankCode::BelowThreshold => Some(Fallback::BelowThreshold),
+                    RankCode::Unchecked => Some(Fallback::Unchecked),
+                },
+            }
+        })
+        .collect();
+    let st = PostStats {
+        candidates: c.candidates,
+        after_threshold: c.after_threshold,
+        after_mask: c.after_mask,
+        after_collision: c.after_collision,
+        after_nms: c.after_nms,
+        kept: c.kept,
+        geometric_ok: c.geometric_ok,
+        none_above_threshold: c.none_above_threshold,
+        none_collision_free: c.none_collision_free,
+        fallback: c.fallback,
+    };
+    Ok((kept, st))
 }

@@ -14,6 +14,7 @@ pub mod fps;
 pub mod gaussian_mlp;
 pub mod grasp_candidates;
 pub mod grasp_heads;
+pub mod grasp_rank;
 pub mod grasp_score;
 pub mod indirect_args;
 pub mod knn;
@@ -71,6 +72,7 @@ pub static SHADERS: &[&ShaderSpec] = &[
     spd_ops::SPD_OPS.spec(),
     grasp_candidates::GRASP_CANDIDATES.spec(),
     grasp_score::GRASP_SCORE.spec(),
+    grasp_rank::GRASP_RANK.spec(),
     warp::WARP.spec(),
     depth_fit::DEPTH_FIT.spec(),
 ];
