@@ -260,11 +260,11 @@ pub fn grasp_rank(st: &mut Stage, inp: &RankInputs, ro: &RankOptions) -> Result<
     let vals = st.alloc(&[n1], DType::U32)?;
     let list = st.alloc(&[n1], DType::U32)?;
     let out = st.alloc(&[RANK_HEADER + cap * RANK_STRIDE], DType::U32)?;
-    // Bound only when use_mask is off (never read then).
-    let mask = inp.mask.unwrap_or(&keys);
-    // Zero-row scorer outputs cannot be bound; nothing reads them when no row is scored.
+    // Stand-ins that are read by nothing, from buffers the per-row pass does not write: the mask when use_mask
+    // is off, and the scorer's outputs when no row is scored (an empty buffer cannot be bound).
+    let mask = inp.mask.unwrap_or(&list);
     let cand = if nc > 0 { inp.candidates } else { g };
-    let status = if nc > 0 { inp.status } else { &vals };
+    let status = if nc > 0 { inp.status } else { &list };
     let values = if nc > 0 { inp.values } else { g };
     let order = if rows > 0 {
         st.dispatch_linear(
