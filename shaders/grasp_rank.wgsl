@@ -56,11 +56,15 @@ const IDX_MASK: u32 = 0x3fffffffu; // list entry: row | code << 30
 @group(0) @binding(5) var<storage, read> order: array<u32>;       // rows: row indices, best key first
 @group(0) @binding(6) var<storage, read_write> list: array<u32>;  // rows: the ranked list, then its survivors
 @group(0) @binding(7) var<storage, read_write> out: array<u32>;   // RANK_HEADER + cap x RANK_STRIDE
+@group(0) @binding(8) var<storage, read_write> surv: array<f32>;  // rows x 4: the NMS survivors' TCPs
 
 var<workgroup> counts: array<atomic<u32>, 8>;
 var<workgroup> scan: array<u32, WG>;
 var<workgroup> shared_u: u32;
-var<workgroup> supp: array<atomic<u32>, 2>;
+var<workgroup> nms_n: u32; // survivors so far
+var<workgroup> blk_prev: atomic<u32>;
+var<workgroup> blk_in: array<atomic<u32>, NB>;
+const NB: u32 = 32u; // NMS block: one bit per entry in a u32
 
 const C_FM: u32 = 0u;     // finite and on the mask
 const C_THR: u32 = 1u;    // finite and above
@@ -126,6 +130,14 @@ fn tcp_of(i: u32) -> vec3<f32> {
     return vec3<f32>(info_f(i, 3u), info_f(i, 4u), info_f(i, 5u));
 }
 
+// Whether kept row a suppresses row b (postprocess::nms_top_k: TCPs closer than nms_dist and rotations within
+// nms_angle, both strict).
+fn suppresses(a: u32, b: u32) -> bool {
+    let d = tcp_of(b) - tcp_of(a);
+    let d2 = d.x * d.x + d.y * d.y + d.z * d.z;
+    return d2 < p.nms_dist2 && angle_deg(rot_of(b), rot_of(a)) < p.nms_angle;
+}
+
 fn put_f(at: u32, v: f32) {
     out[at] = bitcast<u32>(v);
 }
@@ -134,9 +146,6 @@ fn put_f(at: u32, v: f32) {
 fn rank_select(@builtin(local_invocation_index) lid: u32) {
     if (lid < 8u) {
         atomicStore(&counts[lid], 0u);
-    }
-    if (lid < 2u) {
-        atomicStore(&supp[lid], 0u);
     }
     workgroupBarrier();
     for (var i = lid; i < p.rows; i += WG) {
@@ -168,33 +177,38 @@ fn rank_select(@builtin(local_invocation_index) lid: u32) {
     }
     let checked = workgroupUniformLoad(&shared_u) > 0u;
 
-    // The list in sorted order, part 0 then part 1, compacted chunk by chunk (inclusive Hillis-Steele scan).
+    // The list in sorted order, part 0 then part 1. Each thread owns a contiguous segment of the sorted rows:
+    // it counts its selected rows, one scan over the threads' counts (inclusive Hillis-Steele) gives its first
+    // slot, and it writes its rows there in order; a few barriers per part rather than a scan per chunk.
+    let seg = (p.rows + WG - 1u) / WG;
+    let lo = min(lid * seg, p.rows);
+    let hi = min(lo + seg, p.rows);
     var m = 0u;
     for (var part = 0u; part < 2u; part++) {
         let code = select(select(2u, 1u, checked), 0u, part == 0u);
-        for (var base = 0u; base < p.rows; base += WG) {
-            let j = base + lid;
-            var idx = 0u;
-            var sel = false;
-            if (j < p.rows) {
-                idx = order[j];
-                sel = selected(idx, part, pool_mask, checked);
-            }
-            scan[lid] = select(0u, 1u, sel);
+        var c = 0u;
+        for (var j = lo; j < hi; j++) {
+            if (selected(order[j], part, pool_mask, checked)) { c += 1u; }
+        }
+        scan[lid] = c;
+        workgroupBarrier();
+        for (var off = 1u; off < WG; off *= 2u) {
+            var v = scan[lid];
+            if (lid >= off) { v += scan[lid - off]; }
             workgroupBarrier();
-            for (var off = 1u; off < WG; off *= 2u) {
-                var v = scan[lid];
-                if (lid >= off) { v += scan[lid - off]; }
-                workgroupBarrier();
-                scan[lid] = v;
-                workgroupBarrier();
-            }
-            if (sel) {
-                list[m + scan[lid] - 1u] = idx | (code << 30u);
-            }
-            m += scan[WG - 1u];
+            scan[lid] = v;
             workgroupBarrier();
         }
+        var at = m + scan[lid] - c;
+        for (var j = lo; j < hi; j++) {
+            let idx = order[j];
+            if (selected(idx, part, pool_mask, checked)) {
+                list[at] = idx | (code << 30u);
+                at += 1u;
+            }
+        }
+        m += scan[WG - 1u];
+        workgroupBarrier();
     }
     storageBarrier();
     if (lid == 0u) {
@@ -202,37 +216,71 @@ fn rank_select(@builtin(local_invocation_index) lid: u32) {
     }
     let len = workgroupUniformLoad(&shared_u);
 
-    // Greedy NMS in list order; survivors are compacted to the front of `list` (a survivor's slot is at or
-    // before the one read, so no unread entry is overwritten). Every thread keeps the same count nk.
+    // Greedy NMS in list order, NB entries at a time: the threads test the block's entries against the
+    // survivors so far (bit e of blk_prev: entry e is suppressed by one) and against the block's earlier entries
+    // (bit s of blk_in[e]: entry s would suppress entry e), then thread 0 resolves the block in order with the
+    // bits and appends its survivors. Survivors are compacted to the front of `list`: a survivor's slot is at or
+    // before its own, so no unread entry is overwritten.
     var nk = len;
     if (p.nms != 0u) {
-        nk = 0u;
-        for (var j = 0u; j < len; j++) {
-            if (lid == 0u) {
-                atomicStore(&supp[(j + 1u) & 1u], 0u); // the next one's flag, last read before the last barrier
+        if (lid == 0u) {
+            nms_n = 0u;
+        }
+        for (var base = 0u; base < len; base += NB) {
+            let nb = min(NB, len - base);
+            let kept = workgroupUniformLoad(&nms_n); // survivors before this block (has a barrier)
+            if (lid < NB) {
+                atomicStore(&blk_in[lid], 0u);
             }
-            let e = list[j];
-            let ci = e & IDX_MASK;
-            let tc = tcp_of(ci);
-            let rc = rot_of(ci);
-            for (var s = lid; s < nk; s += WG) {
-                let ki = list[s] & IDX_MASK;
-                let d = tc - tcp_of(ki);
-                let d2 = d.x * d.x + d.y * d.y + d.z * d.z;
-                if (d2 < p.nms_dist2 && angle_deg(rc, rot_of(ki)) < p.nms_angle) {
-                    atomicStore(&supp[j & 1u], 1u);
-                    break;
+            if (lid == 0u) {
+                atomicStore(&blk_prev, 0u);
+            }
+            workgroupBarrier();
+            // One thread per entry, stopping at its first suppressor: the least work (a software adapter runs
+            // the workgroup on one core).
+            // The survivors' TCPs are read from the compact `surv`, the rotation only for a close one.
+            for (var e = lid; e < nb; e += WG) {
+                let b = list[base + e] & IDX_MASK;
+                let tb = tcp_of(b);
+                let rb = rot_of(b);
+                for (var s = 0u; s < kept; s++) {
+                    let d = tb - vec3<f32>(surv[4u * s], surv[4u * s + 1u], surv[4u * s + 2u]);
+                    if (d.x * d.x + d.y * d.y + d.z * d.z < p.nms_dist2
+                        && angle_deg(rb, rot_of(list[s] & IDX_MASK)) < p.nms_angle) {
+                        atomicOr(&blk_prev, 1u << e);
+                        break;
+                    }
+                }
+            }
+            for (var q = lid; q < nb * nb; q += WG) {
+                let e = q % nb;
+                let s = q / nb;
+                if (s < e && suppresses(list[base + s] & IDX_MASK, list[base + e] & IDX_MASK)) {
+                    atomicOr(&blk_in[e], 1u << s);
                 }
             }
             workgroupBarrier();
-            if (atomicLoad(&supp[j & 1u]) == 0u) {
-                if (lid == 0u) {
-                    list[nk] = e;
+            if (lid == 0u) {
+                let prev = atomicLoad(&blk_prev);
+                var alive = 0u;
+                var n = kept;
+                for (var e = 0u; e < nb; e++) {
+                    if (((prev >> e) & 1u) == 0u && (atomicLoad(&blk_in[e]) & alive) == 0u) {
+                        alive |= 1u << e;
+                        let le = list[base + e];
+                        list[n] = le;
+                        let t = tcp_of(le & IDX_MASK);
+                        surv[4u * n] = t.x;
+                        surv[4u * n + 1u] = t.y;
+                        surv[4u * n + 2u] = t.z;
+                        n += 1u;
+                    }
                 }
-                nk += 1u;
+                nms_n = n;
             }
             storageBarrier();
         }
+        nk = workgroupUniformLoad(&nms_n);
     }
 
     // The first cap survivors.

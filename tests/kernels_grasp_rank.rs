@@ -803,6 +803,27 @@ fn full_size_timing() {
     let _ = cpu();
     let (tg, g, bytes) = gpu();
     let (tc, c, scores) = cpu();
+    for o in [
+        o.clone(),
+        PostOptions {
+            nms: false,
+            ..o.clone()
+        },
+    ] {
+        if !ctx.has_timestamps() {
+            break;
+        }
+        let mut st = ctx.stage_profiled("grasp_rank profile", 64);
+        grasp_rank(&mut st, &grasps, &scored, None, view, &o, &go).unwrap();
+        let mut per: Vec<(String, f64)> = Vec::new();
+        for (k, ms) in st.submit_profiled().unwrap() {
+            match per.iter_mut().find(|(n, _)| *n == k) {
+                Some(e) => e.1 += ms,
+                None => per.push((k, ms)),
+            }
+        }
+        println!("NMS {}: per kernel (ms): {per:?}", o.nms);
+    }
     let before = scored.candidates.bytes() + scored.status.bytes() + scored.values.bytes();
     compare(&g, &c, &scores, s.nv, &s.grasps, view, &go);
     println!(

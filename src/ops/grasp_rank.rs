@@ -17,7 +17,11 @@
 //! 3. `rank_select`, one workgroup: the counts and the pool (rows on the mask, or every finite row when none is),
 //!    the ranked list (the passing grasps, then the fallbacks: the checked ones below the threshold, or when none
 //!    passed the checks the unchecked network grasps that fit the hand) compacted in sorted order by a workgroup
-//!    scan, greedy NMS over the whole list (so `after_nms` counts every survivor), and the first `cap` rows.
+//!    scan (each thread a contiguous segment), greedy NMS over the whole list (so `after_nms` counts every
+//!    survivor), and the first `cap` rows. The NMS goes 32 entries at a time: the threads test the block against
+//!    every survivor so far and against its own earlier entries in parallel, into bit masks, and one thread
+//!    resolves the block in order from the bits: the CPU's greedy result with a few barriers per 32 entries
+//!    instead of two per entry (on llvmpipe 54 → 7 ms at 2048 rows).
 //!
 //! Output: `RANK_HEADER` u32 (row count, the counts, the capacity), then `RANK_STRIDE` words per row (f32 as bits):
 //! index, code (`RankCode`), pose row-major 4×4, width, score, confidence, contact (3), terms (antipodal, support,
@@ -45,8 +49,9 @@ pub const RANK_HEADER: usize = 16;
 pub const RANK_STRIDE: usize = 32;
 /// Threads of the per-row pass and of the one workgroup of the selection (default; `auto_wg` picks).
 pub const WG: u32 = 256;
-/// Rows are packed with a 2-bit code into one u32 of the list.
-pub const MAX_ROWS: usize = 1 << 30;
+/// Rows are packed with a 2-bit code into one u32 of the list, and the NMS pairs of a block (32 × survivors) must
+/// fit a u32.
+pub const MAX_ROWS: usize = 1 << 26;
 /// `postprocess::weighted`'s floor.
 pub const MIN_TERM: f32 = 1e-6;
 
@@ -260,6 +265,7 @@ pub fn grasp_rank(st: &mut Stage, inp: &RankInputs, ro: &RankOptions) -> Result<
     let vals = st.alloc(&[n1], DType::U32)?;
     let list = st.alloc(&[n1], DType::U32)?;
     let out = st.alloc(&[RANK_HEADER + cap * RANK_STRIDE], DType::U32)?;
+    let surv = st.alloc(&[n1, 4], DType::F32)?;
     // Stand-ins that are read by nothing, from buffers the per-row pass does not write: the mask when use_mask
     // is off, and the scorer's outputs when no row is scored (an empty buffer cannot be bound).
     let mask = inp.mask.unwrap_or(&list);
@@ -281,7 +287,7 @@ pub fn grasp_rank(st: &mut Stage, inp: &RankInputs, ro: &RankOptions) -> Result<
     st.dispatch(
         &ks,
         &p,
-        &[g, cand, values, &info, &order, &list, &out],
+        &[g, cand, values, &info, &order, &list, &out, &surv],
         [1, 1, 1],
     )?;
     Ok(out)
