@@ -14,7 +14,7 @@ cd "$(dirname "$0")/.."
 
 kernels=(--test core_kernels --test kernels_attention --test kernels_conv --test kernels_knn --test kernels_layernorm
   --test kernels_projection --test kernels_resample --test kernels_scatter_pool --test kernels_softmax
-  --test kernels_transform_points --test kernels_grasp_score --test kernels_depth_fit --test render_gpu)
+  --test kernels_transform_points --test kernels_grasp_score --test kernels_grasp_rank --test kernels_depth_fit --test render_gpu)
 
 run() {
   local label=$1
@@ -35,4 +35,4 @@ run "GL backend, one test at a time" env WGPU_BACKEND=gl \
   cargo test --release --test adapter_choice "${kernels[@]}" --test cgn_gpu -- --test-threads=1 "${gl_skip[@]}"
 run "hardware kernel forms" env TG_GPU_KERNEL_FORMS=hardware \
   cargo test --release --test adapter_choice --test tgs_coarse --test cgn_gpu --test tgs_reconstruct \
-  --test kernels_grasp_score --test kernels_depth_fit --test pipeline_frames
+  --test kernels_grasp_score --test kernels_grasp_rank --test kernels_depth_fit --test pipeline_frames
