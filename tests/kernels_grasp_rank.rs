@@ -240,8 +240,8 @@ fn synthetic(rng: &mut Rng, rows: usize, n_scored: usize, nv: usize, p_ok: f32) 
         g[1] = rng.uniform();
         g[2] = rng.range(-0.1, 0.1);
         g[3] = g[2].abs();
-        for k in 4..16 {
-            g[k] = rng.normal() * 0.05;
+        for v in &mut g[4..16] {
+            *v = rng.normal() * 0.05;
         }
         let r = near_rot(rng);
         for row in 0..3 {
@@ -270,8 +270,8 @@ fn synthetic(rng: &mut Rng, rows: usize, n_scored: usize, nv: usize, p_ok: f32) 
         let x_min = rng.range(-0.045, 0.0);
         let x_max = rng.range(0.0, 0.045);
         let mut v = vec![0f32; SCORE_STRIDE];
-        for k in 0..3 {
-            v[k] = rng.range(-0.02, 0.02);
+        for t in &mut v[..3] {
+            *t = rng.range(-0.02, 0.02);
         }
         v[3] = x_max - x_min;
         v[4] = x_min;
@@ -578,7 +578,8 @@ fn synthetic_branches_match_cpu() {
         top_k: 0,
         ..d.clone()
     };
-    let cases: Vec<(&str, PostOptions, Option<&[bool]>, Option<[f32; 3]>)> = vec![
+    type Case<'a> = (&'a str, PostOptions, Option<&'a [bool]>, Option<[f32; 3]>);
+    let cases: Vec<Case> = vec![
         ("default", d.clone(), Some(&mask), view),
         (
             "top_k 0, no view",
