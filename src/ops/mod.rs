@@ -15,6 +15,7 @@ pub mod gather_rows;
 pub mod gaussian_mlp;
 pub mod grasp_candidates;
 pub mod grasp_heads;
+pub mod grasp_rank;
 pub mod grasp_score;
 pub mod indirect_args;
 pub mod knn;
@@ -73,6 +74,7 @@ pub static SHADERS: &[&ShaderSpec] = &[
     spd_ops::SPD_OPS.spec(),
     grasp_candidates::GRASP_CANDIDATES.spec(),
     grasp_score::GRASP_SCORE.spec(),
+    grasp_rank::GRASP_RANK.spec(),
     warp::WARP.spec(),
     depth_fit::DEPTH_FIT.spec(),
     neighbour_points::NEIGHBOUR_POINTS.spec(),
