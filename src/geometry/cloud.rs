@@ -151,12 +151,15 @@ fn keep_counted(points: &[[f32; 3]], counts: &[usize], min: f32) -> Vec<[f32; 3]
         .collect()
 }
 
+/// The least neighbourhood (itself included) a local normal is fitted to (`local_normals`).
+pub const NORMAL_MIN_NEIGHBOURS: usize = 5;
+
 /// Unsigned unit normal of each point from the PCA of its neighbours within `radius` (zero vector when fewer
-/// than 5 neighbours). The caller drops isolated returns first (`drop_sparse`): a flying pixel inside a
+/// than `NORMAL_MIN_NEIGHBOURS` neighbours). The caller drops isolated returns first (`drop_sparse`): a flying pixel inside a
 /// neighbourhood is what tilts a normal at a depth edge.
 pub fn local_normals(points: &[[f32; 3]], radius: f32) -> Vec<[f32; 3]> {
     per_neighbourhood(points, radius, |_, nb| {
-        if nb.len() < 5 {
+        if nb.len() < NORMAL_MIN_NEIGHBOURS {
             return [0.0; 3];
         }
         pca_normal(nb).map_or([0.0; 3], |(_, n)| n)

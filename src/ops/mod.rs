@@ -7,6 +7,7 @@ pub mod attention;
 pub mod ball_query;
 pub mod batchnorm;
 pub mod build_grasps;
+pub mod cloud_geometry;
 pub mod conv;
 pub mod depth_fit;
 pub mod elementwise;
@@ -73,4 +74,5 @@ pub static SHADERS: &[&ShaderSpec] = &[
     grasp_score::GRASP_SCORE.spec(),
     warp::WARP.spec(),
     depth_fit::DEPTH_FIT.spec(),
+    cloud_geometry::CLOUD_GEOMETRY.spec(),
 ];
