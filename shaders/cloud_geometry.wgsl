@@ -339,10 +339,10 @@ fn normals(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
     let own = cell_of(q) - mn;
     var count = 0u;
     var sum = vec3<f32>(0.0);
-    for (var pass = 0u; pass < 2u; pass++) {
-        // pass 0: count and sum of the offsets; pass 1: the scatter about their mean.
+    for (var round = 0u; round < 2u; round++) {
+        // round 0: count and sum of the offsets; round 1: the scatter about their mean.
         var mean = vec3<f32>(0.0);
-        if (pass == 1u) {
+        if (round == 1u) {
             if (count < MIN_PCA) {
                 break;
             }
@@ -365,7 +365,7 @@ fn normals(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
                     continue;
                 }
                 let d = x - q;
-                if (pass == 0u) {
+                if (round == 0u) {
                     count += 1u;
                     sum += d;
                 } else {
@@ -376,7 +376,7 @@ fn normals(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
                 }
             }
         }
-        if (pass == 1u) {
+        if (round == 1u) {
             var v = vec3<f32>(0.0);
             let diag = vec3<f32>(m0.x, m1.y, m2.z);
             let tr = diag.x + diag.y + diag.z;

@@ -32,7 +32,9 @@ struct Params {
     tcp_depth: f32,
     reach: f32,
     bins: u32,           // opening-search bins of this hand, <= BINS
-    _p: u32,
+    from_header: u32,    // 1: n_target, n_obst and the centroid come from scene_hdr (ops::cloud_geometry's header,
+                         // written on the device); n_target / n_obst above are then the buffers' rows
+
     boxes: array<vec4<f32>, 14>, // hand.boxes(hand.max_opening): lo, hi per box (.xyz)
 }
 
@@ -43,6 +45,7 @@ struct Params {
 @group(0) @binding(4) var<storage, read> obst: array<f32>;         // n_obst x 3
 @group(0) @binding(5) var<storage, read_write> status: array<u32>; // n
 @group(0) @binding(6) var<storage, read_write> vals: array<f32>;   // n x SCORE_STRIDE
+@group(0) @binding(7) var<storage, read> scene_hdr: array<u32>;    // n_target, n_obst, status, 0, centroid bits, 0
 
 var<workgroup> bmin: array<atomic<u32>, BINS>;
 var<workgroup> bmax: array<atomic<u32>, BINS>;
@@ -106,6 +109,14 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
     if (ci >= p.n) { return; } // uniform per workgroup
     let tid = lid.x;
     let cb = ci * CAND_STRIDE;
+    var n_target = p.n_target;
+    var n_obst = p.n_obst;
+    var scene_c = p.centroid.xyz;
+    if (p.from_header != 0u) {
+        n_target = min(scene_hdr[0], p.n_target);
+        n_obst = min(scene_hdr[1], p.n_obst);
+        scene_c = vec3<f32>(bitcast<f32>(scene_hdr[4]), bitcast<f32>(scene_hdr[5]), bitcast<f32>(scene_hdr[6]));
+    }
     for (var k = 0u; k < 9u; k = k + 1u) { R[k] = cand[cb + k]; }
     let t0 = vec3<f32>(cand[cb + 9u], cand[cb + 10u], cand[cb + 11u]);
     let seed = cand[cb + 12u];
@@ -131,7 +142,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         let rad2 = slab_rad2(search);
         let lo = seed - search;
         let bw = BIN_W;
-        for (var i = tid; i < p.n_target; i = i + WG) {
+        for (var i = tid; i < n_target; i = i + WG) {
             let q = tpoint(i);
             let d = vec3<f32>(q.x - c.x, q.y - c.y, q.z - c.z);
             if (dot3(d, d) > rad2) { continue; }
@@ -222,7 +233,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         let cl = p.clearance;
         let reach = p.reach + cl;
         let reach2 = reach * reach;
-        for (var i = tid; i < p.n_obst; i = i + WG) {
+        for (var i = tid; i < n_obst; i = i + WG) {
             if (atomicLoad(&hit) != 0u) { break; } // another thread found one
             let q = vec3<f32>(obst[3u * i], obst[3u * i + 1u], obst[3u * i + 2u]);
             let d = vec3<f32>(q.x - t.x, q.y - t.y, q.z - t.z);
@@ -256,7 +267,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
         let z0 = p.finger_z0;
         let z1 = p.finger_z1;
         var mask = 0u;
-        for (var i = tid; i < p.n_target; i = i + WG) {
+        for (var i = tid; i < n_target; i = i + WG) {
             let q = tpoint(i);
             let d = vec3<f32>(q.x - c.x, q.y - c.y, q.z - c.z);
             if (dot3(d, d) > rad2) { continue; }
@@ -303,7 +314,7 @@ fn grasp_score(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) n
             if (red_n[0] > 0u) { antipodal = red_sum[0] / f32(red_n[0]); }
             let filled = f32(countOneBits(atomicLoad(&cells))) / f32(CELLS_Y * CELLS_Z);
             support = min(filled / 0.5, 1.0);
-            let cl = to_local(p.centroid.xyz, t);
+            let cl = to_local(scene_c, t);
             let dz = cl.z - p.tcp_depth;
             let sg = CENTROID_SIGMA;
             let d2 = cl.y * cl.y + dz * dz;

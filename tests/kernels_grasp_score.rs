@@ -520,6 +520,7 @@ fn run_score(
         n_obst: g.obstacles.len(),
         plane: g.plane,
         centroid: g.centroid,
+        header: None,
     };
     let (status, values) = ctx
         .run("grasp_score test", |st| {

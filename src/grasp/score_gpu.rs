@@ -1,7 +1,8 @@
 //! The geometric grasp checks on the GPU: `GraspScorer` holds the scene geometry on the device and records,
 //! into the caller's `Stage` and with no readback, the candidate frames of every network grasp × variant
 //! (`ops::grasp_candidates`) and their scoring (`ops::grasp_score`, `evaluate_frame` per candidate), so the
-//! whole check can ride in the network's own submission. `download` brings the per-candidate results back and
+//! whole check can ride in the network's own submission. The scene is either set from the host (`set_scene`) or
+//! built on the device in the same submission (`ops::cloud_geometry`, scored by `record_scene`). `download` brings the per-candidate results back and
 //! `best_variants` picks each grasp's best variant exactly as `postprocess::best_variant` does.
 
 use crate::geometry::grasp::SceneGeometry;
@@ -11,6 +12,7 @@ use crate::grasp::postprocess::{
     combined_score, postprocess_ranked, Fitted, GeoOptions, Kept, PostOptions, PostStats,
 };
 use crate::ops::build_grasps::GRASP_STRIDE;
+use crate::ops::cloud_geometry::SceneTensors;
 use crate::ops::grasp_candidates::{
     grasp_candidates, grasp_candidates_cpu, Variant, GRASP_CANDIDATES,
 };
@@ -130,6 +132,43 @@ impl GraspScorer {
             n_obst: self.n_obst,
             plane: self.plane,
             centroid: self.centroid,
+            header: None,
+        };
+        let (status, values) = grasp_score(st, &candidates, &scene, o)?;
+        Ok(ScoredTensors {
+            candidates,
+            status,
+            values,
+            n_grasps,
+            n_variants: variants.len(),
+        })
+    }
+
+    /// `record` against a scene built on the device earlier in the same submission (`ops::cloud_geometry`): its
+    /// counts and centroid are read from `scene.header` by the kernel, never by the host; no support plane (a
+    /// reconstruction alone has none). The scene set with `set_scene` is neither used nor changed. A header whose
+    /// status is not 0 still scores (against what was built): `SceneHeader::from_words` of a read-back header
+    /// says why.
+    pub fn record_scene(
+        &self,
+        st: &mut Stage,
+        scene: &SceneTensors,
+        grasps: &Tensor,
+        n_grasps: usize,
+        variants: &[Variant],
+        o: &GeoOptions,
+    ) -> Result<ScoredTensors> {
+        let candidates = grasp_candidates(st, grasps, n_grasps, variants, &o.hand)?;
+        let rows = scene.target.shape[0].min(scene.normals.shape[0]);
+        let scene = ScoreScene {
+            target: &scene.target,
+            normals: &scene.normals,
+            obstacles: &scene.obstacles,
+            n_target: rows,
+            n_obst: scene.obstacles.shape[0],
+            plane: None,
+            centroid: [0.0; 3],
+            header: Some(&scene.header),
         };
         let (status, values) = grasp_score(st, &candidates, &scene, o)?;
         Ok(ScoredTensors {

@@ -19,6 +19,7 @@ use crate::geometry::grasp::{
 };
 use crate::geometry::hand::{HandBox, HandModel, MAX_HAND_OPENING};
 use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
+use crate::ops::cloud_geometry::HEADER_LEN;
 use crate::ops::grasp_candidates::{candidate, CAND_STRIDE};
 use crate::params_layout;
 use crate::{Error, Result};
@@ -241,7 +242,7 @@ pub static GRASP_SCORE: Shader<ScoreParams> = Shader::new(ShaderSpec {
         tcp_depth,
         reach,
         bins,
-        _p,
+        from_header,
         boxes
     }),
 });
@@ -266,20 +267,25 @@ pub struct ScoreParams {
     tcp_depth: f32,
     reach: f32,
     bins: u32,
-    _p: u32,
+    from_header: u32,
     boxes: [[f32; 4]; 14],
 }
 
-/// The scene as the kernel reads it: GPU tensors and the counts / plane / centroid that go in the params.
+/// The scene as the kernel reads it: GPU tensors and the counts / plane / centroid that go in the params, or,
+/// with `header`, the counts and centroid the device wrote (`ops::cloud_geometry::SceneTensors::header`).
 pub struct ScoreScene<'a> {
     /// [≥ n_target, 3], [≥ n_target, 3], [≥ n_obst, 3]
     pub target: &'a Tensor,
     pub normals: &'a Tensor,
     pub obstacles: &'a Tensor,
+    /// With `header`: the rows of `target` / `normals` and of `obstacles` (the device's counts are clamped to them).
     pub n_target: usize,
     pub n_obst: usize,
     pub plane: Option<crate::geometry::plane::Plane>,
+    /// Unused with `header`.
     pub centroid: [f32; 3],
+    /// \[HEADER_LEN\] u32 (`ops::cloud_geometry::HEADER_LEN`): n_target, n_obst, status, 0, the centroid's bits, 0.
+    pub header: Option<&'a Tensor>,
 }
 
 /// Threads per candidate for this adapter: `WG` on a GPU; fewer on a software adapter, where every workgroup
@@ -379,8 +385,25 @@ pub fn grasp_score_wg(
         tcp_depth: hand.tcp_depth,
         reach: hand.reach,
         bins,
-        _p: 0,
+        from_header: scene.header.is_some() as u32,
         boxes,
+    };
+    // Without a device header the kernel reads its counts from the params; a stand-in fills the binding.
+    let stand_in;
+    let header = match scene.header {
+        Some(h) => {
+            if h.dtype != DType::U32 || h.numel() < HEADER_LEN {
+                return Err(Error::shape(
+                    "grasp_score",
+                    format!("scene header {:?} {:?}: expected [{HEADER_LEN}] u32", h.shape, h.dtype),
+                ));
+            }
+            h
+        }
+        None => {
+            stand_in = st.alloc(&[HEADER_LEN], DType::U32)?;
+            &stand_in
+        }
     };
     st.dispatch_linear(
         &k,
@@ -392,6 +415,7 @@ pub fn grasp_score_wg(
             scene.obstacles,
             &status,
             &values,
+            header,
         ],
         n as u32,
     )?;
