@@ -2,7 +2,7 @@
 //! fresh random clouds, and `GraspScorer::record_scene` (the scene's counts and centroid read on the device)
 //! against `GraspScorer::set_scene` of the CPU's scene.
 //!
-//! The clouds: dense surface patches (planes and a sphere cap, several points per 2 mm voxel, so `drop_sparse`
+//! The clouds: dense surface patches (planes and spheres, several points per 2 mm voxel, so `drop_sparse`
 //! keeps most), isolated points (dropped), exact duplicates, NaN / ±∞ rows, with and without neighbours, sizes that
 //! are not multiples of the workgroup; a few hundred points and the reconstruction's 16384.
 //!
@@ -14,9 +14,10 @@
 //! - the normals (f32 about the query point on the GPU, f64 about the centroid on the CPU, up to sign): zero on
 //!   both sides or unit on both; where the neighbourhood's scatter M (f64, here) has a relative gap
 //!   (λ₂ − λ₁)/tr ≥ 0.05 and 40 power steps converge to ρ⁴⁰ ≤ 1e-4 (ρ = (tr − λ₂)/(tr − λ₁)), the angle
-//!   between them is at most 1e-3: M's f32 error is ≲ (k + 3)·u·tr for k ≤ ~300 neighbours, which moves the
-//!   eigenvector by ≤ (k + 3)·u/0.05 ≈ 4e-4, and each side's iterate is within 1e-4 of it. At least half of the
-//!   target's points must be so conditioned, so the check cannot pass vacuously.
+//!   between them is at most (k + 3)·u/gap + 2ρ⁴⁰ + 4u for k neighbours: M's f32 error is ≲ (k + 3)·u·tr (sums
+//!   of k products about a query point within 6 mm), which moves the least eigenvector by ≤ that / (λ₂ − λ₁);
+//!   each side's 40-step iterate is within ρ⁴⁰ of the eigenvector; the f32 normalisation adds a few u. At least
+//!   half of the target's points must be so conditioned, so the check cannot pass vacuously.
 
 mod common;
 
@@ -49,12 +50,14 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     ]
 }
 
-/// A random cloud of `n` rows: 80 % on a few surface patches (planar squares and a sphere cap, 1.5 cm to 5 cm,
-/// 0.2 mm noise), the rest isolated points in a 40 cm box, exact duplicates of earlier rows and non-finite rows.
+/// A random cloud of `n` rows: 80 % on a few surface patches (planar squares and spheres, sized for about one
+/// point per mm², 0.2 mm noise), the rest isolated points in a 40 cm box, exact duplicates of earlier rows and non-finite rows.
 fn cloud(rng: &mut Rng, n: usize) -> Vec<f32> {
     let patches = 2 + rng.below(3);
     let mut pts: Vec<[f32; 3]> = Vec::with_capacity(n);
     let n_surf = n * 4 / 5;
+    // About one point per mm² of patch: several per 2 mm voxel, tens per 6 mm neighbourhood.
+    let half = (0.5e-3 * ((n_surf / patches) as f32).sqrt()).clamp(0.004, 0.05);
     let centres: Vec<([f32; 3], [f32; 3], [f32; 3], f32, bool)> = (0..patches)
         .map(|_| {
             let c = [
@@ -65,7 +68,7 @@ fn cloud(rng: &mut Rng, n: usize) -> Vec<f32> {
             let nrm = rand_dir(rng);
             let a = unit(cross(nrm, rand_dir(rng)));
             let b = cross(nrm, a);
-            (c, a, b, rng.range(0.015, 0.05), rng.uniform() < 0.3)
+            (c, a, b, half * rng.range(0.7, 1.0), rng.uniform() < 0.3)
         })
         .collect();
     for k in 0..n_surf {
@@ -175,7 +178,9 @@ fn check_normals(label: &str, cpu: &SceneGeometry, gpu: &SceneGeometry) -> (usiz
             .map(|q| [q[0] as f64, q[1] as f64, q[2] as f64])
             .collect();
         let k = nb.len() as f64;
-        let c: Vec<f64> = (0..3).map(|a| nb.iter().map(|q| q[a]).sum::<f64>() / k).collect();
+        let c: Vec<f64> = (0..3)
+            .map(|a| nb.iter().map(|q| q[a]).sum::<f64>() / k)
+            .collect();
         let mut m = [[0f64; 3]; 3];
         for q in &nb {
             for a in 0..3 {
@@ -191,13 +196,21 @@ fn check_normals(label: &str, cpu: &SceneGeometry, gpu: &SceneGeometry) -> (usiz
             continue;
         }
         conditioned += 1;
-        let d = (nc[0] * ng[0] + nc[1] * ng[1] + nc[2] * ng[2]) as f64;
-        let sin = (1.0 - (d * d).min(1.0)).sqrt();
+        // |nc × ng| / (|nc| |ng|) in f64: an f32 dot product would floor the sine at ~5e-4.
+        let (a, b) = (nc.map(|v| v as f64), ng.map(|v| v as f64));
+        let x = [
+            a[1] * b[2] - a[2] * b[1],
+            a[2] * b[0] - a[0] * b[2],
+            a[0] * b[1] - a[1] * b[0],
+        ];
+        let nrm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        let sin = nrm(x) / (nrm(a) * nrm(b));
         worst = worst.max(sin);
+        let gap = (l2 - l1) / tr;
+        let bound = (k + 3.0) * U / gap + 2.0 * rho.powi(40) + 4.0 * U;
         assert!(
-            sin <= 1e-3,
-            "{label}: normal {i}: cpu {nc:?}, gpu {ng:?}: sin {sin:.2e} (gap {:.3}, rho {rho:.3})",
-            (l2 - l1) / tr
+            sin <= bound,
+            "{label}: normal {i}: cpu {nc:?}, gpu {ng:?}: sin {sin:.2e} > {bound:.2e} (gap {gap:.3}, rho {rho:.3})"
         );
     }
     eprintln!(
@@ -219,8 +232,15 @@ fn check_scene(label: &str, points: &[f32], neighbours: &[f32], gpu: &SceneGeome
     );
     assert_eq!(gpu.target.len(), cpu.target.len(), "{label}: target count");
     assert!(gpu.target == cpu.target, "{label}: target points differ");
-    assert_eq!(gpu.obstacles.len(), cpu.obstacles.len(), "{label}: obstacle count");
-    assert!(gpu.obstacles == cpu.obstacles, "{label}: obstacle points differ");
+    assert_eq!(
+        gpu.obstacles.len(),
+        cpu.obstacles.len(),
+        "{label}: obstacle count"
+    );
+    assert!(
+        gpu.obstacles == cpu.obstacles,
+        "{label}: obstacle points differ"
+    );
     let n = cpu.target.len();
     for a in 0..3 {
         let mean_abs = cpu.target.iter().map(|p| p[a].abs() as f64).sum::<f64>() / n.max(1) as f64;
@@ -234,14 +254,19 @@ fn check_scene(label: &str, points: &[f32], neighbours: &[f32], gpu: &SceneGeome
         );
     }
     let (all, good) = check_normals(label, &cpu, gpu);
-    assert!(2 * good >= all, "{label}: only {good} of {all} normals conditioned");
+    assert!(
+        2 * good >= all,
+        "{label}: only {good} of {all} normals conditioned"
+    );
 }
 
 fn run_geometry(ctx: &Context, points: &[f32], neighbours: Option<&[f32]>) -> SceneGeometry {
     let pt = upload(ctx, points);
     let nt = neighbours.map(|v| upload(ctx, v));
     let s = ctx
-        .run("cloud_geometry test", |st| cloud_geometry(st, &pt, nt.as_ref()))
+        .run("cloud_geometry test", |st| {
+            cloud_geometry(st, &pt, nt.as_ref())
+        })
         .unwrap();
     download_scene(ctx, &s).unwrap()
 }
@@ -250,7 +275,12 @@ fn run_geometry(ctx: &Context, points: &[f32], neighbours: Option<&[f32]>) -> Sc
 fn matches_cpu_small_and_reconstruction_sized() {
     let ctx = test_context();
     let mut rng = Rng::fresh("cloud_geometry");
-    for (n, m) in [(333usize, None), (451, Some(517usize)), (16384, None), (16384, Some(3001))] {
+    for (n, m) in [
+        (333usize, None),
+        (451, Some(517usize)),
+        (16384, None),
+        (16384, Some(3001)),
+    ] {
         let points = cloud(&mut rng, n);
         let neighbours = m.map(|m| cloud(&mut rng, m));
         let gpu = run_geometry(&ctx, &points, neighbours.as_deref());
@@ -300,7 +330,9 @@ fn edge_inputs() {
         .to_string();
     assert!(e.contains("points") && e.contains("[n, 3]"), "{e}");
     let e = ctx
-        .run("cloud_geometry bad", |st| cloud_geometry(st, &good, Some(&bad)))
+        .run("cloud_geometry bad", |st| {
+            cloud_geometry(st, &good, Some(&bad))
+        })
         .unwrap_err()
         .to_string();
     assert!(e.contains("neighbours"), "{e}");
@@ -320,14 +352,20 @@ fn repeated_frames_allocate_nothing() {
     let (pt, nt) = (upload(&ctx, &points), upload(&ctx, &neighbours));
     let frame = || {
         let s = ctx
-            .run("cloud_geometry frame", |st| cloud_geometry(st, &pt, Some(&nt)))
+            .run("cloud_geometry frame", |st| {
+                cloud_geometry(st, &pt, Some(&nt))
+            })
             .unwrap();
         download_scene(&ctx, &s).unwrap()
     };
     let first = frame();
     let after_first = ctx.pool_allocations();
     let again = frame();
-    assert_eq!(ctx.pool_allocations(), after_first, "a repeated frame allocated");
+    assert_eq!(
+        ctx.pool_allocations(),
+        after_first,
+        "a repeated frame allocated"
+    );
     assert!(first.target == again.target && first.normals == again.normals);
     assert!(first.obstacles == again.obstacles && first.centroid == again.centroid);
     check_scene("frames", &points, &neighbours, &again);
@@ -363,7 +401,11 @@ fn grasp_row(tcp_depth: f32, c: [f32; 3], a: [f32; 3], b: [f32; 3], w: f32, conf
 fn box_cloud(rng: &mut Rng, n: usize, h: [f32; 3], c: [f32; 3]) -> Vec<f32> {
     let mut out = Vec::with_capacity(3 * n);
     for i in 0..n {
-        let mut l = [rng.range(-h[0], h[0]), rng.range(-h[1], h[1]), rng.range(-h[2], h[2])];
+        let mut l = [
+            rng.range(-h[0], h[0]),
+            rng.range(-h[1], h[1]),
+            rng.range(-h[2], h[2]),
+        ];
         let f = rng.below(6);
         l[f / 2] = if f % 2 == 0 { h[f / 2] } else { -h[f / 2] };
         if i % 97 == 0 {
@@ -383,7 +425,11 @@ fn scorer_on_device_scene_matches_set_scene() {
     let o = GeoOptions::default();
     let variants = variants_of(&o);
     let hand = &o.hand;
-    let h = [rng.range(0.015, 0.025), rng.range(0.045, 0.06), rng.range(0.02, 0.04)];
+    let h = [
+        rng.range(0.015, 0.025),
+        rng.range(0.045, 0.06),
+        rng.range(0.02, 0.04),
+    ];
     let points = box_cloud(&mut rng, 9001, h, [0.0; 3]);
     let side = if rng.uniform() < 0.5 { 1.0 } else { -1.0 };
     let neighbours = box_cloud(&mut rng, 2001, [0.015; 3], [side * (h[0] + 0.04), 0.0, 0.0]);
@@ -395,9 +441,20 @@ fn scorer_on_device_scene_matches_set_scene() {
         let conf = rng.range(0.05, 1.0);
         let row = match i % 4 {
             0 => {
-                let c = [-h[0], rng.range(-0.5, 0.5) * h[1], rng.range(0.0, 0.9) * h[2]];
+                let c = [
+                    -h[0],
+                    rng.range(-0.5, 0.5) * h[1],
+                    rng.range(0.0, 0.9) * h[2],
+                ];
                 let a = unit([0.05 * rng.normal(), 0.05 * rng.normal(), -1.0]);
-                grasp_row(hand.tcp_depth, c, a, [1.0, 0.05 * rng.normal(), 0.0], 2.0 * h[0], conf)
+                grasp_row(
+                    hand.tcp_depth,
+                    c,
+                    a,
+                    [1.0, 0.05 * rng.normal(), 0.0],
+                    2.0 * h[0],
+                    conf,
+                )
             }
             1 | 2 => {
                 let k = rng.below(cpu.target.len());
@@ -409,7 +466,14 @@ fn scorer_on_device_scene_matches_set_scene() {
             _ => {
                 let d = rand_dir(&mut rng);
                 let c = [0.3 * d[0], 0.3 * d[1], 0.3 * d[2]];
-                grasp_row(hand.tcp_depth, c, rand_dir(&mut rng), rand_dir(&mut rng), 0.05, conf)
+                grasp_row(
+                    hand.tcp_depth,
+                    c,
+                    rand_dir(&mut rng),
+                    rand_dir(&mut rng),
+                    0.05,
+                    conf,
+                )
             }
         };
         grasps.extend(row);
@@ -432,14 +496,18 @@ fn scorer_on_device_scene_matches_set_scene() {
     // right).
     scorer.set_scene(&ctx, &gpu_geo).unwrap();
     let host_same = ctx
-        .run("scorer host", |st| scorer.record(st, &gt, n_grasps, &variants, &o))
+        .run("scorer host", |st| {
+            scorer.record(st, &gt, n_grasps, &variants, &o)
+        })
         .unwrap();
     assert_eq!(dev, GraspScorer::download(&ctx, &host_same).unwrap());
     // The host path on the CPU's scene: the same points, so every decision and the opening are equal; the
     // antipodal term reads the normals (each ≤ 1e-3 rad apart where conditioned), the centroid term the centroid.
     scorer.set_scene(&ctx, &cpu).unwrap();
     let host = ctx
-        .run("scorer cpu scene", |st| scorer.record(st, &gt, n_grasps, &variants, &o))
+        .run("scorer cpu scene", |st| {
+            scorer.record(st, &gt, n_grasps, &variants, &o)
+        })
         .unwrap();
     let host = GraspScorer::download(&ctx, &host).unwrap();
     let mut hist = [0usize; 4];
@@ -459,9 +527,18 @@ fn scorer_on_device_scene_matches_set_scene() {
         worst[0] = worst[0].max((d.terms.antipodal - c.terms.antipodal).abs());
         worst[1] = worst[1].max((d.terms.centroid - c.terms.centroid).abs());
     }
-    eprintln!("[scorer] statuses {hist:?}, antipodal off by ≤ {:.2e}, centroid term by ≤ {:.2e}", worst[0], worst[1]);
-    assert!(hist[Status::Ok as usize] > 0, "no candidate passed: {hist:?}");
-    assert!(hist[Status::Collides as usize] > 0, "no candidate collided: {hist:?}");
+    eprintln!(
+        "[scorer] statuses {hist:?}, antipodal off by ≤ {:.2e}, centroid term by ≤ {:.2e}",
+        worst[0], worst[1]
+    );
+    assert!(
+        hist[Status::Ok as usize] > 0,
+        "no candidate passed: {hist:?}"
+    );
+    assert!(
+        hist[Status::Collides as usize] > 0,
+        "no candidate collided: {hist:?}"
+    );
     // Antipodal: a mean of |n·x| over pad points whose normals differ by ≤ 1e-3 where conditioned; a box's
     // edges hold a few ill-conditioned ones, so 1e-2. Centroid term exp(−d²/σ²): slope ≤ √2/σ·e^(−1/2) ≈ 0.86/σ
     // times the centroid's difference (≤ 1e-5 m here by the bound above), far under 1e-4.
@@ -483,11 +560,34 @@ fn timing_16384() {
         let mut gpu = Vec::new();
         for _ in 0..4 {
             let t = std::time::Instant::now();
-            let s = ctx.run("cloud_geometry timing", |st| cloud_geometry(st, &pt, nb)).unwrap();
+            let s = ctx
+                .run("cloud_geometry timing", |st| cloud_geometry(st, &pt, nb))
+                .unwrap();
             ctx.download_u32(&s.header).unwrap();
             gpu.push(t.elapsed().as_secs_f64() * 1e3);
         }
-        let nbv = if nb.is_some() { neighbours.clone() } else { vec![] };
+        // Where the GPU time goes (per kernel name, summed), when the adapter has timestamps.
+        let mut st = ctx.stage_profiled("cloud_geometry profile", 2048);
+        cloud_geometry(&mut st, &pt, nb).unwrap();
+        let mut per: Vec<(String, f64, usize)> = Vec::new();
+        for (k, ms) in st.submit_profiled().unwrap() {
+            match per.iter_mut().find(|e| e.0 == k) {
+                Some(e) => {
+                    e.1 += ms;
+                    e.2 += 1
+                }
+                None => per.push((k, ms, 1)),
+            }
+        }
+        per.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let total: f64 = per.iter().map(|e| e.1).sum();
+        let dispatches: usize = per.iter().map(|e| e.2).sum();
+        eprintln!("[timing] {dispatches} dispatches, {total:.1} ms GPU: {per:.2?}");
+        let nbv = if nb.is_some() {
+            neighbours.clone()
+        } else {
+            vec![]
+        };
         let mut cpu = Vec::new();
         for _ in 0..4 {
             let t = std::time::Instant::now();
@@ -497,8 +597,12 @@ fn timing_16384() {
         eprintln!(
             "[timing] {} ({label}): GPU record+submit+wait {:?} ms, CPU {:?} ms",
             format!("{} ({:?})", ctx.info.name, ctx.info.backend),
-            gpu.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>(),
-            cpu.iter().map(|v| (v * 10.0).round() / 10.0).collect::<Vec<_>>()
+            gpu.iter()
+                .map(|v| (v * 10.0).round() / 10.0)
+                .collect::<Vec<_>>(),
+            cpu.iter()
+                .map(|v| (v * 10.0).round() / 10.0)
+                .collect::<Vec<_>>()
         );
     }
 }

@@ -173,7 +173,10 @@ impl SceneHeader {
         }
         if w[2] != 0 {
             let why = if w[2] & STATUS_HIST != 0 {
-                format!("the median neighbour count is {} or more (a histogram of {HIST_LEN} bins)", HIST_LEN - 1)
+                format!(
+                    "the median neighbour count is {} or more (a histogram of {HIST_LEN} bins)",
+                    HIST_LEN - 1
+                )
             } else {
                 "an unknown status".to_string()
             };
@@ -222,7 +225,13 @@ impl Rec {
         st.dispatch_linear(&k, p, &ts, groups)
     }
 
-    fn rows(&self, st: &mut Stage, entry: &str, p: &Params, slots: [Option<&Tensor>; 7]) -> Result<()> {
+    fn rows(
+        &self,
+        st: &mut Stage,
+        entry: &str,
+        p: &Params,
+        slots: [Option<&Tensor>; 7],
+    ) -> Result<()> {
         let g = p.cap.div_ceil(WG).max(1);
         self.run(st, entry, p, slots, g)
     }
@@ -253,7 +262,15 @@ impl Rec {
             st,
             "compact",
             &p,
-            [Some(pts), None, Some(flags), Some(&pos), None, None, Some(&dst)],
+            [
+                Some(pts),
+                None,
+                Some(flags),
+                Some(&pos),
+                None,
+                None,
+                Some(&dst),
+            ],
         )?;
         let total = total.reshape(&[1])?;
         st.copy(&total, &self.slot(out))?;
@@ -297,7 +314,12 @@ impl Rec {
         let mut p = params(cap, cnt);
         p.cell = cell;
         p.mn = grid.mins();
-        self.rows(st, "min_cells", &p, [Some(pts), None, None, None, None, None, None])?;
+        self.rows(
+            st,
+            "min_cells",
+            &p,
+            [Some(pts), None, None, None, None, None, None],
+        )?;
         let k: Vec<Tensor> = (0..4)
             .map(|_| st.alloc(&[cap], DType::U32))
             .collect::<Result<_>>()?;
@@ -305,7 +327,15 @@ impl Rec {
             st,
             "cell_keys",
             &p,
-            [Some(pts), None, Some(&k[0]), Some(&k[1]), Some(&k[2]), Some(&k[3]), None],
+            [
+                Some(pts),
+                None,
+                Some(&k[0]),
+                Some(&k[1]),
+                Some(&k[2]),
+                Some(&k[3]),
+                None,
+            ],
         )?;
         let (_, mut order) = sort_pairs_counted(st, &k[0], &k[3], count, cap, 32, self.cfg)?;
         for word in &k[1..3] {
@@ -314,7 +344,15 @@ impl Rec {
                 st,
                 "gather",
                 &p,
-                [None, None, Some(&next), Some(word), Some(&order), None, None],
+                [
+                    None,
+                    None,
+                    Some(&next),
+                    Some(word),
+                    Some(&order),
+                    None,
+                    None,
+                ],
             )?;
             order = sort_pairs_counted(st, &next, &order, count, cap, 32, self.cfg)?.1;
         }
@@ -343,7 +381,15 @@ impl Rec {
             st,
             "mark_first",
             &p,
-            [Some(pts), None, Some(&order), Some(&flags), None, None, None],
+            [
+                Some(pts),
+                None,
+                Some(&order),
+                Some(&flags),
+                None,
+                None,
+                None,
+            ],
         )?;
         self.compact(st, pts, &flags, cap, out)
     }
@@ -365,7 +411,15 @@ impl Rec {
             st,
             "gather_points",
             &p,
-            [Some(pts), None, Some(&order), None, None, None, Some(&sorted)],
+            [
+                Some(pts),
+                None,
+                Some(&order),
+                None,
+                None,
+                None,
+                Some(&sorted),
+            ],
         )?;
         Ok(sorted)
     }
@@ -395,7 +449,15 @@ impl Rec {
             st,
             "count_nb",
             &p,
-            [Some(pts), Some(&sorted), Some(&counts), None, None, None, None],
+            [
+                Some(pts),
+                Some(&sorted),
+                Some(&counts),
+                None,
+                None,
+                None,
+                None,
+            ],
         )?;
         p.mode = fixed.is_some() as u32;
         p.thr = fixed.unwrap_or(0.0);
@@ -415,7 +477,10 @@ fn check_cloud(name: &str, t: &Tensor) -> Result<usize> {
     if t.dtype != DType::F32 || t.shape.len() != 2 || t.shape[1] != 3 {
         return Err(Error::shape(
             "cloud_geometry",
-            format!("{name}: expected [n, 3] f32, got {:?} {:?}", t.shape, t.dtype),
+            format!(
+                "{name}: expected [n, 3] f32, got {:?} {:?}",
+                t.shape, t.dtype
+            ),
         ));
     }
     Ok(t.shape[0])
@@ -430,7 +495,10 @@ pub fn cloud_geometry(
     neighbours: Option<&Tensor>,
 ) -> Result<SceneTensors> {
     let n = check_cloud("points", points)?;
-    let m = neighbours.map(|t| check_cloud("neighbours", t)).transpose()?.unwrap_or(0);
+    let m = neighbours
+        .map(|t| check_cloud("neighbours", t))
+        .transpose()?
+        .unwrap_or(0);
     if n + m > (u32::MAX / 4) as usize {
         return Err(Error::shape(
             "cloud_geometry",
@@ -449,20 +517,57 @@ pub fn cloud_geometry(
         cfg: SortConfig::for_adapter(st.ctx()),
     };
     let (valid, n_valid) = r.finite(st, points, n, cap, N_VALID)?;
-    let (seen, n_seen) = r.voxel(st, &valid, &n_valid, N_VALID, cap, TARGET_VOXEL, Grid::TargetVoxel, N_SEEN)?;
-    let (target, n_target) =
-        r.drop_counted(st, &seen, &n_seen, N_SEEN, cap, Grid::Sparse, None, N_TARGET)?;
-    r.run(st, "centroid", &params(cap, N_TARGET), [Some(&target), None, None, None, None, None, None], 1)?;
+    let (seen, n_seen) = r.voxel(
+        st,
+        &valid,
+        &n_valid,
+        N_VALID,
+        cap,
+        TARGET_VOXEL,
+        Grid::TargetVoxel,
+        N_SEEN,
+    )?;
+    let (target, n_target) = r.drop_counted(
+        st,
+        &seen,
+        &n_seen,
+        N_SEEN,
+        cap,
+        Grid::Sparse,
+        None,
+        N_TARGET,
+    )?;
+    r.run(
+        st,
+        "centroid",
+        &params(cap, N_TARGET),
+        [Some(&target), None, None, None, None, None, None],
+        1,
+    )?;
 
     let (all, n_all, cnt_all, cap_all) = match neighbours.filter(|_| m > 0) {
         Some(nb) => {
             let (rest, n_rest) = r.finite(st, nb, m, m, N_RVALID)?;
-            let (rv, _) = r.voxel(st, &rest, &n_rest, N_RVALID, m, OBSTACLE_VOXEL, Grid::RestVoxel, N_RVOX)?;
+            let (rv, _) = r.voxel(
+                st,
+                &rest,
+                &n_rest,
+                N_RVALID,
+                m,
+                OBSTACLE_VOXEL,
+                Grid::RestVoxel,
+                N_RVOX,
+            )?;
             let all = st.alloc(&[n + m, 3], DType::F32)?;
             let mut p = params(n + m, N_SEEN);
             p.cnt2 = N_RVOX;
             p.out = N_OALL;
-            r.rows(st, "concat", &p, [Some(&seen), Some(&rv), None, None, None, None, Some(&all)])?;
+            r.rows(
+                st,
+                "concat",
+                &p,
+                [Some(&seen), Some(&rv), None, None, None, None, Some(&all)],
+            )?;
             let count = st.alloc(&[1], DType::U32)?;
             st.copy(&r.slot(N_OALL), &count)?;
             (all, count, N_OALL, n + m)
@@ -486,12 +591,31 @@ pub fn cloud_geometry(
     p.cell = NORMAL_RADIUS;
     p.r2 = NORMAL_RADIUS * NORMAL_RADIUS;
     p.mn = Grid::Normals.mins();
-    r.rows(st, "normals", &p, [Some(&target), Some(&sorted), None, None, None, None, Some(&normals)])?;
+    r.rows(
+        st,
+        "normals",
+        &p,
+        [
+            Some(&target),
+            Some(&sorted),
+            None,
+            None,
+            None,
+            None,
+            Some(&normals),
+        ],
+    )?;
 
     let header = st.alloc(&[HEADER_LEN], DType::U32)?;
     let mut p = params(1, N_TARGET);
     p.cnt2 = N_OBST;
-    r.run(st, "header", &p, [None, None, Some(&header), None, None, None, None], 1)?;
+    r.run(
+        st,
+        "header",
+        &p,
+        [None, None, Some(&header), None, None, None, None],
+        1,
+    )?;
     Ok(SceneTensors {
         target,
         normals,
@@ -508,11 +632,17 @@ pub fn download_scene(ctx: &Context, s: &SceneTensors) -> Result<SceneGeometry> 
         if k > t.shape[0] {
             return Err(Error::kernel(
                 "cloud_geometry",
-                format!("header count {k} over the {} rows of {:?}", t.shape[0], t.shape),
+                format!(
+                    "header count {k} over the {} rows of {:?}",
+                    t.shape[0], t.shape
+                ),
             ));
         }
         let v = ctx.download_f32(t)?;
-        Ok(v.chunks_exact(3).take(k).map(|p| [p[0], p[1], p[2]]).collect())
+        Ok(v.chunks_exact(3)
+            .take(k)
+            .map(|p| [p[0], p[1], p[2]])
+            .collect())
     };
     Ok(SceneGeometry {
         target: rows(&s.target, h.n_target)?,

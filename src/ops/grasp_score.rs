@@ -395,7 +395,10 @@ pub fn grasp_score_wg(
             if h.dtype != DType::U32 || h.numel() < HEADER_LEN {
                 return Err(Error::shape(
                     "grasp_score",
-                    format!("scene header {:?} {:?}: expected [{HEADER_LEN}] u32", h.shape, h.dtype),
+                    format!(
+                        "scene header {:?} {:?}: expected [{HEADER_LEN}] u32",
+                        h.shape, h.dtype
+                    ),
                 ));
             }
             h
