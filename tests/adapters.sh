@@ -14,7 +14,8 @@ cd "$(dirname "$0")/.."
 
 kernels=(--test core_kernels --test kernels_attention --test kernels_conv --test kernels_knn --test kernels_layernorm
   --test kernels_projection --test kernels_resample --test kernels_scatter_pool --test kernels_softmax
-  --test kernels_transform_points --test kernels_grasp_score --test kernels_depth_fit --test render_gpu)
+  --test kernels_transform_points --test kernels_grasp_score --test kernels_depth_fit --test kernels_cloud_geometry
+  --test render_gpu)
 
 run() {
   local label=$1
