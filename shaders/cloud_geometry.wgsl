@@ -187,7 +187,7 @@ fn gather(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
     ua[j] = ub[uc[j]];
 }
 
-// gather_points: dst row j = src row ua[j] (the points in cell order).
+// gather_points: dst row j = src row ua[j] (the points in cell order) and ub row j its relative cell (x, y, z).
 @compute @workgroup_size(WG)
 fn gather_points(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
                  @builtin(local_invocation_index) lid: u32) {
@@ -196,9 +196,12 @@ fn gather_points(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups)
         return;
     }
     let k = ua[j];
-    dst[3u * j] = src[3u * k];
-    dst[3u * j + 1u] = src[3u * k + 1u];
-    dst[3u * j + 2u] = src[3u * k + 2u];
+    let q = pt(k);
+    let c = cell_of(q) - min_cell();
+    for (var a = 0u; a < 3u; a++) {
+        dst[3u * j + a] = q[a];
+        ub[3u * j + a] = c[a];
+    }
 }
 
 // mark_first: ua = the stable cell order of src's live rows; ub[ua[j]] = 1 for the first of each run of one
@@ -217,15 +220,20 @@ fn mark_first(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nw
 }
 
 // ---------------------------------------------------------------- neighbourhoods
-// src2 holds the same live rows as src in cell order (gather_points); a cell's run is found by binary search.
+// src2 holds the same live rows as src in cell order and ub their relative cells (gather_points). In (z, y, x)
+// order the cells x - 1, x, x + 1 of one (y, z) are one run of rows: 9 binary searches cover the 27 cells.
+
+fn key_at(j: u32) -> vec3<u32> {
+    return vec3<u32>(ub[3u * j], ub[3u * j + 1u], ub[3u * j + 2u]);
+}
 
 // The first sorted row whose relative cell is not less than `c`, among the first n.
-fn lower_bound(c: vec3<u32>, mn: vec3<u32>, n: u32) -> u32 {
+fn lower_bound(c: vec3<u32>, n: u32) -> u32 {
     var lo = 0u;
     var hi = n;
     while (lo < hi) {
         let mid = lo + (hi - lo) / 2u;
-        if (less(cell_of(pt2(mid)) - mn, c)) {
+        if (less(key_at(mid), c)) {
             lo = mid + 1u;
         } else {
             hi = mid;
@@ -234,15 +242,23 @@ fn lower_bound(c: vec3<u32>, mn: vec3<u32>, n: u32) -> u32 {
     return lo;
 }
 
-// The neighbour cell c + d - 1 (d in 0..3 per axis), or false past the u32 range of relative cells.
-fn shifted(c: vec3<u32>, d: vec3<u32>, out: ptr<function, vec3<u32>>) -> bool {
-    for (var a = 0u; a < 3u; a++) {
-        if ((c[a] == 0u && d[a] == 0u) || (c[a] == 0xffffffffu && d[a] == 2u)) {
+// Column k (0..9: y offset k % 3 - 1, z offset k / 3 - 1) of the cells around `own`: its first cell (x - 1, or x
+// at 0) into `out`, or false past the u32 range of relative cells.
+fn column(own: vec3<u32>, k: u32, out: ptr<function, vec3<u32>>) -> bool {
+    let d = vec2<u32>(k % 3u, k / 3u);
+    let yz = own.yz;
+    for (var a = 0u; a < 2u; a++) {
+        if ((yz[a] == 0u && d[a] == 0u) || (yz[a] == 0xffffffffu && d[a] == 2u)) {
             return false;
         }
     }
-    *out = c + d - vec3<u32>(1u);
+    *out = vec3<u32>(select(own.x - 1u, 0u, own.x == 0u), yz + d - vec2<u32>(1u));
     return true;
+}
+
+// Whether sorted row j (key kj) is still in the column that starts at c and ends at x = xhi.
+fn in_column(kj: vec3<u32>, c: vec3<u32>, xhi: u32) -> bool {
+    return kj.z == c.z && kj.y == c.y && kj.x <= xhi;
 }
 
 fn within(q: vec3<f32>, x: vec3<f32>) -> bool {
@@ -250,7 +266,8 @@ fn within(q: vec3<f32>, x: vec3<f32>) -> bool {
     return d.x * d.x + d.y * d.y + d.z * d.z <= p.r2;
 }
 
-// count_nb: ua[i] = the live rows within the radius of row i, itself included (p.cell = the radius); with
+// count_nb: ua[i] = the live rows within the radius of row i, itself included (p.cell = the radius, src2 and ub
+// as gather_points leaves them); with
 // p.mode = 1 also their histogram in ctl[HIST ..].
 @compute @workgroup_size(WG)
 fn count_nb(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
@@ -261,20 +278,16 @@ fn count_nb(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg:
         return;
     }
     let q = pt(i);
-    let mn = min_cell();
-    let own = cell_of(q) - mn;
+    let own = cell_of(q) - min_cell();
+    let xhi = select(own.x + 1u, own.x, own.x == 0xffffffffu);
     var count = 0u;
-    for (var k = 0u; k < 27u; k++) {
+    for (var k = 0u; k < 9u; k++) {
         var c: vec3<u32>;
-        if (!shifted(own, vec3<u32>(k % 3u, (k / 3u) % 3u, k / 9u), &c)) {
+        if (!column(own, k, &c)) {
             continue;
         }
-        for (var j = lower_bound(c, mn, n); j < n; j++) {
-            let x = pt2(j);
-            if (any(cell_of(x) - mn != c)) {
-                break;
-            }
-            if (within(q, x)) {
+        for (var j = lower_bound(c, n); j < n && in_column(key_at(j), c, xhi); j++) {
+            if (within(q, pt2(j))) {
                 count += 1u;
             }
         }
@@ -335,8 +348,8 @@ fn normals(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
         return;
     }
     let q = pt(i);
-    let mn = min_cell();
-    let own = cell_of(q) - mn;
+    let own = cell_of(q) - min_cell();
+    let xhi = select(own.x + 1u, own.x, own.x == 0xffffffffu);
     var count = 0u;
     var sum = vec3<f32>(0.0);
     for (var round = 0u; round < 2u; round++) {
@@ -351,16 +364,13 @@ fn normals(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: 
         var m0 = vec3<f32>(0.0);
         var m1 = vec3<f32>(0.0);
         var m2 = vec3<f32>(0.0);
-        for (var k = 0u; k < 27u; k++) {
+        for (var k = 0u; k < 9u; k++) {
             var c: vec3<u32>;
-            if (!shifted(own, vec3<u32>(k % 3u, (k / 3u) % 3u, k / 9u), &c)) {
+            if (!column(own, k, &c)) {
                 continue;
             }
-            for (var j = lower_bound(c, mn, n); j < n; j++) {
+            for (var j = lower_bound(c, n); j < n && in_column(key_at(j), c, xhi); j++) {
                 let x = pt2(j);
-                if (any(cell_of(x) - mn != c)) {
-                    break;
-                }
                 if (!within(q, x)) {
                     continue;
                 }

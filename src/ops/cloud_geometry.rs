@@ -394,7 +394,8 @@ impl Rec {
         self.compact(st, pts, &flags, cap, out)
     }
 
-    /// The live rows of `pts` in the cell order of `NORMAL_RADIUS` cells, for the neighbourhood queries.
+    /// The live rows of `pts` in the cell order of `NORMAL_RADIUS` cells and their relative cells ([cap, 3] u32),
+    /// for the neighbourhood queries.
     fn grid_points(
         &self,
         st: &mut Stage,
@@ -403,10 +404,13 @@ impl Rec {
         cnt: u32,
         cap: usize,
         grid: Grid,
-    ) -> Result<Tensor> {
+    ) -> Result<(Tensor, Tensor)> {
         let order = self.cell_order(st, pts, count, cnt, cap, NORMAL_RADIUS, grid)?;
         let sorted = st.alloc(&[cap, 3], DType::F32)?;
-        let p = params(cap, cnt);
+        let keys = st.alloc(&[cap, 3], DType::U32)?;
+        let mut p = params(cap, cnt);
+        p.cell = NORMAL_RADIUS;
+        p.mn = grid.mins();
         self.rows(
             st,
             "gather_points",
@@ -415,13 +419,13 @@ impl Rec {
                 Some(pts),
                 None,
                 Some(&order),
-                None,
+                Some(&keys),
                 None,
                 None,
                 Some(&sorted),
             ],
         )?;
-        Ok(sorted)
+        Ok((sorted, keys))
     }
 
     /// `drop_sparse` (`fixed` None: the median rule) or `drop_isolated` (`fixed`: the least count) at
@@ -438,7 +442,7 @@ impl Rec {
         fixed: Option<f32>,
         out: u32,
     ) -> Result<(Tensor, Tensor)> {
-        let sorted = self.grid_points(st, pts, count, cnt, cap, grid)?;
+        let (sorted, keys) = self.grid_points(st, pts, count, cnt, cap, grid)?;
         let counts = st.alloc(&[cap], DType::U32)?;
         let mut p = params(cap, cnt);
         p.cell = NORMAL_RADIUS;
@@ -453,7 +457,7 @@ impl Rec {
                 Some(pts),
                 Some(&sorted),
                 Some(&counts),
-                None,
+                Some(&keys),
                 None,
                 None,
                 None,
@@ -585,7 +589,7 @@ pub fn cloud_geometry(
         N_OBST,
     )?;
 
-    let sorted = r.grid_points(st, &target, &n_target, N_TARGET, cap, Grid::Normals)?;
+    let (sorted, keys) = r.grid_points(st, &target, &n_target, N_TARGET, cap, Grid::Normals)?;
     let normals = st.alloc(&[cap, 3], DType::F32)?;
     let mut p = params(cap, N_TARGET);
     p.cell = NORMAL_RADIUS;
@@ -599,7 +603,7 @@ pub fn cloud_geometry(
             Some(&target),
             Some(&sorted),
             None,
-            None,
+            Some(&keys),
             None,
             None,
             Some(&normals),
