@@ -7,6 +7,7 @@ pub mod attention;
 pub mod ball_query;
 pub mod batchnorm;
 pub mod build_grasps;
+pub mod cloud_geometry;
 pub mod conv;
 pub mod depth_fit;
 pub mod elementwise;
@@ -79,4 +80,5 @@ pub static SHADERS: &[&ShaderSpec] = &[
     depth_fit::DEPTH_FIT.spec(),
     neighbour_points::NEIGHBOUR_POINTS.spec(),
     gather_rows::GATHER_ROWS.spec(),
+    cloud_geometry::CLOUD_GEOMETRY.spec(),
 ];
