@@ -454,6 +454,17 @@ fn compare(
     );
     let (g, c) = (&gpu.0, &cpu.0);
     assert_eq!(g.len(), c.len(), "list lengths");
+    // Exact ties (the GPU's own scores bit for bit equal, e.g. duplicated rows) keep row order: the sort is stable.
+    for w in g.windows(2) {
+        if w[0].fallback == w[1].fallback && w[0].score.to_bits() == w[1].score.to_bits() {
+            assert!(
+                w[0].index < w[1].index,
+                "tie out of row order: {} before {}",
+                w[0].index,
+                w[1].index
+            );
+        }
+    }
     let mut worst = 0f32;
     let mut start = 0;
     while start < c.len() {
@@ -523,11 +534,28 @@ fn matches_cpu_on_a_box_scene_with_the_real_scorer() {
             Some(&mask[..]),
         ),
     ] {
-        let mut st = ctx.stage("grasp_rank box");
-        let scored = scorer.record(&mut st, &gt, n, &variants, &go).unwrap();
-        st.submit().unwrap();
+        // Scorer, ranking and the readback in one stage, as a frame records them.
+        let mask_t = m.map(|m| {
+            let m: Vec<u32> = m.iter().map(|&b| b as u32).collect();
+            ctx.upload_u32(&m, &[m.len()]).unwrap()
+        });
+        let frame = || {
+            let mut st = ctx.stage("grasp_rank box");
+            let scored = scorer.record(&mut st, &gt, n, &variants, &go).unwrap();
+            let r = grasp_rank(&mut st, &gt, &scored, mask_t.as_ref(), geo.view, &o, &go).unwrap();
+            let rb = st.read_back(&r.out);
+            st.submit().unwrap();
+            let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb).unwrap());
+            (scored, words)
+        };
+        let (_, first) = frame();
+        let allocs = ctx.pool_allocations();
+        let (scored, words) = frame();
+        assert_eq!(ctx.pool_allocations(), allocs, "a repeated frame allocated");
+        assert_eq!(first, words, "the same frame twice gave different rankings");
+        let bytes = words.len() * 4;
+        let (gk, gs) = unpack_ranked(&words).unwrap();
         let scores = GraspScorer::download(&ctx, &scored).unwrap();
-        let (gk, gs, bytes) = run_gpu(&ctx, &gt, &scored, m, geo.view, &o, &go);
         let cpu = postprocess_scored(&scores, variants.len(), &grasps, geo.view, m, &o, &go);
         assert!(
             cpu.1.geometric_ok > 10 && cpu.1.after_nms < cpu.1.geometric_ok,
