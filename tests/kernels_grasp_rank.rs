@@ -23,7 +23,7 @@ use tg_gpu::geometry::plane::Plane;
 use tg_gpu::gpu::{Context, Tensor};
 use tg_gpu::grasp::postprocess::{combined_score, GeoOptions, Kept, PostOptions, PostStats};
 use tg_gpu::grasp::score_gpu::{
-    grasp_rank, postprocess_scored, unpack_ranked, GraspScorer, ScoredTensors,
+    finish_ranked, grasp_rank, postprocess_scored, unpack_ranked, GraspScorer, ScoredTensors,
 };
 use tg_gpu::ops::build_grasps::GRASP_STRIDE;
 use tg_gpu::ops::grasp_candidates::{variants_of, CAND_STRIDE};
@@ -544,8 +544,15 @@ fn matches_cpu_on_a_box_scene_with_the_real_scorer() {
             let scored = scorer.record(&mut st, &gt, n, &variants, &go).unwrap();
             let r = grasp_rank(&mut st, &gt, &scored, mask_t.as_ref(), geo.view, &o, &go).unwrap();
             let rb = st.read_back(&r.out);
+            // The same buffer through the convenience pair.
+            let rb2 = r.read_back(&mut st);
             st.submit().unwrap();
             let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb).unwrap());
+            let again = finish_ranked(&ctx, rb2).unwrap();
+            assert_eq!(
+                format!("{again:?}"),
+                format!("{:?}", unpack_ranked(&words).unwrap())
+            );
             (scored, words)
         };
         let (_, first) = frame();

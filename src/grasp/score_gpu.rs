@@ -304,6 +304,20 @@ pub fn grasp_rank(
     })
 }
 
+impl RankedTensors {
+    /// Record the copy of the output at the end of `st` (a few KiB), so it rides in the stage's submission;
+    /// `finish_ranked` maps it after the submit.
+    pub fn read_back(&self, st: &mut Stage) -> Readback {
+        st.read_back(&self.out)
+    }
+}
+
+/// The grasps and counts of a `RankedTensors::read_back` whose stage was submitted (waits for the GPU).
+pub fn finish_ranked(ctx: &Context, r: Readback) -> Result<(Vec<Kept>, PostStats)> {
+    let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(r)?);
+    unpack_ranked(&words)
+}
+
 /// The grasps and counts of a downloaded `grasp_rank` output (checked by `ops::grasp_rank::unpack_rank`), as
 /// `postprocess_scored` returns them.
 pub fn unpack_ranked(words: &[u32]) -> Result<(Vec<Kept>, PostStats)> {

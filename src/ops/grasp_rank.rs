@@ -21,7 +21,7 @@
 //!    survivor), and the first `cap` rows. The NMS goes 32 entries at a time: the threads test the block against
 //!    every survivor so far and against its own earlier entries in parallel, into bit masks, and one thread
 //!    resolves the block in order from the bits: the CPU's greedy result with a few barriers per 32 entries
-//!    instead of two per entry (on llvmpipe 54 → 7 ms at 2048 rows).
+//!    instead of two per entry (llvmpipe, 2048 rows × 9 variants: 54 → 14 ms).
 //!
 //! Output: `RANK_HEADER` u32 (row count, the counts, the capacity), then `RANK_STRIDE` words per row (f32 as bits):
 //! index, code (`RankCode`), pose row-major 4×4, width, score, confidence, contact (3), terms (antipodal, support,
