@@ -13,8 +13,7 @@
 //   greedy NMS over the whole list (every survivor counts in after_nms), and the first cap survivors + the stats
 //   written to out (RANK_HEADER words, then RANK_STRIDE words per row; f32 as bits).
 // Host constants: WG, SELECT, GRASP_STRIDE, POSE_OFFSET, CAND_STRIDE, SCORE_STRIDE, INFO_STRIDE, RANK_HEADER,
-// RANK_STRIDE, STATUS_OK and the f32 constants DEG (Rust's f32::to_degrees factor) and MIN_TERM (the 1e-6 floor
-// of postprocess::weighted).
+// RANK_STRIDE, STATUS_OK and the f32 constant MIN_TERM (the 1e-6 floor of postprocess::weighted).
 
 struct Params {
     rows: u32,        // network grasp rows
@@ -30,7 +29,7 @@ struct Params {
     max_opening: f32, // the hand's
     tcp_depth: f32,
     nms_dist2: f32,   // nms_dist * nms_dist as the CPU computes it
-    nms_angle: f32,   // degrees
+    nms_cos: f32,     // the least cosine within nms_angle_deg (cos_bound)
     _a: u32,
     _b: u32,
     view: vec4<f32>,  // towards the camera (.xyz)
@@ -102,9 +101,12 @@ fn info_f(i: u32, k: u32) -> f32 {
     return bitcast<f32>(info[i * INFO_STRIDE + k]);
 }
 
-// postprocess::rotation_angle_deg with the same operation order.
-fn angle_deg(a: array<f32, 9>, b: array<f32, 9>) -> f32 {
-    var best = 0.0;
+// Whether postprocess::rotation_angle_deg(a, b) < nms_angle: the larger of the two flips' cosines
+// (tr - 1) / 2, clamped, with the CPU's operation order, against the least f32 cosine whose Rust acos in degrees
+// is under the angle (the host's `ops::grasp_rank::cos_bound`), so the GPU's acos, far looser than Rust's, never
+// decides.
+fn within_angle(a: array<f32, 9>, b: array<f32, 9>) -> bool {
+    var best = -1.0;
     for (var flip = 0u; flip < 2u; flip++) {
         let s = select(1.0, -1.0, flip == 1u);
         var tr = 0.0;
@@ -112,10 +114,9 @@ fn angle_deg(a: array<f32, 9>, b: array<f32, 9>) -> f32 {
             tr += a[row * 3u] * b[row * 3u] * s + a[row * 3u + 1u] * b[row * 3u + 1u] * s
                 + a[row * 3u + 2u] * b[row * 3u + 2u];
         }
-        let ang = acos(clamp((tr - 1.0) / 2.0, -1.0, 1.0)) * DEG;
-        best = select(min(best, ang), ang, flip == 0u);
+        best = max(best, clamp((tr - 1.0) / 2.0, -1.0, 1.0));
     }
-    return best;
+    return best >= p.nms_cos;
 }
 
 fn rot_of(i: u32) -> array<f32, 9> {
@@ -135,7 +136,7 @@ fn tcp_of(i: u32) -> vec3<f32> {
 fn suppresses(a: u32, b: u32) -> bool {
     let d = tcp_of(b) - tcp_of(a);
     let d2 = d.x * d.x + d.y * d.y + d.z * d.z;
-    return d2 < p.nms_dist2 && angle_deg(rot_of(b), rot_of(a)) < p.nms_angle;
+    return d2 < p.nms_dist2 && within_angle(rot_of(b), rot_of(a));
 }
 
 fn put_f(at: u32, v: f32) {
@@ -246,7 +247,7 @@ fn rank_select(@builtin(local_invocation_index) lid: u32) {
                 for (var s = 0u; s < kept; s++) {
                     let d = tb - vec3<f32>(surv[4u * s], surv[4u * s + 1u], surv[4u * s + 2u]);
                     if (d.x * d.x + d.y * d.y + d.z * d.z < p.nms_dist2
-                        && angle_deg(rb, rot_of(list[s] & IDX_MASK)) < p.nms_angle) {
+                        && within_angle(rb, rot_of(list[s] & IDX_MASK))) {
                         atomicOr(&blk_prev, 1u << e);
                         break;
                     }

@@ -869,3 +869,28 @@ fn full_size_timing() {
         tc * 1e3
     );
 }
+
+/// `cos_bound` is the exact edge of the CPU's angle test: the bound passes it and the next f32 cosine below
+/// fails it (no device needed).
+#[test]
+fn cos_bound_is_the_cpu_angle_edge() {
+    use tg_gpu::ops::grasp_rank::cos_bound;
+    let within = |c: f32, a: f32| c.acos().to_degrees() < a;
+    let below = |c: f32| {
+        f32::from_bits(if c > 0.0 {
+            c.to_bits() - 1
+        } else {
+            c.to_bits() + 1
+        })
+    };
+    let mut rng = Rng::fresh("cos_bound");
+    let mut angles = vec![1e-3, 0.5, 20.0, 45.0, 90.0, 135.0, 179.9];
+    angles.extend((0..50).map(|_| rng.range(0.01, 179.0)));
+    for a in angles {
+        let c = cos_bound(a);
+        assert!(within(c, a) && !within(below(c), a), "{a}° -> {c}");
+    }
+    assert_eq!(cos_bound(0.0), 2.0, "nothing is within 0°");
+    assert_eq!(cos_bound(-5.0), 2.0);
+    assert_eq!(cos_bound(181.0), -1.0, "everything is within 181°");
+}

@@ -28,10 +28,11 @@
 //! centroid, upright, level). `unpack_rank` checks it.
 //!
 //! Accuracy: everything but the score is copied or computed with the CPU's operation order (NMS distances and
-//! angles, widths, contacts); the score's `powf` is the GPU's `pow`, a few ulps from Rust's (relative ~1e-6;
-//! the tests bound it at 1e-5), so two scores within that bound may come out in either order, and a variant
-//! within it of another may be picked instead. NMS decisions exactly at the distance or angle bound may differ
-//! by the rounding of a fused multiply-add.
+//! rotation traces, widths, contacts); the NMS angle bound is a cosine found on the host with Rust's own `acos`
+//! (`cos_bound`), so the GPU's loose `acos` never decides. The score's `powf` is the GPU's `pow`, a few ulps from
+//! Rust's (relative ~1e-6; the tests bound it at 1e-5), so two scores within that bound may come out in either
+//! order, and a variant within it of another may be picked instead. An NMS decision within an ulp of the distance
+//! or angle bound may still differ where the adapter fuses a multiply-add the CPU rounds twice.
 
 use crate::gpu::{DType, Shader, ShaderSpec, Stage, Tensor};
 use crate::ops::build_grasps::GRASP_STRIDE;
@@ -136,7 +137,7 @@ pub static GRASP_RANK: Shader<RankParams> = Shader::new(ShaderSpec {
         ("RANK_STRIDE", RANK_STRIDE as u32),
         ("STATUS_OK", Status::Ok as u32),
     ],
-    floats: &[("DEG", 1.0f32.to_degrees()), ("MIN_TERM", MIN_TERM)],
+    floats: &[("MIN_TERM", MIN_TERM)],
     params: params_layout!(RankParams {
         rows,
         n_scored,
@@ -151,7 +152,7 @@ pub static GRASP_RANK: Shader<RankParams> = Shader::new(ShaderSpec {
         max_opening,
         tcp_depth,
         nms_dist2,
-        nms_angle,
+        nms_cos,
         _a,
         _b,
         view,
@@ -176,12 +177,47 @@ pub struct RankParams {
     max_opening: f32,
     tcp_depth: f32,
     nms_dist2: f32,
-    nms_angle: f32,
+    nms_cos: f32,
     _a: u32,
     _b: u32,
     view: [f32; 4],
     w_lo: [f32; 4],
     w_hi: [f32; 4],
+}
+
+/// The least f32 cosine c in [−1, 1] with `c.acos().to_degrees() < angle_deg` (2 when there is none): the NMS
+/// angle test of `postprocess::rotation_angle_deg` as a comparison of the clamped cosine, exact for Rust's f32
+/// `acos` (monotonic), so the kernel needs no `acos` of its own (Vulkan bounds it only loosely: llvmpipe's is off by
+/// ~1e-4° near 20°). A bisection over the f32 values between −1 and 1 in their order.
+pub fn cos_bound(angle_deg: f32) -> f32 {
+    let within = |c: f32| c.acos().to_degrees() < angle_deg;
+    if !within(1.0) {
+        return 2.0;
+    }
+    if within(-1.0) {
+        return -1.0;
+    }
+    // f32 ↔ u32 in f32 order (total_cmp's).
+    let ord = |x: f32| {
+        let b = x.to_bits();
+        if b >> 31 == 1 {
+            !b
+        } else {
+            b | 0x8000_0000
+        }
+    };
+    let val = |k: u32| f32::from_bits(if k >> 31 == 1 { k & 0x7fff_ffff } else { !k });
+    // within(val(lo)) is false, within(val(hi)) true.
+    let (mut lo, mut hi) = (ord(-1.0), ord(1.0));
+    while hi - lo > 1 {
+        let mid = lo + (hi - lo) / 2;
+        if within(val(mid)) {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    val(hi)
 }
 
 fn check(t: &Tensor, what: &str, dtype: DType, numel: usize) -> Result<()> {
@@ -252,7 +288,7 @@ pub fn grasp_rank(st: &mut Stage, inp: &RankInputs, ro: &RankOptions) -> Result<
         max_opening: ro.max_opening,
         tcp_depth: ro.tcp_depth,
         nms_dist2: ro.nms_dist * ro.nms_dist,
-        nms_angle: ro.nms_angle_deg,
+        nms_cos: cos_bound(ro.nms_angle_deg),
         _a: 0,
         _b: 0,
         view: [v[0], v[1], v[2], 0.0],
