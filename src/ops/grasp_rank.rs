@@ -21,7 +21,9 @@
 //!    survivor), and the first `cap` rows. The NMS goes 32 entries at a time: the threads test the block against
 //!    every survivor so far and against its own earlier entries in parallel, into bit masks, and one thread
 //!    resolves the block in order from the bits: the CPU's greedy result with a few barriers per 32 entries
-//!    instead of two per entry (llvmpipe, 2048 rows × 9 variants: 54 → 14 ms).
+//!    instead of two per entry (llvmpipe, 2048 rows × 9 variants: 54 → 15-20 ms). On llvmpipe the one
+//!    workgroup runs on one core, so the tail (~25 ms) stays slower there than the CPU's (~5-10 ms with the 2 MB
+//!    download); without NMS it is ~3.5 ms. The gain is the readback (2.1 MB → 1.3 KB at top-k 10).
 //!
 //! Output: `RANK_HEADER` u32 (row count, the counts, the capacity), then `RANK_STRIDE` words per row (f32 as bits):
 //! index, code (`RankCode`), pose row-major 4×4, width, score, confidence, contact (3), terms (antipodal, support,
