@@ -13,7 +13,9 @@
 //! `SCORE_TOL` (1e-5; measured differences are printed), the order only up to swaps among scores within that bound
 //! of each other, and a best variant within it of the CPU's may stand for it. Everything else is copied or
 //! computed in the CPU's operation order and compared exactly, but the contact (a fused multiply-add may round
-//! differently: 1e-6 m).
+//! differently: 1e-6 m). The NMS angle bound is exact by construction (`cos_bound`, checked here); a pair within
+//! an ulp of the distance bound could still flip a decision where the adapter fuses a multiply-add (none in 80
+//! repeated runs of these tests on lavapipe).
 
 mod common;
 
@@ -317,7 +319,7 @@ impl Synthetic {
     }
 }
 
-/// The GPU ranking of `grasps` with `scored` in one stage, read back.
+/// The GPU ranking of `grasps` with `scored` (recorded earlier) in a stage of its own, downloaded; also the bytes.
 fn run_gpu(
     ctx: &Context,
     grasps: &Tensor,
@@ -382,7 +384,7 @@ fn upload_scored(ctx: &Context, s: &Synthetic) -> ScoredTensors {
     }
 }
 
-/// Largest relative score difference seen (printed at the end of each test).
+/// |a − b| relative to the larger magnitude.
 fn rel(a: f32, b: f32) -> f32 {
     (a - b).abs() / a.abs().max(b.abs()).max(f32::MIN_POSITIVE)
 }
