@@ -50,6 +50,9 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     ]
 }
 
+/// A surface patch: centre, two in-plane axes, half size, whether it is a sphere (of that radius) instead.
+type Patch = ([f32; 3], [f32; 3], [f32; 3], f32, bool);
+
 /// A random cloud of `n` rows: 80 % on a few surface patches (planar squares and spheres, sized for about one
 /// point per mm², 0.2 mm noise), the rest isolated points in a 40 cm box, exact duplicates of earlier rows and non-finite rows.
 fn cloud(rng: &mut Rng, n: usize) -> Vec<f32> {
@@ -58,7 +61,7 @@ fn cloud(rng: &mut Rng, n: usize) -> Vec<f32> {
     let n_surf = n * 4 / 5;
     // About one point per mm² of patch: several per 2 mm voxel, tens per 6 mm neighbourhood.
     let half = (0.5e-3 * ((n_surf / patches) as f32).sqrt()).clamp(0.004, 0.05);
-    let centres: Vec<([f32; 3], [f32; 3], [f32; 3], f32, bool)> = (0..patches)
+    let centres: Vec<Patch> = (0..patches)
         .map(|_| {
             let c = [
                 rng.range(-0.1, 0.1),
@@ -304,7 +307,8 @@ fn edge_inputs() {
         .map(|(i, v)| if i % 3 == 0 { v + 1000.0 } else { v - 700.0 })
         .collect();
     let spot: Vec<f32> = (0..97).flat_map(|_| [0.01f32, -0.02, 0.03]).collect();
-    let cases: Vec<(&str, Vec<f32>, Option<Vec<f32>>)> = vec![
+    type Case = (&'static str, Vec<f32>, Option<Vec<f32>>);
+    let cases: Vec<Case> = vec![
         ("empty", vec![], None),
         ("all NaN", vec![f32::NAN; 3 * 70], Some(cloud(&mut rng, 65))),
         ("one point", vec![0.1, 0.2, 0.3], Some(vec![])),
@@ -407,7 +411,11 @@ fn box_cloud(rng: &mut Rng, n: usize, h: [f32; 3], c: [f32; 3]) -> Vec<f32> {
             rng.range(-h[2], h[2]),
         ];
         let f = rng.below(6);
-        l[f / 2] = if f % 2 == 0 { h[f / 2] } else { -h[f / 2] };
+        l[f / 2] = if f.is_multiple_of(2) {
+            h[f / 2]
+        } else {
+            -h[f / 2]
+        };
         if i % 97 == 0 {
             l = [3.0 * l[0], 3.0 * l[1], 3.0 * l[2]];
         }
@@ -595,8 +603,9 @@ fn timing_16384() {
             cpu.push(t.elapsed().as_secs_f64() * 1e3);
         }
         eprintln!(
-            "[timing] {} ({label}): GPU record+submit+wait {:?} ms, CPU {:?} ms",
-            format!("{} ({:?})", ctx.info.name, ctx.info.backend),
+            "[timing] {} ({:?}) ({label}): GPU record+submit+wait {:?} ms, CPU {:?} ms",
+            ctx.info.name,
+            ctx.info.backend,
             gpu.iter()
                 .map(|v| (v * 10.0).round() / 10.0)
                 .collect::<Vec<_>>(),

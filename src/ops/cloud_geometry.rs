@@ -246,7 +246,7 @@ impl Rec {
         }
     }
 
-    /// Rows with `flags` set, compacted in input order; the count goes to slot `out` and comes back as a [1] tensor.
+    /// Rows with `flags` set, compacted in input order; the count goes to slot `out`.
     fn compact(
         &self,
         st: &mut Stage,
@@ -254,27 +254,28 @@ impl Rec {
         flags: &Tensor,
         cap: usize,
         out: u32,
-    ) -> Result<(Tensor, Tensor)> {
+    ) -> Result<Set> {
         let (pos, total) = exclusive_scan(st, flags, cap, self.cfg)?;
         let dst = st.alloc(&[cap, 3], DType::F32)?;
         let p = params(cap, 0);
-        self.rows(
-            st,
-            "compact",
-            &p,
-            [
-                Some(pts),
-                None,
-                Some(flags),
-                Some(&pos),
-                None,
-                None,
-                Some(&dst),
-            ],
-        )?;
-        let total = total.reshape(&[1])?;
-        st.copy(&total, &self.slot(out))?;
-        Ok((dst, total))
+        let slots = [
+            Some(pts),
+            None,
+            Some(flags),
+            Some(&pos),
+            None,
+            None,
+            Some(&dst),
+        ];
+        self.rows(st, "compact", &p, slots)?;
+        let count = total.reshape(&[1])?;
+        st.copy(&count, &self.slot(out))?;
+        Ok(Set {
+            pts: dst,
+            count,
+            slot: out,
+            cap,
+        })
     }
 
     /// The finite rows of `pts` (its first `rows`; `cap` ≥ 1 ≥ rows).
@@ -285,196 +286,141 @@ impl Rec {
         rows: usize,
         cap: usize,
         out: u32,
-    ) -> Result<(Tensor, Tensor)> {
+    ) -> Result<Set> {
         let flags = st.alloc(&[cap], DType::U32)?;
         st.zero(&flags);
         if rows > 0 {
             let p = params(rows, 0);
-            self.rows(
-                st,
-                "finite_rows",
-                &p,
-                [Some(pts), None, Some(&flags), None, None, None, None],
-            )?;
+            let slots = [Some(pts), None, Some(&flags), None, None, None, None];
+            self.rows(st, "finite_rows", &p, slots)?;
         }
         self.compact(st, pts, &flags, cap, out)
     }
 
-    /// The stable (z, y, x) cell order of the live rows of `pts` (count in slot `cnt` and in `count`).
-    fn cell_order(
-        &self,
-        st: &mut Stage,
-        pts: &Tensor,
-        count: &Tensor,
-        cnt: u32,
-        cap: usize,
-        cell: f32,
-        grid: Grid,
-    ) -> Result<Tensor> {
-        let mut p = params(cap, cnt);
+    /// The stable (z, y, x) order of the live rows of `s` by their cells of size `cell`.
+    fn cell_order(&self, st: &mut Stage, s: &Set, cell: f32, grid: Grid) -> Result<Tensor> {
+        let mut p = params(s.cap, s.slot);
         p.cell = cell;
         p.mn = grid.mins();
-        self.rows(
-            st,
-            "min_cells",
-            &p,
-            [Some(pts), None, None, None, None, None, None],
-        )?;
+        let slots = [Some(&s.pts), None, None, None, None, None, None];
+        self.rows(st, "min_cells", &p, slots)?;
         let k: Vec<Tensor> = (0..4)
-            .map(|_| st.alloc(&[cap], DType::U32))
+            .map(|_| st.alloc(&[s.cap], DType::U32))
             .collect::<Result<_>>()?;
-        self.rows(
-            st,
-            "cell_keys",
-            &p,
-            [
-                Some(pts),
-                None,
-                Some(&k[0]),
-                Some(&k[1]),
-                Some(&k[2]),
-                Some(&k[3]),
-                None,
-            ],
-        )?;
-        let (_, mut order) = sort_pairs_counted(st, &k[0], &k[3], count, cap, 32, self.cfg)?;
+        let slots = [
+            Some(&s.pts),
+            None,
+            Some(&k[0]),
+            Some(&k[1]),
+            Some(&k[2]),
+            Some(&k[3]),
+            None,
+        ];
+        self.rows(st, "cell_keys", &p, slots)?;
+        let (_, mut order) = sort_pairs_counted(st, &k[0], &k[3], &s.count, s.cap, 32, self.cfg)?;
         for word in &k[1..3] {
-            let next = st.alloc(&[cap], DType::U32)?;
-            self.rows(
-                st,
-                "gather",
-                &p,
-                [
-                    None,
-                    None,
-                    Some(&next),
-                    Some(word),
-                    Some(&order),
-                    None,
-                    None,
-                ],
-            )?;
-            order = sort_pairs_counted(st, &next, &order, count, cap, 32, self.cfg)?.1;
+            let next = st.alloc(&[s.cap], DType::U32)?;
+            let slots = [
+                None,
+                None,
+                Some(&next),
+                Some(word),
+                Some(&order),
+                None,
+                None,
+            ];
+            self.rows(st, "gather", &p, slots)?;
+            order = sort_pairs_counted(st, &next, &order, &s.count, s.cap, 32, self.cfg)?.1;
         }
         Ok(order)
     }
 
-    /// `voxel_downsample(pts, cell)` of the live rows.
-    #[allow(clippy::too_many_arguments)]
-    fn voxel(
-        &self,
-        st: &mut Stage,
-        pts: &Tensor,
-        count: &Tensor,
-        cnt: u32,
-        cap: usize,
-        cell: f32,
-        grid: Grid,
-        out: u32,
-    ) -> Result<(Tensor, Tensor)> {
-        let order = self.cell_order(st, pts, count, cnt, cap, cell, grid)?;
-        let flags = st.alloc(&[cap], DType::U32)?;
+    /// `voxel_downsample(s, cell)`; the count goes to slot `out`.
+    fn voxel(&self, st: &mut Stage, s: &Set, cell: f32, grid: Grid, out: u32) -> Result<Set> {
+        let order = self.cell_order(st, s, cell, grid)?;
+        let flags = st.alloc(&[s.cap], DType::U32)?;
         st.zero(&flags);
-        let mut p = params(cap, cnt);
+        let mut p = params(s.cap, s.slot);
         p.cell = cell;
-        self.rows(
-            st,
-            "mark_first",
-            &p,
-            [
-                Some(pts),
-                None,
-                Some(&order),
-                Some(&flags),
-                None,
-                None,
-                None,
-            ],
-        )?;
-        self.compact(st, pts, &flags, cap, out)
+        let slots = [
+            Some(&s.pts),
+            None,
+            Some(&order),
+            Some(&flags),
+            None,
+            None,
+            None,
+        ];
+        self.rows(st, "mark_first", &p, slots)?;
+        self.compact(st, &s.pts, &flags, s.cap, out)
     }
 
-    /// The live rows of `pts` in the cell order of `NORMAL_RADIUS` cells and their relative cells ([cap, 3] u32),
+    /// The live rows of `s` in the cell order of `NORMAL_RADIUS` cells and their relative cells ([cap, 3] u32),
     /// for the neighbourhood queries.
-    fn grid_points(
-        &self,
-        st: &mut Stage,
-        pts: &Tensor,
-        count: &Tensor,
-        cnt: u32,
-        cap: usize,
-        grid: Grid,
-    ) -> Result<(Tensor, Tensor)> {
-        let order = self.cell_order(st, pts, count, cnt, cap, NORMAL_RADIUS, grid)?;
-        let sorted = st.alloc(&[cap, 3], DType::F32)?;
-        let keys = st.alloc(&[cap, 3], DType::U32)?;
-        let mut p = params(cap, cnt);
+    fn grid_points(&self, st: &mut Stage, s: &Set, grid: Grid) -> Result<(Tensor, Tensor)> {
+        let order = self.cell_order(st, s, NORMAL_RADIUS, grid)?;
+        let sorted = st.alloc(&[s.cap, 3], DType::F32)?;
+        let keys = st.alloc(&[s.cap, 3], DType::U32)?;
+        let mut p = params(s.cap, s.slot);
         p.cell = NORMAL_RADIUS;
         p.mn = grid.mins();
-        self.rows(
-            st,
-            "gather_points",
-            &p,
-            [
-                Some(pts),
-                None,
-                Some(&order),
-                Some(&keys),
-                None,
-                None,
-                Some(&sorted),
-            ],
-        )?;
+        let slots = [
+            Some(&s.pts),
+            None,
+            Some(&order),
+            Some(&keys),
+            None,
+            None,
+            Some(&sorted),
+        ];
+        self.rows(st, "gather_points", &p, slots)?;
         Ok((sorted, keys))
     }
 
     /// `drop_sparse` (`fixed` None: the median rule) or `drop_isolated` (`fixed`: the least count) at
-    /// `NORMAL_RADIUS` of the live rows.
-    #[allow(clippy::too_many_arguments)]
+    /// `NORMAL_RADIUS` of `s`; the count goes to slot `out`.
     fn drop_counted(
         &self,
         st: &mut Stage,
-        pts: &Tensor,
-        count: &Tensor,
-        cnt: u32,
-        cap: usize,
+        s: &Set,
         grid: Grid,
         fixed: Option<f32>,
         out: u32,
-    ) -> Result<(Tensor, Tensor)> {
-        let (sorted, keys) = self.grid_points(st, pts, count, cnt, cap, grid)?;
-        let counts = st.alloc(&[cap], DType::U32)?;
-        let mut p = params(cap, cnt);
+    ) -> Result<Set> {
+        let (sorted, keys) = self.grid_points(st, s, grid)?;
+        let counts = st.alloc(&[s.cap], DType::U32)?;
+        let mut p = params(s.cap, s.slot);
         p.cell = NORMAL_RADIUS;
         p.r2 = NORMAL_RADIUS * NORMAL_RADIUS;
         p.mn = grid.mins();
         p.mode = fixed.is_none() as u32;
-        self.rows(
-            st,
-            "count_nb",
-            &p,
-            [
-                Some(pts),
-                Some(&sorted),
-                Some(&counts),
-                Some(&keys),
-                None,
-                None,
-                None,
-            ],
-        )?;
+        let slots = [
+            Some(&s.pts),
+            Some(&sorted),
+            Some(&counts),
+            Some(&keys),
+            None,
+            None,
+            None,
+        ];
+        self.rows(st, "count_nb", &p, slots)?;
         p.mode = fixed.is_some() as u32;
         p.thr = fixed.unwrap_or(0.0);
         self.run(st, "threshold", &p, [None; 7], 1)?;
-        let flags = st.alloc(&[cap], DType::U32)?;
-        self.rows(
-            st,
-            "keep",
-            &p,
-            [None, None, Some(&counts), Some(&flags), None, None, None],
-        )?;
-        self.compact(st, pts, &flags, cap, out)
+        let flags = st.alloc(&[s.cap], DType::U32)?;
+        let slots = [None, None, Some(&counts), Some(&flags), None, None, None];
+        self.rows(st, "keep", &p, slots)?;
+        self.compact(st, &s.pts, &flags, s.cap, out)
     }
+}
+
+/// A point set on the device: its rows, its live count (a [1] tensor for the sorts; `slot` the control slot the
+/// kernels read it from) and the rows its buffers hold.
+struct Set {
+    pts: Tensor,
+    count: Tensor,
+    slot: u32,
+    cap: usize,
 }
 
 fn check_cloud(name: &str, t: &Tensor) -> Result<usize> {
@@ -520,95 +466,67 @@ pub fn cloud_geometry(
         dummy,
         cfg: SortConfig::for_adapter(st.ctx()),
     };
-    let (valid, n_valid) = r.finite(st, points, n, cap, N_VALID)?;
-    let (seen, n_seen) = r.voxel(
-        st,
-        &valid,
-        &n_valid,
-        N_VALID,
-        cap,
-        TARGET_VOXEL,
-        Grid::TargetVoxel,
-        N_SEEN,
-    )?;
-    let (target, n_target) = r.drop_counted(
-        st,
-        &seen,
-        &n_seen,
-        N_SEEN,
-        cap,
-        Grid::Sparse,
-        None,
-        N_TARGET,
-    )?;
+    let valid = r.finite(st, points, n, cap, N_VALID)?;
+    let seen = r.voxel(st, &valid, TARGET_VOXEL, Grid::TargetVoxel, N_SEEN)?;
+    let target = r.drop_counted(st, &seen, Grid::Sparse, None, N_TARGET)?;
+    let p = params(cap, N_TARGET);
     r.run(
         st,
         "centroid",
-        &params(cap, N_TARGET),
-        [Some(&target), None, None, None, None, None, None],
+        &p,
+        [Some(&target.pts), None, None, None, None, None, None],
         1,
     )?;
 
-    let (all, n_all, cnt_all, cap_all) = match neighbours.filter(|_| m > 0) {
+    // Obstacles: the downsampled target, then the finite neighbours downsampled, isolated points dropped.
+    let all = match neighbours.filter(|_| m > 0) {
         Some(nb) => {
-            let (rest, n_rest) = r.finite(st, nb, m, m, N_RVALID)?;
-            let (rv, _) = r.voxel(
-                st,
-                &rest,
-                &n_rest,
-                N_RVALID,
-                m,
-                OBSTACLE_VOXEL,
-                Grid::RestVoxel,
-                N_RVOX,
-            )?;
+            let rest = r.finite(st, nb, m, m, N_RVALID)?;
+            let rv = r.voxel(st, &rest, OBSTACLE_VOXEL, Grid::RestVoxel, N_RVOX)?;
             let all = st.alloc(&[n + m, 3], DType::F32)?;
             let mut p = params(n + m, N_SEEN);
             p.cnt2 = N_RVOX;
             p.out = N_OALL;
-            r.rows(
-                st,
-                "concat",
-                &p,
-                [Some(&seen), Some(&rv), None, None, None, None, Some(&all)],
-            )?;
+            let slots = [
+                Some(&seen.pts),
+                Some(&rv.pts),
+                None,
+                None,
+                None,
+                None,
+                Some(&all),
+            ];
+            r.rows(st, "concat", &p, slots)?;
             let count = st.alloc(&[1], DType::U32)?;
             st.copy(&r.slot(N_OALL), &count)?;
-            (all, count, N_OALL, n + m)
+            Set {
+                pts: all,
+                count,
+                slot: N_OALL,
+                cap: n + m,
+            }
         }
-        None => (seen, n_seen, N_SEEN, cap),
+        None => seen,
     };
-    let (obstacles, _) = r.drop_counted(
-        st,
-        &all,
-        &n_all,
-        cnt_all,
-        cap_all,
-        Grid::Isolated,
-        Some(OBSTACLE_MIN_NEIGHBOURS as f32),
-        N_OBST,
-    )?;
+    let obst_min = Some(OBSTACLE_MIN_NEIGHBOURS as f32);
+    let obstacles = r.drop_counted(st, &all, Grid::Isolated, obst_min, N_OBST)?;
 
-    let (sorted, keys) = r.grid_points(st, &target, &n_target, N_TARGET, cap, Grid::Normals)?;
+    let (sorted, keys) = r.grid_points(st, &target, Grid::Normals)?;
     let normals = st.alloc(&[cap, 3], DType::F32)?;
     let mut p = params(cap, N_TARGET);
     p.cell = NORMAL_RADIUS;
     p.r2 = NORMAL_RADIUS * NORMAL_RADIUS;
     p.mn = Grid::Normals.mins();
-    r.rows(
-        st,
-        "normals",
-        &p,
-        [
-            Some(&target),
-            Some(&sorted),
-            None,
-            Some(&keys),
-            None,
-            None,
-            Some(&normals),
-        ],
-    )?;
+    let slots = [
+        Some(&target.pts),
+        Some(&sorted),
+        None,
+        Some(&keys),
+        None,
+        None,
+        Some(&normals),
+    ];
+    r.rows(st, "normals", &p, slots)?;
 
     let header = st.alloc(&[HEADER_LEN], DType::U32)?;
     let mut p = params(1, N_TARGET);
@@ -621,9 +539,9 @@ pub fn cloud_geometry(
         1,
     )?;
     Ok(SceneTensors {
-        target,
+        target: target.pts,
         normals,
-        obstacles,
+        obstacles: obstacles.pts,
         header,
     })
 }

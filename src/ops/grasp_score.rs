@@ -12,6 +12,10 @@
 //! `ShaderSpec::floats`), none is written in the WGSL. The hand (`GeoOptions::hand`) rides in the params: its
 //! opening, finger slab, TCP depth, reach and the boxes of `hand.boxes(hand.max_opening)`, so one compiled kernel
 //! serves every hand; `bins` = the opening search's bins for that hand, at most `BINS`.
+//!
+//! The scene's counts and centroid ride in the params too, or, with `ScoreScene::header`, the kernel reads them
+//! from a device header written earlier in the same submission (`ops::cloud_geometry`; the counts clamped to the
+//! buffers' rows), so a scene built on the device is scored without a readback.
 
 use crate::geometry::grasp::{
     hand_collides, measure_opening, terms, Fitted, Frame, GeoOptions, Opening, SceneGeometry,
