@@ -22,7 +22,8 @@
 mod common;
 
 use common::{test_context, Rng};
-use tg_gpu::geometry::grasp::{SceneGeometry, NORMAL_RADIUS};
+use tg_gpu::geometry::cloud::voxel_downsample;
+use tg_gpu::geometry::grasp::{SceneGeometry, NORMAL_RADIUS, OBSTACLE_VOXEL, TARGET_VOXEL};
 use tg_gpu::gpu::{Context, Tensor};
 use tg_gpu::grasp::postprocess::GeoOptions;
 use tg_gpu::grasp::score_gpu::GraspScorer;
@@ -289,9 +290,32 @@ fn matches_cpu_small_and_reconstruction_sized() {
         let gpu = run_geometry(&ctx, &points, neighbours.as_deref());
         let label = format!("n {n} m {m:?}");
         check_scene(&label, &points, neighbours.as_deref().unwrap_or(&[]), &gpu);
-        // The cloud exercises both filters: some points dropped as sparse, some kept.
+        // The cloud exercises every step: non-finite rows, several points per voxel, sparse points dropped from
+        // the target (most kept), isolated obstacles dropped.
         let cpu = cloud_geometry_cpu(&points, neighbours.as_deref().unwrap_or(&[]));
-        assert!(!cpu.target.is_empty(), "{label}: nothing kept");
+        let rows = |v: &[f32]| -> Vec<[f32; 3]> {
+            v.chunks_exact(3)
+                .map(|p| [p[0], p[1], p[2]])
+                .filter(|p| p.iter().all(|x| x.is_finite()))
+                .collect()
+        };
+        let finite = rows(&points);
+        let seen = voxel_downsample(&finite, TARGET_VOXEL);
+        let rest = voxel_downsample(&rows(neighbours.as_deref().unwrap_or(&[])), OBSTACLE_VOXEL);
+        eprintln!(
+            "[{label}] finite {} → voxels {} → target {}; obstacles {} of {}",
+            finite.len(),
+            seen.len(),
+            cpu.target.len(),
+            cpu.obstacles.len(),
+            seen.len() + rest.len()
+        );
+        assert!(finite.len() < n && seen.len() < finite.len(), "{label}");
+        assert!(
+            cpu.target.len() < seen.len() && 2 * cpu.target.len() > seen.len(),
+            "{label}"
+        );
+        assert!(cpu.obstacles.len() < seen.len() + rest.len(), "{label}");
     }
 }
 
