@@ -5,12 +5,16 @@
 //
 // Cells. cell_of(q) = floor(q / p.cell) per axis, saturated to i32 as Rust's `as` does (geometry::cloud::cell_of),
 // kept as the order-preserving biased u32 (i32 bits ^ 0x80000000). Sort keys are the cells relative to the point
-// set's least cell (min_cells), one full u32 word per axis: exact for any finite cloud.
+// set's least cell (min_cells), one full u32 word per axis: exact for any finite cloud. When the three extents fit
+// in 32 bits together (plan_key: any cloud under 2^10 cells a side, e.g. 2 m at 2 mm), one packed word
+// (z | y | x, z most significant) is sorted instead of three; both orders are the same (z, y, x) lexicographic one.
 //
 // Host constants: WG (threads per workgroup), HIST (ctl slot of the neighbour-count histogram), HIST_LEN (its
 // bins; the last one holds every count past it), STATUS, THR, CENT (ctl slots of the status word, the keep
 // threshold's f32 bits and the centroid's three f32 bits), STATUS_HIST (the status bit for a median in the last
-// bin), MIN_PCA (the least neighbourhood with a normal) and the f32 SURFACE_MIN_NEIGHBOURS, SURFACE_MIN_SHARE
+// bin), MIN_PCA (the least neighbourhood with a normal), MAX_OFF (ctl offset of a grid's greatest-cell words from
+// its least-cell words), PLAN (ctl slots of the key plan: packed flag, packed count, wide count, y and z shifts)
+// and the f32 SURFACE_MIN_NEIGHBOURS, SURFACE_MIN_SHARE
 // (geometry::cloud::drop_sparse's rule).
 
 struct Params {
@@ -136,21 +140,25 @@ fn concat(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: v
 
 // ---------------------------------------------------------------- cells and their sort
 var<workgroup> wg_min: array<atomic<u32>, 3>;
+var<workgroup> wg_max: array<atomic<u32>, 3>;
 
-// min_cells: the least cell of the live rows of src into ctl[p.mn ..], complemented (ctl zeroed before).
+// min_cells: the least cell of the live rows of src into ctl[p.mn ..], complemented, and the greatest into
+// ctl[p.mn + MAX_OFF ..] (ctl zeroed before).
 @compute @workgroup_size(WG)
 fn min_cells(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
              @builtin(local_invocation_index) lid: u32) {
     let i = row(wid, nwg, lid);
     if (lid < 3u) {
         atomicStore(&wg_min[lid], 0u);
+        atomicStore(&wg_max[lid], 0u);
     }
     workgroupBarrier();
     if (i < live(p.cnt)) {
         let c = cell_of(pt(i));
-        atomicMax(&wg_min[0], ~c.x);
-        atomicMax(&wg_min[1], ~c.y);
-        atomicMax(&wg_min[2], ~c.z);
+        for (var a = 0u; a < 3u; a++) {
+            atomicMax(&wg_min[a], ~c[a]);
+            atomicMax(&wg_max[a], c[a]);
+        }
     }
     workgroupBarrier();
     if (lid < 3u) {
@@ -158,7 +166,54 @@ fn min_cells(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg
         if (m != 0u) {
             atomicMax(&ctl[p.mn + lid], m);
         }
+        atomicMax(&ctl[p.mn + MAX_OFF + lid], atomicLoad(&wg_max[lid]));
     }
+}
+
+// plan_key (one thread): whether the relative cells of the live rows fit one packed word (the bit lengths of the
+// three extents sum to at most 32); the live count for the packed sort and for the three-word sort (the other 0,
+// so its dispatches are empty) and the packing shifts, into ctl[PLAN ..].
+@compute @workgroup_size(1)
+fn plan_key() {
+    let n = live(p.cnt);
+    var bits = vec3<u32>(0u);
+    if (n > 0u) {
+        for (var a = 0u; a < 3u; a++) {
+            let ext = atomicLoad(&ctl[p.mn + MAX_OFF + a]) - ~atomicLoad(&ctl[p.mn + a]);
+            bits[a] = 32u - countLeadingZeros(ext);
+        }
+    }
+    let packed = bits.x + bits.y + bits.z <= 32u;
+    atomicStore(&ctl[PLAN], select(0u, 1u, packed));
+    atomicStore(&ctl[PLAN + 1u], select(0u, n, packed));
+    atomicStore(&ctl[PLAN + 2u], select(n, 0u, packed));
+    atomicStore(&ctl[PLAN + 3u], bits.x);
+    atomicStore(&ctl[PLAN + 4u], bits.x + bits.y);
+}
+
+// pack_keys: ua[j] = the packed key of the relative cell (ub x, uc y, ud z) of each row counted for the packed sort.
+@compute @workgroup_size(WG)
+fn pack_keys(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+             @builtin(local_invocation_index) lid: u32) {
+    let j = row(wid, nwg, lid);
+    if (j >= live(PLAN + 1u)) {
+        return;
+    }
+    // A shift of 32 happens only for fields that are 0 (the bits sum to ≤ 32); WGSL takes shifts modulo 32.
+    let sy = atomicLoad(&ctl[PLAN + 3u]);
+    let sz = atomicLoad(&ctl[PLAN + 4u]);
+    ua[j] = ub[j] | select(uc[j] << sy, 0u, sy >= 32u) | select(ud[j] << sz, 0u, sz >= 32u);
+}
+
+// pick: ua[j] = the order of the sort that ran (ub the packed one's, uc the three-word one's).
+@compute @workgroup_size(WG)
+fn pick(@builtin(workgroup_id) wid: vec3<u32>, @builtin(num_workgroups) nwg: vec3<u32>,
+        @builtin(local_invocation_index) lid: u32) {
+    let j = row(wid, nwg, lid);
+    if (j >= live(p.cnt)) {
+        return;
+    }
+    ua[j] = select(uc[j], ub[j], atomicLoad(&ctl[PLAN]) != 0u);
 }
 
 // keys: the relative cell of each live row (ua x, ub y, uc z) and its index (ud), the sorts' input.

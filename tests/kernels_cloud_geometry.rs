@@ -319,6 +319,22 @@ fn matches_cpu_small_and_reconstruction_sized() {
     }
 }
 
+/// Clouds whose cell extents need more than 32 bits (a return 5 km away: over 2^21 cells a side at 2 mm) take the
+/// three-word sort; the others the packed one.
+#[test]
+fn wide_extents_take_the_three_word_sort() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("cloud_geometry wide");
+    let mut points = cloud(&mut rng, 2001);
+    points.extend([5000.0, -5000.0, 3000.0]);
+    let mut neighbours = cloud(&mut rng, 301);
+    neighbours.extend([-4000.0, 2000.0, -100.0]);
+    for nb in [None, Some(&neighbours[..])] {
+        let gpu = run_geometry(&ctx, &points, nb);
+        check_scene("wide", &points, nb.unwrap_or(&[]), &gpu);
+    }
+}
+
 #[test]
 fn edge_inputs() {
     let ctx = test_context();

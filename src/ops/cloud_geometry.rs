@@ -6,7 +6,8 @@
 //! The steps, each the CPU's in order and membership:
 //! 1. the finite rows of `points` (a flag, an exclusive scan, a compaction: input order kept);
 //! 2. `voxel_downsample` at `TARGET_VOXEL`: the cells relative to the set's least cell (one u32 word per axis,
-//!    exact for any finite cloud), three stable radix sorts (x, then y, then z word) with the row index as value,
+//!    exact for any finite cloud), three stable radix sorts (x, then y, then z word) with the row index as value
+//!    (one sort of a packed word when the three extents fit 32 bits, decided on the device),
 //!    the first row of each run marked (stability makes it the lowest input index of its cell) and compacted in
 //!    input order;
 //! 3. `drop_sparse` at `NORMAL_RADIUS`: the same sort at the radius' cells, the points gathered in cell order, per
@@ -43,8 +44,8 @@ pub const STATUS_HIST: u32 = 1;
 /// u32 words of `SceneTensors::header`: n_target, n_obst, status, 0, centroid (3 × f32 bits), 0.
 pub const HEADER_LEN: usize = 8;
 
-// Control-buffer slots: the status, the keep threshold, the centroid, the live counts, the least cells of the five
-// cell sorts (three words each), the histogram.
+// Control-buffer slots: the status, the keep threshold, the centroid, the live counts, the least and the greatest
+// cells of the five cell sorts (three words each), the key plan, the histogram.
 const STATUS: u32 = 0;
 const THR: u32 = 1;
 const CENT: u32 = 2;
@@ -56,7 +57,11 @@ const N_RVOX: u32 = 9;
 const N_OALL: u32 = 10;
 const N_OBST: u32 = 11;
 const MINS: u32 = 12;
-const HIST: u32 = 32;
+/// A grid's greatest-cell words, this far past its least-cell words (slots 27..42).
+const MAX_OFF: u32 = 15;
+/// The key plan of the sort being recorded (reused by each: the stream runs in order).
+const PLAN: u32 = 42;
+const HIST: u32 = 48;
 const CTL_LEN: usize = (HIST + HIST_LEN) as usize;
 
 /// The five cell sorts (each its own least-cell words).
@@ -87,6 +92,8 @@ pub static CLOUD_GEOMETRY: Shader<Params> = Shader::new(ShaderSpec {
         ("CENT", CENT),
         ("STATUS_HIST", STATUS_HIST),
         ("MIN_PCA", NORMAL_MIN_NEIGHBOURS as u32),
+        ("MAX_OFF", MAX_OFF),
+        ("PLAN", PLAN),
     ],
     floats: &[
         ("SURFACE_MIN_NEIGHBOURS", SURFACE_MIN_NEIGHBOURS as f32),
@@ -297,14 +304,21 @@ impl Rec {
         self.compact(st, pts, &flags, cap, out)
     }
 
-    /// The stable (z, y, x) order of the live rows of `s` by their cells of size `cell`.
+    /// The stable (z, y, x) order of the live rows of `s` by their cells of size `cell`: one sort of the packed
+    /// key when the extents fit 32 bits, else three (x, y, z words); both are recorded, the plan on the device
+    /// gives the other a count of 0 (its dispatches empty) and `pick` takes the order of the one that ran.
     fn cell_order(&self, st: &mut Stage, s: &Set, cell: f32, grid: Grid) -> Result<Tensor> {
         let mut p = params(s.cap, s.slot);
         p.cell = cell;
         p.mn = grid.mins();
         let slots = [Some(&s.pts), None, None, None, None, None, None];
         self.rows(st, "min_cells", &p, slots)?;
-        let k: Vec<Tensor> = (0..4)
+        self.run(st, "plan_key", &p, [None; 7], 1)?;
+        let packed_n = st.alloc(&[1], DType::U32)?;
+        let wide_n = st.alloc(&[1], DType::U32)?;
+        st.copy(&self.slot(PLAN + 1), &packed_n)?;
+        st.copy(&self.slot(PLAN + 2), &wide_n)?;
+        let k: Vec<Tensor> = (0..5)
             .map(|_| st.alloc(&[s.cap], DType::U32))
             .collect::<Result<_>>()?;
         let slots = [
@@ -317,21 +331,41 @@ impl Rec {
             None,
         ];
         self.rows(st, "cell_keys", &p, slots)?;
-        let (_, mut order) = sort_pairs_counted(st, &k[0], &k[3], &s.count, s.cap, 32, self.cfg)?;
+        let slots = [
+            None,
+            None,
+            Some(&k[4]),
+            Some(&k[0]),
+            Some(&k[1]),
+            Some(&k[2]),
+            None,
+        ];
+        self.rows(st, "pack_keys", &p, slots)?;
+        let sort = |st: &mut Stage, keys: &Tensor, vals: &Tensor, n: &Tensor| {
+            sort_pairs_counted(st, keys, vals, n, s.cap, 32, self.cfg).map(|r| r.1)
+        };
+        let packed = sort(st, &k[4], &k[3], &packed_n)?;
+        let mut wide = sort(st, &k[0], &k[3], &wide_n)?;
+        // The next words in the last sort's order; these run over the wide sort's count (0 when packed).
+        let mut pw = p;
+        pw.cnt = PLAN + 2;
         for word in &k[1..3] {
             let next = st.alloc(&[s.cap], DType::U32)?;
-            let slots = [
-                None,
-                None,
-                Some(&next),
-                Some(word),
-                Some(&order),
-                None,
-                None,
-            ];
-            self.rows(st, "gather", &p, slots)?;
-            order = sort_pairs_counted(st, &next, &order, &s.count, s.cap, 32, self.cfg)?.1;
+            let slots = [None, None, Some(&next), Some(word), Some(&wide), None, None];
+            self.rows(st, "gather", &pw, slots)?;
+            wide = sort(st, &next, &wide, &wide_n)?;
         }
+        let order = st.alloc(&[s.cap], DType::U32)?;
+        let slots = [
+            None,
+            None,
+            Some(&order),
+            Some(&packed),
+            Some(&wide),
+            None,
+            None,
+        ];
+        self.rows(st, "pick", &p, slots)?;
         Ok(order)
     }
 
