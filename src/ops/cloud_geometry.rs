@@ -10,8 +10,9 @@
 //!    (one sort of a packed word when the three extents fit 32 bits, decided on the device),
 //!    the first row of each run marked (stability makes it the lowest input index of its cell) and compacted in
 //!    input order;
-//! 3. `drop_sparse` at `NORMAL_RADIUS`: the same sort at the radius' cells, the points gathered in cell order, per
-//!    point the 27 neighbour cells' runs found by binary search and counted (itself included); the median count
+//! 3. `drop_sparse` at `NORMAL_RADIUS`: the same sort at the radius' cells, the points and their cells gathered in
+//!    cell order, per point the 27 neighbour cells (9 runs of three in (z, y, x) order) found by binary search and
+//!    their points within the radius counted (itself included); the median count
 //!    from a histogram of the counts (exact: counts are small integers; past `HIST_LEN` a status bit), the
 //!    threshold rule in f32 as the CPU's, compaction;
 //! 4. the centroid (each point / n summed; the order of the sum differs from the CPU's);
@@ -23,6 +24,13 @@
 //! Every buffer is sized by the input rows (n, n + m); the counts live in a control buffer on the device and each
 //! dispatch covers the capacity and exits past its count. `SceneTensors::header` carries what the scorer needs
 //! of them (`SceneHeader`).
+//!
+//! Exactness rests on the cell of a point, floor(x / cell), being the CPU's: the division must round correctly.
+//! Lavapipe and llvmpipe's GL do (every membership test here matches bit for bit); WGSL allows 2.5 ulp, so on an
+//! adapter that divides approximately a point within a few ulp of a cell face may land in the next cell.
+//!
+//! Measured (llvmpipe, LLVM 15.0.6, 256 bits, Vulkan, 2 shared cores, `tests/kernels_cloud_geometry.rs`
+//! `timing_16384`): 16384 points, 70–90 ms recorded, submitted and waited for against the CPU's 25–30 ms.
 
 use crate::geometry::cloud::{
     NORMAL_MIN_NEIGHBOURS, OBSTACLE_MIN_NEIGHBOURS, SURFACE_MIN_NEIGHBOURS, SURFACE_MIN_SHARE,
@@ -275,11 +283,9 @@ impl Rec {
             Some(&dst),
         ];
         self.rows(st, "compact", &p, slots)?;
-        let count = total.reshape(&[1])?;
-        st.copy(&count, &self.slot(out))?;
+        st.copy(&total.reshape(&[1])?, &self.slot(out))?;
         Ok(Set {
             pts: dst,
-            count,
             slot: out,
             cap,
         })
@@ -448,11 +454,9 @@ impl Rec {
     }
 }
 
-/// A point set on the device: its rows, its live count (a [1] tensor for the sorts; `slot` the control slot the
-/// kernels read it from) and the rows its buffers hold.
+/// A point set on the device: its rows, the control slot of its live count and the rows its buffers hold.
 struct Set {
     pts: Tensor,
-    count: Tensor,
     slot: u32,
     cap: usize,
 }
@@ -531,11 +535,8 @@ pub fn cloud_geometry(
                 Some(&all),
             ];
             r.rows(st, "concat", &p, slots)?;
-            let count = st.alloc(&[1], DType::U32)?;
-            st.copy(&r.slot(N_OALL), &count)?;
             Set {
                 pts: all,
-                count,
                 slot: N_OALL,
                 cap: n + m,
             }
