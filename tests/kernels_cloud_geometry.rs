@@ -339,7 +339,7 @@ fn wide_extents_take_the_three_word_sort() {
 fn edge_inputs() {
     let ctx = test_context();
     let mut rng = Rng::fresh("cloud_geometry edges");
-    // Empty, all non-finite, one point, every point on one spot, far from the origin (1 km: large cell indices),
+    // Empty (alone and with neighbours: obstacles only), all non-finite, one point, every point on one spot, far from the origin (1 km: large cell indices),
     // and an empty neighbour set.
     let far: Vec<f32> = cloud(&mut rng, 200)
         .iter()
@@ -350,6 +350,7 @@ fn edge_inputs() {
     type Case = (&'static str, Vec<f32>, Option<Vec<f32>>);
     let cases: Vec<Case> = vec![
         ("empty", vec![], None),
+        ("empty with neighbours", vec![], Some(cloud(&mut rng, 401))),
         ("all NaN", vec![f32::NAN; 3 * 70], Some(cloud(&mut rng, 65))),
         ("one point", vec![0.1, 0.2, 0.3], Some(vec![])),
         ("one spot", spot, None),
@@ -360,6 +361,10 @@ fn edge_inputs() {
         let cpu = cloud_geometry_cpu(&points, neighbours.as_deref().unwrap_or(&[]));
         assert!(gpu.target == cpu.target, "{label}: target");
         assert!(gpu.obstacles == cpu.obstacles, "{label}: obstacles");
+        // A neighbour cloud (its surface patches) leaves obstacles even where the target leaves none.
+        if neighbours.as_ref().is_some_and(|v| v.len() > 3 * 30) {
+            assert!(!cpu.obstacles.is_empty(), "{label}: no obstacles");
+        }
         check_normals(label, &cpu, &gpu);
         if cpu.target.is_empty() {
             assert_eq!(gpu.centroid, [0.0; 3], "{label}: centroid");
