@@ -22,7 +22,8 @@
 mod common;
 
 use common::{test_context, Rng};
-use tg_gpu::geometry::grasp::{SceneGeometry, NORMAL_RADIUS};
+use tg_gpu::geometry::cloud::voxel_downsample;
+use tg_gpu::geometry::grasp::{SceneGeometry, NORMAL_RADIUS, OBSTACLE_VOXEL, TARGET_VOXEL};
 use tg_gpu::gpu::{Context, Tensor};
 use tg_gpu::grasp::postprocess::GeoOptions;
 use tg_gpu::grasp::score_gpu::GraspScorer;
@@ -50,6 +51,9 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     ]
 }
 
+/// A surface patch: centre, two in-plane axes, half size, whether it is a sphere (of that radius) instead.
+type Patch = ([f32; 3], [f32; 3], [f32; 3], f32, bool);
+
 /// A random cloud of `n` rows: 80 % on a few surface patches (planar squares and spheres, sized for about one
 /// point per mm², 0.2 mm noise), the rest isolated points in a 40 cm box, exact duplicates of earlier rows and non-finite rows.
 fn cloud(rng: &mut Rng, n: usize) -> Vec<f32> {
@@ -58,7 +62,7 @@ fn cloud(rng: &mut Rng, n: usize) -> Vec<f32> {
     let n_surf = n * 4 / 5;
     // About one point per mm² of patch: several per 2 mm voxel, tens per 6 mm neighbourhood.
     let half = (0.5e-3 * ((n_surf / patches) as f32).sqrt()).clamp(0.004, 0.05);
-    let centres: Vec<([f32; 3], [f32; 3], [f32; 3], f32, bool)> = (0..patches)
+    let centres: Vec<Patch> = (0..patches)
         .map(|_| {
             let c = [
                 rng.range(-0.1, 0.1),
@@ -286,9 +290,48 @@ fn matches_cpu_small_and_reconstruction_sized() {
         let gpu = run_geometry(&ctx, &points, neighbours.as_deref());
         let label = format!("n {n} m {m:?}");
         check_scene(&label, &points, neighbours.as_deref().unwrap_or(&[]), &gpu);
-        // The cloud exercises both filters: some points dropped as sparse, some kept.
+        // The cloud exercises every step: non-finite rows, several points per voxel, sparse points dropped from
+        // the target (most kept), isolated obstacles dropped.
         let cpu = cloud_geometry_cpu(&points, neighbours.as_deref().unwrap_or(&[]));
-        assert!(!cpu.target.is_empty(), "{label}: nothing kept");
+        let rows = |v: &[f32]| -> Vec<[f32; 3]> {
+            v.chunks_exact(3)
+                .map(|p| [p[0], p[1], p[2]])
+                .filter(|p| p.iter().all(|x| x.is_finite()))
+                .collect()
+        };
+        let finite = rows(&points);
+        let seen = voxel_downsample(&finite, TARGET_VOXEL);
+        let rest = voxel_downsample(&rows(neighbours.as_deref().unwrap_or(&[])), OBSTACLE_VOXEL);
+        eprintln!(
+            "[{label}] finite {} → voxels {} → target {}; obstacles {} of {}",
+            finite.len(),
+            seen.len(),
+            cpu.target.len(),
+            cpu.obstacles.len(),
+            seen.len() + rest.len()
+        );
+        assert!(finite.len() < n && seen.len() < finite.len(), "{label}");
+        assert!(
+            cpu.target.len() < seen.len() && 2 * cpu.target.len() > seen.len(),
+            "{label}"
+        );
+        assert!(cpu.obstacles.len() < seen.len() + rest.len(), "{label}");
+    }
+}
+
+/// Clouds whose cell extents need more than 32 bits (a return 5 km away: over 2^21 cells a side at 2 mm) take the
+/// three-word sort; the others the packed one.
+#[test]
+fn wide_extents_take_the_three_word_sort() {
+    let ctx = test_context();
+    let mut rng = Rng::fresh("cloud_geometry wide");
+    let mut points = cloud(&mut rng, 2001);
+    points.extend([5000.0, -5000.0, 3000.0]);
+    let mut neighbours = cloud(&mut rng, 301);
+    neighbours.extend([-4000.0, 2000.0, -100.0]);
+    for nb in [None, Some(&neighbours[..])] {
+        let gpu = run_geometry(&ctx, &points, nb);
+        check_scene("wide", &points, nb.unwrap_or(&[]), &gpu);
     }
 }
 
@@ -296,7 +339,7 @@ fn matches_cpu_small_and_reconstruction_sized() {
 fn edge_inputs() {
     let ctx = test_context();
     let mut rng = Rng::fresh("cloud_geometry edges");
-    // Empty, all non-finite, one point, every point on one spot, far from the origin (1 km: large cell indices),
+    // Empty (alone and with neighbours: obstacles only), all non-finite, one point, every point on one spot, far from the origin (1 km: large cell indices),
     // and an empty neighbour set.
     let far: Vec<f32> = cloud(&mut rng, 200)
         .iter()
@@ -304,8 +347,10 @@ fn edge_inputs() {
         .map(|(i, v)| if i % 3 == 0 { v + 1000.0 } else { v - 700.0 })
         .collect();
     let spot: Vec<f32> = (0..97).flat_map(|_| [0.01f32, -0.02, 0.03]).collect();
-    let cases: Vec<(&str, Vec<f32>, Option<Vec<f32>>)> = vec![
+    type Case = (&'static str, Vec<f32>, Option<Vec<f32>>);
+    let cases: Vec<Case> = vec![
         ("empty", vec![], None),
+        ("empty with neighbours", vec![], Some(cloud(&mut rng, 401))),
         ("all NaN", vec![f32::NAN; 3 * 70], Some(cloud(&mut rng, 65))),
         ("one point", vec![0.1, 0.2, 0.3], Some(vec![])),
         ("one spot", spot, None),
@@ -316,6 +361,10 @@ fn edge_inputs() {
         let cpu = cloud_geometry_cpu(&points, neighbours.as_deref().unwrap_or(&[]));
         assert!(gpu.target == cpu.target, "{label}: target");
         assert!(gpu.obstacles == cpu.obstacles, "{label}: obstacles");
+        // A neighbour cloud (its surface patches) leaves obstacles even where the target leaves none.
+        if neighbours.as_ref().is_some_and(|v| v.len() > 3 * 30) {
+            assert!(!cpu.obstacles.is_empty(), "{label}: no obstacles");
+        }
         check_normals(label, &cpu, &gpu);
         if cpu.target.is_empty() {
             assert_eq!(gpu.centroid, [0.0; 3], "{label}: centroid");
@@ -407,7 +456,11 @@ fn box_cloud(rng: &mut Rng, n: usize, h: [f32; 3], c: [f32; 3]) -> Vec<f32> {
             rng.range(-h[2], h[2]),
         ];
         let f = rng.below(6);
-        l[f / 2] = if f % 2 == 0 { h[f / 2] } else { -h[f / 2] };
+        l[f / 2] = if f.is_multiple_of(2) {
+            h[f / 2]
+        } else {
+            -h[f / 2]
+        };
         if i % 97 == 0 {
             l = [3.0 * l[0], 3.0 * l[1], 3.0 * l[2]];
         }
@@ -595,8 +648,9 @@ fn timing_16384() {
             cpu.push(t.elapsed().as_secs_f64() * 1e3);
         }
         eprintln!(
-            "[timing] {} ({label}): GPU record+submit+wait {:?} ms, CPU {:?} ms",
-            format!("{} ({:?})", ctx.info.name, ctx.info.backend),
+            "[timing] {} ({:?}) ({label}): GPU record+submit+wait {:?} ms, CPU {:?} ms",
+            ctx.info.name,
+            ctx.info.backend,
             gpu.iter()
                 .map(|v| (v * 10.0).round() / 10.0)
                 .collect::<Vec<_>>(),

@@ -13,7 +13,9 @@
 //! `SCORE_TOL` (1e-5; measured differences are printed), the order only up to swaps among scores within that bound
 //! of each other, and a best variant within it of the CPU's may stand for it. Everything else is copied or
 //! computed in the CPU's operation order and compared exactly, but the contact (a fused multiply-add may round
-//! differently: 1e-6 m).
+//! differently: 1e-6 m). The NMS angle bound is exact by construction (`cos_bound`, checked here); a pair within
+//! an ulp of the distance bound could still flip a decision where the adapter fuses a multiply-add (none in 80
+//! repeated runs of these tests on lavapipe).
 
 mod common;
 
@@ -23,7 +25,7 @@ use tg_gpu::geometry::plane::Plane;
 use tg_gpu::gpu::{Context, Tensor};
 use tg_gpu::grasp::postprocess::{combined_score, GeoOptions, Kept, PostOptions, PostStats};
 use tg_gpu::grasp::score_gpu::{
-    grasp_rank, postprocess_scored, unpack_ranked, GraspScorer, ScoredTensors,
+    finish_ranked, grasp_rank, postprocess_scored, unpack_ranked, GraspScorer, ScoredTensors,
 };
 use tg_gpu::ops::build_grasps::GRASP_STRIDE;
 use tg_gpu::ops::grasp_candidates::{variants_of, CAND_STRIDE};
@@ -317,7 +319,7 @@ impl Synthetic {
     }
 }
 
-/// The GPU ranking of `grasps` with `scored` in one stage, read back.
+/// The GPU ranking of `grasps` with `scored` (recorded earlier) in a stage of its own, downloaded; also the bytes.
 fn run_gpu(
     ctx: &Context,
     grasps: &Tensor,
@@ -382,7 +384,7 @@ fn upload_scored(ctx: &Context, s: &Synthetic) -> ScoredTensors {
     }
 }
 
-/// Largest relative score difference seen (printed at the end of each test).
+/// |a − b| relative to the larger magnitude.
 fn rel(a: f32, b: f32) -> f32 {
     (a - b).abs() / a.abs().max(b.abs()).max(f32::MIN_POSITIVE)
 }
@@ -454,6 +456,17 @@ fn compare(
     );
     let (g, c) = (&gpu.0, &cpu.0);
     assert_eq!(g.len(), c.len(), "list lengths");
+    // Exact ties (the GPU's own scores bit for bit equal, e.g. duplicated rows) keep row order: the sort is stable.
+    for w in g.windows(2) {
+        if w[0].fallback == w[1].fallback && w[0].score.to_bits() == w[1].score.to_bits() {
+            assert!(
+                w[0].index < w[1].index,
+                "tie out of row order: {} before {}",
+                w[0].index,
+                w[1].index
+            );
+        }
+    }
     let mut worst = 0f32;
     let mut start = 0;
     while start < c.len() {
@@ -523,11 +536,35 @@ fn matches_cpu_on_a_box_scene_with_the_real_scorer() {
             Some(&mask[..]),
         ),
     ] {
-        let mut st = ctx.stage("grasp_rank box");
-        let scored = scorer.record(&mut st, &gt, n, &variants, &go).unwrap();
-        st.submit().unwrap();
+        // Scorer, ranking and the readback in one stage, as a frame records them.
+        let mask_t = m.map(|m| {
+            let m: Vec<u32> = m.iter().map(|&b| b as u32).collect();
+            ctx.upload_u32(&m, &[m.len()]).unwrap()
+        });
+        let frame = || {
+            let mut st = ctx.stage("grasp_rank box");
+            let scored = scorer.record(&mut st, &gt, n, &variants, &go).unwrap();
+            let r = grasp_rank(&mut st, &gt, &scored, mask_t.as_ref(), geo.view, &o, &go).unwrap();
+            let rb = st.read_back(&r.out);
+            // The same buffer through the convenience pair.
+            let rb2 = r.read_back(&mut st);
+            st.submit().unwrap();
+            let words: Vec<u32> = bytemuck::pod_collect_to_vec(&ctx.finish_readback(rb).unwrap());
+            let again = finish_ranked(&ctx, rb2).unwrap();
+            assert_eq!(
+                format!("{again:?}"),
+                format!("{:?}", unpack_ranked(&words).unwrap())
+            );
+            (scored, words)
+        };
+        let (_, first) = frame();
+        let allocs = ctx.pool_allocations();
+        let (scored, words) = frame();
+        assert_eq!(ctx.pool_allocations(), allocs, "a repeated frame allocated");
+        assert_eq!(first, words, "the same frame twice gave different rankings");
+        let bytes = words.len() * 4;
+        let (gk, gs) = unpack_ranked(&words).unwrap();
         let scores = GraspScorer::download(&ctx, &scored).unwrap();
-        let (gk, gs, bytes) = run_gpu(&ctx, &gt, &scored, m, geo.view, &o, &go);
         let cpu = postprocess_scored(&scores, variants.len(), &grasps, geo.view, m, &o, &go);
         assert!(
             cpu.1.geometric_ok > 10 && cpu.1.after_nms < cpu.1.geometric_ok,
@@ -833,4 +870,29 @@ fn full_size_timing() {
         tg * 1e3,
         tc * 1e3
     );
+}
+
+/// `cos_bound` is the exact edge of the CPU's angle test: the bound passes it and the next f32 cosine below
+/// fails it (no device needed).
+#[test]
+fn cos_bound_is_the_cpu_angle_edge() {
+    use tg_gpu::ops::grasp_rank::cos_bound;
+    let within = |c: f32, a: f32| c.acos().to_degrees() < a;
+    let below = |c: f32| {
+        f32::from_bits(if c > 0.0 {
+            c.to_bits() - 1
+        } else {
+            c.to_bits() + 1
+        })
+    };
+    let mut rng = Rng::fresh("cos_bound");
+    let mut angles = vec![1e-3, 0.5, 20.0, 45.0, 90.0, 135.0, 179.9];
+    angles.extend((0..50).map(|_| rng.range(0.01, 179.0)));
+    for a in angles {
+        let c = cos_bound(a);
+        assert!(within(c, a) && !within(below(c), a), "{a}° -> {c}");
+    }
+    assert_eq!(cos_bound(0.0), 2.0, "nothing is within 0°");
+    assert_eq!(cos_bound(-5.0), 2.0);
+    assert_eq!(cos_bound(181.0), -1.0, "everything is within 181°");
 }
