@@ -1688,3 +1688,124 @@ fn kept_gaussians_ride_in_the_readback_and_are_the_picture() {
         .count();
     assert!(differ > 2_000, "{differ} pixels differ from the splats");
 }
+
+/// The same grasps, in the same order, from two frames on the same input: one post-processed on the host, one on
+/// the GPU. The geometry's points are the same points in the same order (`kernels_cloud_geometry`), so every
+/// opening, re-centring and collision decision is the same; the normals and the centroid are f32 sums in another
+/// order (~1e-7 relative), which moves the terms and so the scores by ≲ 1e-5 relative (bound 1e-4) and the poses,
+/// which come from the openings, by ≲ 1e-6 m (bound 1e-5).
+fn assert_same_grasps(
+    host: &tg_gpu::pipeline::image::FrameGrasps,
+    gpu: &tg_gpu::pipeline::image::FrameGrasps,
+    what: &str,
+) {
+    assert!(!host.grasps.is_empty(), "{what}: no grasp");
+    assert_eq!(
+        format!("{:?}", host.stats),
+        format!("{:?}", gpu.stats),
+        "{what}: the counts of every step"
+    );
+    assert_eq!(host.grasps.len(), gpu.grasps.len(), "{what}");
+    for (i, (a, b)) in host.grasps.iter().zip(&gpu.grasps).enumerate() {
+        assert_eq!(
+            (a.sample, a.input_row, a.fallback),
+            (b.sample, b.input_row, b.fallback),
+            "{what}: grasp {i}"
+        );
+        let d = (0..4)
+            .flat_map(|r| (0..4).map(move |c| (r, c)))
+            .map(|(r, c)| (a.pose[r][c] - b.pose[r][c]).abs())
+            .fold(0.0, f64::max);
+        assert!(d <= 1e-5, "{what}: grasp {i} pose off by {d}");
+        let dc = dist(a.contact, b.contact);
+        assert!(dc <= 1e-5, "{what}: grasp {i} contact off by {dc}");
+        assert!(
+            (a.score - b.score).abs() <= 1e-4 * a.score.abs().max(1e-3),
+            "{what}: grasp {i} score {} vs {}",
+            a.score,
+            b.score
+        );
+        assert_eq!(
+            (a.logit, a.confidence, a.approach, a.baseline),
+            (b.logit, b.confidence, b.approach, b.baseline),
+            "{what}: grasp {i}: the network's own values ride back unchanged"
+        );
+        assert!((a.width - b.width).abs() <= 1e-5, "{what}: grasp {i} width");
+    }
+}
+
+/// `--gpu-scoring` on the image path: the scene geometry of the reconstruction, the grasp checks, the ranking,
+/// NMS and top-k recorded into the frame's one submission give the host's grasps, on the tiny fixture's
+/// reconstruction and on a known box injected in its place; the readback then carries the ranked grasps only
+/// (≤ 64 KiB, against the host path's network rows and cloud), and a repeated frame creates nothing.
+#[test]
+fn gpu_post_processing_equals_the_hosts() {
+    use tg_gpu::pipeline::image::PostDevice;
+    let ctx = test_context();
+    let w = weights();
+    let make = |post_device, keep_cloud| {
+        Pipeline::new(
+            &ctx,
+            &w,
+            PipelineOptions {
+                post_device,
+                keep_cloud,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let host = make(PostDevice::Cpu, true);
+    let gpu = make(PostDevice::Gpu, false);
+    assert!(host.ranked_layout().is_none());
+    let frame = Frame {
+        image: tg_gpu::io::image::decode_file(&tiny("input.png"))
+            .unwrap()
+            .into(),
+        mask: None,
+        intrinsics: None,
+        camera_pose: None,
+        scale: Scale::ObjectSize(0.2),
+        segmap: None,
+    };
+    let a = host.run(&ctx, &frame).unwrap();
+    gpu.run(&ctx, &frame).unwrap(); // warm-up: pipelines and pool
+    let b = gpu.run(&ctx, &frame).unwrap();
+    assert_same_grasps(&a, &b, "tiny fixture");
+    assert_eq!((b.counts.submissions, b.counts.readbacks), (1, 1));
+    let lay = gpu.ranked_layout().expect("a GPU-post-processed layout");
+    assert_eq!(
+        b.counts.readback_bytes,
+        (4 * lay.total).div_ceil(256) * 256,
+        "the ranked region (and the mean), nothing else"
+    );
+    assert!(
+        b.counts.readback_bytes <= 64 * 1024,
+        "{} bytes read back",
+        b.counts.readback_bytes
+    );
+    assert!(b.counts.readback_bytes * 4 < a.counts.readback_bytes);
+    for (what, c) in [
+        ("buffers", b.counts.buffers),
+        ("bind groups", b.counts.bind_groups),
+        ("pipelines", b.counts.pipelines),
+    ] {
+        assert_eq!(c, 0, "a repeated GPU-post-processed frame created {what}");
+    }
+    assert!(b.stages.contains(&"ranking"), "{:?}", b.stages);
+    assert!(
+        b.cloud.is_empty() && b.net.grasps.is_empty(),
+        "nothing else came back"
+    );
+
+    // A known box in place of the reconstruction, with a threshold-free list (more grasps to compare).
+    let n = host.points();
+    let cloud = box_cloud(n, [0.25, 0.2, 0.3]);
+    let boxed = Frame {
+        scale: Scale::CameraDistance(0.6),
+        ..frame
+    };
+    let a = host.run_with_cloud(&ctx, &boxed, &cloud).unwrap();
+    let b = gpu.run_with_cloud(&ctx, &boxed, &cloud).unwrap();
+    assert_same_grasps(&a, &b, "injected box");
+}

@@ -577,3 +577,59 @@ fn grasp_segmap_bad_inputs() {
         assert!(!out.exists(), "{extra:?} wrote {}", out.display());
     }
 }
+
+/// A two-segment frame post-processed on the GPU (`PostDevice::Gpu`: each segment's geometry, with the other
+/// segments' clouds moved into its frame on the device as obstacles, its checks, ranking and top-k in the frame's
+/// one submission) gives each segment the host's grasps (same samples in order; poses to 1e-5 m and scores to
+/// 1e-4 relative: the normals and centroid are f32 sums in another order), with one submission and one readback
+/// of the ranked grasps only.
+#[test]
+fn segments_post_processed_on_the_gpu_equal_the_hosts() {
+    use tg_gpu::pipeline::image::PostDevice;
+    let ctx = test_context();
+    let w = weights();
+    let make = |post_device| {
+        Pipeline::new(
+            &ctx,
+            &w,
+            PipelineOptions {
+                post_device,
+                keep_cloud: false,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    let (host, gpu) = (make(PostDevice::Cpu), make(PostDevice::Gpu));
+    let image = tg_gpu::io::image::decode_file(&tiny("input.png")).unwrap();
+    let ids = two_or_three(image.width, image.height, false);
+    let frame = segmap_frame(&image, &ids, None, SegmentChoice::All);
+    let a = host.run_segments(&ctx, &frame).unwrap();
+    let b = gpu.run_segments(&ctx, &frame).unwrap();
+    assert_eq!((b.counts.submissions, b.counts.readbacks), (1, 1));
+    assert_eq!(a.segments.len(), 2);
+    assert!(
+        b.counts.readback_bytes * 4 < a.counts.readback_bytes,
+        "{:?}",
+        b.counts
+    );
+    for (x, y) in a.segments.iter().zip(&b.segments) {
+        assert_eq!(x.id, y.id);
+        let what = format!("segment {}", x.id);
+        let (x, y) = (&x.result, &y.result);
+        assert_eq!(format!("{:?}", x.stats), format!("{:?}", y.stats), "{what}");
+        assert_eq!(x.grasps.len(), y.grasps.len(), "{what}");
+        for (g, h) in x.grasps.iter().zip(&y.grasps) {
+            assert_eq!((g.sample, g.fallback), (h.sample, h.fallback), "{what}");
+            let d = (0..4)
+                .flat_map(|r| (0..4).map(move |c| (r, c)))
+                .map(|(r, c)| (g.pose[r][c] - h.pose[r][c]).abs())
+                .fold(0.0, f64::max);
+            assert!(d <= 1e-5, "{what}: pose off by {d}");
+            assert!(
+                (g.score - h.score).abs() <= 1e-4 * g.score.abs().max(1e-3),
+                "{what}"
+            );
+        }
+    }
+}

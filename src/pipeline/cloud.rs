@@ -731,19 +731,25 @@ pub struct GraspResult {
 /// Grasp `i` of the network output, moved to the input frame.
 pub fn grasp_in_input_frame(net: &CgnOutput, prep: &Prepared, i: usize) -> Grasp {
     let g = &net.grasps[i * GRASP_STRIDE..(i + 1) * GRASP_STRIDE];
+    let fps = net.fps_idx0[i] as usize;
+    grasp_of_row(g, i, prep.rows[fps], prep.mean)
+}
+
+/// A network grasp row `g` (`GRASP_STRIDE` values: sample `sample`, whose contact is input row `input_row`),
+/// moved to the input frame by adding `mean`.
+pub fn grasp_of_row(g: &[f32], sample: usize, input_row: usize, mean: [f64; 3]) -> Grasp {
     let mut pose = [[0f64; 4]; 4];
     for r in 0..4 {
         for c in 0..4 {
             pose[r][c] = g[16 + 4 * r + c] as f64;
         }
     }
-    for (row, m) in pose.iter_mut().zip(prep.mean) {
+    for (row, m) in pose.iter_mut().zip(mean) {
         row[3] += m;
     }
-    let fps = net.fps_idx0[i] as usize;
     Grasp {
-        sample: i,
-        input_row: prep.rows[fps],
+        sample,
+        input_row,
         score: g[1],
         confidence: g[1],
         logit: g[0],
@@ -751,9 +757,9 @@ pub fn grasp_in_input_frame(net: &CgnOutput, prep: &Prepared, i: usize) -> Grasp
         signed_width: g[2],
         pose,
         contact: [
-            g[10] as f64 + prep.mean[0],
-            g[11] as f64 + prep.mean[1],
-            g[12] as f64 + prep.mean[2],
+            g[10] as f64 + mean[0],
+            g[11] as f64 + mean[1],
+            g[12] as f64 + mean[2],
         ],
         approach: [g[7], g[8], g[9]],
         baseline: [g[4], g[5], g[6]],
@@ -763,15 +769,19 @@ pub fn grasp_in_input_frame(net: &CgnOutput, prep: &Prepared, i: usize) -> Grasp
 
 /// A post-processed grasp (re-centred pose, combined score, measured opening) moved to the input frame.
 pub fn grasp_from_kept(net: &CgnOutput, prepared: &Prepared, k: &Kept) -> Grasp {
-    let mut g = grasp_in_input_frame(net, prepared, k.index);
+    kept_over(
+        grasp_in_input_frame(net, prepared, k.index),
+        k,
+        prepared.mean,
+    )
+}
+
+/// The network's grasp `g` (in the input frame) with what post-processing `k` made of it: its pose, score,
+/// opening, contact and fallback (`k` in the network frame: `mean` added).
+pub fn kept_over(mut g: Grasp, k: &Kept, mean: [f64; 3]) -> Grasp {
     for r in 0..4 {
         for c in 0..4 {
-            g.pose[r][c] = k.pose[4 * r + c] as f64
-                + if c == 3 && r < 3 {
-                    prepared.mean[r]
-                } else {
-                    0.0
-                };
+            g.pose[r][c] = k.pose[4 * r + c] as f64 + if c == 3 && r < 3 { mean[r] } else { 0.0 };
         }
     }
     g.score = k.score;
@@ -779,7 +789,7 @@ pub fn grasp_from_kept(net: &CgnOutput, prepared: &Prepared, k: &Kept) -> Grasp 
     g.width = k.width;
     g.signed_width = k.width;
     if let Some(c) = k.contact {
-        g.contact = [0, 1, 2].map(|r| c[r] as f64 + prepared.mean[r]);
+        g.contact = [0, 1, 2].map(|r| c[r] as f64 + mean[r]);
     }
     g
 }

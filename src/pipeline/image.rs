@@ -50,6 +50,7 @@ use crate::geometry::plausible::{
 use crate::gpu::{Context, Counts, DType, PendingReadback, Shape, Stage, Tensor};
 use crate::grasp::output::{CountsDoc, CropDoc, DepthFitDoc, GraspDoc, ScaleDoc};
 use crate::grasp::postprocess::{postprocess_object, PostOptions, PostStats};
+use crate::grasp::score_gpu::{grasp_rank, unpack_ranked, GraspScorer};
 use crate::io::depth::{DepthImage, Intrinsics};
 use crate::io::image::RgbaImage;
 use crate::models::contact_graspnet::gpu::{CgnEngine, GpuForward};
@@ -58,10 +59,15 @@ use crate::models::tgs::camera::CondCamera;
 use crate::models::tgs::image::{cond_from_rgba, CondImage, COND_SIZE};
 use crate::models::tgs::model::{Record, Tgs, TgsInputs, TgsOutput, TgsPoints, TgsWeights};
 use crate::ops::build_grasps::{GripperParams, GRASP_STRIDE};
+use crate::ops::cloud_geometry::{cloud_geometry, SceneHeader, HEADER_LEN as SCENE_HEADER_LEN};
 use crate::ops::depth_fit::{depth_fit, encode_depth, DepthFitGeometry, DepthFitOut};
+use crate::ops::gather_rows::{gather_rows, IndexList};
+use crate::ops::grasp_candidates::{variants_of, Variant};
+use crate::ops::grasp_rank::{RANK_HEADER, RANK_STRIDE};
+use crate::ops::neighbour_points::Slots;
 use crate::ops::transform_points::{transform_points, transform_points_scaled, MapScale, PointMap};
 use crate::outputs::OutputPlan;
-use crate::pipeline::cloud::{grasp_from_kept, Grasp, Prepared};
+use crate::pipeline::cloud::{grasp_from_kept, grasp_of_row, kept_over, Grasp, Prepared};
 pub use crate::pipeline::frames::CondView;
 use crate::pipeline::frames::{
     camera_to_world, default_intrinsics, depth_fit_error, depth_fit_geometry, warp_view, DepthFit,
@@ -516,12 +522,37 @@ fn stages_for(record: Record, reconstruction: bool, post_on_gpu: bool) -> Vec<&'
 /// Words of a crop's `ranked` region: the ranked list and statistics, then each kept grasp's network row and
 /// sample row (at most `top_k` grasps; every sample with `top_k` = 0).
 fn ranked_words(samples: usize, top_k: usize) -> usize {
-    let rows = if top_k == 0 {
-        samples
-    } else {
-        top_k.min(samples)
-    };
-    64 + rows * (64 + GRASP_STRIDE + 1)
+    RankedParts::new(samples, top_k).total
+}
+
+/// The parts of a crop's `ranked` region, in words from its start: `ops::grasp_rank`'s output (its list and
+/// counts), the kept grasps' network rows (`GRASP_STRIDE` each) and sample rows (`ops::gather_rows`, in list
+/// order), and the scene geometry's header (`ops::cloud_geometry::SceneHeader`: its status).
+struct RankedParts {
+    /// Rows the list holds at most.
+    cap: usize,
+    rank: std::ops::Range<usize>,
+    rows: std::ops::Range<usize>,
+    sample_rows: std::ops::Range<usize>,
+    header: std::ops::Range<usize>,
+    total: usize,
+}
+
+impl RankedParts {
+    fn new(samples: usize, top_k: usize) -> RankedParts {
+        let cap = crate::ops::grasp_rank::capacity(samples, top_k);
+        let rank_end = RANK_HEADER + cap * RANK_STRIDE;
+        let rows_end = rank_end + cap * GRASP_STRIDE;
+        let total = rows_end + cap + SCENE_HEADER_LEN;
+        RankedParts {
+            cap,
+            rank: 0..rank_end,
+            rows: rank_end..rows_end,
+            sample_rows: rows_end..rows_end + cap,
+            header: rows_end + cap..total,
+            total,
+        }
+    }
 }
 
 /// Words between the starts of two crops' parts of a buffer: a storage binding's offset must be a multiple of the
@@ -544,6 +575,8 @@ pub struct Pipeline {
     /// The device-only parts of each crop's result (`Region::scratch`: the network's rows for the GPU
     /// post-processing), grown as the result buffer is.
     scratch: std::cell::RefCell<Tensor>,
+    /// The GPU grasp checks' pipelines and the variants each grasp is checked in (with `ranked_layout`).
+    scorer: Option<(GraspScorer, Vec<Variant>)>,
     /// The frame's one readback, packed as 32-bit words: one `layout` per crop, for as many crops as the largest
     /// frame so far had (grown, never per frame).
     result: std::cell::RefCell<Tensor>,
@@ -726,10 +759,16 @@ impl ResultLayout {
         sh_coeffs: Option<usize>,
         ranked: Option<(usize, bool)>,
     ) -> ResultLayout {
-        // Two word spaces: the result buffer's slot (read back) and the scratch buffer's (device-only).
+        // Two word spaces: the result buffer's slot (read back) and the scratch buffer's (device-only). On the
+        // GPU path the device binds the regions themselves (the network's rows and cloud, read by the geometry
+        // and the checks), so each starts at a binding's alignment.
+        let on_gpu = ranked.is_some();
         let mut next = [0usize; 2];
         let mut region = |shape: Shape, dtype: DType, scratch: bool| {
             debug_assert_eq!(dtype.size(), 4, "the result buffer packs 32-bit words");
+            if on_gpu {
+                next[scratch as usize] = next[scratch as usize].next_multiple_of(SLOT_ALIGN_WORDS);
+            }
             let r = Region {
                 word: next[scratch as usize],
                 shape,
@@ -739,7 +778,6 @@ impl ResultLayout {
             next[scratch as usize] = r.end();
             r
         };
-        let on_gpu = ranked.is_some();
         let keep_cloud = ranked.is_none_or(|(_, k)| k);
         let grasps = region([samples, GRASP_STRIDE].into(), DType::F32, on_gpu);
         let sample_rows = region([samples].into(), DType::U32, on_gpu);
@@ -862,8 +900,7 @@ impl Pipeline {
         let on_gpu = match opts.post_device {
             PostDevice::Gpu => true,
             PostDevice::Cpu => false,
-            // (until the GPU post-processing lands: the host everywhere)
-            PostDevice::Auto => ctx.is_software() && !ctx.is_software(),
+            PostDevice::Auto => !ctx.is_software(),
         } && opts.post.collision
             && opts.post.geometric.is_some();
         let ranked_layout = on_gpu.then(|| {
@@ -875,6 +912,10 @@ impl Pipeline {
                 opts.keep_cloud,
             )
         });
+        let scorer = match (&ranked_layout, &opts.post.geometric) {
+            (Some(_), Some(go)) => Some((GraspScorer::new(ctx)?, variants_of(go))),
+            _ => None,
+        };
         let result = ctx.upload(&vec![0u32; layout.total], &[layout.total], DType::U32)?;
         let scratch_words = ranked_layout.as_ref().map_or(1, |l| l.scratch_total.max(1));
         let scratch = ctx.upload(&vec![0u32; scratch_words], &[scratch_words], DType::U32)?;
@@ -888,6 +929,7 @@ impl Pipeline {
             layout,
             ranked_layout,
             scratch: std::cell::RefCell::new(scratch),
+            scorer,
             result: std::cell::RefCell::new(result),
             slots: std::cell::RefCell::new(vec![slot]),
             injected: ctx.upload_f32(&vec![0f32; 3 * n], &[n, 3])?,
@@ -1556,14 +1598,70 @@ impl Pipeline {
     /// top-k, and each kept grasp's network row, into its `ranked` region.
     fn record_post(
         &self,
-        _st: &mut Stage,
-        _lay: &ResultLayout,
-        _i: usize,
-        _crops: usize,
+        st: &mut Stage,
+        lay: &ResultLayout,
+        i: usize,
+        crops: usize,
     ) -> Result<()> {
-        Err(Error::Device(
-            "the GPU post-processing is not built yet".into(),
-        ))
+        let (Some((scorer, variants)), Some(go), Some(ranked)) =
+            (&self.scorer, &self.opts.post.geometric, &lay.ranked)
+        else {
+            return Err(Error::Device(
+                "a frame post-processed on the GPU without its scorer".into(),
+            ));
+        };
+        let res = self.result_slot(i, lay);
+        let (grasps, rows, cloud) = (
+            res.at(&lay.grasps),
+            res.at(&lay.sample_rows),
+            res.at(&lay.cloud),
+        );
+        let neighbours = if crops > 1 {
+            let (clouds, stride) = if lay.cloud.scratch {
+                (self.scratch.borrow().clone(), self.scratch_words())
+            } else {
+                (self.result.borrow().clone(), Self::slot_words(lay))
+            };
+            let means = self.result.borrow().clone();
+            let at = |buf, stride, word| Slots { buf, stride, word };
+            Some(crate::ops::neighbour_points::neighbour_points(
+                st,
+                at(&clouds, stride, lay.cloud.word),
+                at(&means, Self::slot_words(lay), lay.mean_scale.word),
+                self.n,
+                crops,
+                i,
+            )?)
+        } else {
+            None
+        };
+        let scene = cloud_geometry(st, &cloud, neighbours.as_ref())?;
+        let samples = lay.grasps.shape[0];
+        let scored = scorer.record_scene(st, &scene, &grasps, samples, variants, go)?;
+        let list = grasp_rank(st, &grasps, &scored, None, None, &self.opts.post, go)?;
+        // The kept grasps' own network rows and sample rows ride beside the list (pooled, then copied: the
+        // region's parts need not sit at a binding's alignment).
+        let parts = RankedParts::new(samples, self.opts.post.top_k);
+        let at = IndexList {
+            count_word: 0,
+            first: RANK_HEADER,
+            stride: RANK_STRIDE,
+        };
+        let kept_rows = st.alloc(&[parts.cap, GRASP_STRIDE], DType::F32)?;
+        gather_rows(st, &list.out, at, &grasps, &kept_rows)?;
+        let kept_samples = st.alloc(&[parts.cap], DType::U32)?;
+        gather_rows(st, &list.out, at, &rows, &kept_samples)?;
+        let region = res.at(ranked);
+        let part = |r: &std::ops::Range<usize>, dtype| Tensor {
+            buf: region.buf.clone(),
+            shape: [r.len()].into(),
+            dtype,
+            offset: region.offset + 4 * r.start as u64,
+        };
+        st.copy(&list.out, &part(&parts.rank, DType::U32))?;
+        st.copy(&kept_rows, &part(&parts.rows, DType::F32))?;
+        st.copy(&kept_samples, &part(&parts.sample_rows, DType::U32))?;
+        st.copy(&scene.header, &part(&parts.header, DType::U32))
     }
 
     /// Step 8: the result buffer's copy to the host rides in the same submission; its map is requested, and
@@ -1711,10 +1809,56 @@ impl Pipeline {
         words: &[u32],
         prepared: &Prepared,
     ) -> Result<(Vec<Grasp>, PostStats, Vec<f32>)> {
-        let _ = (lay, words, prepared);
-        Err(Error::Device(
-            "the GPU post-processing is not built yet".into(),
-        ))
+        let r = lay.slice(words)?;
+        let (Some(w), Some(region)) = (r.ranked, &lay.ranked) else {
+            return Err(Error::Device(
+                "a frame post-processed on the GPU read back no ranked grasps".into(),
+            ));
+        };
+        let parts = RankedParts::new(lay.grasps.shape[0], self.opts.post.top_k);
+        if w.len() != parts.total || region.len() != parts.total {
+            return Err(Error::Device(format!(
+                "the ranked grasps' readback has {} words, expected {}",
+                w.len(),
+                parts.total
+            )));
+        }
+        // A geometry the kernels could not build is named, not scored against.
+        SceneHeader::from_words(&w[parts.header.clone()])?;
+        let (kept, stats) = unpack_ranked(&w[parts.rank.clone()])?;
+        let rows: &[f32] = bytemuck::cast_slice(&w[parts.rows.clone()]);
+        let samples = &w[parts.sample_rows.clone()];
+        let grasps = kept
+            .iter()
+            .enumerate()
+            .map(|(j, k)| {
+                let row = &rows[j * GRASP_STRIDE..(j + 1) * GRASP_STRIDE];
+                let input_row = samples[j] as usize;
+                if input_row >= self.n || row.iter().any(|v| !v.is_finite()) {
+                    return Err(Error::Device(format!(
+                        "ranked grasp {j}: sample row {input_row} of a {}-point cloud, or a non-finite \
+                         network row",
+                        self.n
+                    )));
+                }
+                let g = grasp_of_row(row, k.index, input_row, prepared.mean);
+                Ok(kept_over(g, k, prepared.mean))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Ok((grasps, stats, self.output_cloud(prepared)))
+    }
+
+    /// `prepared`'s cloud in the output frame (its mean added back), when the frame keeps its cloud.
+    fn output_cloud(&self, prepared: &Prepared) -> Vec<f32> {
+        if !self.opts.keep_cloud {
+            return Vec::new();
+        }
+        let mean = prepared.mean;
+        prepared
+            .points
+            .chunks_exact(3)
+            .flat_map(|p| (0..3).map(move |k| (p[k] as f64 + mean[k]) as f32))
+            .collect()
     }
 
     /// Step 9b (CPU): the same post-processing as `grasp-cloud` (geometry checks on the network's cloud, the
@@ -1739,17 +1883,7 @@ impl Pipeline {
             .iter()
             .map(|k| grasp_from_kept(net, prepared, k))
             .collect();
-        let mean = prepared.mean;
-        let cloud = if self.opts.keep_cloud {
-            prepared
-                .points
-                .chunks_exact(3)
-                .flat_map(|p| (0..3).map(move |k| (p[k] as f64 + mean[k]) as f32))
-                .collect()
-        } else {
-            Vec::new()
-        };
-        (grasps, stats, cloud)
+        (grasps, stats, self.output_cloud(prepared))
     }
 }
 
