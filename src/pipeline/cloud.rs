@@ -779,9 +779,9 @@ pub fn grasp_from_kept(net: &CgnOutput, prepared: &Prepared, k: &Kept) -> Grasp 
 /// The network's grasp `g` (in the input frame) with what post-processing `k` made of it: its pose, score,
 /// opening, contact and fallback (`k` in the network frame: `mean` added).
 pub fn kept_over(mut g: Grasp, k: &Kept, mean: [f64; 3]) -> Grasp {
-    for r in 0..4 {
-        for c in 0..4 {
-            g.pose[r][c] = k.pose[4 * r + c] as f64 + if c == 3 && r < 3 { mean[r] } else { 0.0 };
+    for (r, row) in g.pose.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = k.pose[4 * r + c] as f64 + if c == 3 && r < 3 { mean[r] } else { 0.0 };
         }
     }
     g.score = k.score;
