@@ -11,10 +11,20 @@
 //! cloud and the frame's mean/scale (and the kept Gaussians) into one result buffer, and copies that buffer to the
 //! host in the same submission → ONE readback → the same geometric post-processing as `grasp-cloud` on the CPU.
 //!
+//! Post-processed on the GPU (`PostDevice`: by default on a hardware adapter, `--gpu-scoring` anywhere; a depth
+//! frame's scene and fitted offsets stay the host's), the same submission goes on, per crop, from the network's
+//! rows and cloud (now device-only scratch regions, `Region::scratch`) to the scene geometry of the reconstruction
+//! (`ops::cloud_geometry`, with the other crops' clouds moved into its frame as obstacles:
+//! `ops::neighbour_points`), the grasp checks (`GraspScorer::record_scene`), the ranking, fallbacks, NMS and top-k
+//! (`score_gpu::grasp_rank`) and each kept grasp's network row (`ops::gather_rows`); the one readback then holds
+//! the ranked grasps, the mean and (when kept) the cloud: a few KiB (`Pipeline::ranked_layout`). The host's and
+//! the GPU's post-processing give the same grasps (`tests/pipeline_grasp.rs`, `tests/pipeline_segments.rs`).
+//!
 //! `Pipeline::submit_inner` and `Pipeline::collect` are that list of steps, one method each: `prepare` →
 //! `upload_inputs` → `frame_transform` (the map and scale) → `record_reconstruction` (→ `record_gaussians_copy`)
 //! → `record_frame_transform` → `record_grasp_network` → `record_result_copy` → `submit_with_read_back` (the
-//! `Ticket`) … `collect`: `network_output` (→ `frame_gaussians`) → `postprocess` → the `FrameGrasps`. `run` is
+//! `Ticket`; `record_post` before it on the GPU path) … `collect`: `network_output` (→ `frame_gaussians`) →
+//! `postprocess` (or `ranked_grasps`) → the `FrameGrasps`. `run` is
 //! submit + collect; a loop keeps N tickets in flight (`examples/realtime.rs --in-flight N`). The result buffer's
 //! parts (grasps, sample rows, cloud, mean/scale, depth fit, the kept Gaussians) are named by one `ResultLayout`,
 //! built with the buffer: its `Region`s give the copies' destinations and slice the readback.
@@ -428,8 +438,11 @@ pub struct FrameGrasps {
     /// The reconstruction's Gaussians and the map into `frame` (when `keep_gaussians`; None for an injected cloud,
     /// which has none).
     pub gaussians: Option<crate::pipeline::view3d::FrameGaussians>,
-    /// The raw per-point network output (for `--dump`-style tools) and what grasps were built from.
+    /// The raw per-point network output (for `--dump`-style tools) and what grasps were built from; empty when
+    /// the frame was post-processed on the GPU (only the ranked grasps came back).
     pub net: CgnOutput,
+    /// The network's cloud (network frame; empty when post-processed on the GPU without `keep_cloud`), its mean
+    /// and rows.
     pub prepared: Prepared,
     pub timings_ms: Vec<(String, f64)>,
     /// What the frame cost the GPU context.
@@ -2601,7 +2614,7 @@ fn grasp_result(
 ) -> crate::pipeline::cloud::GraspResult {
     crate::pipeline::cloud::GraspResult {
         scene_source: source.to_string(),
-        n_input: r.prepared.points.len() / 3,
+        n_input: r.prepared.rows.len(),
         prepared: r.prepared.clone(),
         net: r.net.clone(),
         sample_mask: None,
