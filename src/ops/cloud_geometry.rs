@@ -231,12 +231,14 @@ impl Rec {
         groups: u32,
     ) -> Result<()> {
         let k = st.kernel(&CLOUD_GEOMETRY, entry, &[])?;
-        let mut ts: Vec<&Tensor> = slots
-            .iter()
-            .zip(&self.dummy)
-            .map(|(s, d)| s.unwrap_or(d))
-            .collect();
-        ts.push(&self.ctl);
+        // A fixed array, not a Vec: several hundred dispatches a frame allocate nothing here.
+        let ts: [&Tensor; 8] = std::array::from_fn(|i| {
+            if i < 7 {
+                slots[i].unwrap_or(&self.dummy[i])
+            } else {
+                &self.ctl
+            }
+        });
         st.dispatch_linear(&k, p, &ts, groups)
     }
 

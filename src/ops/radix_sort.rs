@@ -98,8 +98,12 @@ fn check_sort_args(
     bits: u32,
     cfg: SortConfig,
 ) -> Result<()> {
-    check_u32(&format!("{name} keys"), keys, len)?;
-    check_u32(&format!("{name} values"), vals, len)?;
+    // The op's name is formatted only for an error: a frame sorts several times.
+    for (what, t) in [("keys", keys), ("values", vals)] {
+        if check_u32(name, t, len).is_err() {
+            check_u32(&format!("{name} {what}"), t, len)?;
+        }
+    }
     if bits > 32 || len > u32::MAX as usize {
         return Err(Error::shape(
             name,

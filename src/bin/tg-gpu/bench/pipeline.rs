@@ -192,7 +192,9 @@ pub fn bench_pipeline(
         cgn: cgn_w,
     };
     let before = ctx.counts();
+    // A loop that wants grasps only: the cloud is not kept (with the GPU post-processing it then never comes back).
     let opts = PipelineOptions {
+        keep_cloud: false,
         post_device: if gpu_scoring {
             PostDevice::Gpu
         } else {
