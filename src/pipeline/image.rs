@@ -1155,7 +1155,12 @@ impl Pipeline {
         timings.insert(
             1,
             (
-                "GPU (reconstruction + grasp network + readback)".to_string(),
+                if on_gpu {
+                    "GPU (reconstruction + grasp network + post-processing + readback)"
+                } else {
+                    "GPU (reconstruction + grasp network + readback)"
+                }
+                .to_string(),
                 ms(gpu_start),
             ),
         );
@@ -1225,7 +1230,11 @@ impl Pipeline {
                 },
             ));
         }
-        timings.push(("post-processing".to_string(), ms(t)));
+        let post = match on_gpu {
+            true => "post-processing (on the GPU; the host unpacks the ranked grasps)",
+            false => "post-processing (CPU)",
+        };
+        timings.push((post.to_string(), ms(t)));
         let counts = ctx.counts() - c0;
         for (_, r) in &mut out {
             r.timings_ms = timings.clone();
