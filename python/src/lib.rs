@@ -506,7 +506,7 @@ fn grasps_obj(
         stats: stats_dict(py, &r.stats, r.fallback_enabled)?,
         seed: r.prepared.seed,
         mean: r.prepared.mean,
-        n_network_points: r.prepared.points.len() / 3,
+        n_network_points: r.prepared.rows.len(),
         counts: None,
         scale: None,
         scale_source: None,
@@ -1103,7 +1103,7 @@ impl PyPipeline {
         py: Python<'_>,
         r: tg_gpu::pipeline::image::FrameGrasps,
     ) -> PyResult<PyGrasps> {
-        let n = r.prepared.points.len() / 3;
+        let n = r.prepared.rows.len();
         let result = GraspResult {
             scene_source: "<numpy>".to_string(),
             n_input: n,
