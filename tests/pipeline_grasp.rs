@@ -1770,8 +1770,18 @@ fn gpu_post_processing_equals_the_hosts() {
     };
     let a = host.run(&ctx, &frame).unwrap();
     gpu.run(&ctx, &frame).unwrap(); // warm-up: pipelines and pool
+    let a0 = thread_allocations();
+    let b = gpu.run(&ctx, &frame).unwrap();
+    let allocations = thread_allocations() - a0;
+    drop(b);
     let b = gpu.run(&ctx, &frame).unwrap();
     assert_same_grasps(&a, &b, "tiny fixture");
+    // The ~490 more dispatches of the geometry, checks and ranking record no Vec or String of tg-gpu's each:
+    // measured 6,055 on this thread (the test context poisons every pooled tensor with a copy, which the bench
+    // does not: `bench pipeline --gpu-scoring` counts 1,329 process-wide), so 8,000 fails if two allocations per
+    // dispatch come back (723 dispatches).
+    eprintln!("host allocations of a GPU-post-processed frame on this thread: {allocations}");
+    assert!(allocations < 8_000, "{allocations} host allocations");
     assert_eq!((b.counts.submissions, b.counts.readbacks), (1, 1));
     let lay = gpu.ranked_layout().expect("a GPU-post-processed layout");
     assert_eq!(
