@@ -408,11 +408,11 @@ fn cgn_postprocess_steps() {
     let y = [0.0, 1.0, 0.0];
     let (g, _) = synth(&[
         ([0.0, 0.0, 0.0], x, down, 3.0),                 // 0: best
-        ([0.005, 0.0, 0.0], x, down, 2.0),               // 1: near-duplicate of 0 → NMS
-        ([0.005, 0.0, 0.0], y, down, 1.5),               // 2: same place, rotated 90° → kept by NMS
-        ([0.3, 0.0, 0.0], x, down, 0.0), // 3: conf 0.5 exactly → fails strict threshold
+        ([0.003, 0.0, 0.0], x, down, 2.0), // 1: near-duplicate of 0 (3 mm < DEFAULT_NMS_DIST) → NMS
+        ([0.003, 0.0, 0.0], y, down, 1.5), // 2: same place, rotated 90° → kept by NMS
+        ([0.3, 0.0, 0.0], x, down, 0.0),   // 3: conf 0.5 exactly → fails strict threshold
         ([-0.3, 0.0, 0.0], [-1.0, 0.0, 0.0], down, 1.0), // 4: off-mask
-        ([0.6, 0.0, 0.0], x, down, 2.5), // 5: collides with an obstacle
+        ([0.6, 0.0, 0.0], x, down, 2.5),   // 5: collides with an obstacle
     ]);
     // Obstacle inside grasp 5's palm: the palm spans z ∈ [−0.026, 0.066] above t = c + 0.1034·(0,0,1) + …
     let t5 = [

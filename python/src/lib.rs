@@ -745,12 +745,13 @@ impl PyGraspCloud {
     ///   (None: 0.5, the CLI's default); `no_threshold`: keep every grasp whatever its confidence.
     /// * `seed`: subsampling seed for clouds above 20000 points (None: a hash of the points; 0 = the CLI's
     ///   `--deterministic`).
-    /// * `mask_filter`, `collision`, `nms`, `nms_dist` (m), `nms_angle` (degrees): post-processing, as the CLI.
+    /// * `mask_filter`, `collision`, `nms`, `nms_dist` (m), `nms_angle` (degrees): post-processing, as the CLI (the
+    ///   defaults are `grasp::postprocess::DEFAULT_NMS_DIST` / `DEFAULT_NMS_ANGLE_DEG`, written out for pyo3).
     ///
     /// Returns Grasps: poses (K, 4, 4) float64 in the input frame (metres), scores, widths, contacts, approach,
     /// baseline, flags, frame, timings. The GIL is released while the network runs; `points` and a bool `mask`
     /// are read in place (not copied), so do not write to them from another thread until `run` returns.
-    #[pyo3(signature = (points, mask = None, top_k = 10, threshold = None, seed = None, *, no_threshold = false, mask_filter = true, collision = true, nms = true, nms_dist = 0.01, nms_angle = 20.0))]
+    #[pyo3(signature = (points, mask = None, top_k = 10, threshold = None, seed = None, *, no_threshold = false, mask_filter = true, collision = true, nms = true, nms_dist = 0.005, nms_angle = 20.0))]
     #[allow(clippy::too_many_arguments)]
     fn run(
         &self,

@@ -113,7 +113,7 @@ class GraspCloud:
         mask_filter: bool = True,
         collision: bool = True,
         nms: bool = True,
-        nms_dist: float = 0.01,
+        nms_dist: float = 0.005,
         nms_angle: float = 20.0,
     ) -> Grasps:
         """points: (N, 3) float32 C-contiguous, metres (N >= 2048); mask: (N,) bool. Poses come back in the

@@ -33,6 +33,17 @@ use crate::geometry::hand::HandModel;
 /// One constant, so the default can be flipped once both settings are measured on the benchmark with noise.
 pub const DEFAULT_FALLBACK: bool = true;
 
+/// NMS radius (m) on the TCP and angle (degrees) of the default post-processing (`PostOptions`, `--nms-dist`,
+/// `--nms-angle`). The failure they address is the top-10 list's tail: at 1 cm the grasps past the few best
+/// clusters were the other clusters' weaker members and the below-threshold fallbacks (15 % of the lists, 0.72 of
+/// their trials succeeding), and with D435 noise those ended `dropped`: ranks 8-10 succeeded in 0.77-0.83 of their
+/// trials against 0.96 for rank 1 (DEV objects 1-80). At 5 mm the list keeps more members of the best clusters,
+/// still 5 mm or 20° apart (beyond the benchmark's 1 mm / 1° perturbations): with D435 noise s@10 0.882 → 0.915,
+/// dropped trials 0.100 → 0.071, fallbacks 15 % → 11 % of the lists; with ideal depth s@10 0.939 → 0.960, s@1
+/// unchanged. The price is spread: the list covers fewer distinct places on the object.
+pub const DEFAULT_NMS_DIST: f32 = 0.005;
+pub const DEFAULT_NMS_ANGLE_DEG: f32 = 20.0;
+
 /// Why a returned grasp did not pass (only with `PostOptions::fallback`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Fallback {
@@ -89,8 +100,8 @@ impl Default for PostOptions {
             mask_filter: true,
             collision: true,
             nms: true,
-            nms_dist: 0.01,
-            nms_angle_deg: 20.0,
+            nms_dist: DEFAULT_NMS_DIST,
+            nms_angle_deg: DEFAULT_NMS_ANGLE_DEG,
             top_k: 10,
             fallback: DEFAULT_FALLBACK,
             geometric: Some(GeoOptions::default()),

@@ -114,9 +114,9 @@ pub struct GraspCloudArgs {
     #[arg(long)]
     pub no_nms: bool,
     /// NMS translation radius (m) and rotation angle (degrees).
-    #[arg(long, default_value_t = 0.01)]
+    #[arg(long, default_value_t = tg_gpu::grasp::postprocess::DEFAULT_NMS_DIST)]
     pub nms_dist: f32,
-    #[arg(long, default_value_t = 20.0)]
+    #[arg(long, default_value_t = tg_gpu::grasp::postprocess::DEFAULT_NMS_ANGLE_DEG)]
     pub nms_angle: f32,
     /// Run the network on the whole cloud (cgn-pytorch's inference) instead of Contact-GraspNet's local region
     /// around the target mask. With --segmap / --labels: one forward for the whole scene, each segment keeping the
