@@ -40,7 +40,7 @@ pub const DEFAULT_FALLBACK: bool = true;
 /// trials against 0.96 for rank 1 (DEV objects 1-80). At 5 mm the list keeps more members of the best clusters,
 /// still 5 mm or 20° apart (beyond the benchmark's 1 mm / 1° perturbations): with D435 noise s@10 0.882 → 0.915,
 /// dropped trials 0.100 → 0.071, fallbacks 15 % → 11 % of the lists; with ideal depth s@10 0.939 → 0.960, s@1
-/// unchanged. The price is spread: the list covers fewer distinct places on the object.
+/// unchanged. The price is spread: the mean TCP distance between two grasps of a list fell from 30 to 24 mm.
 pub const DEFAULT_NMS_DIST: f32 = 0.005;
 pub const DEFAULT_NMS_ANGLE_DEG: f32 = 20.0;
 
