@@ -1700,10 +1700,23 @@ fn assert_same_grasps(
     what: &str,
 ) {
     assert!(!host.grasps.is_empty(), "{what}: no grasp");
+    // Every count alike but NMS's survivors: a pair deep in the list within the poses' ≲ 1e-6 of the NMS bound
+    // (distance or angle) may be kept by one and suppressed by the other (the top-k below must still agree).
+    let counts = |st: &tg_gpu::grasp::postprocess::PostStats| {
+        let mut c = st.clone();
+        c.after_nms = 0;
+        format!("{c:?}")
+    };
     assert_eq!(
-        format!("{:?}", host.stats),
-        format!("{:?}", gpu.stats),
+        counts(&host.stats),
+        counts(&gpu.stats),
         "{what}: the counts of every step"
+    );
+    assert!(
+        host.stats.after_nms.abs_diff(gpu.stats.after_nms) <= 2,
+        "{what}: NMS survivors {} vs {}",
+        host.stats.after_nms,
+        gpu.stats.after_nms
     );
     assert_eq!(host.grasps.len(), gpu.grasps.len(), "{what}");
     for (i, (a, b)) in host.grasps.iter().zip(&gpu.grasps).enumerate() {

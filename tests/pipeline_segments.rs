@@ -617,7 +617,21 @@ fn segments_post_processed_on_the_gpu_equal_the_hosts() {
         assert_eq!(x.id, y.id);
         let what = format!("segment {}", x.id);
         let (x, y) = (&x.result, &y.result);
-        assert_eq!(format!("{:?}", x.stats), format!("{:?}", y.stats), "{what}");
+        // Every count alike but NMS's: the GPU's fitted poses differ from the host's by ≲ 1e-6, so a pair deep
+        // in the list that close to the NMS bound (5 mm, 20°) may be kept by one and suppressed by the other (one
+        // was, after the radius went from 1 cm to 5 mm); the top-k below must still agree.
+        let nms = |st: &tg_gpu::grasp::postprocess::PostStats| {
+            let mut c = st.clone();
+            c.after_nms = 0;
+            format!("{c:?}")
+        };
+        assert_eq!(nms(&x.stats), nms(&y.stats), "{what}");
+        assert!(
+            x.stats.after_nms.abs_diff(y.stats.after_nms) <= 2,
+            "{what}: {:?} vs {:?}",
+            x.stats,
+            y.stats
+        );
         assert_eq!(x.grasps.len(), y.grasps.len(), "{what}");
         for (g, h) in x.grasps.iter().zip(&y.grasps) {
             assert_eq!((g.sample, g.fallback), (h.sample, h.fallback), "{what}");
